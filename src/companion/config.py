@@ -1,0 +1,651 @@
+"""Configuration schema and loader for both programs.
+
+The configuration is YAML in four sections (DESIGN §3a): ``vehicle`` (read by both programs),
+``autopilot`` (the simulator; the companion reads only ``personality``), ``controller`` (the
+companion) and ``sim`` (the simulator). Each program loads the sections it needs; a section the file
+leaves out comes from the bundled paper vehicle, while a section that is present must be complete and
+may hold no unknown key.
+
+All values are SI: metres, seconds, kilograms, radians, rad/s, Hz. The scenario file (not this
+module) is the one place where people write degrees.
+
+This module imports nothing else of ``companion`` or ``sim_bridge``: it is the only part of
+``companion`` that ``sim_bridge`` may import.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import types
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal, Union
+
+import yaml
+
+SECTIONS: tuple[str, ...] = ("vehicle", "autopilot", "controller", "sim")
+BUNDLED_CONFIG = "paper_vehicle.yaml"
+
+
+class ConfigError(ValueError):
+    """A configuration problem, reported as ``SOURCE: KEY: PROBLEM`` on one line.
+
+    Parameters
+    ----------
+    source : str
+        The file (or command-line flag) the value came from.
+    key : str
+        Dotted path of the offending key, e.g. ``controller.observer.epsilon``.
+    problem : str
+        What is wrong, in words a user can act on.
+    """
+
+    def __init__(self, source: str, key: str, problem: str) -> None:
+        self.source = source
+        self.key = key
+        self.problem = problem
+        super().__init__(f"{source}: {key}: {problem}")
+
+
+def _num(*, gt: float | None = None, ge: float | None = None, lt: float | None = None,
+         le: float | None = None, default: Any = dataclasses.MISSING) -> Any:
+    """Field with numeric bounds, checked by the loader."""
+    return field(default=default, metadata={"gt": gt, "ge": ge, "lt": lt, "le": le})
+
+
+def _positive(default: Any = dataclasses.MISSING) -> Any:
+    return _num(gt=0.0, default=default)
+
+
+def _nonnegative(default: Any = dataclasses.MISSING) -> Any:
+    return _num(ge=0.0, default=default)
+
+
+# --------------------------------------------------------------------------- shared shapes
+
+
+@dataclass(frozen=True)
+class Axes:
+    """One value per body axis; a plain number in the file sets all three."""
+
+    roll: float
+    pitch: float
+    yaw: float
+
+    def as_tuple(self) -> tuple[float, float, float]:
+        return (self.roll, self.pitch, self.yaw)
+
+
+@dataclass(frozen=True)
+class PositiveAxes(Axes):
+    roll: float = _positive()
+    pitch: float = _positive()
+    yaw: float = _positive()
+
+
+@dataclass(frozen=True)
+class NonnegativeAxes(Axes):
+    roll: float = _nonnegative()
+    pitch: float = _nonnegative()
+    yaw: float = _nonnegative()
+
+
+@dataclass(frozen=True)
+class Channels:
+    """One positive value per controlled channel; a plain number in the file sets all four."""
+
+    roll: float = _positive()
+    pitch: float = _positive()
+    yaw: float = _positive()
+    altitude: float = _positive()
+
+    def as_tuple(self) -> tuple[float, float, float, float]:
+        return (self.roll, self.pitch, self.yaw, self.altitude)
+
+
+_BROADCAST_TYPES: tuple[type, ...] = (Axes, Channels)
+
+
+# --------------------------------------------------------------------------- vehicle
+
+
+@dataclass(frozen=True)
+class Inertia:
+    """Principal moments of inertia about the body axes, kg·m²."""
+
+    xx: float = _positive()
+    yy: float = _positive()
+    zz: float = _positive()
+
+
+@dataclass(frozen=True)
+class Rotor:
+    """One rotor: position in the body frame (FRD, metres) and spin direction seen from above.
+
+    A rotor spinning counter-clockwise seen from above pushes the body clockwise, which is +yaw
+    in FRD (DESIGN §2).
+    """
+
+    x: float
+    y: float
+    spin: Literal["cw", "ccw"]
+
+    @property
+    def spin_sign(self) -> int:
+        """+1 for a counter-clockwise rotor (reaction torque +yaw), −1 for a clockwise one."""
+        return 1 if self.spin == "ccw" else -1
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """Airframe, rotors and motors (shared by the controller's model and the simulator's physics)."""
+
+    mass: float = _positive()
+    inertia: Inertia = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    rotor_inertia: float = _nonnegative()
+    arm_length: float = _positive()
+    thrust_coefficient: float = _positive()
+    torque_coefficient: float = _positive()
+    gravity: float = _positive()
+    rotors: tuple[Rotor, ...] = field(default=dataclasses.MISSING,
+                                      metadata={"length": 4})  # type: ignore[assignment]
+    omega_min: float = _nonnegative()
+    omega_max: float = _positive()
+    motor_time_constant: float = _nonnegative()
+
+
+# --------------------------------------------------------------------------- autopilot
+
+
+@dataclass(frozen=True)
+class StreamRates:
+    """Default telemetry rates in Hz, as PX4's onboard link (0 switches a stream off)."""
+
+    attitude: float = _nonnegative()
+    local_position_ned: float = _nonnegative()
+    altitude: float = _nonnegative()
+    global_position_int: float = _nonnegative()
+    heartbeat: float = _positive()
+
+
+@dataclass(frozen=True)
+class PidGains:
+    """Body-rate PID on one axis; output is an angular acceleration (rad/s²) per rate error (rad/s)."""
+
+    p: float = _nonnegative()
+    i: float = _nonnegative()
+    d: float = _nonnegative()
+    i_limit: float = _nonnegative()
+
+
+@dataclass(frozen=True)
+class PidRateLoop:
+    roll: PidGains
+    pitch: PidGains
+    yaw: PidGains
+
+
+@dataclass(frozen=True)
+class FirstOrderRateLoop:
+    """ω̇ = k·(ω_sp(t − delay) − ω) per axis: gain k in 1/s, pure delay in s."""
+
+    gain: PositiveAxes
+    delay: NonnegativeAxes
+
+
+@dataclass(frozen=True)
+class RateLoopConfig:
+    """The autopilot's inner body-rate loop that flies SET_ATTITUDE_TARGET rate setpoints."""
+
+    type: Literal["pid", "first_order"]
+    max_rate: PositiveAxes
+    pid: PidRateLoop
+    first_order: FirstOrderRateLoop
+
+
+@dataclass(frozen=True)
+class StabilizerConfig:
+    """The simulator's own attitude and altitude hold, flown in AUTO.LOITER and AUTO.LAND."""
+
+    attitude_gain: float = _positive()
+    yaw_gain: float = _positive()
+    max_tilt: float = _num(gt=0.0, lt=math.pi / 2)
+    altitude_gain: float = _positive()
+    climb_rate_gain: float = _positive()
+    climb_rate_integral: float = _nonnegative()
+    max_climb_rate: float = _positive()
+    max_descent_rate: float = _positive()
+
+
+@dataclass(frozen=True)
+class SourceId:
+    """A MAVLink source, system and component id."""
+
+    system: int = _num(ge=1, le=255)
+    component: int = _num(ge=0, le=255)
+
+
+@dataclass(frozen=True)
+class AutopilotConfig:
+    """The flight controller the simulator plays (PX4-like by default)."""
+
+    personality: Literal["px4", "ardupilot"]
+    stream_rates: StreamRates
+    offboard_loss_timeout: float = _positive()
+    offboard_loss_action: Literal["hold", "land"] = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    motor_setpoint_timeout: float = _positive()
+    land_speed: float = _positive()
+    land_disarm_delay: float = _nonnegative()
+    lockstep_resend_interval: float = _positive()
+    lockstep_fallback_timeout: float = _positive()
+    rate_loop: RateLoopConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    stabilizer: StabilizerConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    setpoint_source: SourceId | None = None
+
+
+# --------------------------------------------------------------------------- controller
+
+
+@dataclass(frozen=True)
+class ReferenceModelConfig:
+    """Second-order reference model per channel: damping ξ and natural frequency ωn (rad/s)."""
+
+    damping: Channels
+    natural_frequency: Channels
+
+
+@dataclass(frozen=True)
+class ObserverConfig:
+    """High-gain observer (Eq. 12–14): H rows α1/ε, α2/ε²; ``nominal_model`` selects φ0 = u."""
+
+    epsilon: float = _positive()
+    alpha1: float = _positive()
+    alpha2: float = _positive()
+    nominal_model: bool = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+
+
+@dataclass(frozen=True)
+class EstimateBounds:
+    """The compact set the estimate is saturated to before it reaches the law (anti-peaking)."""
+
+    tilt: float = _num(gt=0.0, lt=math.pi / 2)
+    angle_rate: float = _positive()
+    climb_rate: float = _positive()
+    yaw_window: float = _num(gt=0.0, le=math.pi)
+    altitude_window: float = _positive()
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Flight envelope of the companion: command limits and the measured tilt that aborts."""
+
+    max_cmd_tilt: float = _num(gt=0.0, lt=math.pi / 2)
+    max_cmd_rate: float = _positive()
+    max_thrust: float = _num(gt=0.0, le=1.0)
+    max_meas_tilt: float = _num(gt=0.0, lt=math.pi / 2)
+
+
+@dataclass(frozen=True)
+class RateLoopModel:
+    """The controller's model of the autopilot's rate loop, per axis: gain k (1/s), delay (s)."""
+
+    gain: PositiveAxes
+    delay: NonnegativeAxes
+
+
+@dataclass(frozen=True)
+class LinkConfig:
+    """MAVLink ids and timeouts of the companion's link."""
+
+    system_id: int = _num(ge=1, le=255)
+    component_id: int = _num(ge=1, le=255)
+    vehicle_system_id: int = _num(ge=1, le=255)
+    vehicle_component_id: int = _num(ge=1, le=255)
+    altitude_source: Literal["local_position_ned", "altitude", "global_position_int"] = field(
+        default=dataclasses.MISSING)  # type: ignore[assignment]
+    heartbeat_timeout: float = _positive()
+    link_loss_timeout: float = _positive()
+    command_timeout: float = _positive()
+    command_retries: int = _num(ge=0)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """The companion's controller: reference model, observer, bounds, output and link."""
+
+    loop_rate_hz: float = _positive()
+    reference: ReferenceModelConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    observer: ObserverConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    estimate_bounds: EstimateBounds = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    envelope: Envelope = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    output: Literal["rates", "motors"] = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    law: Literal["hgo", "true_rates", "finite_difference", "cascade"] = field(
+        default=dataclasses.MISSING)  # type: ignore[assignment]
+    rate_loop_model: RateLoopModel = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    hover_thrust: float = _num(gt=0.0, lt=1.0)
+    tilt_compensation: bool = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    link: LinkConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+
+
+# --------------------------------------------------------------------------- sim
+
+
+@dataclass(frozen=True)
+class AttitudeSensor:
+    """Angles in ATTITUDE: Gaussian noise σ (rad), bias (rad), latency (s), dropout probability."""
+
+    noise_std: float = _nonnegative()
+    bias: Axes = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    latency: float = _nonnegative()
+    dropout: float = _num(ge=0.0, lt=1.0)
+
+
+@dataclass(frozen=True)
+class GyroSensor:
+    """Body rates in ATTITUDE: Gaussian noise σ (rad/s) and bias (rad/s)."""
+
+    noise_std: float = _nonnegative()
+    bias: Axes = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+
+
+@dataclass(frozen=True)
+class AltitudeSensor:
+    """Position and altitude messages: noise σ (m), bias (m, up), latency (s), dropout probability."""
+
+    noise_std: float = _nonnegative()
+    bias: float = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    latency: float = _nonnegative()
+    dropout: float = _num(ge=0.0, lt=1.0)
+
+
+@dataclass(frozen=True)
+class Sensors:
+    attitude: AttitudeSensor
+    rates: GyroSensor
+    altitude: AltitudeSensor
+
+
+@dataclass(frozen=True)
+class DragConfig:
+    """Body drag of Eq. 1, F = ½·ρ·S·C·V² along each body axis (C_X for x and y, C_Z for z)."""
+
+    enabled: bool
+    air_density: float = _positive()
+    area: float = _positive()
+    cx: float = _nonnegative()
+    cz: float = _nonnegative()
+
+
+@dataclass(frozen=True)
+class InitialState:
+    """Where the vehicle starts: altitude in metres up (0 = landed) and heading in rad."""
+
+    altitude: float = _nonnegative()
+    yaw: float = _num(ge=-math.pi, le=math.pi)
+
+
+@dataclass(frozen=True)
+class PhysicsLimits:
+    """Beyond these the simulation terminates with exit status 5."""
+
+    flyaway_distance: float = _positive()
+    max_speed: float = _positive()
+    max_body_rate: float = _positive()
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The simulator's physics, sensors and environment."""
+
+    physics_rate_hz: float = _positive()
+    seed: int = _num(ge=0)
+    sensors: Sensors = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    drag: DragConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    wind: tuple[float, ...] = field(default=dataclasses.MISSING,
+                                    metadata={"length": 3})  # type: ignore[assignment]
+    disturbance_torque: tuple[float, ...] = field(default=dataclasses.MISSING,
+                                                  metadata={"length": 3})  # type: ignore[assignment]
+    initial: InitialState = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    limits: PhysicsLimits = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+
+
+@dataclass(frozen=True)
+class Config:
+    """A whole configuration; ``source`` names the file each loaded section came from."""
+
+    vehicle: VehicleConfig
+    autopilot: AutopilotConfig
+    controller: ControllerConfig
+    sim: SimConfig
+    source: str
+
+
+_SECTION_TYPES: dict[str, type] = {
+    "vehicle": VehicleConfig,
+    "autopilot": AutopilotConfig,
+    "controller": ControllerConfig,
+    "sim": SimConfig,
+}
+
+
+# --------------------------------------------------------------------------- loader
+
+
+def _type_name(tp: Any) -> str:
+    if tp is float:
+        return "a number"
+    if tp is int:
+        return "an integer"
+    if tp is bool:
+        return "true or false"
+    if typing.get_origin(tp) is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if dataclasses.is_dataclass(tp):
+        return "a mapping"
+    return str(tp)
+
+
+def _check_bounds(value: float, meta: typing.Mapping[str, Any], source: str, key: str) -> None:
+    for name, test, words in (
+        ("gt", lambda v, b: v > b, "greater than"),
+        ("ge", lambda v, b: v >= b, "at least"),
+        ("lt", lambda v, b: v < b, "less than"),
+        ("le", lambda v, b: v <= b, "at most"),
+    ):
+        bound = meta.get(name)
+        if bound is not None and not test(value, bound):
+            if name == "gt" and bound == 0:
+                raise ConfigError(source, key, f"must be positive, got {value!r}")
+            raise ConfigError(source, key, f"must be {words} {bound:g}, got {value!r}")
+
+
+def _build(tp: Any, raw: Any, source: str, key: str, meta: typing.Mapping[str, Any]) -> Any:
+    """Turn the YAML value ``raw`` into a value of type ``tp``, or raise ConfigError."""
+    origin = typing.get_origin(tp)
+    if origin in (Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if raw is None:
+            return None
+        return _build(args[0], raw, source, key, meta)
+    if origin is Literal:
+        choices = typing.get_args(tp)
+        if raw not in choices:
+            raise ConfigError(source, key, f"must be {_type_name(tp)}, got {raw!r}")
+        return raw
+    if tp is bool:
+        if not isinstance(raw, bool):
+            raise ConfigError(source, key, f"must be true or false, got {raw!r}")
+        return raw
+    if tp is int:
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            raise ConfigError(source, key, f"must be an integer, got {raw!r}")
+        _check_bounds(raw, meta, source, key)
+        return raw
+    if tp is float:
+        if isinstance(raw, bool) or not isinstance(raw, (int, float)):
+            raise ConfigError(source, key, f"must be a number, got {raw!r}")
+        value = float(raw)
+        if not math.isfinite(value):
+            raise ConfigError(source, key, f"must be a finite number, got {raw!r}")
+        _check_bounds(value, meta, source, key)
+        return value
+    if origin is tuple:
+        (item_tp, _ellipsis) = typing.get_args(tp)
+        if not isinstance(raw, list):
+            raise ConfigError(source, key, f"must be a list, got {raw!r}")
+        length = meta.get("length")
+        if length is not None and len(raw) != length:
+            raise ConfigError(source, key, f"must have {length} entries, got {len(raw)}")
+        return tuple(_build(item_tp, item, source, f"{key}[{i}]", {}) for i, item in enumerate(raw))
+    if dataclasses.is_dataclass(tp):
+        if issubclass(tp, _BROADCAST_TYPES) and isinstance(raw, (int, float)) and not isinstance(raw, bool):
+            raw = {f.name: raw for f in dataclasses.fields(tp)}
+        if not isinstance(raw, dict):
+            raise ConfigError(source, key, f"must be a mapping, got {raw!r}")
+        hints = typing.get_type_hints(tp)
+        known = {f.name for f in dataclasses.fields(tp)}
+        for name in raw:
+            if name not in known:
+                raise ConfigError(source, f"{key}.{name}", "unknown key (expected one of "
+                                  + ", ".join(sorted(known)) + ")")
+        values = {}
+        for f in dataclasses.fields(tp):
+            sub = f"{key}.{f.name}"
+            if f.name not in raw:
+                if f.default is not dataclasses.MISSING:
+                    values[f.name] = f.default
+                    continue
+                raise ConfigError(source, sub, "missing key")
+            values[f.name] = _build(hints[f.name], raw[f.name], source, sub, f.metadata)
+        return tp(**values)
+    raise TypeError(f"unsupported schema type {tp!r} at {key}")  # a bug in the schema, not the file
+
+
+def _check_vehicle(v: VehicleConfig, source: str) -> None:
+    if v.omega_min >= v.omega_max:
+        raise ConfigError(source, "vehicle.omega_min", f"must be below omega_max ({v.omega_max:g}), "
+                          f"got {v.omega_min:g}")
+    max_thrust = 4 * v.thrust_coefficient * v.omega_max**2
+    if max_thrust <= v.mass * v.gravity:
+        raise ConfigError(source, "vehicle.omega_max", f"the rotors cannot lift the vehicle: "
+                          f"4·b·omega_max² = {max_thrust:.3g} N <= m·g = {v.mass * v.gravity:.3g} N")
+
+
+def _check_controller(c: ControllerConfig, source: str) -> None:
+    o = c.observer
+    # s² + α1·s + α2 is Hurwitz iff both coefficients are positive; the schema already demands
+    # that, so this can only fail if the schema is loosened; keep the check where the paper states it.
+    if not (o.alpha1 > 0 and o.alpha2 > 0):
+        raise ConfigError(source, "controller.observer.alpha1",
+                          "s² + alpha1·s + alpha2 must have its roots in the left half plane")
+
+
+def _check_sim(s: SimConfig, source: str) -> None:
+    if s.physics_rate_hz != int(s.physics_rate_hz):
+        raise ConfigError(source, "sim.physics_rate_hz",
+                          f"must be a whole number of Hz, got {s.physics_rate_hz:g}")
+
+
+_SECTION_CHECKS = {"vehicle": _check_vehicle, "controller": _check_controller, "sim": _check_sim}
+
+
+def bundled_config_path() -> Path:
+    """Path of the bundled configuration (the paper's vehicle, all four sections)."""
+    return Path(str(resources.files("companion") / "data" / BUNDLED_CONFIG))
+
+
+def _read_yaml(path: Path, label: str) -> dict[str, Any]:
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(label, "file", "no such file") from None
+    except OSError as exc:
+        raise ConfigError(label, "file", f"cannot read: {exc.strerror or exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark is not None else "file"
+        problem = getattr(exc, "problem", None) or "not valid YAML"
+        raise ConfigError(label, where, f"not valid YAML: {problem}") from None
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(label, "file", "must be a mapping of sections "
+                          "(vehicle, autopilot, controller, sim)")
+    return data
+
+
+def _set_dotted(tree: dict[str, Any], dotted: str, value: Any) -> None:
+    node = tree
+    parts = dotted.split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+        if not isinstance(node, dict):
+            raise ConfigError("override", dotted, f"{part} is not a mapping")
+    node[parts[-1]] = value
+
+
+def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str] = SECTIONS,
+                overrides: typing.Mapping[str, Any] | None = None) -> Config:
+    """Load and validate a configuration.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        YAML file to read. None reads the bundled paper vehicle.
+    sections : iterable of str
+        The sections this program needs. They are taken from the file when it has them and
+        validated strictly; the others (and sections the file leaves out) come from the bundled file.
+    overrides : mapping of str to value, optional
+        Dotted keys (``controller.loop_rate_hz``) set after reading, as command-line flags do;
+        validated like the file's own values.
+
+    Returns
+    -------
+    Config
+        The validated configuration.
+
+    Raises
+    ------
+    ConfigError
+        On any problem, with the file and the key it concerns.
+    """
+    wanted = list(sections)
+    for name in wanted:
+        if name not in SECTIONS:
+            raise ValueError(f"unknown section {name!r}")
+    bundled_path = bundled_config_path()
+    bundled = _read_yaml(bundled_path, str(bundled_path))
+    label = str(path) if path is not None else str(bundled_path)
+    user = _read_yaml(Path(path), label) if path is not None else bundled
+    for name in user:
+        if name not in SECTIONS:
+            raise ConfigError(label, str(name), "unknown section (expected one of "
+                              + ", ".join(SECTIONS) + ")")
+    raw: dict[str, Any] = {}
+    origin: dict[str, str] = {}
+    for name in SECTIONS:
+        if name in wanted and name in user:
+            raw[name], origin[name] = copy.deepcopy(user[name]), label
+        else:
+            raw[name], origin[name] = copy.deepcopy(bundled[name]), str(bundled_path)
+    for dotted, value in (overrides or {}).items():
+        _set_dotted(raw, dotted, value)
+    built: dict[str, Any] = {}
+    for name in SECTIONS:
+        source = origin[name]
+        built[name] = _build(_SECTION_TYPES[name], raw[name], source, name, {})
+        check = _SECTION_CHECKS.get(name)
+        if check is not None:
+            check(built[name], source)
+    return Config(source=label, **built)
+
+
+def to_dict(config: Any) -> Any:
+    """Plain-data (JSON/YAML-ready) form of a configuration or one of its sections."""
+    return dataclasses.asdict(config)

@@ -1,0 +1,123 @@
+# The paper's quadrotor (HGO attitude control, "Simulation results"), all four sections.
+# SI units throughout: m, s, kg, rad, rad/s, Hz. Degrees appear only in comments.
+# Values the paper leaves open are DESIGN.md §1's defaults; each says why.
+
+vehicle:
+  mass: 4.0                      # kg (paper)
+  inertia: {xx: 0.060535602, yy: 0.060547676, zz: 0.109745533}   # kg·m² (paper)
+  rotor_inertia: 3.1e-5          # J_z, kg·m² (paper)
+  arm_length: 0.4                # l, m (paper)
+  thrust_coefficient: 5.38e-7    # b: T = b·Ω², N·s² (paper)
+  torque_coefficient: 1.05e-8    # d: Q = d·Ω², N·m·s² (paper)
+  gravity: 9.81                  # m/s²
+  # "+" frame consistent with Eq. 5-6 (DESIGN §2): x forward, y right (FRD), metres.
+  # ccw rotors (2, 4) push the body clockwise seen from above: +yaw.
+  rotors:
+    - {x: -0.4, y: 0.0, spin: cw}    # 1 rear
+    - {x: 0.0, y: 0.4, spin: ccw}    # 2 right
+    - {x: 0.4, y: 0.0, spin: cw}     # 3 front
+    - {x: 0.0, y: -0.4, spin: ccw}   # 4 left
+  omega_min: 0.0                 # rad/s: the paper's mixer has no idle speed
+  # 7000 rad/s gives thrust-to-weight 2.7: the 2 m takeoff step asks for 2.17·m·g at its onset.
+  omega_max: 7000.0
+  motor_time_constant: 0.02      # s, first-order motor lag (typical for this size of motor)
+
+autopilot:
+  personality: px4
+  stream_rates:                  # Hz, as PX4's onboard link
+    attitude: 100.0
+    local_position_ned: 30.0
+    altitude: 10.0
+    global_position_int: 50.0
+    heartbeat: 1.0
+  offboard_loss_timeout: 1.0     # s, PX4 COM_OF_LOSS_T
+  offboard_loss_action: hold     # what the failsafe switches to: hold (AUTO.LOITER) or land
+  motor_setpoint_timeout: 0.05   # s: motor commands are never held open-loop for longer
+  land_speed: 0.5                # m/s descent in AUTO.LAND (PX4 MPC_LAND_SPEED)
+  land_disarm_delay: 2.0         # s after touchdown (PX4 COM_DISARM_LAND)
+  lockstep_resend_interval: 0.1  # s of wall time between resends of an unanswered tick
+  lockstep_fallback_timeout: 0.5 # s of wall time without an answer, while armed, before real-time pacing
+  setpoint_source: null          # {system: N, component: M} restricts setpoints to one source
+  rate_loop:
+    type: pid
+    max_rate: {roll: 3.84, pitch: 3.84, yaw: 3.49}   # rad/s: 220, 220, 200 °/s as PX4
+    # PID on the body-rate error; the output is an angular acceleration (rad/s² per rad/s),
+    # turned into torque with the vehicle's inertia.
+    pid:
+      roll: {p: 20.0, i: 10.0, d: 0.0, i_limit: 5.0}
+      pitch: {p: 20.0, i: 10.0, d: 0.0, i_limit: 5.0}
+      yaw: {p: 10.0, i: 5.0, d: 0.0, i_limit: 2.0}
+    first_order:                 # used when type is first_order
+      gain: {roll: 20.0, pitch: 20.0, yaw: 10.0}      # 1/s
+      delay: {roll: 0.02, pitch: 0.02, yaw: 0.02}     # s
+  stabilizer:                    # the simulator's own hold (AUTO.LOITER) and land, PX4-like gains
+    attitude_gain: 6.5           # 1/s, MC_ROLL_P / MC_PITCH_P
+    yaw_gain: 2.8                # 1/s, MC_YAW_P
+    max_tilt: 0.5236             # rad (30°)
+    altitude_gain: 1.0           # 1/s, MPC_Z_P
+    climb_rate_gain: 4.0         # 1/s, MPC_Z_VEL_P_ACC
+    climb_rate_integral: 2.0     # 1/s², MPC_Z_VEL_I_ACC
+    max_climb_rate: 3.0          # m/s, MPC_Z_VEL_MAX_UP
+    max_descent_rate: 1.0        # m/s, MPC_Z_VEL_MAX_DN
+
+controller:
+  loop_rate_hz: 250.0            # the paper gives none; 250 Hz keeps the sampled loop within 0.05° of it
+  reference:
+    damping: 1.4                 # ξ (paper); a mapping {roll, pitch, yaw, altitude} sets channels apart
+    natural_frequency: 2.4       # ωn, rad/s (paper)
+  observer:
+    epsilon: 0.05                # ε (paper)
+    alpha1: 8.0                  # α1 (paper): s² + 8s + 15 has roots −3, −5
+    alpha2: 15.0                 # α2 (paper)
+    nominal_model: true          # φ0 = u; false gives the linear HGO (φ0 = 0)
+  estimate_bounds:               # the compact set of the paper's anti-peaking saturation
+    tilt: 1.0471975512           # rad (±60°) roll and pitch estimates
+    angle_rate: 6.0              # rad/s, roll, pitch and yaw rate estimates
+    climb_rate: 10.0             # m/s
+    yaw_window: 1.0              # rad around the latest yaw measurement
+    altitude_window: 10.0        # m around the latest altitude measurement
+  envelope:
+    max_cmd_tilt: 0.6109         # rad (35°), PX4 MPC_TILTMAX_AIR-like
+    max_cmd_rate: 3.84           # rad/s (220 °/s)
+    max_thrust: 1.0              # fraction of 4·b·Ω_max²
+    max_meas_tilt: 0.7854        # rad (45°): beyond it the companion aborts to hold
+  output: rates                  # rates (any PX4/ArduPilot) or motors (our simulator)
+  law: hgo                       # hgo, or true_rates / finite_difference / cascade for comparison
+  # The controller's model of the autopilot's rate loop, ω̇ = k·(ω_sp(t − delay) − ω):
+  # first-order gain and delay fitted to a step test of the simulator's default PID.
+  rate_loop_model:
+    gain: {roll: 20.0, pitch: 20.0, yaw: 10.0}        # 1/s
+    delay: {roll: 0.02, pitch: 0.02, yaw: 0.02}       # s
+  hover_thrust: 0.372            # m·g / (4·b·Ω_max²) for the paper's vehicle
+  tilt_compensation: true        # U1 / (cos φ cos θ): keeps altitude while tilted (not in the paper)
+  link:
+    system_id: 1
+    component_id: 191            # MAV_COMP_ID_ONBOARD_COMPUTER
+    vehicle_system_id: 1
+    vehicle_component_id: 1
+    altitude_source: local_position_ned   # or altitude, global_position_int
+    heartbeat_timeout: 10.0      # s to wait for the vehicle's first heartbeat
+    link_loss_timeout: 0.5       # s of wall time without telemetry before giving up (exit 3)
+    command_timeout: 0.5         # s before a COMMAND_LONG is resent
+    command_retries: 3
+
+sim:
+  physics_rate_hz: 1000          # RK4 steps per second; a whole multiple of the control rate
+  seed: 0
+  sensors:                       # DESIGN §3a defaults: tests run with these, never with zero
+    attitude: {noise_std: 0.001, bias: 0.0, latency: 0.0, dropout: 0.0}   # rad
+    rates: {noise_std: 0.005, bias: 0.0}                                 # rad/s
+    altitude: {noise_std: 0.005, bias: 0.0, latency: 0.0, dropout: 0.0}   # m
+  drag:                          # Eq. 1's ½·ρ·S·C·V²: tilted flight reaches a terminal speed
+    enabled: true
+    air_density: 1.225           # kg/m³
+    area: 0.05                   # m²
+    cx: 0.5
+    cz: 0.5
+  wind: [0.0, 0.0, 0.0]          # m/s, NED
+  disturbance_torque: [0.0, 0.0, 0.0]   # N·m, body
+  initial: {altitude: 0.0, yaw: 0.0}    # m up (0 = landed), rad
+  limits:
+    flyaway_distance: 1000.0     # m from the start
+    max_speed: 100.0             # m/s
+    max_body_rate: 50.0          # rad/s
