@@ -1,0 +1,64 @@
+"""`companion` command line: one entry point, one module per subcommand.
+
+Each subcommand module exposes ``configure_parser(parser)`` and ``run(args) -> int`` (the exit status).
+Configuration errors (:class:`companion.config.ConfigError`) become one line on stderr and status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from companion import __version__
+from companion.config import ConfigError
+
+# subcommand -> (module, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "design": ("companion.design_report", "print the controller and observer design for a configuration"),
+    "run": ("companion.runtime.run_command", "fly the vehicle over MAVLink with the HGO controller"),
+    "demo": ("companion.runtime.demo_command",
+             "launch the simulator and fly the bundled scenario in lockstep, with metrics and plots"),
+}
+
+EXIT_USAGE = 2
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every subcommand registered."""
+    parser = argparse.ArgumentParser(
+        prog="companion",
+        description="HGO attitude companion: the paper's high-gain observer and reference-model "
+                    "controller, flying a quadrotor over MAVLink.")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in SUBCOMMANDS.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name is not None and module_name.startswith(exc.name):
+                continue  # subcommand not built yet in this checkout
+            raise
+        p = sub.add_parser(name, help=help_text, description=help_text[0].upper() + help_text[1:] + ".")
+        module.configure_parser(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``companion`` console script; returns the exit status."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if getattr(args, "_run", None) is None:
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        return int(args._run(args))
+    except ConfigError as exc:
+        print(f"companion {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+if __name__ == "__main__":
+    sys.exit(main())
