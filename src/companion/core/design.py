@@ -1,0 +1,224 @@
+"""Controller and observer design (paper Eq. 11–14) and its sampled-data checks.
+
+K_x = B†(A − A_r) places the closed loop A − B·K_x exactly at the reference model A_r when the
+matching condition (I − B·B†)(A − A_r) = 0 holds (it does for the hover model); K_r = B†·B_r adds the
+command feedforward that the paper's figures imply. The observer gain H has α1/ε and α2/ε² in each
+channel's two rows, so each channel's observer poles are the roots of s² + α1·s + α2 divided by ε.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from companion.config import ConfigError, ControllerConfig, VehicleConfig
+from companion.core.model import N_OUTPUTS, N_STATES, POSITION_STATES, LinearModel, hover_model, reference_model
+
+# The discrete observer is accurate while the fastest observer pole moves less than this per sample.
+OBSERVER_POLE_STEP_LIMIT = 0.5
+MATCHING_TOLERANCE = 1e-9
+
+
+class DesignError(ValueError):
+    """The design cannot be built (matching condition violated, singular B)."""
+
+
+@dataclass(frozen=True)
+class Discretization:
+    """Exact zero-order-hold form of ẋ = F·x + G·v over one period: x⁺ = Φ·x + Γ·v."""
+
+    Phi: np.ndarray
+    Gamma: np.ndarray
+
+
+@dataclass(frozen=True)
+class Design:
+    """Everything the controller needs, derived from the vehicle and controller sections.
+
+    Shapes: K_x (4, 8) rows δU1..U4, columns in state order; K_r (4, 4); H (8, 4); A_r (8, 8);
+    B_r (8, 4). ``sample_period`` in s.
+    """
+
+    model: LinearModel
+    A_r: np.ndarray
+    B_r: np.ndarray
+    K_x: np.ndarray
+    K_r: np.ndarray
+    H: np.ndarray
+    sample_period: float
+
+    @property
+    def closed_loop_poles(self) -> np.ndarray:
+        """Eigenvalues of A − B·K_x (rad/s), complex, sorted."""
+        return np.sort_complex(np.linalg.eigvals(self.model.A - self.model.B @ self.K_x))
+
+    @property
+    def observer_poles(self) -> np.ndarray:
+        """Eigenvalues of A − H·C (rad/s), complex, sorted."""
+        return np.sort_complex(np.linalg.eigvals(self.model.A - self.H @ self.model.C))
+
+
+def left_pseudo_inverse(B: np.ndarray) -> np.ndarray:
+    """B† = (BᵀB)⁻¹Bᵀ for a full-column-rank B, shape (m, n) for B of shape (n, m)."""
+    gram = B.T @ B
+    if np.linalg.matrix_rank(gram) < gram.shape[0]:
+        raise DesignError("B does not have full column rank")
+    return np.linalg.solve(gram, B.T)
+
+
+def state_feedback_gains(model: LinearModel, A_r: np.ndarray, B_r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """K_x = B†(A − A_r) (Eq. 11) and K_r = B†·B_r, after checking the matching condition.
+
+    Raises
+    ------
+    DesignError
+        If (I − B·B†)(A − A_r) ≠ 0, i.e. no state feedback can make A − B·K_x equal A_r.
+    """
+    B_pinv = left_pseudo_inverse(model.B)
+    residual = (np.eye(model.A.shape[0]) - model.B @ B_pinv) @ (model.A - A_r)
+    if np.max(np.abs(residual)) > MATCHING_TOLERANCE * max(1.0, np.max(np.abs(A_r))):
+        raise DesignError("matching condition (I − B·B†)(A − A_r) = 0 does not hold")
+    return B_pinv @ (model.A - A_r), B_pinv @ B_r
+
+
+def observer_gain(epsilon: float, alpha1: float, alpha2: float) -> np.ndarray:
+    """HGO gain of Eq. 13: α1/ε and α2/ε² in each channel's two rows. Shape (8, 4)."""
+    H = np.zeros((N_STATES, N_OUTPUTS))
+    for ch, i in enumerate(POSITION_STATES):
+        H[i, ch] = alpha1 / epsilon
+        H[i + 1, ch] = alpha2 / epsilon**2
+    return H
+
+
+def zoh(F: np.ndarray, G: np.ndarray, period: float) -> Discretization:
+    """Exact discretization of ẋ = F·x + G·v with v held over ``period`` seconds.
+
+    Uses the matrix exponential of the augmented matrix [[F, G], [0, 0]]·T, whose top blocks are
+    Φ = e^{F·T} and Γ = ∫₀ᵀ e^{F·s} ds · G. Exact for any T, unlike forward Euler, whose
+    Φ = I + F·T leaves the unit circle once the observer's fastest pole times T exceeds 2 (here
+    100 rad/s × T: unstable below 50 Hz, and inaccurate long before).
+    """
+    n, m = G.shape
+    aug = np.zeros((n + m, n + m))
+    aug[:n, :n] = F * period
+    aug[:n, n:] = G * period
+    e = scipy.linalg.expm(aug)
+    return Discretization(Phi=e[:n, :n], Gamma=e[:n, n:])
+
+
+def build_design(vehicle: VehicleConfig, controller: ControllerConfig) -> Design:
+    """Assemble model, reference model, gains and observer gain for the configured loop rate."""
+    model = hover_model(vehicle)
+    A_r, B_r = reference_model(controller.reference.damping, controller.reference.natural_frequency)
+    K_x, K_r = state_feedback_gains(model, A_r, B_r)
+    o = controller.observer
+    H = observer_gain(o.epsilon, o.alpha1, o.alpha2)
+    return Design(model=model, A_r=A_r, B_r=B_r, K_x=K_x, K_r=K_r, H=H,
+                  sample_period=1.0 / controller.loop_rate_hz)
+
+
+def observer_discretization(design: Design, period: float, nominal_model: bool) -> tuple[
+        Discretization, Discretization]:
+    """Corrected and predict-only discretizations of the observer (Eq. 12).
+
+    Corrected: x̂̇ = (A − H·C)·x̂ + B·φ0 + H·y, inputs v = [φ0; y]. Predict-only (no fresh sample):
+    x̂̇ = A·x̂ + B·φ0, inputs v = φ0. φ0 = u (nominal model) or 0 (linear HGO), in which case the
+    φ0 columns are zero.
+    """
+    A, B, C, H = design.model.A, design.model.B, design.model.C, design.H
+    Bu = B if nominal_model else np.zeros_like(B)
+    corrected = zoh(A - H @ C, np.hstack([Bu, H]), period)
+    predicted = zoh(A, Bu, period)
+    return corrected, predicted
+
+
+def sampled_loop_matrix(design: Design, period: float, nominal_model: bool) -> np.ndarray:
+    """Transition matrix of [x; x̂] for linear plant + discrete observer + law at ``period``.
+
+    Plant x⁺ = A_d·x + B_d·u (exact ZOH); observer x̂⁺ = Φ·x̂ + Γ_u·u + Γ_y·y⁺ with y⁺ = C·x⁺ (the
+    newest sample corrects the estimate, as the controller does); u = −K_x·x̂. Shape (16, 16).
+    """
+    A, B, C = design.model.A, design.model.B, design.model.C
+    plant = zoh(A, B, period)
+    corrected, _ = observer_discretization(design, period, nominal_model)
+    n = A.shape[0]
+    m = B.shape[1]
+    Gu, Gy = corrected.Gamma[:, :m], corrected.Gamma[:, m:]
+    K = design.K_x
+    top = np.hstack([plant.Phi, -plant.Gamma @ K])
+    bottom = np.hstack([Gy @ C @ plant.Phi, corrected.Phi - Gu @ K - Gy @ C @ plant.Gamma @ K])
+    M = np.vstack([top, bottom])
+    assert M.shape == (2 * n, 2 * n)
+    return M
+
+
+def spectral_radius(M: np.ndarray) -> float:
+    """Largest eigenvalue modulus."""
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
+def fastest_observer_pole_step(design: Design) -> float:
+    """|fastest observer pole| × sample period (dimensionless)."""
+    return float(np.max(np.abs(design.observer_poles))) * design.sample_period
+
+
+def mixer_matrix(vehicle: VehicleConfig) -> np.ndarray:
+    """M with U = M·Ω̄, from rotor positions and spin directions. Shape (4, 4).
+
+    Rows: U1 = Σ b·Ω², U2 (roll) = Σ −y·b·Ω², U3 (pitch) = Σ x·b·Ω², U4 (yaw) = Σ s·d·Ω²
+    with s = +1 for counter-clockwise rotors (FRD; thrust along −z gives r × F = (−y·T, x·T, 0)).
+    For the "+" layout of DESIGN §2 this is the paper's diag(b, l·b, l·b, d)·G.
+    """
+    b, d = vehicle.thrust_coefficient, vehicle.torque_coefficient
+    M = np.zeros((4, len(vehicle.rotors)))
+    for i, rotor in enumerate(vehicle.rotors):
+        M[0, i] = b
+        M[1, i] = -rotor.y * b
+        M[2, i] = rotor.x * b
+        M[3, i] = rotor.spin_sign * d
+    return M
+
+
+def validate(vehicle: VehicleConfig, controller: ControllerConfig, source: str) -> list[str]:
+    """Check what the schema alone cannot: mixer invertible, sampled loop stable.
+
+    Parameters
+    ----------
+    vehicle, controller : the loaded sections
+    source : str
+        File name, for the messages.
+
+    Returns
+    -------
+    list of str
+        Warnings (the configuration is usable).
+
+    Raises
+    ------
+    ConfigError
+        Singular rotor layout, or a loop rate at which the sampled closed loop is unstable.
+    """
+    M = mixer_matrix(vehicle)
+    if abs(np.linalg.det(M / np.max(np.abs(M), axis=1, keepdims=True))) < 1e-9:
+        raise ConfigError(source, "vehicle.rotors",
+                          "the rotor layout gives a singular mixer: thrust, roll, pitch and yaw "
+                          "cannot be set independently")
+    warnings = []
+    design = build_design(vehicle, controller)
+    rho = spectral_radius(sampled_loop_matrix(design, design.sample_period, controller.observer.nominal_model))
+    if not rho < 1.0:
+        raise ConfigError(source, "controller.loop_rate_hz",
+                          f"at {controller.loop_rate_hz:g} Hz the sampled closed loop (observer + law) is "
+                          f"unstable (spectral radius {rho:.3f}); raise the rate or increase epsilon")
+    step = fastest_observer_pole_step(design)
+    if step > OBSERVER_POLE_STEP_LIMIT:
+        warnings.append(
+            f"{source}: controller.loop_rate_hz: at {controller.loop_rate_hz:g} Hz the fastest observer "
+            f"pole moves {step:.2f} per sample (> {OBSERVER_POLE_STEP_LIMIT}): the loop is stable "
+            f"(spectral radius {rho:.3f}) but tracks the reference model less accurately; "
+            f"{math.ceil(np.max(np.abs(design.observer_poles)) / OBSERVER_POLE_STEP_LIMIT)} Hz or more "
+            f"keeps the design's accuracy")
+    return warnings

@@ -1,0 +1,146 @@
+"""Mixer: from thrust and torques U = [U1 U2 U3 U4] to rotor speeds (paper Eq. 5–6).
+
+U = M·Ω̄ with Ω̄ = [Ω1² … Ω4²] and M derived from the rotor geometry
+(:func:`companion.core.design.mixer_matrix`); for the paper's layout M = diag(b, l·b, l·b, d)·G and
+det G = −8, so Ω̄ = M⁻¹·U is unique. When Ω̄ leaves [Ω_min², Ω_max²] the clipping policy gives up
+authority in this order, each stage only as much as it must (as PX4's allocator does):
+
+1. yaw: the largest fraction λ ∈ [0, 1] of U4 that fits;
+2. collective thrust: shifted by the least amount that lets roll and pitch fit (attitude first:
+   a vehicle that keeps its attitude can recover its altitude, not the other way round);
+3. roll and pitch: scaled down together (direction kept) until they fit around the clipped thrust.
+
+The result is always inside the limits and never asks for more of any axis than was commanded.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.config import VehicleConfig
+from companion.core.design import mixer_matrix
+
+_INF = math.inf
+
+
+@dataclass(frozen=True)
+class MixResult:
+    """Outcome of one allocation.
+
+    Attributes
+    ----------
+    omega_squared : tuple of 4 float
+        Ω̄ per rotor (rad²/s²), within [Ω_min², Ω_max²].
+    applied : tuple of 4 float
+        U = M·Ω̄ actually produced (N, N·m): what the observer's nominal model must see.
+    saturated : tuple of 4 bool
+        Rotors whose unconstrained Ω̄ was outside the limits.
+    """
+
+    omega_squared: tuple[float, float, float, float]
+    applied: tuple[float, float, float, float]
+    saturated: tuple[bool, bool, bool, bool]
+
+
+def _scale_interval(base: Sequence[float], direction: Sequence[float], lo: float, hi: float) -> tuple[
+        float, float]:
+    """Interval of s with lo ≤ base + s·direction ≤ hi for every rotor (empty if first > second)."""
+    s_lo, s_hi = -_INF, _INF
+    for b, dvec in zip(base, direction, strict=True):
+        if dvec > 0.0:
+            s_lo = max(s_lo, (lo - b) / dvec)
+            s_hi = min(s_hi, (hi - b) / dvec)
+        elif dvec < 0.0:
+            s_lo = max(s_lo, (hi - b) / dvec)
+            s_hi = min(s_hi, (lo - b) / dvec)
+        elif not lo <= b <= hi:
+            return _INF, -_INF
+    return s_lo, s_hi
+
+
+class Mixer:
+    """Allocation U → Ω̄ with the clipping policy of the module docstring.
+
+    Parameters
+    ----------
+    vehicle : VehicleConfig
+        Rotor geometry, b, d, Ω_min, Ω_max.
+    """
+
+    def __init__(self, vehicle: VehicleConfig) -> None:
+        M = mixer_matrix(vehicle)
+        M_inv = np.linalg.inv(M)
+        self.matrix = M
+        self._M = tuple(tuple(float(v) for v in row) for row in M)
+        # columns of M⁻¹: the rotor pattern of unit thrust, roll, pitch and yaw
+        self._cols = tuple(tuple(float(v) for v in M_inv[:, j]) for j in range(4))
+        self.lo = vehicle.omega_min**2
+        self.hi = vehicle.omega_max**2
+        self.omega_max = vehicle.omega_max
+
+    def _fits(self, w: Sequence[float]) -> bool:
+        lo, hi = self.lo, self.hi
+        return all(lo <= v <= hi for v in w)
+
+    def allocate(self, U: Sequence[float]) -> MixResult:
+        """Rotor speeds squared for U = [U1 (N), U2, U3, U4 (N·m)], clipped by the policy."""
+        c_t, c_r, c_p, c_y = self._cols
+        u1, u2, u3, u4 = U
+        thrust = [u1 * a for a in c_t]
+        attitude = [u2 * a + u3 * b for a, b in zip(c_r, c_p, strict=True)]
+        yaw = [u4 * a for a in c_y]
+        raw = [t + a + y for t, a, y in zip(thrust, attitude, yaw, strict=True)]
+        lo, hi = self.lo, self.hi
+        saturated = tuple(not lo <= v <= hi for v in raw)
+        if not any(saturated):
+            w = raw
+        else:
+            base = [t + a for t, a in zip(thrust, attitude, strict=True)]
+            if self._fits(base):
+                _, lam_hi = _scale_interval(base, yaw, lo, hi)
+                lam = min(1.0, lam_hi)  # base fits, so the interval holds 0
+                w = [b + lam * y for b, y in zip(base, yaw, strict=True)]
+            else:
+                w = self._fit_without_yaw(thrust, attitude)
+        w = [min(max(v, lo), hi) for v in w]  # rounding only: the stages already keep w inside
+        applied = tuple(sum(m * v for m, v in zip(row, w, strict=True)) for row in self._M)
+        return MixResult(omega_squared=(w[0], w[1], w[2], w[3]),
+                         applied=applied,  # type: ignore[arg-type]
+                         saturated=saturated)  # type: ignore[arg-type]
+
+    def _fit_without_yaw(self, thrust: list[float], attitude: list[float]) -> list[float]:
+        """Stages 2 and 3: shift collective thrust, then scale roll/pitch down."""
+        lo, hi = self.lo, self.hi
+        c_t = self._cols[0]
+
+        def shift_for(scale: float) -> float | None:
+            base = [t + scale * a for t, a in zip(thrust, attitude, strict=True)]
+            s_lo, s_hi = _scale_interval(base, c_t, lo, hi)
+            if s_lo > s_hi:
+                return None
+            return min(max(0.0, s_lo), s_hi)  # the least change of thrust
+
+        shift = shift_for(1.0)
+        scale = 1.0
+        if shift is None:
+            # find the largest roll/pitch scale in [0, 1] that fits at some thrust (bisection: rare path)
+            low, high = 0.0, 1.0
+            for _ in range(40):
+                mid = 0.5 * (low + high)
+                if shift_for(mid) is None:
+                    high = mid
+                else:
+                    low = mid
+            scale = low
+            shift = shift_for(scale)
+            if shift is None:  # not even level thrust fits: impossible for lo < hi, kept for safety
+                return [min(max(t, lo), hi) for t in thrust]
+        return [t + scale * a + shift * c for t, a, c in zip(thrust, attitude, c_t, strict=True)]
+
+    def motor_commands(self, omega_squared: Sequence[float]) -> tuple[float, ...]:
+        """Normalized motor commands Ω/Ω_max ∈ [0, 1], in rotor order."""
+        return tuple(math.sqrt(max(v, 0.0)) / self.omega_max for v in omega_squared)
