@@ -1,0 +1,459 @@
+"""Nonlinear 6-DOF quadrotor rigid body with rotor dynamics and ground contact.
+
+Frames and conventions (DESIGN §2): earth frame NED, body frame FRD, attitude as the unit quaternion
+``(qw, qx, qy, qz)`` that rotates body vectors into the earth frame (``v_earth = R(q)·v_body``), Euler
+angles ZYX for output. SI units throughout.
+
+Model
+-----
+State: position ``(x, y, z)`` and velocity ``(vx, vy, vz)`` in NED (m, m/s), quaternion, body rates
+``(p, q, r)`` (rad/s), rotor speeds ``Ω_1..Ω_4`` (rad/s).
+
+* Rotor ``i`` at body position ``(x_i, y_i, 0)`` with spin sign ``s_i`` (+1 counter-clockwise seen
+  from above) produces thrust ``T_i = b·Ω_i²`` along −z body and drag torque ``s_i·d·Ω_i²`` about +z
+  body (the reaction of the motor on the body, DESIGN §2). The moments are ``r_i × F_i``:
+  ``M_x = Σ −y_i·T_i``, ``M_y = Σ x_i·T_i``. They come from the geometry, never from a linear model.
+* Rotor angular momentum ``h_r = H·ẑ_body`` with ``H = J_z·Σ(−s_i·Ω_i)`` (a ccw rotor spins about −z).
+  Euler's equation for body plus rotors, ``I·ω̇ = M − ω × (I·ω) − ω × h_r − ḣ_r + M_dist``, conserves
+  the total angular momentum ``I·ω + h_r`` when the external moments vanish.
+* Translational: ``m·v̇ = m·g·ẑ_earth + R·(F_drag − T·ẑ_body)``. The drag is Eq. 1's ½·ρ·S·C·V² on the
+  air-relative velocity in body axes ``(u, v, w) = Rᵀ·(v − wind)``: in the body x–y plane a force of
+  magnitude ½ρS·C_X·(u² + v²) against the horizontal air velocity (Eq. 1's cos β, sin β split), and
+  ½ρS·C_Z·w² against w along z (Eq. 1 prints + for it, which would accelerate; we oppose the motion).
+* Motor lag: ``Ω̇_i = (Ω_cmd,i − Ω_i)/τ`` with the command held over a step. It is integrated exactly
+  (``Ω(t) = Ω_cmd + (Ω_0 − Ω_cmd)·e^{−t/τ}``) and evaluated at the RK4 stage times, so the rotor
+  speeds and ``Ω̇`` are exact for any τ ≥ 0 and the rigid body sees them consistently.
+* Fixed-step RK4 for the rigid body; the quaternion is renormalized after each step.
+* Ground at ``z = 0`` (the starting ground). The vehicle cannot sink in (z and downward speed are
+  clipped); while in contact with the upward thrust component not above its weight, it rests:
+  velocity and body rates are zeroed and the attitude is levelled (heading kept). It leaves the
+  ground again as soon as the thrust exceeds the weight.
+
+The hot path is plain Python floats: at this size numpy's per-call overhead would dominate.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from companion.config import Config
+
+__all__ = [
+    "PhysicsTermination",
+    "QuadrotorPhysics",
+    "RigidBodyState",
+    "euler_from_quaternion",
+    "euler_rates",
+    "quaternion_from_euler",
+]
+
+
+class PhysicsTermination(RuntimeError):  # noqa: N818 (the name is the API)
+    """The simulation cannot go on: NaN/inf state, over-speed, excessive body rate or fly-away.
+
+    Parameters
+    ----------
+    reason : str
+        One line saying what happened, with the values involved.
+    """
+
+    def __init__(self, reason: str) -> None:
+        self.reason = reason
+        super().__init__(reason)
+
+
+@dataclass(frozen=True)
+class RigidBodyState:
+    """A snapshot of the physical state.
+
+    Attributes
+    ----------
+    t : float
+        Simulation time, s.
+    x, y, z : float
+        Position in NED, m (z down; altitude is −z).
+    vx, vy, vz : float
+        Velocity in NED, m/s.
+    qw, qx, qy, qz : float
+        Unit quaternion, body (FRD) to earth (NED).
+    p, q, r : float
+        Body rates about the FRD axes, rad/s.
+    omega : tuple of 4 float
+        Rotor speeds, rad/s, rotor order 1–4.
+    """
+
+    t: float
+    x: float
+    y: float
+    z: float
+    vx: float
+    vy: float
+    vz: float
+    qw: float
+    qx: float
+    qy: float
+    qz: float
+    p: float
+    q: float
+    r: float
+    omega: tuple[float, float, float, float]
+
+
+def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """Unit quaternion ``(qw, qx, qy, qz)`` of the ZYX Euler angles (rad), body to earth."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy)
+
+
+def euler_from_quaternion(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
+    """ZYX Euler angles ``(roll, pitch, yaw)`` in rad of a unit quaternion; yaw in (−π, π]."""
+    roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+    s = 2.0 * (qw * qy - qz * qx)
+    pitch = math.asin(1.0 if s > 1.0 else (-1.0 if s < -1.0 else s))
+    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+    if yaw == -math.pi:
+        yaw = math.pi
+    return roll, pitch, yaw
+
+
+def euler_rates(roll: float, pitch: float, p: float, q: float, r: float) -> tuple[float, float, float]:
+    """Euler-angle rates ``(φ̇, θ̇, ψ̇)`` in rad/s from body rates (ZYX kinematics).
+
+    Singular at pitch = ±90°; the cosine is floored there to keep the output finite.
+    """
+    sr, cr = math.sin(roll), math.cos(roll)
+    cp = math.cos(pitch)
+    if abs(cp) < 1e-9:
+        cp = math.copysign(1e-9, cp)
+    tp = math.sin(pitch) / cp
+    a = q * sr + r * cr
+    return p + a * tp, q * cr - r * sr, a / cp
+
+
+class QuadrotorPhysics:
+    """The airframe: rigid body, rotors with motor lag, drag, wind, disturbance, ground.
+
+    Parameters
+    ----------
+    config : Config
+        Uses the ``vehicle`` section and ``sim`` (physics rate, drag, wind, disturbance torque,
+        initial state, limits).
+
+    Attributes
+    ----------
+    dt : float
+        Physics step, s (1 / ``sim.physics_rate_hz``).
+    steps : int
+        Steps taken so far; simulation time is ``steps·dt``.
+    resting : bool
+        On the ground and at rest (velocity and rates zero, level).
+    contact : bool
+        Touching the ground after the latest step (resting or not).
+    """
+
+    def __init__(self, config: Config) -> None:
+        v = config.vehicle
+        s = config.sim
+        self.dt = 1.0 / float(s.physics_rate_hz)
+        self.mass = v.mass
+        self.g = v.gravity
+        self.ixx, self.iyy, self.izz = v.inertia.xx, v.inertia.yy, v.inertia.zz
+        self.jz = v.rotor_inertia
+        self.b = v.thrust_coefficient
+        self.d = v.torque_coefficient
+        self.omega_min = v.omega_min
+        self.omega_max = v.omega_max
+        self.tau = v.motor_time_constant
+        # Per-rotor coefficients of Ω_i²: roll moment, pitch moment, yaw moment; and of Ω_i in H.
+        self._kx = tuple(-r.y * v.thrust_coefficient for r in v.rotors)
+        self._ky = tuple(r.x * v.thrust_coefficient for r in v.rotors)
+        self._kz = tuple(r.spin_sign * v.torque_coefficient for r in v.rotors)
+        self._kh = tuple(-r.spin_sign * v.rotor_inertia for r in v.rotors)
+        if s.drag.enabled:
+            half = 0.5 * s.drag.air_density * s.drag.area
+            self._drag_xy, self._drag_z = half * s.drag.cx, half * s.drag.cz
+        else:
+            self._drag_xy = self._drag_z = 0.0
+        self.wind = tuple(float(w) for w in s.wind)
+        self.disturbance = tuple(float(m) for m in s.disturbance_torque)
+        self.max_speed = s.limits.max_speed
+        self.max_body_rate = s.limits.max_body_rate
+        self.flyaway_distance = s.limits.flyaway_distance
+        # Motor-lag decay over half and a whole step (exact solution of the first-order lag).
+        if self.tau > 0.0:
+            self._e_half = math.exp(-0.5 * self.dt / self.tau)
+            self._e_full = math.exp(-self.dt / self.tau)
+        else:
+            self._e_half = self._e_full = 0.0
+        self.reset(altitude=s.initial.altitude, yaw=s.initial.yaw)
+
+    # ------------------------------------------------------------------ state handling
+
+    def reset(self, *, altitude: float = 0.0, yaw: float = 0.0, roll: float = 0.0, pitch: float = 0.0,
+              velocity: Sequence[float] = (0.0, 0.0, 0.0), rates: Sequence[float] = (0.0, 0.0, 0.0),
+              omega: Sequence[float] | None = None) -> None:
+        """Put the vehicle at ``altitude`` (m up) above the start point with the given state.
+
+        Parameters
+        ----------
+        altitude : float
+            Metres above the ground (0 = landed, resting if level and still).
+        roll, pitch, yaw : float
+            Attitude, rad (ZYX).
+        velocity : sequence of 3 float
+            NED velocity, m/s.
+        rates : sequence of 3 float
+            Body rates p, q, r, rad/s.
+        omega : sequence of 4 float, optional
+            Rotor speeds, rad/s (commanded speeds are set to the same). None: stopped.
+        """
+        self.steps = 0
+        self.x, self.y, self.z = 0.0, 0.0, -float(altitude)
+        self.start = (0.0, 0.0, self.z)
+        self.vx, self.vy, self.vz = (float(c) for c in velocity)
+        self.qw, self.qx, self.qy, self.qz = quaternion_from_euler(roll, pitch, yaw)
+        self.p, self.q, self.r = (float(c) for c in rates)
+        om = [0.0] * 4 if omega is None else [float(w) for w in omega]
+        self.omega = om
+        self.omega_cmd = list(om)
+        self.contact = self.z >= 0.0
+        self.resting = False
+        if self.contact:
+            self.z = 0.0
+            self._settle_if_resting()
+
+    @property
+    def t(self) -> float:
+        """Simulation time, s."""
+        return self.steps * self.dt
+
+    def set_rotor_commands(self, omega_cmd: Sequence[float]) -> None:
+        """Command rotor speeds (rad/s), clipped to [omega_min, omega_max]; held until changed."""
+        lo, hi = self.omega_min, self.omega_max
+        self.omega_cmd = [lo if w < lo else (hi if w > hi else float(w)) for w in omega_cmd]
+
+    def stop_rotors(self) -> None:
+        """Disarmed: command 0 rad/s on every rotor (below omega_min: the motors are off)."""
+        self.omega_cmd = [0.0, 0.0, 0.0, 0.0]
+
+    def snapshot(self) -> RigidBodyState:
+        """The current state as an immutable record."""
+        return RigidBodyState(self.t, self.x, self.y, self.z, self.vx, self.vy, self.vz,
+                              self.qw, self.qx, self.qy, self.qz, self.p, self.q, self.r,
+                              tuple(self.omega))  # type: ignore[arg-type]
+
+    def thrust(self) -> float:
+        """Total rotor thrust Σ b·Ω_i², N."""
+        b = self.b
+        return sum(b * w * w for w in self.omega)
+
+    def angular_momentum_body(self) -> tuple[float, float, float]:
+        """Total angular momentum of body and rotors, ``I·ω + h_r``, in body axes, kg·m²/s."""
+        h = sum(k * w for k, w in zip(self._kh, self.omega, strict=True))
+        return self.ixx * self.p, self.iyy * self.q, self.izz * self.r + h
+
+    def angular_momentum_earth(self) -> tuple[float, float, float]:
+        """Total angular momentum of body and rotors in the earth frame, kg·m²/s."""
+        return _rotate(self.qw, self.qx, self.qy, self.qz, *self.angular_momentum_body())
+
+    def _settle_if_resting(self) -> None:
+        """In contact: rest (zero motion, level) unless the thrust's upward part exceeds the weight."""
+        qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
+        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        if self.thrust() * r33 <= self.mass * self.g:
+            self.resting = True
+            self.vx = self.vy = self.vz = 0.0
+            self.p = self.q = self.r = 0.0
+            if qx != 0.0 or qy != 0.0:
+                yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+                self.qw, self.qx, self.qy, self.qz = math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)
+        else:
+            self.resting = False
+
+    # ------------------------------------------------------------------ the hot path
+
+    def _rotor_terms(self, om: Sequence[float], omd: Sequence[float]
+                     ) -> tuple[float, float, float, float, float, float]:
+        """Thrust T (N), moments Mx, My, Mz (N·m), H (kg·m²/s) and Ḣ of rotor speeds and accelerations."""
+        b = self.b
+        kx, ky, kz, kh = self._kx, self._ky, self._kz, self._kh
+        w0, w1, w2, w3 = om
+        s0, s1, s2, s3 = w0 * w0, w1 * w1, w2 * w2, w3 * w3
+        return (b * (s0 + s1 + s2 + s3),
+                kx[0] * s0 + kx[1] * s1 + kx[2] * s2 + kx[3] * s3,
+                ky[0] * s0 + ky[1] * s1 + ky[2] * s2 + ky[3] * s3,
+                kz[0] * s0 + kz[1] * s1 + kz[2] * s2 + kz[3] * s3,
+                kh[0] * w0 + kh[1] * w1 + kh[2] * w2 + kh[3] * w3,
+                kh[0] * omd[0] + kh[1] * omd[1] + kh[2] * omd[2] + kh[3] * omd[3])
+
+    def _deriv(self, vx: float, vy: float, vz: float, qw: float, qx: float, qy: float, qz: float,
+               p: float, q: float, r: float, rt: tuple[float, float, float, float, float, float]
+               ) -> tuple[float, ...]:
+        """Time derivative of (velocity, quaternion, body rates) at one RK4 stage."""
+        thrust, mx, my, mz, h, hdot = rt
+        # Rotation matrix body -> earth.
+        xx, yy, zz = qx * qx, qy * qy, qz * qz
+        xy, xz, yz = qx * qy, qx * qz, qy * qz
+        wx, wy, wz = qw * qx, qw * qy, qw * qz
+        r11, r12, r13 = 1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy)
+        r21, r22, r23 = 2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx)
+        r31, r32, r33 = 2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy)
+        fx = fy = 0.0
+        fz = -thrust
+        kxy, kz_ = self._drag_xy, self._drag_z
+        if kxy != 0.0 or kz_ != 0.0:
+            ax, ay, az = vx - self.wind[0], vy - self.wind[1], vz - self.wind[2]
+            ub = r11 * ax + r21 * ay + r31 * az
+            vb = r12 * ax + r22 * ay + r32 * az
+            wb = r13 * ax + r23 * ay + r33 * az
+            vh = math.sqrt(ub * ub + vb * vb)
+            fx = -kxy * vh * ub
+            fy = -kxy * vh * vb
+            fz -= kz_ * abs(wb) * wb
+        inv_m = 1.0 / self.mass
+        ax_ = (r11 * fx + r12 * fy + r13 * fz) * inv_m
+        ay_ = (r21 * fx + r22 * fy + r23 * fz) * inv_m
+        az_ = (r31 * fx + r32 * fy + r33 * fz) * inv_m + self.g
+        ixx, iyy, izz = self.ixx, self.iyy, self.izz
+        dist = self.disturbance
+        pd = (mx + dist[0] - (izz - iyy) * q * r - q * h) / ixx
+        qd = (my + dist[1] - (ixx - izz) * r * p + p * h) / iyy
+        rd = (mz + dist[2] - (iyy - ixx) * p * q - hdot) / izz
+        return (ax_, ay_, az_,
+                -0.5 * (qx * p + qy * q + qz * r),
+                0.5 * (qw * p + qy * r - qz * q),
+                0.5 * (qw * q + qz * p - qx * r),
+                0.5 * (qw * r + qx * q - qy * p),
+                pd, qd, rd)
+
+    def step(self) -> None:
+        """Advance one physics step of ``dt`` with the current rotor commands held.
+
+        Raises
+        ------
+        PhysicsTermination
+            On NaN/inf, over-speed, excessive body rate or fly-away.
+        """
+        dt = self.dt
+        om0 = self.omega
+        cmd = self.omega_cmd
+        if self.tau > 0.0:
+            inv_tau = 1.0 / self.tau
+            dev = [w - c for w, c in zip(om0, cmd, strict=True)]
+            eh, ef = self._e_half, self._e_full
+            om_a, omd_a = om0, [-e * inv_tau for e in dev]
+            om_b = [c + e * eh for c, e in zip(cmd, dev, strict=True)]
+            omd_b = [-e * eh * inv_tau for e in dev]
+            om_c = [c + e * ef for c, e in zip(cmd, dev, strict=True)]
+            omd_c = [-e * ef * inv_tau for e in dev]
+        else:
+            # No lag: the rotors jump to the command at the start of the step (no Ω̇ term).
+            om_a = om_b = om_c = list(cmd)
+            omd_a = omd_b = omd_c = [0.0, 0.0, 0.0, 0.0]
+        self.omega = om_c
+        if self.resting:
+            rt = self._rotor_terms(om_c, omd_c)
+            if rt[0] <= self.mass * self.g:
+                self.steps += 1
+                return
+            self.resting = False
+        rt_a = self._rotor_terms(om_a, omd_a)
+        rt_b = self._rotor_terms(om_b, omd_b)
+        rt_c = self._rotor_terms(om_c, omd_c)
+
+        x, y, z = self.x, self.y, self.z
+        vx, vy, vz = self.vx, self.vy, self.vz
+        qw, qx, qy, qz = self.qw, self.qx, self.qy, self.qz
+        p, q, r = self.p, self.q, self.r
+        h2 = 0.5 * dt
+        deriv = self._deriv
+
+        k1 = deriv(vx, vy, vz, qw, qx, qy, qz, p, q, r, rt_a)
+        v2x, v2y, v2z = vx + h2 * k1[0], vy + h2 * k1[1], vz + h2 * k1[2]
+        k2 = deriv(v2x, v2y, v2z, qw + h2 * k1[3], qx + h2 * k1[4], qy + h2 * k1[5], qz + h2 * k1[6],
+                   p + h2 * k1[7], q + h2 * k1[8], r + h2 * k1[9], rt_b)
+        v3x, v3y, v3z = vx + h2 * k2[0], vy + h2 * k2[1], vz + h2 * k2[2]
+        k3 = deriv(v3x, v3y, v3z, qw + h2 * k2[3], qx + h2 * k2[4], qy + h2 * k2[5], qz + h2 * k2[6],
+                   p + h2 * k2[7], q + h2 * k2[8], r + h2 * k2[9], rt_b)
+        v4x, v4y, v4z = vx + dt * k3[0], vy + dt * k3[1], vz + dt * k3[2]
+        k4 = deriv(v4x, v4y, v4z, qw + dt * k3[3], qx + dt * k3[4], qy + dt * k3[5], qz + dt * k3[6],
+                   p + dt * k3[7], q + dt * k3[8], r + dt * k3[9], rt_c)
+
+        s6 = dt / 6.0
+        # Position derivative is the velocity at each stage.
+        x += s6 * (vx + 2.0 * v2x + 2.0 * v3x + v4x)
+        y += s6 * (vy + 2.0 * v2y + 2.0 * v3y + v4y)
+        z += s6 * (vz + 2.0 * v2z + 2.0 * v3z + v4z)
+        vx += s6 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+        vy += s6 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        vz += s6 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+        qw += s6 * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3])
+        qx += s6 * (k1[4] + 2.0 * k2[4] + 2.0 * k3[4] + k4[4])
+        qy += s6 * (k1[5] + 2.0 * k2[5] + 2.0 * k3[5] + k4[5])
+        qz += s6 * (k1[6] + 2.0 * k2[6] + 2.0 * k3[6] + k4[6])
+        p += s6 * (k1[7] + 2.0 * k2[7] + 2.0 * k3[7] + k4[7])
+        q += s6 * (k1[8] + 2.0 * k2[8] + 2.0 * k3[8] + k4[8])
+        r += s6 * (k1[9] + 2.0 * k2[9] + 2.0 * k3[9] + k4[9])
+
+        n = qw * qw + qx * qx + qy * qy + qz * qz
+        if not math.isfinite(x + y + z + vx + vy + vz + n + p + q + r):
+            raise PhysicsTermination(f"non-finite state at t = {self.t + dt:.3f} s")
+        inv = 1.0 / math.sqrt(n)
+        self.qw, self.qx, self.qy, self.qz = qw * inv, qx * inv, qy * inv, qz * inv
+        self.x, self.y, self.vx, self.vy, self.p, self.q, self.r = x, y, vx, vy, p, q, r
+        if z >= 0.0:
+            # Ground: no sinking in; rest there unless the thrust lifts the vehicle.
+            self.z = 0.0
+            self.vz = vz if vz < 0.0 else 0.0
+            self.contact = True
+            self._settle_if_resting()
+        else:
+            self.z, self.vz = z, vz
+            self.contact = False
+        self.steps += 1
+        self._check_limits()
+
+    def advance(self, n_steps: int) -> None:
+        """Take ``n_steps`` physics steps with the current commands."""
+        step = self.step
+        for _ in range(n_steps):
+            step()
+
+    def _check_limits(self) -> None:
+        sp2 = self.vx * self.vx + self.vy * self.vy + self.vz * self.vz
+        if sp2 > self.max_speed * self.max_speed:
+            raise PhysicsTermination(f"over-speed: {math.sqrt(sp2):.1f} m/s > {self.max_speed:g} m/s "
+                                     f"at t = {self.t:.3f} s")
+        w2 = self.p * self.p + self.q * self.q + self.r * self.r
+        if w2 > self.max_body_rate * self.max_body_rate:
+            raise PhysicsTermination(f"body rate {math.sqrt(w2):.1f} rad/s > {self.max_body_rate:g} rad/s "
+                                     f"at t = {self.t:.3f} s")
+        dx, dy, dz = self.x - self.start[0], self.y - self.start[1], self.z - self.start[2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 > self.flyaway_distance * self.flyaway_distance:
+            raise PhysicsTermination(f"fly-away: {math.sqrt(d2):.0f} m from the start > "
+                                     f"{self.flyaway_distance:g} m at t = {self.t:.3f} s")
+
+    # ------------------------------------------------------------------ derived outputs
+
+    def euler(self) -> tuple[float, float, float]:
+        """ZYX Euler angles ``(roll, pitch, yaw)``, rad."""
+        return euler_from_quaternion(self.qw, self.qx, self.qy, self.qz)
+
+
+def _rotate(qw: float, qx: float, qy: float, qz: float, bx: float, by: float, bz: float
+            ) -> tuple[float, float, float]:
+    """Rotate a body vector into the earth frame with the unit quaternion (qw, qx, qy, qz)."""
+    xx, yy, zz = qx * qx, qy * qy, qz * qz
+    xy, xz, yz = qx * qy, qx * qz, qy * qz
+    wx, wy, wz = qw * qx, qw * qy, qw * qz
+    return ((1.0 - 2.0 * (yy + zz)) * bx + 2.0 * (xy - wz) * by + 2.0 * (xz + wy) * bz,
+            2.0 * (xy + wz) * bx + (1.0 - 2.0 * (xx + zz)) * by + 2.0 * (yz - wx) * bz,
+            2.0 * (xz - wy) * bx + 2.0 * (yz + wx) * by + (1.0 - 2.0 * (xx + yy)) * bz)
