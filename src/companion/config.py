@@ -323,8 +323,9 @@ class ControllerConfig:
     estimate_bounds: EstimateBounds = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     envelope: Envelope = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     output: Literal["rates", "motors"] = field(default=dataclasses.MISSING)  # type: ignore[assignment]
-    law: Literal["hgo", "true_rates", "finite_difference", "cascade"] = field(
-        default=dataclasses.MISSING)  # type: ignore[assignment]
+    # DESIGN §3a also names true_rates, finite_difference and cascade for a comparison study; they
+    # are not built yet, so the schema admits only the paper's law.
+    law: Literal["hgo"] = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     rate_loop_model: RateLoopModel = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     hover_thrust: float = _num(gt=0.0, lt=1.0)
     tilt_compensation: bool = field(default=dataclasses.MISSING)  # type: ignore[assignment]
@@ -422,6 +423,11 @@ class Config:
     controller: ControllerConfig
     sim: SimConfig
     source: str
+    overridden: typing.Mapping[str, str] = field(default_factory=dict)
+
+    def source_of(self, key: str) -> str:
+        """Where the value at dotted ``key`` came from: a flag that overrode it, or the file."""
+        return self.overridden.get(key, self.source)
 
 
 _SECTION_TYPES: dict[str, type] = {
@@ -591,7 +597,8 @@ def _set_dotted(tree: dict[str, Any], dotted: str, value: Any) -> None:
 
 
 def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str] = SECTIONS,
-                overrides: typing.Mapping[str, Any] | None = None) -> Config:
+                overrides: typing.Mapping[str, Any] | None = None,
+                override_labels: typing.Mapping[str, str] | None = None) -> Config:
     """Load and validate a configuration.
 
     Parameters
@@ -604,6 +611,8 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
     overrides : mapping of str to value, optional
         Dotted keys (``controller.loop_rate_hz``) set after reading, as command-line flags do;
         validated like the file's own values.
+    override_labels : mapping of str to str, optional
+        For an overridden key, what to name in error messages instead of the file (e.g. ``--rate``).
 
     Returns
     -------
@@ -634,16 +643,23 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
             raw[name], origin[name] = copy.deepcopy(user[name]), label
         else:
             raw[name], origin[name] = copy.deepcopy(bundled[name]), str(bundled_path)
+    labels = dict(override_labels or {})
     for dotted, value in (overrides or {}).items():
         _set_dotted(raw, dotted, value)
+        labels.setdefault(dotted, "override")
     built: dict[str, Any] = {}
     for name in SECTIONS:
         source = origin[name]
-        built[name] = _build(_SECTION_TYPES[name], raw[name], source, name, {})
-        check = _SECTION_CHECKS.get(name)
-        if check is not None:
-            check(built[name], source)
-    return Config(source=label, **built)
+        try:
+            built[name] = _build(_SECTION_TYPES[name], raw[name], source, name, {})
+            check = _SECTION_CHECKS.get(name)
+            if check is not None:
+                check(built[name], source)
+        except ConfigError as exc:
+            if exc.key in labels:  # the bad value came from a flag, not from the file
+                raise ConfigError(labels[exc.key], exc.key, exc.problem) from None
+            raise
+    return Config(source=label, overridden={k: labels[k] for k in (overrides or {})}, **built)
 
 
 def to_dict(config: Any) -> Any:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from companion.config import ConfigError, ControllerConfig, VehicleConfig
+from companion.config import Config, ConfigError, ControllerConfig, VehicleConfig
 from companion.core.model import N_OUTPUTS, N_STATES, POSITION_STATES, LinearModel, hover_model, reference_model
 
 # The discrete observer is accurate while the fastest observer pole moves less than this per sample.
@@ -135,24 +135,75 @@ def observer_discretization(design: Design, period: float, nominal_model: bool) 
     return corrected, predicted
 
 
-def sampled_loop_matrix(design: Design, period: float, nominal_model: bool) -> np.ndarray:
-    """Transition matrix of [x; x̂] for linear plant + discrete observer + law at ``period``.
+def sampled_loop(design: Design, period: float, nominal_model: bool,
+                 correction: str = "current") -> tuple[np.ndarray, np.ndarray]:
+    """Linear plant + discrete observer + law at ``period``: z⁺ = M·z + N·r with z = [x; x̂].
 
-    Plant x⁺ = A_d·x + B_d·u (exact ZOH); observer x̂⁺ = Φ·x̂ + Γ_u·u + Γ_y·y⁺ with y⁺ = C·x⁺ (the
-    newest sample corrects the estimate, as the controller does); u = −K_x·x̂. Shape (16, 16).
+    Plant x⁺ = A_d·x + B_d·u (exact ZOH); law u = −K_x·x̂ + K_r·r; observer
+    x̂⁺ = Φ·x̂ + Γ_u·u + Γ_y·y with
+
+    - ``correction="current"`` (as the controller runs): y = C·x⁺, the newest sample corrects the
+      estimate before the law uses it;
+    - ``correction="previous"``: y = C·x, the textbook ZOH predictor whose estimate has seen only the
+      samples before the current one (one period of extra delay; DESIGN §1's sampled-loop check value
+      uses this convention).
+
+    Returns
+    -------
+    M : ndarray, shape (16, 16)
+    N : ndarray, shape (16, 4)
     """
     A, B, C = design.model.A, design.model.B, design.model.C
     plant = zoh(A, B, period)
     corrected, _ = observer_discretization(design, period, nominal_model)
-    n = A.shape[0]
     m = B.shape[1]
     Gu, Gy = corrected.Gamma[:, :m], corrected.Gamma[:, m:]
-    K = design.K_x
-    top = np.hstack([plant.Phi, -plant.Gamma @ K])
-    bottom = np.hstack([Gy @ C @ plant.Phi, corrected.Phi - Gu @ K - Gy @ C @ plant.Gamma @ K])
-    M = np.vstack([top, bottom])
-    assert M.shape == (2 * n, 2 * n)
-    return M
+    K, Kr = design.K_x, design.K_r
+    Ad, Bd = plant.Phi, plant.Gamma
+    if correction == "current":
+        bottom = np.hstack([Gy @ C @ Ad, corrected.Phi - Gu @ K - Gy @ C @ Bd @ K])
+        bottom_r = (Gu + Gy @ C @ Bd) @ Kr
+    elif correction == "previous":
+        bottom = np.hstack([Gy @ C, corrected.Phi - Gu @ K])
+        bottom_r = Gu @ Kr
+    else:
+        raise ValueError(f"correction must be 'current' or 'previous', got {correction!r}")
+    M = np.vstack([np.hstack([Ad, -Bd @ K]), bottom])
+    N = np.vstack([Bd @ Kr, bottom_r])
+    return M, N
+
+
+def sampled_loop_matrix(design: Design, period: float, nominal_model: bool,
+                        correction: str = "current") -> np.ndarray:
+    """Transition matrix of the sampled loop (see :func:`sampled_loop`). Shape (16, 16)."""
+    return sampled_loop(design, period, nominal_model, correction)[0]
+
+
+def sampled_step_deviation(design: Design, channel: int, amplitude: float, period: float,
+                           nominal_model: bool, correction: str = "current", duration: float = 8.0) -> float:
+    """Largest deviation of the sampled loop's step response from the continuous reference model.
+
+    Noise-free linear plant, observer and plant starting at rest and agreeing, a step of ``amplitude``
+    (rad or m) on ``channel`` (0 roll … 3 altitude) at t = 0, compared at every sample for ``duration``.
+
+    Returns
+    -------
+    float
+        max |x_channel − x_ref,channel| over the samples (rad or m).
+    """
+    M, N = sampled_loop(design, period, nominal_model, correction)
+    ref = zoh(design.A_r, design.B_r, period)
+    r = np.zeros(4)
+    r[channel] = amplitude
+    z = np.zeros(16)
+    xr = np.zeros(8)
+    i = POSITION_STATES[channel]
+    worst = 0.0
+    for _ in range(round(duration / period)):
+        z = M @ z + N @ r
+        xr = ref.Phi @ xr + ref.Gamma @ r
+        worst = max(worst, abs(z[i] - xr[i]))
+    return worst
 
 
 def spectral_radius(M: np.ndarray) -> float:
@@ -182,14 +233,13 @@ def mixer_matrix(vehicle: VehicleConfig) -> np.ndarray:
     return M
 
 
-def validate(vehicle: VehicleConfig, controller: ControllerConfig, source: str) -> list[str]:
+def validate(config: Config) -> list[str]:
     """Check what the schema alone cannot: mixer invertible, sampled loop stable.
 
     Parameters
     ----------
-    vehicle, controller : the loaded sections
-    source : str
-        File name, for the messages.
+    config : Config
+        The loaded configuration (its vehicle and controller sections are checked).
 
     Returns
     -------
@@ -201,14 +251,16 @@ def validate(vehicle: VehicleConfig, controller: ControllerConfig, source: str) 
     ConfigError
         Singular rotor layout, or a loop rate at which the sampled closed loop is unstable.
     """
+    vehicle, controller = config.vehicle, config.controller
     M = mixer_matrix(vehicle)
     if abs(np.linalg.det(M / np.max(np.abs(M), axis=1, keepdims=True))) < 1e-9:
-        raise ConfigError(source, "vehicle.rotors",
+        raise ConfigError(config.source_of("vehicle.rotors"), "vehicle.rotors",
                           "the rotor layout gives a singular mixer: thrust, roll, pitch and yaw "
                           "cannot be set independently")
     warnings = []
     design = build_design(vehicle, controller)
     rho = spectral_radius(sampled_loop_matrix(design, design.sample_period, controller.observer.nominal_model))
+    source = config.source_of("controller.loop_rate_hz")
     if not rho < 1.0:
         raise ConfigError(source, "controller.loop_rate_hz",
                           f"at {controller.loop_rate_hz:g} Hz the sampled closed loop (observer + law) is "
@@ -219,6 +271,6 @@ def validate(vehicle: VehicleConfig, controller: ControllerConfig, source: str) 
             f"{source}: controller.loop_rate_hz: at {controller.loop_rate_hz:g} Hz the fastest observer "
             f"pole moves {step:.2f} per sample (> {OBSERVER_POLE_STEP_LIMIT}): the loop is stable "
             f"(spectral radius {rho:.3f}) but tracks the reference model less accurately; "
-            f"{math.ceil(np.max(np.abs(design.observer_poles)) / OBSERVER_POLE_STEP_LIMIT)} Hz or more "
+            f"{math.ceil(np.max(np.abs(design.observer_poles)) / OBSERVER_POLE_STEP_LIMIT - 1e-9)} Hz or more "
             f"keeps the design's accuracy")
     return warnings

@@ -46,7 +46,7 @@ class MixResult:
     saturated: tuple[bool, bool, bool, bool]
 
 
-def _scale_interval(base: Sequence[float], direction: Sequence[float], lo: float, hi: float) -> tuple[
+def feasible_interval(base: Sequence[float], direction: Sequence[float], lo: float, hi: float) -> tuple[
         float, float]:
     """Interval of s with lo ≤ base + s·direction ≤ hi for every rotor (empty if first > second)."""
     s_lo, s_hi = -_INF, _INF
@@ -101,7 +101,7 @@ class Mixer:
         else:
             base = [t + a for t, a in zip(thrust, attitude, strict=True)]
             if self._fits(base):
-                _, lam_hi = _scale_interval(base, yaw, lo, hi)
+                _, lam_hi = feasible_interval(base, yaw, lo, hi)
                 lam = min(1.0, lam_hi)  # base fits, so the interval holds 0
                 w = [b + lam * y for b, y in zip(base, yaw, strict=True)]
             else:
@@ -119,7 +119,7 @@ class Mixer:
 
         def shift_for(scale: float) -> float | None:
             base = [t + scale * a for t, a in zip(thrust, attitude, strict=True)]
-            s_lo, s_hi = _scale_interval(base, c_t, lo, hi)
+            s_lo, s_hi = feasible_interval(base, c_t, lo, hi)
             if s_lo > s_hi:
                 return None
             return min(max(0.0, s_lo), s_hi)  # the least change of thrust

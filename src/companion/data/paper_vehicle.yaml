@@ -82,7 +82,7 @@ controller:
     max_thrust: 1.0              # fraction of 4·b·Ω_max²
     max_meas_tilt: 0.7854        # rad (45°): beyond it the companion aborts to hold
   output: rates                  # rates (any PX4/ArduPilot) or motors (our simulator)
-  law: hgo                       # hgo, or true_rates / finite_difference / cascade for comparison
+  law: hgo                       # the paper's HGO law (comparison laws are not built yet)
   # The controller's model of the autopilot's rate loop, ω̇ = k·(ω_sp(t − delay) − ω):
   # first-order gain and delay fitted to a step test of the simulator's default PID.
   rate_loop_model:
