@@ -1,0 +1,191 @@
+"""``sim-bridge``: the MAVLink quadrotor simulator on the command line.
+
+Exit status (DESIGN §3a): 0 at the end of ``--duration`` or on SIGINT/SIGTERM (the normal stop, logs
+complete); 1 could not start (a port or device that cannot be opened, a truth log that cannot be
+written); 2 usage or configuration error (one line naming the flag, file or key); 5 physics
+termination (NaN, over-speed, fly-away), with the reason on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import signal
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from companion.config import ConfigError, load_config
+
+DEFAULT_URL = "udpout:127.0.0.1:14540"
+
+EXIT_OK = 0
+EXIT_START = 1
+EXIT_USAGE = 2
+EXIT_PHYSICS = 5
+
+_DESCRIPTION = """\
+A MAVLink 2 quadrotor simulator that stands in for a PX4 autopilot and its airframe (system 1,
+component 1). It streams ATTITUDE, LOCAL_POSITION_NED, ALTITUDE, GLOBAL_POSITION_INT, EXTENDED_SYS_STATE
+and a SYSTEM_TIME end-of-tick marker every control period (the ATTITUDE interval), HEARTBEAT and
+SYS_STATUS at 1 Hz, and takes COMMAND_LONG (arm 400, DO_SET_MODE 176, NAV_LAND 21,
+SET_MESSAGE_INTERVAL 511, REQUEST_MESSAGE 512), SET_ATTITUDE_TARGET (type_mask 128: body rates +
+thrust) and HIL_ACTUATOR_CONTROLS (motors 0..1). Modes: AUTO.LOITER (boot, hold), OFFBOARD,
+AUTO.LAND.
+
+Clocks: real time by default (--speed scales it); --lockstep advances one control period per answer
+(a setpoint carrying the tick's time), resends an unanswered tick every 0.1 s and falls back to real
+time after 0.5 s without an answer while armed. All message times are simulation time.
+"""
+
+_EPILOG = """\
+examples:
+  sim-bridge                                   # real time, to a companion on udp 14540
+  sim-bridge --lockstep --truth-log truth.csv  # lockstep, log the true state per tick
+  sim-bridge --mavlink udpout:127.0.0.1:14540 --mavlink udpout:127.0.0.1:14550   # mirror to a GCS
+  sim-bridge --speed 5 --duration 60 --seed 3
+
+signing key file: 64 hexadecimal characters (32 bytes), e.g. from a passphrase:
+  python -c "import hashlib; print(hashlib.sha256(b'my passphrase').hexdigest())" > key.hex
+
+exit status: 0 done or interrupted (logs complete), 1 could not start, 2 usage or configuration error,
+5 physics termination (NaN, over-speed, fly-away).
+"""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, status 2, no usage dump
+        print(f"sim-bridge: error: {message}", file=sys.stderr)
+        sys.exit(EXIT_USAGE)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``sim-bridge`` argument parser."""
+    p = _Parser(prog="sim-bridge", description=_DESCRIPTION, epilog=_EPILOG,
+                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", metavar="FILE",
+                   help="YAML configuration (vehicle, autopilot, sim sections); default: the bundled "
+                        "paper vehicle")
+    p.add_argument("--mavlink", metavar="URL", action="append",
+                   help=f"pymavlink connection string; repeat to mirror (e.g. a GCS on 14550); "
+                        f"default {DEFAULT_URL}")
+    p.add_argument("--lockstep", action="store_true",
+                   help="advance only when the current tick is answered (announced as HIL_ENABLED)")
+    p.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="simulation seconds per wall second in real-time pacing (default 1)")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="stop after S seconds of simulation time (default: run until interrupted)")
+    p.add_argument("--seed", type=int, metavar="N", help="sensor noise seed (overrides sim.seed)")
+    p.add_argument("--truth-log", metavar="FILE", help="write the true state per control period as CSV")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing key file (64 hex chars); then only signed frames count")
+    return p
+
+
+def read_signing_key(path: str) -> bytes:
+    """The 32-byte key from a file of 64 hexadecimal characters.
+
+    Raises
+    ------
+    ConfigError
+        If the file cannot be read or does not hold exactly 64 hex characters.
+    """
+    try:
+        text = Path(path).read_text(encoding="ascii", errors="replace").strip()
+    except OSError as exc:
+        raise ConfigError(path, "--signing-key", f"cannot read: {exc.strerror or exc}") from None
+    if len(text) != 64:
+        raise ConfigError(path, "--signing-key", f"must hold 64 hexadecimal characters, got {len(text)}")
+    try:
+        return bytes.fromhex(text)
+    except ValueError:
+        raise ConfigError(path, "--signing-key", "must hold 64 hexadecimal characters") from None
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``sim-bridge``; returns (and exits with) the exit status."""
+    status = _main(argv)
+    if argv is None:
+        sys.exit(status)
+    return status
+
+
+def _main(argv: Sequence[str] | None) -> int:
+    args = build_parser().parse_args(argv)
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        return _usage(f"--speed must be a positive number, got {args.speed:g}")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        return _usage(f"--duration must be a positive number of seconds, got {args.duration:g}")
+    if args.seed is not None and args.seed < 0:
+        return _usage(f"--seed must be 0 or more, got {args.seed}")
+    urls = args.mavlink or [DEFAULT_URL]
+    for url in urls:
+        if not url or url.startswith("-"):
+            return _usage(f"--mavlink: not a connection string: {url!r}")
+    overrides = {} if args.seed is None else {"sim.seed": args.seed}
+    try:
+        config = load_config(args.config, sections=("vehicle", "autopilot", "sim"), overrides=overrides)
+        key = read_signing_key(args.signing_key) if args.signing_key else None
+        from sim_bridge.simulator import Simulator
+        sim = Simulator(config, seed=config.sim.seed, lockstep=args.lockstep)
+    except ConfigError as exc:
+        return _usage(str(exc))
+
+    from sim_bridge.mavlink_server import MavlinkServer
+    from sim_bridge.physics import PhysicsTermination
+    from sim_bridge.truth_log import TruthLog
+
+    truth = None
+    if args.truth_log:
+        try:
+            truth = TruthLog(args.truth_log)
+        except OSError as exc:
+            print(f"sim-bridge: cannot write truth log {args.truth_log}: {exc.strerror or exc}",
+                  file=sys.stderr)
+            return EXIT_START
+    try:
+        server = MavlinkServer(sim, urls, speed=args.speed, duration=args.duration, truth_log=truth,
+                               signing_key=key)
+    except Exception as exc:   # socket, device or address problems from pymavlink
+        if truth is not None:
+            truth.close()
+        print(f"sim-bridge: could not open {', '.join(urls)}: {exc}", file=sys.stderr)
+        return EXIT_START
+
+    def _stop(signum: int, _frame: object) -> None:
+        server.stop()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    clock = ("lockstep (waits for answers, HIL_ENABLED)" if args.lockstep
+             else f"real time x{args.speed:g}")
+    print(f"sim-bridge: sending to {', '.join(urls)}; clock {clock}; control period "
+          f"{sim.control_period * 1e3:g} ms, physics {1 / sim.physics_dt:g} Hz, seed {config.sim.seed}"
+          + (f"; truth log {args.truth_log}" if args.truth_log else ""), flush=True)
+    status = EXIT_OK
+    try:
+        server.run()
+    except PhysicsTermination as exc:
+        print(f"sim-bridge: physics termination at t={sim.t:.3f} s: {exc}", file=sys.stderr)
+        status = EXIT_PHYSICS
+    finally:
+        if truth is not None:
+            truth.close()
+        server.close()
+    c = server.counters
+    print(f"sim-bridge: stopped at t={sim.t:.3f} s; ticks {c.ticks}, resends {c.tick_resends}, "
+          f"lockstep fallbacks {c.lockstep_fallbacks}, malformed {c.malformed}, "
+          f"unsigned {c.unsigned_rejected}, unaddressed {c.unaddressed}, "
+          f"rejected setpoints {sim.autopilot.counters.rejected_setpoints}", file=sys.stderr, flush=True)
+    return status
+
+
+def _usage(message: str) -> int:
+    print(f"sim-bridge: error: {message}", file=sys.stderr)
+    return EXIT_USAGE
+
+
+if __name__ == "__main__":  # python -m sim_bridge.cli
+    os.environ.setdefault("MAVLINK20", "1")
+    main()

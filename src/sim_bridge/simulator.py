@@ -1,0 +1,388 @@
+"""In-process simulator: the vehicle (physics, sensors, inner loops) driven by the autopilot logic.
+
+:class:`Simulator` is everything ``sim-bridge`` does except the sockets and the clock: telemetry
+streams scheduled in simulation time, commands and setpoints applied to the autopilot, failsafes
+fired on time to one physics step, and one truth row per control period. The MAVLink server wraps it;
+tests and the controller comparison drive it directly from Python::
+
+    sim = Simulator(load_config(None, sections=("vehicle", "autopilot", "sim")), seed=1)
+    tick = sim.sample_tick()           # the period's samples (None where due-less or dropped)
+    sim.command(400, [1, 0, 0, 0, 0, 0, 0])   # arm
+    sim.rate_setpoint((0, 0, 0), 0.5)
+    sim.advance_period()               # one control period of physics
+
+Time
+----
+Simulation time ``t`` (s) is the vehicle's. One control period is the ATTITUDE stream interval, a
+whole number of milliseconds and of physics steps, so tick times are exact milliseconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from companion.config import Config, ConfigError
+from sim_bridge.autopilot import (
+    FORCE_DISARM_MAGIC,
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_UNSUPPORTED,
+    Autopilot,
+    Demand,
+)
+
+# Message ids (common.xml) of the streams and of the messages a request can name.
+MSG_HEARTBEAT = 0
+MSG_SYS_STATUS = 1
+MSG_SYSTEM_TIME = 2
+MSG_ATTITUDE = 30
+MSG_LOCAL_POSITION_NED = 32
+MSG_GLOBAL_POSITION_INT = 33
+MSG_ALTITUDE = 141
+MSG_AUTOPILOT_VERSION = 148
+MSG_EXTENDED_SYS_STATE = 245
+
+# Command ids (MAV_CMD).
+CMD_NAV_LAND = 21
+CMD_DO_SET_MODE = 176
+CMD_COMPONENT_ARM_DISARM = 400
+CMD_SET_MESSAGE_INTERVAL = 511
+CMD_REQUEST_MESSAGE = 512
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+
+#: Streams whose interval SET_MESSAGE_INTERVAL may change, and their config field names.
+STREAMS: dict[int, str] = {
+    MSG_ATTITUDE: "attitude",
+    MSG_LOCAL_POSITION_NED: "local_position_ned",
+    MSG_ALTITUDE: "altitude",
+    MSG_GLOBAL_POSITION_INT: "global_position_int",
+}
+
+#: Messages MAV_CMD_REQUEST_MESSAGE can ask for (sent once, on the wall clock). SYSTEM_TIME is not
+#: among them: it marks the end of a tick and must not appear out of turn.
+REQUESTABLE: frozenset[int] = frozenset(
+    {MSG_HEARTBEAT, MSG_SYS_STATUS, MSG_AUTOPILOT_VERSION, MSG_EXTENDED_SYS_STATE})
+
+TRUTH_STATE_COLUMNS: tuple[str, ...] = (
+    "t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r",
+    "roll_rate", "pitch_rate", "yaw_rate", "omega1", "omega2", "omega3", "omega4")
+#: Columns of the truth log, in order (DESIGN §3a).
+TRUTH_COLUMNS: tuple[str, ...] = (*TRUTH_STATE_COLUMNS, "armed", "mode")
+
+
+@dataclass
+class Tick:
+    """One control period's telemetry, taken at simulation time ``t``.
+
+    Attributes
+    ----------
+    t : float
+        Simulation time, s.
+    time_boot_ms : int
+        ``t`` in whole milliseconds, the time every message of the tick carries.
+    attitude : object or None
+        The attitude sample (``roll, pitch, yaw`` rad, ``p, q, r`` rad/s gyro), None on dropout.
+    position : object or None
+        The position sample (``x, y, z, vx, vy, vz`` NED m, m/s; ``altitude`` m up), None when no
+        position stream is due this period or on dropout.
+    send_local_position, send_altitude, send_global_position : bool
+        Which position messages are due this period.
+    landed_state : int
+        MAV_LANDED_STATE for EXTENDED_SYS_STATE.
+    truth : dict
+        The truth row (``TRUTH_COLUMNS``) of this period.
+    """
+
+    t: float
+    time_boot_ms: int
+    attitude: Any
+    position: Any
+    send_local_position: bool
+    send_altitude: bool
+    send_global_position: bool
+    landed_state: int
+    truth: dict[str, Any] = field(default_factory=dict)
+
+
+class _Stream:
+    """A telemetry stream scheduled in simulation time: interval (s) or None when off."""
+
+    def __init__(self, interval: float | None) -> None:
+        self.interval = interval
+        self.next_due = 0.0
+
+    def due(self, t: float, tol: float) -> bool:
+        if self.interval is None or t < self.next_due - tol:
+            return False
+        self.next_due += self.interval
+        if self.next_due < t - tol:
+            # Far behind (the interval grew or streaming just started): no burst of catch-up.
+            self.next_due = t + self.interval
+        return True
+
+
+def _rate_to_interval(rate_hz: float) -> float | None:
+    return None if rate_hz <= 0 else 1.0 / rate_hz
+
+
+class Simulator:
+    """The vehicle and its autopilot, advanced one control period at a time (no I/O).
+
+    Parameters
+    ----------
+    config : Config
+        Configuration with the ``vehicle``, ``autopilot`` and ``sim`` sections.
+    seed : int, optional
+        Seed of the sensor noise; None uses ``sim.seed``.
+    vehicle : object, optional
+        A vehicle with the :class:`sim_bridge.vehicle.SimulatedVehicle` interface; built from
+        ``config`` by default.
+    lockstep : bool
+        Whether the run is announced as lockstep (HEARTBEAT HIL_ENABLED flag).
+
+    Raises
+    ------
+    ConfigError
+        If the configured ATTITUDE rate is not a whole number of milliseconds and physics steps, or
+        the personality is not one the simulator plays.
+    """
+
+    def __init__(self, config: Config, seed: int | None = None, vehicle: Any = None,
+                 lockstep: bool = False) -> None:
+        ap = config.autopilot
+        if ap.personality != "px4":
+            raise ConfigError(config.source, "autopilot.personality",
+                              f"the simulator plays only px4 so far, got {ap.personality!r}")
+        if vehicle is None:
+            from sim_bridge.vehicle import SimulatedVehicle  # the physics core; imported lazily
+            vehicle = SimulatedVehicle(config, seed=seed)
+        self.config = config
+        self.vehicle = vehicle
+        self.autopilot = Autopilot(ap)
+        self.lockstep = lockstep
+        self.physics_dt = float(vehicle.physics_dt)
+        self._physics_rate = round(1.0 / self.physics_dt)
+        self._applied_version = -1
+        self.hover_thrust = float(vehicle.hover_thrust)
+        self.streams: dict[int, _Stream] = {}
+        for msg_id, name in STREAMS.items():
+            self.streams[msg_id] = _Stream(_rate_to_interval(getattr(ap.stream_rates, name)))
+        att_rate = ap.stream_rates.attitude
+        steps = self._period_steps(1e6 / att_rate if att_rate > 0 else -1.0)
+        if steps is None:
+            raise ConfigError(config.source, "autopilot.stream_rates.attitude",
+                              f"the control period 1/{att_rate:g} Hz must be a whole number of ms and of "
+                              f"physics steps ({self.physics_dt * 1e3:g} ms)")
+        self.period_steps = steps
+        self.heartbeat_interval = 1.0 / ap.stream_rates.heartbeat   # wall seconds
+        self.on_period_change: Callable[[float], None] | None = None
+        self._apply()
+
+    # ------------------------------------------------------------------ status
+
+    @property
+    def t(self) -> float:
+        """Simulation time, s."""
+        return float(self.vehicle.t)
+
+    @property
+    def time_boot_ms(self) -> int:
+        """Simulation time in whole milliseconds (exact at tick times)."""
+        return round(self.vehicle.t * 1000.0)
+
+    @property
+    def control_period(self) -> float:
+        """The control (tick) period, s: the ATTITUDE stream interval."""
+        return self.period_steps * self.physics_dt
+
+    @property
+    def landed(self) -> bool:
+        return bool(self.vehicle.landed)
+
+    def base_mode(self) -> int:
+        """HEARTBEAT base_mode."""
+        return self.autopilot.base_mode(self.lockstep)
+
+    def _period_steps(self, interval_us: float) -> int | None:
+        """Physics steps in an ATTITUDE interval (µs), or None unless whole ms and whole steps."""
+        if not math.isfinite(interval_us) or interval_us <= 0:
+            return None
+        us = round(interval_us)
+        if abs(interval_us - us) > 1e-6 or us % 1000 != 0:
+            return None
+        steps_num = us * self._physics_rate
+        if steps_num % 1_000_000 != 0:
+            return None
+        return steps_num // 1_000_000
+
+    # ------------------------------------------------------------------ ticks
+
+    def sample_tick(self) -> Tick:
+        """Take this period's samples and truth row at the current simulation time.
+
+        Call once per control period (it draws sensor noise); resends reuse the returned Tick.
+        """
+        t = self.t
+        tol = 0.25 * self.physics_dt
+        v = self.vehicle
+        truth = v.truth()
+        row = {k: truth[k] for k in TRUTH_STATE_COLUMNS}
+        row["t"] = t
+        row["armed"] = int(self.autopilot.armed)
+        row["mode"] = self.autopilot.mode_name
+        attitude = v.sample_attitude()
+        send_lp = self.streams[MSG_LOCAL_POSITION_NED].due(t, tol)
+        send_alt = self.streams[MSG_ALTITUDE].due(t, tol)
+        send_gp = self.streams[MSG_GLOBAL_POSITION_INT].due(t, tol)
+        position = v.sample_position() if (send_lp or send_alt or send_gp) else None
+        return Tick(t=t, time_boot_ms=self.time_boot_ms, attitude=attitude, position=position,
+                    send_local_position=send_lp, send_altitude=send_alt, send_global_position=send_gp,
+                    landed_state=self.autopilot.landed_state(self.landed), truth=row)
+
+    def advance_period(self) -> None:
+        """Advance the physics one control period, running failsafe checks on time.
+
+        Raises
+        ------
+        sim_bridge.physics.PhysicsTermination
+            If the physics cannot go on (NaN, over-speed, fly-away).
+        """
+        ap = self.autopilot
+        left = self.period_steps
+        dt = self.physics_dt
+        while left > 0:
+            n = left
+            deadline = ap.next_deadline()
+            if deadline is not None:
+                n = min(left, max(1, math.ceil((deadline - self.t) / dt - 1e-6)))
+            self.vehicle.advance(n)
+            left -= n
+            ap.update(self.t, self.landed)
+            self._apply()
+
+    # ------------------------------------------------------------------ inputs
+
+    def rate_setpoint(self, rates: Sequence[float], thrust: float) -> bool:
+        """Body rates p, q, r (rad/s, FRD) and collective thrust 0..1; False if rejected."""
+        ok = self.autopilot.on_rate_setpoint(self.t, rates, thrust)
+        self._apply()
+        return ok
+
+    def motor_setpoint(self, controls: Sequence[float]) -> bool:
+        """Motor commands 0..1 in rotor order 1–4; False if rejected."""
+        ok = self.autopilot.on_motor_setpoint(self.t, controls)
+        self._apply()
+        return ok
+
+    def command(self, command_id: int, params: Sequence[float]) -> tuple[int, list[int]]:
+        """Handle a COMMAND_LONG addressed to the vehicle.
+
+        Parameters
+        ----------
+        command_id : int
+            MAV_CMD.
+        params : sequence of 7 float
+            param1..param7.
+
+        Returns
+        -------
+        result : int
+            MAV_RESULT for the COMMAND_ACK.
+        replies : list of int
+            Message ids to send after the ACK (MAV_CMD_REQUEST_MESSAGE and the like).
+        """
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        ap = self.autopilot
+        t = self.t
+        result = MAV_RESULT_UNSUPPORTED
+        replies: list[int] = []
+        if command_id == CMD_COMPONENT_ARM_DISARM:
+            if p[0] in (0.0, 1.0):
+                result = ap.arm_disarm(t, p[0] == 1.0, force=round(p[1]) == FORCE_DISARM_MAGIC
+                                       if math.isfinite(p[1]) else False, landed=self.landed)
+            else:
+                result = MAV_RESULT_DENIED
+        elif command_id == CMD_DO_SET_MODE:
+            if all(math.isfinite(x) for x in p[:3]):
+                result = ap.set_mode(t, int(p[0]), int(p[1]), int(p[2]))
+            else:
+                result = MAV_RESULT_DENIED
+        elif command_id == CMD_NAV_LAND:
+            result = ap.land(t)
+        elif command_id == CMD_SET_MESSAGE_INTERVAL:
+            result = self.set_message_interval(p[0], p[1])
+        elif command_id == CMD_REQUEST_MESSAGE:
+            if math.isfinite(p[0]) and int(p[0]) in REQUESTABLE:
+                result = MAV_RESULT_ACCEPTED
+                replies.append(int(p[0]))
+            else:
+                result = MAV_RESULT_DENIED
+        elif command_id == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            result = MAV_RESULT_ACCEPTED
+            replies.append(MSG_AUTOPILOT_VERSION)
+        self._apply()
+        return result, replies
+
+    def set_message_interval(self, msg_id: float, interval_us: float) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL: interval in µs, −1 off, 0 default; returns a MAV_RESULT.
+
+        The ATTITUDE interval is the control period: it must be a whole number of milliseconds and of
+        physics steps (DENIED otherwise) and cannot be switched off. HEARTBEAT's interval is wall time.
+        """
+        if not (math.isfinite(msg_id) and math.isfinite(interval_us)):
+            return MAV_RESULT_DENIED
+        mid = int(msg_id)
+        rates = self.config.autopilot.stream_rates
+        if mid == MSG_HEARTBEAT:
+            if interval_us == 0:
+                self.heartbeat_interval = 1.0 / rates.heartbeat
+            elif interval_us > 0:
+                self.heartbeat_interval = interval_us * 1e-6
+            else:
+                return MAV_RESULT_DENIED
+            return MAV_RESULT_ACCEPTED
+        if mid not in STREAMS:
+            return MAV_RESULT_DENIED
+        default = _rate_to_interval(getattr(rates, STREAMS[mid]))
+        if interval_us == 0:
+            interval = default
+        elif interval_us < 0:
+            interval = None
+        else:
+            interval = interval_us * 1e-6
+        if mid == MSG_ATTITUDE:
+            steps = self._period_steps(interval * 1e6 if interval is not None else -1.0)
+            if steps is None:
+                return MAV_RESULT_DENIED
+            if steps != self.period_steps:
+                self.period_steps = steps
+                if self.on_period_change is not None:
+                    self.on_period_change(self.control_period)
+        stream = self.streams[mid]
+        stream.interval = interval
+        stream.next_due = self.t
+        return MAV_RESULT_ACCEPTED
+
+    # ------------------------------------------------------------------ internals
+
+    def _apply(self) -> None:
+        """Command the vehicle with the autopilot's demand when it changed."""
+        ap = self.autopilot
+        if ap.demand_version == self._applied_version:
+            return
+        self._applied_version = ap.demand_version
+        v = self.vehicle
+        d = ap.demand
+        if d is Demand.IDLE:
+            v.command_idle()
+        elif d is Demand.RATES:
+            v.command_rates(ap.rate_setpoint, ap.thrust_setpoint)
+        elif d is Demand.MOTORS:
+            v.command_motors(ap.motor_setpoint)
+        elif d is Demand.HOLD:
+            v.command_hold()
+        else:
+            v.command_land()
