@@ -643,10 +643,11 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
             raw[name], origin[name] = copy.deepcopy(user[name]), label
         else:
             raw[name], origin[name] = copy.deepcopy(bundled[name]), str(bundled_path)
-    labels = dict(override_labels or {})
+    given_labels = override_labels or {}
+    labels: dict[str, str] = {}
     for dotted, value in (overrides or {}).items():
         _set_dotted(raw, dotted, value)
-        labels.setdefault(dotted, "override")
+        labels[dotted] = given_labels.get(dotted, "override")
     built: dict[str, Any] = {}
     for name in SECTIONS:
         source = origin[name]
@@ -659,7 +660,7 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
             if exc.key in labels:  # the bad value came from a flag, not from the file
                 raise ConfigError(labels[exc.key], exc.key, exc.problem) from None
             raise
-    return Config(source=label, overridden={k: labels[k] for k in (overrides or {})}, **built)
+    return Config(source=label, overridden=labels, **built)
 
 
 def to_dict(config: Any) -> Any:

@@ -253,7 +253,9 @@ def validate(config: Config) -> list[str]:
     """
     vehicle, controller = config.vehicle, config.controller
     M = mixer_matrix(vehicle)
-    if abs(np.linalg.det(M / np.max(np.abs(M), axis=1, keepdims=True))) < 1e-9:
+    row_norms = np.linalg.norm(M, axis=1)
+    # rows have very different scales (b vs l·b vs d): compare them after normalising each
+    if np.any(row_norms == 0.0) or np.linalg.cond(M / row_norms[:, None]) > 1e9:
         raise ConfigError(config.source_of("vehicle.rotors"), "vehicle.rotors",
                           "the rotor layout gives a singular mixer: thrust, roll, pitch and yaw "
                           "cannot be set independently")
