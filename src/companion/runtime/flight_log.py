@@ -1,0 +1,131 @@
+"""Files of a flight (DESIGN §3a): FLIGHT.csv, FLIGHT.timing.csv, FLIGHT.summary.json.
+
+The flight log holds only vehicle-clock data, so two lockstep runs compare equal byte for byte; wall
+timing (compute time, wake-up lateness) goes to the timing file beside it. Values are written with
+``repr`` (shortest round-trip form), rows flushed as they are written, so a log cut short by a crash
+is still parseable up to its last line.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+STATE_COLUMNS = ("t", "phase", "cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_z",
+                 "meas_roll", "meas_pitch", "meas_yaw", "meas_z", "att_fresh", "z_fresh",
+                 "est_roll", "est_roll_rate", "est_pitch", "est_pitch_rate", "est_yaw", "est_yaw_rate",
+                 "est_z", "est_z_rate", "ref_roll", "ref_pitch", "ref_yaw", "ref_z",
+                 "u1", "u2", "u3", "u4")
+OUTPUT_COLUMNS = {"motors": ("motor1", "motor2", "motor3", "motor4"),
+                  "rates": ("rate_p", "rate_q", "rate_r", "thrust")}
+TAIL_COLUMNS = ("sent", "landed")
+TIMING_COLUMNS = ("t", "step", "wake_late_us", "period_us", "compute_us", "periods", "att_age_ms", "z_age_ms")
+
+
+def log_paths(log: str | Path) -> tuple[Path, Path, Path]:
+    """(FLIGHT.csv, FLIGHT.timing.csv, FLIGHT.summary.json) for ``--log FLIGHT.csv``."""
+    p = Path(log)
+    stem = p.with_suffix("") if p.suffix.lower() == ".csv" else p
+    return (p, stem.with_name(stem.name + ".timing.csv"), stem.with_name(stem.name + ".summary.json"))
+
+
+def flight_columns(output: str, saturation_names: Sequence[str]) -> tuple[str, ...]:
+    """Header of the flight log for an output (``motors`` or ``rates``) and the core's saturation names."""
+    return STATE_COLUMNS + OUTPUT_COLUMNS[output] + tuple(saturation_names) + TAIL_COLUMNS
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, str):
+        return v
+    if isinstance(v, bool):
+        return "1" if v else "0"
+    if v is None:
+        return "nan"
+    if isinstance(v, int):
+        return str(v)
+    f = float(v)
+    return repr(f) if math.isfinite(f) else "nan"
+
+
+class CsvWriter:
+    """A CSV file with a header row, one row per call, flushed at once."""
+
+    def __init__(self, path: Path, columns: Sequence[str]) -> None:
+        self.path = path
+        self.columns = tuple(columns)
+        self._file: TextIO | None = open(path, "w", newline="", encoding="utf-8")
+        self._writer = csv.writer(self._file, lineterminator="\n")
+        self._writer.writerow(self.columns)
+        self._file.flush()
+
+    def write(self, values: Sequence[Any]) -> None:
+        if self._file is None:
+            return
+        self._writer.writerow([_fmt(v) for v in values])
+        self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+class FlightLog:
+    """Flight CSV + timing CSV + summary JSON of one run (any of them may be disabled with None)."""
+
+    def __init__(self, log: str | Path | None, output: str, saturation_names: Sequence[str]) -> None:
+        self.columns = flight_columns(output, saturation_names)
+        self.flight: CsvWriter | None = None
+        self.timing: CsvWriter | None = None
+        self.summary_path: Path | None = None
+        if log is not None:
+            flight, timing, summary = log_paths(log)
+            self.flight = CsvWriter(flight, self.columns)
+            self.timing = CsvWriter(timing, TIMING_COLUMNS)
+            self.summary_path = summary
+
+    def row(self, values: Sequence[Any]) -> None:
+        if self.flight is not None:
+            self.flight.write(values)
+
+    def timing_row(self, values: Sequence[Any]) -> None:
+        if self.timing is not None:
+            self.timing.write(values)
+
+    def write_summary(self, summary: dict[str, Any]) -> None:
+        if self.summary_path is not None:
+            self.summary_path.write_text(json.dumps(summary, indent=2, sort_keys=True, default=_json_default)
+                                         + "\n", encoding="utf-8")
+
+    def close(self) -> None:
+        for w in (self.flight, self.timing):
+            if w is not None:
+                w.close()
+
+
+def _json_default(o: Any) -> Any:
+    try:
+        return float(o)
+    except (TypeError, ValueError):
+        return str(o)
+
+
+def read_csv(path: str | Path) -> dict[str, list[Any]]:
+    """Read one of our CSV files into columns: numbers as floats, other cells as strings."""
+    with open(path, newline="", encoding="utf-8") as f:
+        reader = csv.reader(f)
+        header = next(reader)
+        cols: dict[str, list[Any]] = {h: [] for h in header}
+        for row in reader:
+            if len(row) != len(header):
+                continue  # a line cut short by a crash
+            for h, cell in zip(header, row, strict=True):
+                try:
+                    cols[h].append(float(cell))
+                except ValueError:
+                    cols[h].append(cell)
+    return cols

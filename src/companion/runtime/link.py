@@ -1,0 +1,458 @@
+"""The companion's MAVLink link: connection, ids, heartbeat, commands with retries, signing, counters.
+
+A thin adapter over pymavlink (MAVLink 2, ``common`` dialect). It never blocks on its own: the caller
+drains the socket with :meth:`MavLink.receive` and drives timeouts with :meth:`MavLink.service`, so the
+same link serves the wall-clock loop (commands resolve in later periods) and the vehicle clock (the
+runtime waits for a command's acknowledgement before it answers the current tick).
+
+Filtering (DESIGN §3): telemetry is accepted only from the vehicle's (system, component); our own
+echoes and frames addressed to someone else are dropped and counted; malformed frames (bad CRC,
+bad signature, garbage) are counted and dropped, never raised.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import socket
+import struct
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, BinaryIO
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (COMMON.md)
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from companion.config import ConfigError
+
+# PX4 custom_mode encoding (DESIGN §3): (main_mode << 16) | (sub_mode << 24).
+PX4_MAIN_OFFBOARD = 6
+PX4_MAIN_AUTO = 4
+PX4_SUB_LOITER = 3
+PX4_SUB_LAND = 6
+
+MAV_RESULT_NAMES = {
+    mavlink.MAV_RESULT_ACCEPTED: "ACCEPTED",
+    mavlink.MAV_RESULT_TEMPORARILY_REJECTED: "TEMPORARILY_REJECTED",
+    mavlink.MAV_RESULT_DENIED: "DENIED",
+    mavlink.MAV_RESULT_UNSUPPORTED: "UNSUPPORTED",
+    mavlink.MAV_RESULT_FAILED: "FAILED",
+    mavlink.MAV_RESULT_IN_PROGRESS: "IN_PROGRESS",
+    6: "CANCELLED",  # MAV_RESULT_CANCELLED (newer dialects)
+}
+
+
+class LinkError(RuntimeError):
+    """The link could not be opened (port busy, bad address, device missing)."""
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    """Human name of a PX4 custom_mode (``OFFBOARD``, ``AUTO.LOITER``, ``AUTO.LAND``, ...)."""
+    main = (custom_mode >> 16) & 0xFF
+    sub = (custom_mode >> 24) & 0xFF
+    names = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
+    if main == PX4_MAIN_AUTO:
+        subs = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
+        return "AUTO." + subs.get(sub, str(sub))
+    return names.get(main, f"MODE{main}.{sub}")
+
+
+def read_signing_key(path: str | Path) -> bytes:
+    """Read a MAVLink 2 signing key: a file holding 64 hexadecimal characters (32 bytes).
+
+    Raises
+    ------
+    ConfigError
+        Missing file or content that is not 64 hex digits (exit status 2 at the command line).
+    """
+    label = str(path)
+    try:
+        text = Path(path).read_text(encoding="ascii").strip()
+    except FileNotFoundError:
+        raise ConfigError(label, "--signing-key", "no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(label, "--signing-key", f"cannot read: {exc}") from None
+    try:
+        key = bytes.fromhex(text)
+    except ValueError:
+        key = b""
+    if len(key) != 32:
+        raise ConfigError(label, "--signing-key", "must hold the key as 64 hexadecimal characters")
+    return key
+
+
+@dataclass
+class LinkCounters:
+    """What the link saw and did, for the summary."""
+
+    rx_messages: int = 0        # accepted from the vehicle
+    rx_bad: int = 0             # malformed frames (bad CRC, garbage, truncated)
+    rx_bad_signature: int = 0   # unsigned or wrongly signed while signing is on
+    rx_foreign: int = 0         # from another system/component, or addressed to someone else
+    rx_echo: int = 0            # our own frames coming back
+    tx_messages: int = 0
+    commands_sent: int = 0
+    command_retries: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class CommandTransaction:
+    """One COMMAND_LONG and its fate.
+
+    ``result`` is None while pending, else the MAV_RESULT (or -1 after the retries ran out with no
+    acknowledgement). ``confirmation`` counts the resends, as MAVLink asks.
+    """
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    label: str
+    sent_at: float = 0.0
+    confirmation: int = 0
+    result: int | None = None
+    in_progress: bool = False
+    acked_at: float | None = None   # monotonic time the final acknowledgement arrived
+    history: list[str] = field(default_factory=list)
+
+    TIMEOUT = -1
+
+    @property
+    def done(self) -> bool:
+        return self.result is not None
+
+    @property
+    def accepted(self) -> bool:
+        return self.result == mavlink.MAV_RESULT_ACCEPTED
+
+    @property
+    def result_name(self) -> str:
+        if self.result is None:
+            return "PENDING"
+        if self.result == self.TIMEOUT:
+            return "NO ACK"
+        return MAV_RESULT_NAMES.get(self.result, str(self.result))
+
+
+@dataclass(frozen=True)
+class LinkIds:
+    """Our ids and the vehicle's (DESIGN §3)."""
+
+    system_id: int = 1
+    component_id: int = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER
+    vehicle_system_id: int = 1
+    vehicle_component_id: int = 1
+
+
+def _probe_udp_bind(host: str, port: int) -> None:
+    """Raise LinkError when the UDP port is taken (pymavlink binds with SO_REUSEADDR, which hides it)."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind((host, port))
+    except OSError as exc:
+        if exc.errno == errno.EADDRINUSE:
+            raise LinkError(f"UDP port {port} on {host} is busy (another program listens there)") from None
+        raise LinkError(f"cannot bind UDP {host}:{port}: {exc.strerror or exc}") from None
+    finally:
+        probe.close()
+
+
+class MavLink:
+    """The companion's MAVLink connection.
+
+    Parameters
+    ----------
+    url : str
+        pymavlink connection string (``udpin:0.0.0.0:14540``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``,
+        a serial device with ``,BAUD``).
+    ids : LinkIds
+        Our system/component and the vehicle's.
+    signing_key : bytes, optional
+        32-byte MAVLink 2 signing key: outgoing frames are signed, unsigned incoming ones dropped.
+    tlog : path, optional
+        Write every frame received from the vehicle and every frame sent, in the .tlog format
+        (8-byte big-endian µs timestamp, then the frame) that pymavlink's tools read.
+    command_timeout : float
+        s of wall time before an unacknowledged COMMAND_LONG is resent.
+    command_retries : int
+        Resends before giving up (TEMPORARILY_REJECTED answers count as attempts).
+    clock : callable
+        Monotonic clock in s (tests may inject one).
+    """
+
+    def __init__(self, url: str, ids: LinkIds, *, signing_key: bytes | None = None,
+                 tlog: str | Path | None = None, command_timeout: float = 0.5, command_retries: int = 3,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.url = url
+        self.ids = ids
+        self.signing_key = signing_key
+        self.tlog_path = Path(tlog) if tlog is not None else None
+        self.command_timeout = float(command_timeout)
+        self.command_retries = int(command_retries)
+        self.clock = clock
+        self.counters = LinkCounters()
+        self.conn: Any = None
+        self._tlog: BinaryIO | None = None
+        self._pending: dict[int, CommandTransaction] = {}
+        self._last_heartbeat_sent = -1e9
+        self.last_rx = None  # monotonic time of the last accepted vehicle message
+        self._is_udp = False
+
+    # ------------------------------------------------------------------ open / close
+    def open(self) -> None:
+        """Open the connection.
+
+        Raises
+        ------
+        LinkError
+            The port is busy, the address is invalid or the device cannot be opened.
+        """
+        url = self.url
+        self._is_udp = url.startswith(("udp:", "udpin:", "udpout:", "udpbcast:"))
+        if url.startswith(("udpin:", "udp:")):
+            try:
+                host, port = url.split(":", 1)[1].rsplit(":", 1)
+                _probe_udp_bind(host, int(port))
+            except ValueError:
+                raise LinkError(f"bad UDP address {url!r} (expected udpin:HOST:PORT)") from None
+        try:
+            self.conn = mavutil.mavlink_connection(
+                url, source_system=self.ids.system_id, source_component=self.ids.component_id,
+                dialect="common", autoreconnect=False)
+        except (OSError, ValueError) as exc:
+            raise LinkError(f"cannot open {url}: {exc}") from None
+        except Exception as exc:  # pyserial and friends raise their own types
+            raise LinkError(f"cannot open {url}: {exc}") from None
+        self.conn.mav.robust_parsing = True
+        if self.signing_key is not None:
+            # allow_unsigned_callback None: only frames signed with our key are accepted.
+            self.conn.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=None)
+        if self.tlog_path is not None:
+            self._tlog = open(self.tlog_path, "wb")
+
+    def close(self) -> None:
+        """Close the socket and the tlog (idempotent)."""
+        if self._tlog is not None:
+            self._tlog.close()
+            self._tlog = None
+        if self.conn is not None:
+            try:
+                self.conn.close()
+            except Exception:
+                pass
+            self.conn = None
+
+    def fileno(self) -> int | None:
+        fd = getattr(self.conn, "fd", None)
+        return fd if isinstance(fd, int) else None
+
+    def wait_readable(self, timeout: float) -> None:
+        """Sleep until the socket is readable or ``timeout`` s (wall) have passed."""
+        timeout = max(0.0, timeout)
+        fd = self.fileno()
+        if fd is None:
+            time.sleep(min(timeout, 0.001))
+            return
+        try:
+            select.select([fd], [], [], timeout)
+        except (OSError, ValueError):
+            time.sleep(min(timeout, 0.001))
+
+    # ------------------------------------------------------------------ tlog
+    def _log_frame(self, buf: bytes | bytearray) -> None:
+        if self._tlog is not None:
+            usec = int(time.time() * 1.0e6) & ~3
+            self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
+
+    # ------------------------------------------------------------------ receive
+    def receive(self, max_datagrams: int = 10000) -> list[Any]:
+        """Drain what the socket holds now, without blocking.
+
+        Returns
+        -------
+        list of pymavlink messages
+            Those accepted from the vehicle, in arrival order (COMMAND_ACKs for pending commands are
+            consumed here and also returned).
+        """
+        out: list[Any] = []
+        conn = self.conn
+        if conn is None:
+            return out
+        mav = conn.mav
+        for _ in range(max_datagrams):
+            try:
+                data = conn.recv() if self._is_udp else conn.recv(4096)
+            except OSError:
+                break
+            if not data:
+                break
+            try:
+                msgs = mav.parse_buffer(data)
+            except Exception:  # robust parsing returns BAD_DATA; anything else is also just bad bytes
+                self.counters.rx_bad += 1
+                mav.buf = bytearray()
+                mav.buf_index = 0
+                continue
+            if not msgs:
+                continue
+            for msg in msgs:
+                self._accept(msg, out)
+        return out
+
+    def _accept(self, msg: Any, out: list[Any]) -> None:
+        c = self.counters
+        if msg.get_type() == "BAD_DATA":
+            if "signature" in str(getattr(msg, "reason", "")).lower():
+                c.rx_bad_signature += 1
+            else:
+                c.rx_bad += 1
+            return
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if src == (self.ids.system_id, self.ids.component_id):
+            c.rx_echo += 1
+            return
+        if src != (self.ids.vehicle_system_id, self.ids.vehicle_component_id):
+            c.rx_foreign += 1
+            return
+        target_sys = getattr(msg, "target_system", 0)
+        target_comp = getattr(msg, "target_component", 0)
+        if target_sys not in (0, self.ids.system_id) or (
+                target_sys != 0 and target_comp not in (0, self.ids.component_id)):
+            c.rx_foreign += 1
+            return
+        c.rx_messages += 1
+        self.last_rx = self.clock()
+        self._log_frame(msg.get_msgbuf())
+        if msg.get_type() == "COMMAND_ACK":
+            self._on_ack(msg)
+        out.append(msg)
+
+    # ------------------------------------------------------------------ send
+    def send(self, msg: Any) -> None:
+        """Encode (and sign) one message and send it; errors of a dead socket are ignored."""
+        if self.conn is None:
+            return
+        try:
+            self.conn.mav.send(msg)
+        except OSError:
+            return
+        self.counters.tx_messages += 1
+        self._log_frame(msg.get_msgbuf())
+
+    def heartbeat(self, now: float | None = None, force: bool = False) -> None:
+        """Send our 1 Hz heartbeat (onboard controller, no autopilot) when due."""
+        now = self.clock() if now is None else now
+        if force or now - self._last_heartbeat_sent >= 1.0:
+            self._last_heartbeat_sent = now
+            self.send(self.conn.mav.heartbeat_encode(
+                mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                mavlink.MAV_STATE_ACTIVE))
+
+    # ------------------------------------------------------------------ commands
+    def command(self, command: int, params: tuple[float, ...] = (), label: str = "") -> CommandTransaction:
+        """Send a COMMAND_LONG to the vehicle and track its acknowledgement.
+
+        A previous transaction of the same command id still pending is superseded (an ACK only
+        names the command id).
+        """
+        p = tuple(float(x) for x in params) + (0.0,) * (7 - len(params))
+        tr = CommandTransaction(command=command, params=p[:7], label=label or str(command))  # type: ignore[arg-type]
+        self._pending[command] = tr
+        self._send_command(tr, self.clock())
+        self.counters.commands_sent += 1
+        return tr
+
+    def _send_command(self, tr: CommandTransaction, now: float) -> None:
+        tr.sent_at = now
+        self.send(self.conn.mav.command_long_encode(
+            self.ids.vehicle_system_id, self.ids.vehicle_component_id, tr.command, tr.confirmation,
+            *tr.params))
+
+    def _on_ack(self, msg: Any) -> None:
+        tr = self._pending.get(msg.command)
+        if tr is None:
+            return
+        result = int(msg.result)
+        tr.history.append(MAV_RESULT_NAMES.get(result, str(result)))
+        if result == mavlink.MAV_RESULT_IN_PROGRESS:
+            tr.in_progress = True
+            tr.sent_at = self.clock()  # progress: restart the wait, do not resend
+            return
+        if result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED:
+            if tr.confirmation >= self.command_retries:
+                tr.result = result
+                tr.acked_at = self.clock()
+                del self._pending[tr.command]
+            # else: resent by service() after command_timeout
+            return
+        tr.result = result
+        tr.acked_at = self.clock()
+        del self._pending[tr.command]
+
+    def service(self, now: float | None = None) -> None:
+        """Resend unacknowledged commands whose timeout passed; give up after the retries."""
+        now = self.clock() if now is None else now
+        for tr in list(self._pending.values()):
+            if now - tr.sent_at < self.command_timeout:
+                continue
+            if tr.in_progress:
+                # IN_PROGRESS promised a final ACK; allow the retries' worth of time for it.
+                if now - tr.sent_at < self.command_timeout * (self.command_retries + 1):
+                    continue
+            if tr.confirmation >= self.command_retries:
+                tr.result = CommandTransaction.TIMEOUT
+                del self._pending[tr.command]
+                continue
+            tr.confirmation += 1
+            self.counters.command_retries += 1
+            self._send_command(tr, now)
+
+    @property
+    def pending(self) -> bool:
+        """True while a command waits for its final acknowledgement."""
+        return bool(self._pending)
+
+    def abandon_commands(self) -> None:
+        self._pending.clear()
+
+    # ------------------------------------------------------------------ helpers
+    def set_message_interval(self, msg_id: int, interval_us: float) -> CommandTransaction:
+        """MAV_CMD_SET_MESSAGE_INTERVAL (511): message ``msg_id`` every ``interval_us`` µs."""
+        return self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us),
+                            label=f"SET_MESSAGE_INTERVAL {mavlink.mavlink_map[msg_id].msgname} "
+                                  f"{interval_us:.0f} us" if msg_id in mavlink.mavlink_map else "")
+
+    def set_mode_px4(self, main: int, sub: int = 0, label: str = "") -> CommandTransaction:
+        """MAV_CMD_DO_SET_MODE (176) with PX4's custom main/sub mode."""
+        return self.command(mavlink.MAV_CMD_DO_SET_MODE,
+                            (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub), label=label)
+
+    def arm(self, arm: bool = True, force: bool = False) -> CommandTransaction:
+        """MAV_CMD_COMPONENT_ARM_DISARM (400); ``force`` sends PX4's 21196 magic."""
+        return self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                            (1.0 if arm else 0.0, 21196.0 if force else 0.0),
+                            label="ARM" if arm else "DISARM")
+
+    def request_param(self, name: str) -> None:
+        """PARAM_REQUEST_READ of one parameter by name."""
+        self.send(self.conn.mav.param_request_read_encode(
+            self.ids.vehicle_system_id, self.ids.vehicle_component_id, name.encode("ascii"), -1))
+
+    def send_rates(self, time_boot_ms: int, rates: tuple[float, float, float], thrust: float) -> None:
+        """SET_ATTITUDE_TARGET, type_mask 128 (ignore attitude): body rates rad/s FRD, thrust 0..1."""
+        self.send(self.conn.mav.set_attitude_target_encode(
+            int(time_boot_ms) & 0xFFFFFFFF, self.ids.vehicle_system_id, self.ids.vehicle_component_id,
+            128, (1.0, 0.0, 0.0, 0.0), float(rates[0]), float(rates[1]), float(rates[2]), float(thrust)))
+
+    def send_motors(self, time_usec: int, motors: tuple[float, ...], armed: bool, lockstep: bool) -> None:
+        """HIL_ACTUATOR_CONTROLS: controls[0..3] = motors 0..1 in rotor order; flags bit 0 = lockstep."""
+        controls = [float(m) for m in motors[:4]] + [0.0] * 12
+        mode = (mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) if armed else 0
+        self.send(self.conn.mav.hil_actuator_controls_encode(int(time_usec), controls, mode,
+                                                               1 if lockstep else 0))

@@ -1,0 +1,157 @@
+"""`companion run`: fly the vehicle over MAVLink with the HGO controller (issue 4).
+
+Flags override the configuration file; the defaults are DESIGN §3's (listen on udpin:0.0.0.0:14540,
+output rates, clock auto). Progress goes to stderr, the summary table to stdout at exit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+from typing import Any
+
+import yaml
+
+from companion.config import ConfigError, load_config
+from companion.runtime.flight import Flight, FlightResult, RunSettings
+from companion.runtime.flight_log import FlightLog
+from companion.runtime.link import LinkIds, MavLink, read_signing_key
+from companion.scenario import load_scenario
+
+DEFAULT_URL = "udpin:0.0.0.0:14540"
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    """Register the flags of `companion run`."""
+    parser.add_argument("--config", metavar="FILE", help="configuration YAML (default: the bundled paper vehicle)")
+    parser.add_argument("--connect", metavar="URL", default=DEFAULT_URL,
+                        help=f"pymavlink connection string (default {DEFAULT_URL})")
+    parser.add_argument("--output", choices=("rates", "motors"),
+                        help="rates: SET_ATTITUDE_TARGET body rates + thrust (any PX4); motors: "
+                             "HIL_ACTUATOR_CONTROLS (our simulator). Default: the configuration's")
+    parser.add_argument("--rate", type=float, metavar="HZ", help="loop rate, Hz (default: the configuration's)")
+    parser.add_argument("--clock", choices=("auto", "wall", "vehicle"), default="auto",
+                        help="auto: the vehicle clock when the vehicle announces lockstep, else the wall clock")
+    parser.add_argument("--scenario", metavar="FILE", help="scenario YAML (default: the bundled one)")
+    parser.add_argument("--log", metavar="FILE", help="flight log CSV (plus FILE.timing.csv, FILE.summary.json)")
+    parser.add_argument("--tlog", metavar="FILE", help="raw MAVLink stream in .tlog format")
+    parser.add_argument("--duration", type=float, metavar="S",
+                        help="fly the scenario for S seconds (default: its own duration), then land")
+    parser.add_argument("--arm", action="store_true", help="arm the vehicle (otherwise wait until it is armed)")
+    parser.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (64 hex characters)")
+    parser.add_argument("--hover-thrust", choices=("auto", "param", "measure", "config"), default="auto",
+                        help="rates output: where the hover thrust comes from; auto = the vehicle's "
+                             "MPC_THR_HOVER, else measured in the hover after takeoff")
+    parser.add_argument("--heartbeat-timeout", type=float, metavar="S",
+                        help="s to wait for the vehicle's heartbeat (default: the configuration's)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a configuration key, e.g. controller.rate_loop_model.gain.roll=14 "
+                             "(repeatable; VALUE is YAML)")
+    parser.add_argument("--quiet", action="store_true", help="no progress lines, only the summary")
+
+
+def parse_overrides(items: list[str], flag: str = "--set") -> dict[str, Any]:
+    """``KEY=VALUE`` strings to a dict of dotted keys and YAML-parsed values (ConfigError when malformed)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(flag, item, "expected KEY=VALUE")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise ConfigError(flag, key, f"value {value!r} is not valid YAML") from None
+    return out
+
+
+def _positive_flag(value: float | None, flag: str) -> None:
+    if value is not None and (not math.isfinite(value) or value <= 0):
+        raise ConfigError("command line", flag, f"must be a positive number, got {value:g}")
+
+
+def build_flight(args: argparse.Namespace, printer: Any = None) -> Flight:
+    """Load everything `companion run` needs from its flags; raises ConfigError on bad input."""
+    overrides = parse_overrides(args.set)
+    if args.output is not None:
+        overrides["controller.output"] = args.output
+    _positive_flag(args.rate, "--rate")
+    _positive_flag(args.duration, "--duration")
+    _positive_flag(args.heartbeat_timeout, "--heartbeat-timeout")
+    if args.rate is not None:
+        overrides["controller.loop_rate_hz"] = args.rate
+    cfg = load_config(args.config, sections=("vehicle", "controller", "autopilot"), overrides=overrides)
+    if cfg.autopilot.personality != "px4":
+        raise ConfigError(cfg.source, "autopilot.personality",
+                          f"companion run speaks PX4's modes only, got {cfg.autopilot.personality!r}")
+    c = cfg.controller
+    rate = c.loop_rate_hz
+    if abs(1e6 / rate - round(1e6 / rate)) > 1e-6:
+        raise ConfigError("command line" if args.rate is not None else cfg.source,
+                          "--rate" if args.rate is not None else "controller.loop_rate_hz",
+                          f"{rate:g} Hz is not a whole number of microseconds per period")
+    scenario = load_scenario(args.scenario)
+    key = read_signing_key(args.signing_key) if args.signing_key else None
+    settings = RunSettings(
+        url=args.connect, output=c.output, rate_hz=rate, clock=args.clock, duration=args.duration,
+        arm=args.arm, hover_source=args.hover_thrust,
+        heartbeat_timeout=args.heartbeat_timeout if args.heartbeat_timeout is not None else c.link.heartbeat_timeout,
+        link_loss_timeout=c.link.link_loss_timeout, altitude_source=c.link.altitude_source, quiet=args.quiet)
+    ids = LinkIds(c.link.system_id, c.link.component_id, c.link.vehicle_system_id, c.link.vehicle_component_id)
+    link = MavLink(args.connect, ids, signing_key=key, tlog=args.tlog,
+                   command_timeout=c.link.command_timeout, command_retries=c.link.command_retries)
+    from companion.core.controller import AttitudeController  # noqa: F401 - fail early if missing
+
+    names = ("sat1", "sat2", "sat3", "sat4") if c.output == "motors" else ("sat_p", "sat_q", "sat_r", "sat_thrust")
+    try:
+        log = FlightLog(args.log, c.output, names)
+    except OSError as exc:
+        raise ConfigError(str(args.log), "--log", f"cannot write: {exc.strerror or exc}") from None
+    return Flight(settings, cfg, scenario, link, log,
+                  printer=printer or (lambda line: print(line, file=sys.stderr, flush=True)))
+
+
+def format_summary(result: FlightResult) -> str:
+    """The short table printed at exit."""
+    s = result.summary
+    lines = [f"exit {result.code}: {result.reason}"]
+    ch = s.get("channels", {})
+    if ch:
+        lines.append(f"{'channel':8s} {'max |meas-ref|':>15s} {'rms':>10s}   (rad, z in m)")
+        for name, v in ch.items():
+            mx, rms = v.get("max_meas_deviation"), v.get("rms_meas_deviation")
+            if mx is None:
+                continue
+            lines.append(f"{name:8s} {mx:15.5f} {rms:10.5f}")
+    loop = s.get("loop", {})
+    if loop:
+        comp = loop.get("compute", {})
+        jit = loop.get("period_jitter", {})
+        lines.append(f"loop: {loop.get('steps')} steps on the {loop.get('clock')} clock, overruns "
+                     f"{loop.get('overruns')}, missing/late attitude {loop.get('missing_attitude')}/"
+                     f"{loop.get('late_attitude')}, step median {comp.get('median_us', math.nan):.0f} us, "
+                     f"jitter median/p99/max {jit.get('median_us', math.nan):.0f}/"
+                     f"{jit.get('p99_us', math.nan):.0f}/{jit.get('max_us', math.nan):.0f} us")
+    sat = s.get("saturation_counts")
+    if sat:
+        lines.append("saturated steps: " + ", ".join(f"{k} {v}" for k, v in sat.items()))
+    link = s.get("link")
+    if link:
+        lines.append("link: " + ", ".join(f"{k} {v}" for k, v in link.items()))
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of `companion run`; returns the exit status (DESIGN §3a)."""
+    flight = build_flight(args)
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, flight.request_stop)
+    try:
+        result = flight.run()
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    print(format_summary(result), flush=True)
+    return result.code

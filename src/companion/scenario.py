@@ -1,0 +1,220 @@
+"""Flight scenarios: a YAML list of command segments, and the pure command function ``command_at(t)``.
+
+A scenario file is a mapping (DESIGN §3a)::
+
+    duration: 44.0            # s from the start of the scenario (arming), then the companion lands
+    segments:
+      - {at: 0.0, channel: altitude, kind: step, to: 2.0}      # metres up from the takeoff point
+      - {at: 8.0, channel: roll, kind: step, to: 10.0}         # degrees
+      - {at: 32.0, channel: yaw, kind: ramp, to: 10.0, over: 2.0}
+
+People write degrees and metres up; everything this module returns is SI in the controller's
+convention: roll, pitch, yaw in rad (yaw relative to the heading at takeoff, continuous), and
+altitude in metres up relative to the takeoff point. :meth:`Scenario.command_at` turns that into
+the controller command ``[roll, pitch, yaw, z]`` with z NED (down).
+
+Every channel starts at 0 (level, takeoff heading, takeoff altitude). A ramp runs from the value the
+channel has at its ``at`` to ``to`` over ``over`` seconds. Segments of one channel must not overlap.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from companion.config import ConfigError
+
+CHANNELS: tuple[str, ...] = ("roll", "pitch", "yaw", "altitude")
+KINDS: tuple[str, ...] = ("step", "ramp")
+DEFAULT_SCENARIO = "default_scenario.yaml"
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One command change of one channel.
+
+    Attributes
+    ----------
+    at : float
+        Start time, s from the start of the scenario.
+    channel : str
+        ``roll``, ``pitch``, ``yaw`` or ``altitude``.
+    kind : str
+        ``step`` or ``ramp``.
+    to : float
+        Target in SI: rad for angles (yaw relative to the takeoff heading), m up for altitude.
+    over : float
+        Ramp duration in s (0 for steps).
+    """
+
+    at: float
+    channel: str
+    kind: str
+    to: float
+    over: float = 0.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: segments sorted by start time and a duration in s."""
+
+    segments: tuple[Segment, ...]
+    duration: float
+    source: str = "<memory>"
+
+    def channel_value(self, channel: str, t: float) -> float:
+        """Value of one channel at scenario time ``t`` (s), SI (rad, or m up)."""
+        value = 0.0
+        for seg in self.segments:
+            if seg.channel != channel or t < seg.at:
+                continue
+            if seg.kind == "step" or seg.over <= 0.0 or t >= seg.at + seg.over:
+                value = seg.to
+            else:
+                start = value
+                value = start + (seg.to - start) * (t - seg.at) / seg.over
+        return value
+
+    def relative_command(self, t: float) -> tuple[float, float, float, float]:
+        """(roll rad, pitch rad, yaw rad relative to takeoff, altitude m up relative to takeoff)."""
+        return tuple(self.channel_value(ch, t) for ch in CHANNELS)  # type: ignore[return-value]
+
+    def command_at(self, t: float, yaw0: float = 0.0, z0: float = 0.0) -> tuple[float, float, float, float]:
+        """Controller command at scenario time ``t``.
+
+        Parameters
+        ----------
+        t : float
+            Seconds since the start of the scenario (before 0 the initial command holds).
+        yaw0 : float
+            Heading at takeoff, rad (continuous).
+        z0 : float
+            z (NED, down, m) of the takeoff point.
+
+        Returns
+        -------
+        tuple of 4 floats
+            ``(roll, pitch, yaw, z)``: rad, rad, rad continuous, m NED (down).
+        """
+        roll, pitch, yaw, alt = self.relative_command(t)
+        return (roll, pitch, yaw0 + yaw, z0 - alt)
+
+    def change_times(self) -> tuple[float, ...]:
+        """Start times of the segments, s, sorted and unique."""
+        return tuple(sorted({seg.at for seg in self.segments}))
+
+
+def _number(raw: Any, source: str, key: str) -> float:
+    if isinstance(raw, bool) or not isinstance(raw, (int, float)) or not math.isfinite(float(raw)):
+        raise ConfigError(source, key, f"must be a finite number, got {raw!r}")
+    return float(raw)
+
+
+def parse_scenario(data: Any, source: str = "<memory>") -> Scenario:
+    """Validate the parsed YAML of a scenario.
+
+    Parameters
+    ----------
+    data : Any
+        The mapping read from the file (``duration`` and ``segments``).
+    source : str
+        Name of the file, for error messages.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and the offending key (``segments[3].to``).
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(source, "file", "must be a mapping with duration and segments")
+    for key in data:
+        if key not in ("duration", "segments"):
+            raise ConfigError(source, str(key), "unknown key (expected duration, segments)")
+    if "duration" not in data:
+        raise ConfigError(source, "duration", "missing key")
+    duration = _number(data["duration"], source, "duration")
+    if duration <= 0:
+        raise ConfigError(source, "duration", f"must be positive, got {duration:g}")
+    raw_segments = data.get("segments", [])
+    if not isinstance(raw_segments, list):
+        raise ConfigError(source, "segments", "must be a list")
+    segments: list[Segment] = []
+    for i, raw in enumerate(raw_segments):
+        key = f"segments[{i}]"
+        if not isinstance(raw, dict):
+            raise ConfigError(source, key, "must be a mapping {at, channel, kind, to, over}")
+        for name in raw:
+            if name not in ("at", "channel", "kind", "to", "over"):
+                raise ConfigError(source, f"{key}.{name}", "unknown key (expected at, channel, kind, to, over)")
+        for name in ("at", "channel", "kind", "to"):
+            if name not in raw:
+                raise ConfigError(source, f"{key}.{name}", "missing key")
+        at = _number(raw["at"], source, f"{key}.at")
+        if at < 0:
+            raise ConfigError(source, f"{key}.at", f"must be at least 0, got {at:g}")
+        channel = raw["channel"]
+        if channel not in CHANNELS:
+            raise ConfigError(source, f"{key}.channel", f"must be one of {', '.join(CHANNELS)}, got {channel!r}")
+        kind = raw["kind"]
+        if kind not in KINDS:
+            raise ConfigError(source, f"{key}.kind", f"must be step or ramp, got {kind!r}")
+        to = _number(raw["to"], source, f"{key}.to")
+        over = 0.0
+        if kind == "ramp":
+            if "over" not in raw:
+                raise ConfigError(source, f"{key}.over", "missing key (ramps need a duration)")
+            over = _number(raw["over"], source, f"{key}.over")
+            if over <= 0:
+                raise ConfigError(source, f"{key}.over", f"must be positive, got {over:g}")
+        elif "over" in raw:
+            raise ConfigError(source, f"{key}.over", "only ramps take a duration")
+        if channel == "altitude":
+            if to < 0:
+                raise ConfigError(source, f"{key}.to", f"altitude must be at least 0 m up, got {to:g}")
+        else:
+            to = math.radians(to)
+        segments.append(Segment(at=at, channel=channel, kind=kind, to=to, over=over))
+    ordered = sorted(enumerate(segments), key=lambda item: (item[1].at, item[0]))
+    last_end: dict[str, float] = {}
+    for index, seg in ordered:
+        end = last_end.get(seg.channel)
+        if end is not None and seg.at < end:
+            raise ConfigError(source, f"segments[{index}].at",
+                              f"overlaps the previous {seg.channel} ramp (ends at {end:g} s)")
+        last_end[seg.channel] = seg.at + seg.over
+    return Scenario(segments=tuple(seg for _, seg in ordered), duration=duration, source=source)
+
+
+def default_scenario_path() -> Path:
+    """Path of the bundled scenario (takeoff to 2 m, 10° roll, pitch and yaw doublets, land)."""
+    return Path(str(resources.files("companion") / "data" / DEFAULT_SCENARIO))
+
+
+def load_scenario(path: str | Path | None = None) -> Scenario:
+    """Read and validate a scenario file; None reads the bundled default.
+
+    Raises
+    ------
+    ConfigError
+        Unreadable file, invalid YAML or an invalid entry, naming the file and key.
+    """
+    p = Path(path) if path is not None else default_scenario_path()
+    label = str(p)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(label, "file", "no such file") from None
+    except OSError as exc:
+        raise ConfigError(label, "file", f"cannot read: {exc.strerror or exc}") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}" if mark is not None else "file"
+        raise ConfigError(label, where, "not valid YAML") from None
+    return parse_scenario(data, label)
