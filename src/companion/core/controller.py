@@ -71,6 +71,8 @@ class ControlOutput:
     saturation_names : tuple of 4 str
     estimate : ndarray, shape (8,)
         The observer's estimate x̂ = [φ φ̇ θ θ̇ ψ ψ̇ z ż] (before the anti-peaking bounds).
+    demand : ndarray, shape (4,)
+        What the law asked for, [U1 (N), U2, U3, U4 (N·m)], before output saturation.
     """
 
     u: np.ndarray
@@ -80,6 +82,7 @@ class ControlOutput:
     saturated: tuple[bool, bool, bool, bool]
     saturation_names: tuple[str, str, str, str]
     estimate: np.ndarray
+    demand: np.ndarray
 
 
 class AttitudeController:
@@ -116,13 +119,11 @@ class AttitudeController:
 
     def _neutral(self) -> ControlOutput:
         x = np.array(self.observer.x)
-        if self.output == "motors":
-            return ControlOutput(u=np.zeros(4), motors=np.zeros(4), rates=None, thrust=None,
-                                 saturated=(False,) * 4, saturation_names=self.saturation_names,  # type: ignore[arg-type]
-                                 estimate=x)
-        return ControlOutput(u=np.zeros(4), motors=None, rates=np.zeros(3), thrust=0.0,
+        motors = self.output == "motors"
+        return ControlOutput(u=np.zeros(4), motors=np.zeros(4) if motors else None,
+                             rates=None if motors else np.zeros(3), thrust=None if motors else 0.0,
                              saturated=(False,) * 4, saturation_names=self.saturation_names,  # type: ignore[arg-type]
-                             estimate=x)
+                             estimate=x, demand=np.zeros(4))
 
     def law(self, x_bounded: Sequence[float], command: Sequence[float]) -> list[float]:
         """u = −K_x·x + K_r·r on the model input [δU1 U2 U3 U4], with the yaw error wrapped.
@@ -176,19 +177,20 @@ class AttitudeController:
         u1 = self.weight + du1
         if self.tilt_compensation:
             u1 /= tilt_cos
+        demand = np.array((u1, u2, u3, u4))
         if self.output == "motors":
             mix = self.mixer.allocate((u1, u2, u3, u4))
             applied = mix.applied
             out = ControlOutput(u=np.array(applied), motors=np.array(self.mixer.motor_commands(mix.omega_squared)),
                                 rates=None, thrust=None, saturated=mix.saturated,
-                                saturation_names=self.saturation_names, estimate=np.array(obs.x))
+                                saturation_names=self.saturation_names, estimate=np.array(obs.x), demand=demand)
         else:
             sp = self.rate_output.setpoint((u1, u2, u3, u4), xb[0], xb[2], (xb[1], xb[3], xb[5]),
                                            self.hover_thrust)
             applied = sp.implied
             out = ControlOutput(u=np.array(applied), motors=None, rates=np.array(sp.rates), thrust=sp.thrust,
                                 saturated=sp.saturated, saturation_names=self.saturation_names,
-                                estimate=np.array(obs.x))
+                                estimate=np.array(obs.x), demand=demand)
         # the vertical acceleration the applied thrust gives is g − U1·cos φ·cos θ / m
         self._phi0 = [applied[0] * tilt_cos - self.weight, applied[1], applied[2], applied[3]]
         return out

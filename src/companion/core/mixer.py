@@ -81,9 +81,11 @@ class Mixer:
         self.lo = vehicle.omega_min**2
         self.hi = vehicle.omega_max**2
         self.omega_max = vehicle.omega_max
+        # rounding in M⁻¹·U must not turn a command exactly at a limit into a saturation
+        self._tol = 1e-9 * self.hi
 
     def _fits(self, w: Sequence[float]) -> bool:
-        lo, hi = self.lo, self.hi
+        lo, hi = self.lo - self._tol, self.hi + self._tol
         return all(lo <= v <= hi for v in w)
 
     def allocate(self, U: Sequence[float]) -> MixResult:
@@ -95,7 +97,7 @@ class Mixer:
         yaw = [u4 * a for a in c_y]
         raw = [t + a + y for t, a, y in zip(thrust, attitude, yaw, strict=True)]
         lo, hi = self.lo, self.hi
-        saturated = tuple(not lo <= v <= hi for v in raw)
+        saturated = tuple(not lo - self._tol <= v <= hi + self._tol for v in raw)
         if not any(saturated):
             w = raw
         else:
