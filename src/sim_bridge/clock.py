@@ -113,7 +113,7 @@ class LockstepGate:
 
     def resend_due(self, now: float) -> bool:
         """Whether the unanswered current tick should be sent again now."""
-        return not self.answered and now - self._sent_at >= self.resend_interval
+        return not self.answered and now - self._sent_at >= self.resend_interval - 1e-9
 
     def resent(self, now: float) -> None:
         """The current tick was sent again at ``now``."""
@@ -140,7 +140,7 @@ class LockstepGate:
     def fallback_due(self, now: float, armed: bool) -> bool:
         """Whether to fall back to real-time pacing now (armed, unanswered for fallback_timeout)."""
         return (armed and not self.in_fallback and not self.answered
-                and now - self._waiting_since >= self.fallback_timeout)
+                and now - self._waiting_since >= self.fallback_timeout - 1e-9)
 
     def next_fallback(self) -> float:
         """Wall time at which the fallback would fire if still unanswered."""

@@ -113,6 +113,7 @@ class Link:
             # No allow_unsigned_callback: only correctly signed frames count.
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.fd: int | None = getattr(self.conn, "fd", None)
+        self.datagrams = isinstance(self.conn, mavutil.mavudp)
 
     def send_bundle(self, msgs: Sequence[Any]) -> None:
         """Pack ``msgs`` with this link's sequence numbers (and signature) and write them at once."""
@@ -139,13 +140,23 @@ class Link:
             try:
                 msgs = self.mav.parse_buffer(bytearray(data) if isinstance(data, (bytes, bytearray)) else data)
             except Exception:   # robust parsing should not raise; belt and braces against odd bytes
-                self.mav.buf = bytearray()
-                self.mav.buf_index = 0
+                self._reset_parser()
                 out.append(None)
                 continue
             if msgs:
                 out.extend(msgs)
+            if self.datagrams and self.mav.buf_len() > 0:
+                # A datagram holds whole frames: a partial one left over is junk, and must not
+                # swallow the frames of the next datagram.
+                self._reset_parser()
+                out.append(None)
         return out
+
+    def _reset_parser(self) -> None:
+        mav = self.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
 
     def close(self) -> None:
         try:
@@ -492,7 +503,12 @@ class MavlinkServer:
 
     def _answer(self, tick_ms: int) -> None:
         gate = self.gate
-        if gate.answer(tick_ms) and gate.in_fallback:
+        current = gate.tick_ms if gate.tick_ms is not None else -1
+        answered = gate.answer(tick_ms)
+        # In fallback the clock runs on, so an answer may name a tick a few periods old: any answer
+        # to a recent tick shows the controller is back.
+        recent = answered or 0 <= current - tick_ms <= 10 * self.sim.control_period * 1000
+        if gate.in_fallback and recent:
             gate.leave_fallback()
             self.counters.lockstep_resumes += 1
             self._announce(apmod.SEVERITY_NOTICE, "Lockstep: answers back, lockstep resumed")

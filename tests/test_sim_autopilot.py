@@ -1,0 +1,261 @@
+"""Unit tests of the autopilot state machine (sim_bridge.autopilot) and the clocks, without sockets."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from companion.config import load_config
+from sim_bridge import autopilot as ap
+from sim_bridge.autopilot import Autopilot, Demand, Mode
+from sim_bridge.clock import LockstepGate, RealTimePacer
+
+CFG = load_config(None, sections=("autopilot",)).autopilot
+LOSS = CFG.offboard_loss_timeout
+MOTOR_LOSS = CFG.motor_setpoint_timeout
+
+
+def armed_offboard(t: float = 0.0, kind: str = "rates") -> Autopilot:
+    a = Autopilot(CFG)
+    assert a.arm_disarm(t, True, force=False, landed=True) == ap.MAV_RESULT_ACCEPTED
+    if kind == "rates":
+        assert a.on_rate_setpoint(t, (0.0, 0.0, 0.0), 0.5)
+    else:
+        assert a.on_motor_setpoint(t, (0.6, 0.6, 0.6, 0.6))
+    assert a.set_mode(t, 1, 6, 0) == ap.MAV_RESULT_ACCEPTED
+    return a
+
+
+def test_mode_encoding_is_px4s() -> None:
+    assert Mode.OFFBOARD.custom_mode == 6 << 16
+    assert Mode.LOITER.custom_mode == (4 << 16) | (3 << 24)
+    assert Mode.LAND.custom_mode == (4 << 16) | (6 << 24)
+    assert [m.label for m in Mode] == ["MANUAL", "OFFBOARD", "AUTO.LOITER", "AUTO.LAND"]
+    a = Autopilot(CFG)
+    assert a.base_mode() == ap.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert a.base_mode(lockstep=True) == 1 | 32
+    a.arm_disarm(0.0, True, force=False, landed=True)
+    assert a.base_mode() == 1 | 128
+
+
+def test_boots_disarmed_in_hold_and_idle() -> None:
+    a = Autopilot(CFG)
+    assert not a.armed and a.mode is Mode.LOITER and a.demand is Demand.IDLE
+    assert a.landed_state(True) == ap.LANDED_STATE_ON_GROUND
+    assert a.landed_state(False) == ap.LANDED_STATE_IN_AIR
+
+
+def test_offboard_needs_a_fresh_setpoint_one_is_enough() -> None:
+    a = Autopilot(CFG)
+    assert a.set_mode(0.0, 1, 6, 0) == ap.MAV_RESULT_TEMPORARILY_REJECTED
+    assert a.mode is Mode.LOITER
+    a.on_rate_setpoint(1.0, (0.0, 0.0, 0.0), 0.3)
+    # The armed bit ORed into param1 (129) is accepted as PX4 does.
+    assert a.set_mode(1.0 + LOSS * 0.99, 129, 6, 0) == ap.MAV_RESULT_ACCEPTED
+    assert a.mode is Mode.OFFBOARD
+    b = Autopilot(CFG)
+    b.on_rate_setpoint(1.0, (0.0, 0.0, 0.0), 0.3)
+    assert b.set_mode(1.0 + LOSS, 1, 6, 0) == ap.MAV_RESULT_TEMPORARILY_REJECTED
+
+
+def test_unknown_and_manual_modes_refused() -> None:
+    a = Autopilot(CFG)
+    assert a.set_mode(0.0, 1, 1, 0) == ap.MAV_RESULT_DENIED          # MANUAL: no stick input
+    assert a.set_mode(0.0, 1, 4, 4) == ap.MAV_RESULT_UNSUPPORTED     # AUTO.MISSION
+    assert a.set_mode(0.0, 0, 6, 0) == ap.MAV_RESULT_UNSUPPORTED     # no custom-mode flag
+    assert a.set_mode(0.0, 1, 4, 6) == ap.MAV_RESULT_DENIED          # land while disarmed
+
+
+def test_arming_and_in_air_disarm() -> None:
+    a = Autopilot(CFG)
+    assert a.arm_disarm(0.0, True, force=False, landed=True) == ap.MAV_RESULT_ACCEPTED
+    assert a.armed and a.demand is Demand.HOLD
+    assert a.arm_disarm(1.0, False, force=False, landed=False) == ap.MAV_RESULT_DENIED
+    assert a.armed
+    assert a.arm_disarm(1.0, False, force=True, landed=False) == ap.MAV_RESULT_ACCEPTED
+    assert not a.armed and a.demand is Demand.IDLE
+    a.arm_disarm(2.0, True, force=False, landed=True)
+    assert a.arm_disarm(2.0, False, force=False, landed=True) == ap.MAV_RESULT_ACCEPTED
+    assert any("denied" in text.lower() for _, text in a.messages)
+
+
+def test_arming_in_offboard_needs_the_stream() -> None:
+    a = Autopilot(CFG)
+    a.on_rate_setpoint(0.0, (0.0, 0.0, 0.0), 0.3)
+    a.set_mode(0.0, 1, 6, 0)
+    assert a.arm_disarm(5.0, True, force=False, landed=True) == ap.MAV_RESULT_DENIED
+    a.on_rate_setpoint(5.0, (0.0, 0.0, 0.0), 0.3)
+    assert a.arm_disarm(5.0, True, force=False, landed=True) == ap.MAV_RESULT_ACCEPTED
+    assert a.demand is Demand.RATES
+
+
+def test_rate_setpoint_loss_flies_last_setpoint_then_holds() -> None:
+    a = armed_offboard(0.0)
+    a.on_rate_setpoint(2.0, (0.1, 0.0, 0.0), 0.45)
+    assert a.next_deadline() == pytest.approx(2.0 + LOSS)
+    a.update(2.0 + LOSS * 0.999, landed=False)
+    assert a.mode is Mode.OFFBOARD and a.demand is Demand.RATES
+    assert a.rate_setpoint == (0.1, 0.0, 0.0) and a.thrust_setpoint == 0.45
+    a.update(2.0 + LOSS, landed=False)
+    assert a.mode is Mode.LOITER and a.demand is Demand.HOLD
+    assert a.counters.failsafes == 1
+    assert any("Failsafe" in text and "AUTO.LOITER" in text for _, text in a.messages)
+
+
+def test_motor_setpoint_loss_holds_at_once() -> None:
+    a = armed_offboard(0.0, kind="motors")
+    assert a.demand is Demand.MOTORS
+    a.on_motor_setpoint(1.0, (0.6, 0.6, 0.6, 0.6))
+    assert a.next_deadline() == pytest.approx(1.0 + MOTOR_LOSS)
+    a.update(1.0 + MOTOR_LOSS * 0.99, landed=False)
+    assert a.mode is Mode.OFFBOARD
+    a.update(1.0 + MOTOR_LOSS, landed=False)
+    assert a.mode is Mode.LOITER and a.demand is Demand.HOLD
+    assert any("motor" in text for _, text in a.messages)
+
+
+def test_offboard_with_a_stale_motor_setpoint_holds_immediately() -> None:
+    a = Autopilot(CFG)
+    a.arm_disarm(0.0, True, force=False, landed=True)
+    a.on_motor_setpoint(0.0, (0.6, 0.6, 0.6, 0.6))
+    assert a.set_mode(0.5, 1, 6, 0) == ap.MAV_RESULT_ACCEPTED   # stream alive by COM_OF_LOSS_T …
+    assert a.mode is Mode.LOITER                                # … but motors are never held open-loop
+
+
+def test_land_then_auto_disarm_after_delay() -> None:
+    a = armed_offboard(0.0)
+    assert a.land(1.0) == ap.MAV_RESULT_ACCEPTED
+    assert a.mode is Mode.LAND and a.demand is Demand.LAND
+    assert a.landed_state(False) == ap.LANDED_STATE_LANDING
+    a.update(3.0, landed=False)
+    a.update(4.0, landed=True)                       # touchdown
+    assert a.next_deadline() == pytest.approx(4.0 + CFG.land_disarm_delay)
+    a.update(4.0 + CFG.land_disarm_delay * 0.99, landed=True)
+    assert a.armed
+    a.update(4.0 + CFG.land_disarm_delay, landed=True)
+    assert not a.armed and a.demand is Demand.IDLE and a.counters.auto_disarms == 1
+
+
+def test_bounce_restarts_touchdown_timer() -> None:
+    a = armed_offboard(0.0)
+    a.land(0.0)
+    a.update(1.0, landed=True)
+    a.update(2.0, landed=False)
+    a.update(2.5, landed=True)
+    a.update(1.0 + CFG.land_disarm_delay, landed=True)
+    assert a.armed
+    a.update(2.5 + CFG.land_disarm_delay, landed=True)
+    assert not a.armed
+
+
+def test_setpoints_outside_offboard_do_not_fly() -> None:
+    a = Autopilot(CFG)
+    a.arm_disarm(0.0, True, force=False, landed=True)
+    v = a.demand_version
+    a.on_rate_setpoint(0.0, (0.0, 0.0, 0.0), 0.9)
+    assert a.demand is Demand.HOLD and a.demand_version == v
+
+
+def test_hold_is_not_recommanded_by_setpoints_but_rates_are() -> None:
+    a = armed_offboard(0.0)
+    v = a.demand_version
+    a.on_rate_setpoint(0.01, (0.0, 0.0, 0.0), 0.4)
+    assert a.demand_version == v + 1
+
+
+@pytest.mark.parametrize("rates, thrust", [
+    ((math.nan, 0.0, 0.0), 0.5), ((0.0, math.inf, 0.0), 0.5), ((0.0, 0.0, 0.0), math.nan),
+    ((0.0, 0.0, 0.0), 1.5), ((0.0, 0.0, 0.0), -0.1), ((100.0, 0.0, 0.0), 0.5)])
+def test_bad_rate_setpoints_rejected_and_counted(rates: tuple[float, float, float], thrust: float) -> None:
+    a = armed_offboard(0.0)
+    before = (a.rate_setpoint, a.thrust_setpoint, a.last_rate_t)
+    assert not a.on_rate_setpoint(0.5, rates, thrust)
+    assert a.counters.rejected_setpoints == 1
+    assert (a.rate_setpoint, a.thrust_setpoint, a.last_rate_t) == before
+    a.update(LOSS, landed=False)   # a rejected setpoint does not keep the stream alive
+    assert a.mode is Mode.LOITER
+
+
+@pytest.mark.parametrize("u", [(0.5, 0.5, math.nan, 0.5), (0.5, 0.5, 0.5, 1.2), (-0.3, 0.5, 0.5, 0.5)])
+def test_bad_motor_setpoints_rejected(u: tuple[float, ...]) -> None:
+    a = armed_offboard(0.0, kind="motors")
+    assert not a.on_motor_setpoint(0.01, u)
+    assert a.counters.rejected_setpoints == 1
+    assert a.motor_setpoint == (0.6, 0.6, 0.6, 0.6)
+
+
+def test_rates_limited_to_max_rate() -> None:
+    a = armed_offboard(0.0)
+    lim = CFG.rate_loop.max_rate
+    assert a.on_rate_setpoint(0.1, (lim.roll * 1.5, -lim.pitch * 1.2, 0.0), 0.5)
+    assert a.rate_setpoint == (lim.roll, -lim.pitch, 0.0)
+
+
+@given(st.lists(st.tuples(st.sampled_from(["rate", "motor", "arm", "disarm", "offboard", "hold", "land",
+                                            "update"]),
+                          st.floats(0.0, 0.3), st.booleans()), max_size=40))
+def test_invariants_under_any_sequence(ops: list[tuple[str, float, bool]]) -> None:
+    """Whatever arrives: disarmed means idle; OFFBOARD flying motors means a motor setpoint < timeout old."""
+    a = Autopilot(CFG)
+    t = 0.0
+    for op, dt, landed in ops:
+        t += dt
+        if op == "rate":
+            a.on_rate_setpoint(t, (0.0, 0.1, 0.0), 0.4)
+        elif op == "motor":
+            a.on_motor_setpoint(t, (0.6, 0.6, 0.6, 0.6))
+        elif op == "arm":
+            a.arm_disarm(t, True, force=False, landed=landed)
+        elif op == "disarm":
+            a.arm_disarm(t, False, force=False, landed=landed)
+        elif op == "offboard":
+            a.set_mode(t, 1, 6, 0)
+        elif op == "hold":
+            a.set_mode(t, 1, 4, 3)
+        elif op == "land":
+            a.land(t)
+        else:
+            a.update(t, landed)
+        a.update(t, landed)
+        if not a.armed:
+            assert a.demand is Demand.IDLE
+        if a.demand is Demand.MOTORS:
+            assert a.mode is Mode.OFFBOARD and t - a.last_motor_t < MOTOR_LOSS
+        if a.demand is Demand.RATES:
+            assert a.mode is Mode.OFFBOARD and t - a.newest_setpoint_t() < LOSS
+        assert a.mode_name in ap.MODE_NAMES
+
+
+# ------------------------------------------------------------------ clocks
+
+
+def test_pacer_absolute_deadlines_do_not_drift() -> None:
+    p = RealTimePacer(0.004, speed=2.0)
+    p.start(100.0)
+    for k in range(1, 1001):
+        assert p.deadline() == pytest.approx(100.0 + k * 0.002)
+        p.consume(p.deadline() + 0.0007)   # always a bit late: the schedule must not slide
+    assert p.overruns == 0 and p.slips == 0
+
+
+def test_pacer_reanchors_when_far_behind() -> None:
+    p = RealTimePacer(0.01)
+    p.start(0.0)
+    p.consume(5.0)
+    assert p.slips == 1 and p.deadline() == pytest.approx(5.01)
+
+
+def test_lockstep_gate() -> None:
+    g = LockstepGate(0.1, 0.5)
+    g.tick_sent(40, now=10.0)
+    assert not g.resend_due(10.05) and g.resend_due(10.1)
+    assert not g.fallback_due(11.0, armed=False)          # disarmed: wait forever
+    assert g.fallback_due(10.5, armed=True)
+    g.activity(10.4)                                       # a command was handled
+    assert not g.fallback_due(10.8, armed=True)
+    assert not g.answer(36) and not g.answered             # an old tick's answer
+    assert g.answer(40) and g.answered
+    assert not g.resend_due(20.0) and not g.fallback_due(20.0, armed=True)
