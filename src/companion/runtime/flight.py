@@ -141,6 +141,7 @@ class Flight:
         self.scenario = scenario
         self.link = link
         self.log = log
+        self.printer = printer
         self.say = (lambda _msg: None) if settings.quiet else printer
         self.clock = clock
         self.ctrl = AttitudeController(cfg.vehicle, cfg.controller)
@@ -185,6 +186,7 @@ class Flight:
         self.granted_alt_interval = self.period
         self.rate_check_counts: dict[str, int] | None = None
         self.logged_landed = False
+        self.loop_started = False
 
     # ------------------------------------------------------------------ printing
     def note(self, text: str) -> None:
@@ -204,7 +206,8 @@ class Flight:
             self.link.service(now)
             self.link.wait_readable(min(0.02, give_up - now))
             self.inbox.fill()
-            if not self.vehicle_clock:
+            if not (self.vehicle_clock and self.loop_started):
+                # before the first tick is answered nothing is tick-bound: take it all in
                 self.inbox.process_all()
             if self.stop_requested >= 2:
                 raise FlightAbort(EXIT_INTERRUPTED, "interrupted twice", hold=True)
@@ -560,6 +563,7 @@ class Flight:
         if self.t_first is None:
             self.t_first = t
             self.wall_first = now
+            self.loop_started = True
             self.rate_check_counts = dict(self.tel.message_counts)
         self.link.heartbeat(now)
         self.link.service(now)
@@ -712,8 +716,12 @@ class Flight:
             self.log.write_summary(summary)
             self.log.close()
             self.link.close()
-        level = "done" if code in (EXIT_OK,) else "exit"
-        self.note(f"{level} ({code}): {reason}")
+        if code == EXIT_OK:
+            self.note(f"done ({code}): {reason}")
+        else:
+            # a failure is always said, --quiet or not
+            self.events.append(f"exit ({code}): {reason}")
+            self.printer(f"companion run: exit {code}: {reason}")
         return FlightResult(code, reason, summary)
 
     def summary(self, code: int, reason: str) -> dict[str, Any]:

@@ -296,14 +296,25 @@ class MavLink:
                 msgs = mav.parse_buffer(data)
             except Exception:  # robust parsing returns BAD_DATA; anything else is also just bad bytes
                 self.counters.rx_bad += 1
-                mav.buf = bytearray()
-                mav.buf_index = 0
+                self._reset_parser()
                 continue
+            if self._is_udp and mav.buf_len() > 0:
+                # A datagram holds whole frames: a partial one left over is garbage and must not
+                # swallow the next datagram's frames.
+                self.counters.rx_bad += 1
+                self._reset_parser()
             if not msgs:
                 continue
             for msg in msgs:
                 self._accept(msg, out)
         return out
+
+    def _reset_parser(self) -> None:
+        mav = self.conn.mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
 
     def _accept(self, msg: Any, out: list[Any]) -> None:
         c = self.counters

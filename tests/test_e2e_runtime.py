@@ -1,0 +1,325 @@
+"""End to end: `sim-bridge` and `companion run` as separate OS processes over UDP on loopback.
+
+Free ports, default sensor noise, the paper's vehicle at 250 Hz, lockstep. One lockstep flight per
+output over the bundled scenario is shared by the metric assertions (module-scoped fixtures); the
+motors flight is flown twice for the determinism check. The failure tests fly a few seconds only.
+Timeouts here are guards against hangs on a slow machine, never assertions.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.config import load_config
+from companion.metrics import compute_metrics, metrics_table
+from companion.runtime.flight_log import log_paths, read_csv
+
+pytestmark = pytest.mark.e2e
+
+ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
+GUARD = 300.0  # s: a hung process fails the test instead of the CI job
+
+# Issue 4 bounds: (roll/pitch deg, yaw deg, z m, angle-rate RMS rad/s, climb-rate RMS m/s)
+BOUNDS = {"motors": (0.5, 1.0, 0.1, 0.05, 0.15), "rates": (1.0, 1.5, 0.1, 0.05, 0.15)}
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def sim_cmd(port: int, truth: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--mavlink", f"udpout:127.0.0.1:{port}",
+            "--truth-log", str(truth), *extra]
+
+
+def companion_cmd(port: int, output: str, log: Path, *extra: str) -> list[str]:
+    return [sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}", "--arm",
+            "--output", output, "--log", str(log), "--quiet", *extra]
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 30.0) -> tuple[int, str, str]:
+    """Stop a process we started (by its own handle) and collect its output."""
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+    return proc.returncode, out, err
+
+
+@dataclass
+class Flown:
+    code: int
+    stdout: str
+    stderr: str
+    sim_stderr: str
+    log: Path
+    flight: dict[str, list[Any]]
+    truth: dict[str, list[Any]]
+    summary: dict[str, Any]
+    wall: float
+    sim_time: float
+
+    @property
+    def fallbacks(self) -> int:
+        m = re.search(r"lockstep fallbacks (\d+)", self.sim_stderr)
+        return int(m.group(1)) if m else -1
+
+
+def fly(directory: Path, name: str, output: str, *extra: str) -> Flown:
+    """One lockstep flight of the bundled scenario; the simulator is stopped once the companion exits."""
+    port = free_udp_port()
+    truth = directory / f"{name}.truth.csv"
+    log = directory / f"{name}.csv"
+    sim = subprocess.Popen(sim_cmd(port, truth), env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)
+    try:
+        start = time.monotonic()
+        comp = subprocess.run(companion_cmd(port, output, log, *extra), env=ENV, capture_output=True,
+                              text=True, timeout=GUARD)
+        wall = time.monotonic() - start
+    finally:
+        _, _, sim_err = stop(sim)
+    flight = read_csv(log)
+    summary = json.loads(log_paths(log)[2].read_text())
+    truth_cols = read_csv(truth)
+    return Flown(comp.returncode, comp.stdout, comp.stderr, sim_err, log, flight, truth_cols, summary, wall,
+                 float(truth_cols["t"][-1]))
+
+
+def report(name: str, flown: Flown, metrics: Any) -> None:
+    print(f"\n[{name}] exit {flown.code}, {flown.sim_time:.1f} s simulated in {flown.wall:.1f} s wall "
+          f"({flown.sim_time / flown.wall:.1f}x real time), fallbacks {flown.fallbacks}")
+    print(metrics_table(metrics))
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config(None)
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory):
+    """Lazily flown, cached flights: name -> Flown."""
+    directory = tmp_path_factory.mktemp("e2e")
+    cache: dict[str, Flown] = {}
+    scale = {"rates_k07": 0.7, "rates_k13": 1.3}
+    base_gain = load_config(None).controller.rate_loop_model.gain
+
+    def get(name: str) -> Flown:
+        if name not in cache:
+            output = "motors" if name.startswith("motors") else "rates"
+            extra: list[str] = []
+            if name in scale:
+                for axis in ("roll", "pitch", "yaw"):
+                    extra += ["--set", f"controller.rate_loop_model.gain.{axis}="
+                                       f"{getattr(base_gain, axis) * scale[name]!r}"]
+            cache[name] = fly(directory, name, output, *extra)
+        return cache[name]
+
+    return get
+
+
+def check_bounds(flown: Flown, m: Any, output: str, factor: float = 1.0) -> None:
+    tilt, yaw, z, rate, climb = (b * factor for b in BOUNDS[output])
+    ch = m.channels
+    assert flown.code == 0, flown.stderr
+    assert m.rows > 40 * 250 * 0.95  # the whole 44 s scenario was flown
+    assert math.degrees(ch["roll"]["max_ref_deviation"]) < tilt
+    assert math.degrees(ch["pitch"]["max_ref_deviation"]) < tilt
+    assert math.degrees(ch["yaw"]["max_ref_deviation"]) < yaw
+    assert ch["z"]["max_ref_deviation"] < z
+    for axis in ("roll", "pitch", "yaw"):
+        assert ch[axis]["rms_rate_estimate_error"] < rate
+    assert ch["z"]["rms_rate_estimate_error"] < climb
+
+
+@pytest.mark.parametrize("output", ["motors", "rates"])
+def test_lockstep_flight_follows_the_reference_model(flights, cfg, output):
+    flown = flights(output)
+    m = compute_metrics(flown.flight, flown.truth, cfg.controller)
+    report(output, flown, m)
+    check_bounds(flown, m, output)
+    # the companion's own view agrees that it flew: offboard the whole scenario, no overrun counted
+    assert flown.summary["exit_code"] == 0
+    assert flown.summary["loop"]["overruns"] == 0
+    assert flown.fallbacks == 0
+    # the log covers preflight, scenario and land, with the roll doublet visible in the truth
+    phases = set(flown.flight["phase"])
+    assert {"preflight", "scenario", "land"} <= phases
+    assert max(flown.truth["roll"]) > math.radians(9.0)
+    assert min(flown.truth["roll"]) < math.radians(-9.0)
+
+
+@pytest.mark.parametrize("name", ["rates_k07", "rates_k13"])
+def test_rates_output_tolerates_a_wrong_rate_loop_gain(flights, cfg, name):
+    flown = flights(name)
+    m = compute_metrics(flown.flight, flown.truth, cfg.controller)
+    report(name, flown, m)
+    check_bounds(flown, m, "rates", factor=2.0)
+
+
+def test_the_same_lockstep_flight_twice_is_identical(flights):
+    a, b = flights("motors"), flights("motors_again")
+    assert a.fallbacks == 0 and b.fallbacks == 0
+    assert a.log.read_bytes() == b.log.read_bytes()
+    # the truth logs agree row for row over the span both simulators ran (each stops some wall-clock
+    # time after its companion has exited, while frozen in lockstep)
+    n = min(len(a.truth["t"]), len(b.truth["t"]))
+    assert a.truth["t"][n - 1] >= a.flight["t"][-1]
+    for col in a.truth:
+        assert a.truth[col][:n] == b.truth[col][:n], col
+
+
+# --------------------------------------------------------------------------- failures
+
+
+def wait_for_scenario_time(log: Path, seconds: float, proc: subprocess.Popen, guard: float = 120.0) -> float:
+    """Poll the flight log until its scenario rows reach ``seconds``; return the last row's t."""
+    give_up = time.monotonic() + guard
+    t0 = None
+    while time.monotonic() < give_up:
+        assert proc.poll() is None, "companion exited early"
+        if log.exists():
+            lines = log.read_text().splitlines()
+            if len(lines) > 2:
+                header = lines[0].split(",")
+                it, ip = header.index("t"), header.index("phase")
+                for line in lines[1:]:
+                    cells = line.split(",")
+                    if len(cells) == len(header) and cells[ip] == "scenario":
+                        t0 = float(cells[it])
+                        break
+                last = lines[-1].split(",")
+                if t0 is not None and len(last) == len(header) and float(last[it]) - t0 >= seconds:
+                    return float(last[it])
+        time.sleep(0.05)
+    raise AssertionError("flight never reached the scenario time")
+
+
+@pytest.mark.parametrize("output", ["motors", "rates"])
+def test_companion_killed_the_vehicle_fails_safe(tmp_path, cfg, output):
+    port = free_udp_port()
+    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
+    sim = subprocess.Popen(sim_cmd(port, truth), env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)
+    comp = subprocess.Popen(companion_cmd(port, output, log), env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for_scenario_time(log, 9.0, comp)  # in the +10° roll step
+        comp.kill()
+        comp.communicate(timeout=30)
+        time.sleep(4.0)  # 0.5 s to the real-time fallback, then seconds of simulated hold
+    finally:
+        if comp.poll() is None:
+            comp.kill()
+            comp.communicate()
+        _, _, _sim_err = stop(sim)
+    flight, tr = read_csv(log), read_csv(truth)
+    t_last = flight["t"][-1]  # the last tick the companion answered (rows are written as answered)
+    after = [i for i, t in enumerate(tr["t"]) if t > t_last + 1e-9]
+    assert tr["t"][-1] > t_last + 1.5, "the simulator did not go on after the companion died"
+    left = [i for i in after if tr["mode"][i] != "OFFBOARD"]
+    assert left, "no failsafe"
+    t_failsafe = tr["t"][left[0]] - t_last
+    period = 1.0 / cfg.controller.loop_rate_hz
+    ap = load_config(None).autopilot
+    timeout = ap.motor_setpoint_timeout if output == "motors" else ap.offboard_loss_timeout
+    print(f"\n[{output} SIGKILL] failsafe {tr['mode'][left[0]]} {t_failsafe:.3f} s (sim) after the last answer")
+    assert timeout - period - 1e-6 <= t_failsafe <= timeout + 2 * period + 1e-6
+    assert all(tr["mode"][i] == "AUTO.LOITER" for i in left)
+    worst = max(max(abs(tr["roll"][i]), abs(tr["pitch"][i])) for i in after)
+    print(f"[{output} SIGKILL] worst tilt after the kill {math.degrees(worst):.2f} deg")
+    assert worst < math.radians(15.0)
+
+
+def test_simulator_killed_companion_exits_3_with_a_complete_log(tmp_path):
+    port = free_udp_port()
+    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
+    sim = subprocess.Popen(sim_cmd(port, truth), env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)
+    comp = subprocess.Popen(companion_cmd(port, "rates", log), env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for_scenario_time(log, 3.0, comp)
+        sim.kill()
+        killed = time.monotonic()
+        out, err = comp.communicate(timeout=60)
+        latency = time.monotonic() - killed
+    finally:
+        if comp.poll() is None:
+            comp.kill()
+            comp.communicate()
+        stop(sim, signal.SIGKILL)
+    print(f"\n[sim killed] companion exit {comp.returncode} {latency:.2f} s after the kill")
+    assert comp.returncode == 3
+    assert "link lost" in err
+    flight = read_csv(log)
+    lines = log.read_text().splitlines()
+    assert len(lines) == len(flight["t"]) + 1  # every row complete
+    summary = json.loads(log_paths(log)[2].read_text())
+    assert summary["exit_code"] == 3 and "link lost" in summary["exit_reason"]
+    assert "exit 3" in out
+
+
+def test_vehicle_leaving_offboard_exits_4(tmp_path):
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    port, gcs_port = free_udp_port(), free_udp_port()
+    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
+    sim = subprocess.Popen(sim_cmd(port, truth, "--mavlink", f"udpout:127.0.0.1:{gcs_port}"), env=ENV,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    comp = subprocess.Popen(companion_cmd(port, "motors", log), env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        assert gcs.wait_heartbeat(timeout=30) is not None
+        wait_for_scenario_time(log, 2.0, comp)
+        # a pilot takes over: the ground station switches the vehicle to hold
+        gcs.mav.command_long_send(1, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0)
+        _out, err = comp.communicate(timeout=60)
+    finally:
+        if comp.poll() is None:
+            comp.kill()
+            comp.communicate()
+        _, _, _sim_err = stop(sim)
+        gcs.close()
+    assert comp.returncode == 4, err
+    assert "left OFFBOARD" in err and "AUTO.LOITER" in err
+
+
+def test_no_vehicle_exits_1(tmp_path):
+    port = free_udp_port()
+    comp = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
+                           "--heartbeat-timeout", "1"], env=ENV, capture_output=True, text=True, timeout=60)
+    assert comp.returncode == 1
+    assert "no vehicle heartbeat" in comp.stderr
+
+
+def test_busy_port_exits_1(tmp_path):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        comp = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--connect",
+                               f"udpin:127.0.0.1:{port}", "--heartbeat-timeout", "1"],
+                              env=ENV, capture_output=True, text=True, timeout=60)
+    assert comp.returncode == 1
+    assert "busy" in comp.stderr

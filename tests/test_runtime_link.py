@@ -1,0 +1,234 @@
+"""The companion's MAVLink link over real UDP sockets against a scripted pymavlink vehicle."""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink
+
+from companion.config import ConfigError
+from companion.runtime.link import LinkError, LinkIds, MavLink, px4_mode_name, read_signing_key
+
+GUARD = 10.0  # s, wall-clock guard against hangs only
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Vehicle:
+    """A scripted vehicle (1/1) talking to the companion's udpin port."""
+
+    def __init__(self, port: int, sysid: int = 1, compid: int = 1, key: bytes | None = None) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid,
+                                               source_component=compid)
+        if key is not None:
+            self.conn.setup_signing(key, sign_outgoing=True)
+
+    def heartbeat(self) -> None:
+        self.conn.mav.heartbeat_send(2, 12, 1, 6 << 16, 4)
+
+    def recv(self, kind: str, timeout: float = GUARD):
+        return self.conn.recv_match(type=kind, blocking=True, timeout=timeout)
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+@pytest.fixture
+def pair():
+    port = free_udp_port()
+    link = MavLink(f"udpin:127.0.0.1:{port}", LinkIds(), command_timeout=0.05, command_retries=3)
+    link.open()
+    vehicle = Vehicle(port)
+    vehicle.heartbeat()
+    yield link, vehicle, port
+    link.close()
+    vehicle.close()
+
+
+def pump(link: MavLink, until, guard: float = GUARD) -> list:
+    got = []
+    end = time.monotonic() + guard
+    while time.monotonic() < end:
+        link.service()
+        link.wait_readable(0.01)
+        got += link.receive()
+        if until(got):
+            return got
+    raise AssertionError("condition never met")
+
+
+def test_heartbeat_is_an_onboard_controller(pair):
+    link, vehicle, _ = pair
+    pump(link, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
+    link.heartbeat(force=True)
+    hb = vehicle.recv("HEARTBEAT")
+    assert hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+    assert hb.autopilot == mavlink.MAV_AUTOPILOT_INVALID
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 191)
+
+
+def test_unanswered_command_is_retried_with_confirmation_then_times_out(pair):
+    link, vehicle, _ = pair
+    pump(link, lambda got: got)
+    tr = link.arm(True)
+    confirmations = []
+    end = time.monotonic() + GUARD
+    while not tr.done and time.monotonic() < end:
+        link.service()
+        link.receive()
+        m = vehicle.conn.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.01)
+        if m is not None:
+            confirmations.append(m.confirmation)
+    assert confirmations == [0, 1, 2, 3]
+    assert tr.result_name == "NO ACK" and not tr.accepted
+    assert link.counters.command_retries == 3
+
+
+def test_temporarily_rejected_is_retried_and_in_progress_waits(pair):
+    link, vehicle, _ = pair
+    pump(link, lambda got: got)
+    tr = link.set_mode_px4(6, label="OFFBOARD")
+    answers = iter([mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_IN_PROGRESS,
+                    mavlink.MAV_RESULT_ACCEPTED])
+    seen = []
+    end = time.monotonic() + GUARD
+    pending_answer = None
+    while not tr.done and time.monotonic() < end:
+        link.service()
+        link.receive()
+        m = vehicle.conn.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.01)
+        if m is not None:
+            seen.append(m.confirmation)
+            result = next(answers)
+            vehicle.conn.mav.command_ack_send(m.command, result, 0, 0, 1, 191)
+            if result == mavlink.MAV_RESULT_IN_PROGRESS:
+                pending_answer = m.command
+        elif pending_answer is not None:
+            vehicle.conn.mav.command_ack_send(pending_answer, next(answers), 0, 0, 1, 191)
+            pending_answer = None
+    assert tr.accepted
+    assert tr.history == ["TEMPORARILY_REJECTED", "IN_PROGRESS", "ACCEPTED"]
+    assert seen == [0, 1]  # one resend after the rejection, none while in progress
+
+
+def test_denied_is_final(pair):
+    link, vehicle, _ = pair
+    pump(link, lambda got: got)
+    tr = link.arm(True)
+    m = vehicle.recv("COMMAND_LONG")
+    vehicle.conn.mav.command_ack_send(m.command, mavlink.MAV_RESULT_DENIED, 0, 0, 1, 191)
+    pump(link, lambda got: tr.done)
+    assert tr.result_name == "DENIED"
+
+
+def test_ack_addressed_to_someone_else_is_ignored(pair):
+    link, vehicle, _ = pair
+    pump(link, lambda got: got)
+    tr = link.arm(True)
+    m = vehicle.recv("COMMAND_LONG")
+    vehicle.conn.mav.command_ack_send(m.command, mavlink.MAV_RESULT_ACCEPTED, 0, 0, 255, 190)
+    vehicle.conn.mav.command_ack_send(m.command, mavlink.MAV_RESULT_DENIED, 0, 0, 1, 191)
+    pump(link, lambda got: tr.done)
+    assert tr.result_name == "DENIED"
+    assert link.counters.rx_foreign >= 1
+
+
+def test_foreign_echo_and_garbage_are_counted_and_dropped(pair):
+    link, vehicle, port = pair
+    pump(link, lambda got: got)
+    other = Vehicle(port, sysid=2, compid=1)
+    echo = Vehicle(port, sysid=1, compid=191)
+    try:
+        other.conn.mav.attitude_send(1, 0.5, 0, 0, 0, 0, 0)
+        echo.conn.mav.attitude_send(1, 0.5, 0, 0, 0, 0, 0)
+        raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        raw.sendto(b"\xfd\x09\x00\x00\x00\x01\x01\x1e\x00\x00garbage-with-bad-crc", ("127.0.0.1", port))
+        raw.sendto(bytes(range(256)), ("127.0.0.1", port))
+        raw.close()
+        vehicle.conn.mav.attitude_send(2, 0.1, 0.2, 0.3, 0, 0, 0)
+        got = pump(link, lambda got: any(m.get_type() == "ATTITUDE" for m in got))
+    finally:
+        other.close()
+        echo.close()
+    att = [m for m in got if m.get_type() == "ATTITUDE"]
+    assert len(att) == 1 and att[0].roll == pytest.approx(0.1)
+    c = link.counters
+    assert c.rx_foreign >= 1 and c.rx_echo >= 1 and c.rx_bad >= 1
+
+
+def test_signing_drops_unsigned_frames(tmp_path):
+    key = bytes(range(32))
+    port = free_udp_port()
+    link = MavLink(f"udpin:127.0.0.1:{port}", LinkIds(), signing_key=key)
+    link.open()
+    plain, signed = Vehicle(port), Vehicle(port, key=key)
+    try:
+        plain.conn.mav.attitude_send(1, 0.5, 0, 0, 0, 0, 0)
+        signed.conn.mav.attitude_send(2, 0.1, 0, 0, 0, 0, 0)
+        got = pump(link, lambda got: any(m.get_type() == "ATTITUDE" for m in got))
+        assert [m.roll for m in got if m.get_type() == "ATTITUDE"] == [pytest.approx(0.1)]
+        assert link.counters.rx_bad_signature >= 1
+        link.heartbeat(force=True)
+        hb = signed.recv("HEARTBEAT")
+        assert hb.get_signed()
+    finally:
+        link.close()
+        plain.close()
+        signed.close()
+
+
+def test_signing_key_file(tmp_path):
+    good = tmp_path / "key.hex"
+    good.write_text("ab" * 32 + "\n")
+    assert read_signing_key(good) == bytes([0xAB]) * 32
+    bad = tmp_path / "bad.hex"
+    bad.write_text("xyz")
+    with pytest.raises(ConfigError, match="64 hexadecimal"):
+        read_signing_key(bad)
+    with pytest.raises(ConfigError, match="no such file"):
+        read_signing_key(tmp_path / "missing")
+
+
+def test_tlog_is_readable_by_pymavlink(tmp_path):
+    port = free_udp_port()
+    tlog = tmp_path / "f.tlog"
+    link = MavLink(f"udpin:127.0.0.1:{port}", LinkIds(), tlog=tlog)
+    link.open()
+    vehicle = Vehicle(port)
+    try:
+        vehicle.heartbeat()
+        pump(link, lambda got: got)
+        link.heartbeat(force=True)
+        link.send_rates(10, (0.1, 0.2, 0.3), 0.4)
+    finally:
+        link.close()
+        vehicle.close()
+    reader = mavutil.mavlink_connection(str(tlog))
+    kinds = []
+    while (m := reader.recv_match()) is not None:
+        kinds.append(m.get_type())
+    assert kinds == ["HEARTBEAT", "HEARTBEAT", "SET_ATTITUDE_TARGET"]
+
+
+def test_busy_port_is_a_link_error():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        with pytest.raises(LinkError, match="busy"):
+            MavLink(f"udpin:127.0.0.1:{port}", LinkIds()).open()
+
+
+def test_px4_mode_names():
+    assert px4_mode_name(6 << 16) == "OFFBOARD"
+    assert px4_mode_name((4 << 16) | (3 << 24)) == "AUTO.LOITER"
+    assert px4_mode_name((4 << 16) | (6 << 24)) == "AUTO.LAND"

@@ -1,0 +1,95 @@
+"""Scenario YAML loader and the pure command function."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from companion.config import ConfigError
+from companion.scenario import load_scenario, parse_scenario
+
+
+def test_bundled_scenario_is_the_papers_doublets():
+    sc = load_scenario(None)
+    assert sc.duration == 44.0
+    d = math.radians(10.0)
+    # (t, roll, pitch, yaw relative, altitude up)
+    expected = [(0.0, 0, 0, 0, 2.0), (7.99, 0, 0, 0, 2.0), (8.0, d, 0, 0, 2.0), (12.0, -d, 0, 0, 2.0),
+                (16.0, 0, 0, 0, 2.0), (20.0, 0, d, 0, 2.0), (24.0, 0, -d, 0, 2.0), (28.0, 0, 0, 0, 2.0),
+                (32.0, 0, 0, d, 2.0), (38.0, 0, 0, 0, 2.0), (43.9, 0, 0, 0, 2.0)]
+    for t, *values in expected:
+        assert sc.relative_command(t) == pytest.approx(tuple(values), abs=1e-12), t
+    assert sc.change_times() == (0.0, 8.0, 12.0, 16.0, 20.0, 24.0, 28.0, 32.0, 38.0)
+
+
+def test_command_at_is_in_controller_convention():
+    sc = load_scenario(None)
+    # yaw relative to the takeoff heading (continuous), altitude up becomes z down from the takeoff z
+    roll, pitch, yaw, z = sc.command_at(33.0, yaw0=3.0, z0=0.25)
+    assert (roll, pitch) == (0.0, 0.0)
+    assert yaw == pytest.approx(3.0 + math.radians(10.0))  # past π: not wrapped
+    assert z == pytest.approx(0.25 - 2.0)
+    assert sc.command_at(-1.0) == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_ramp_interpolates_from_the_value_at_its_start():
+    sc = parse_scenario({"duration": 10, "segments": [
+        {"at": 1, "channel": "roll", "kind": "step", "to": 5},
+        {"at": 2, "channel": "roll", "kind": "ramp", "to": 15, "over": 2}]})
+    assert sc.channel_value("roll", 1.5) == pytest.approx(math.radians(5))
+    assert sc.channel_value("roll", 3.0) == pytest.approx(math.radians(10))
+    assert sc.channel_value("roll", 4.0) == pytest.approx(math.radians(15))
+    assert sc.channel_value("roll", 9.0) == pytest.approx(math.radians(15))
+
+
+@pytest.mark.parametrize(("data", "key"), [
+    ([], "file"),
+    ({"segments": []}, "duration"),
+    ({"duration": -1, "segments": []}, "duration"),
+    ({"duration": 5, "extra": 1}, "extra"),
+    ({"duration": 5, "segments": [{"at": 0, "channel": "throttle", "kind": "step", "to": 1}]},
+     "segments[0].channel"),
+    ({"duration": 5, "segments": [{"at": 0, "channel": "roll", "kind": "jump", "to": 1}]}, "segments[0].kind"),
+    ({"duration": 5, "segments": [{"at": 0, "channel": "roll", "kind": "ramp", "to": 1}]}, "segments[0].over"),
+    ({"duration": 5, "segments": [{"at": 0, "channel": "roll", "kind": "step", "to": "x"}]}, "segments[0].to"),
+    ({"duration": 5, "segments": [{"at": 0, "channel": "roll", "kind": "step"}]}, "segments[0].to"),
+    ({"duration": 5, "segments": [{"at": 0, "channel": "altitude", "kind": "step", "to": -1}]},
+     "segments[0].to"),
+    ({"duration": 5, "segments": [{"at": 0, "channel": "roll", "kind": "ramp", "to": 1, "over": 3},
+                                  {"at": 1, "channel": "roll", "kind": "step", "to": 2}]}, "segments[1].at"),
+    ({"duration": 5, "segments": [{"at": float("nan"), "channel": "roll", "kind": "step", "to": 1}]},
+     "segments[0].at"),
+])
+def test_bad_scenarios_name_the_key(data, key):
+    with pytest.raises(ConfigError) as info:
+        parse_scenario(data, "sc.yaml")
+    assert info.value.key == key
+    assert str(info.value).startswith("sc.yaml: ")
+
+
+def test_missing_file_and_bad_yaml(tmp_path):
+    with pytest.raises(ConfigError, match="no such file"):
+        load_scenario(tmp_path / "nope.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("duration: [1,\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_scenario(bad)
+
+
+segments = st.lists(st.tuples(st.floats(0, 30), st.sampled_from(["roll", "pitch", "yaw", "altitude"]),
+                              st.floats(0, 20)), max_size=8)
+
+
+@given(segments, st.floats(-5, 40))
+def test_steps_hold_the_latest_value(segs, t):
+    data = {"duration": 40, "segments": [{"at": a, "channel": c, "kind": "step", "to": v} for a, c, v in segs]}
+    sc = parse_scenario(data)
+    for ch in ("roll", "pitch", "yaw", "altitude"):
+        past = [(a, i, v) for i, (a, c, v) in enumerate(segs) if c == ch and a <= t]
+        want = max(past)[2] if past else 0.0
+        if ch != "altitude":
+            want = math.radians(want)
+        assert sc.channel_value(ch, t) == pytest.approx(want)
