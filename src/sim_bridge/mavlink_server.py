@@ -286,12 +286,13 @@ class MavlinkServer:
     def _new_tick(self, now: float) -> None:
         tick = self.sim.sample_tick()
         self._tick = tick
-        if self.truth_log is not None:
-            self.truth_log.write(tick.truth)
         self._tick_msgs = self._encode_tick(tick)
         self.counters.ticks += 1
         self._send_tick()
         self.gate.tick_sent(tick.time_boot_ms, now)
+        # Logged after sending: in lockstep the controller works on the tick meanwhile.
+        if self.truth_log is not None:
+            self.truth_log.write(tick.truth)
 
     def _send_tick(self) -> None:
         for lk in self.links:
