@@ -251,6 +251,13 @@ class Flight:
             self.note(f"{name} every {interval_us} us: {tr.result_name}"
                       + (f" after {tr.confirmation} retries" if tr.confirmation else ""))
         self.granted_alt_interval = interval_us * 1e-6
+        # the altitude messages we do not use are switched off (−1): less to encode, send and parse
+        for source, msg_id in ALTITUDE_MESSAGE_IDS.items():
+            if source == self.s.altitude_source:
+                continue
+            tr = self._command_blocking(self.link.set_message_interval(msg_id, -1))
+            if not tr.accepted:
+                self.note(f"warning: could not switch {ALTITUDE_MESSAGES[source]} off ({tr.result_name})")
         if self.s.output == "rates" and self.s.hover_source in ("auto", "param"):
             got = False
             for _ in range(2):
