@@ -355,8 +355,10 @@ class MavlinkServer:
     def _sys_status(self) -> Any:
         c = self.counters
         errors = min(65535, c.malformed + c.unsigned_rejected)
-        return mavlink.MAVLink_sys_status_message(_SENSORS, _SENSORS, _SENSORS, 0, 16000, -1, 100, 0,
-                                                  errors, 0, 0, 0, 0)
+        # The geofence bit is healthy (no breach) though absent, as PX4 reports it; ground stations
+        # read a missing health bit as a breach.
+        return mavlink.MAVLink_sys_status_message(_SENSORS, _SENSORS, _SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE,
+                                                  0, 16000, -1, 100, 0, errors, 0, 0, 0, 0)
 
     def _autopilot_version(self) -> Any:
         return mavlink.MAVLink_autopilot_version_message(
