@@ -342,7 +342,8 @@ class MavlinkServer:
 
     def _wall_tasks(self, now: float) -> None:
         if now >= self._next_heartbeat:
-            self._next_heartbeat = max(self._next_heartbeat + self.sim.heartbeat_interval, now)
+            nxt = self._next_heartbeat + self.sim.heartbeat_interval
+            self._next_heartbeat = nxt if nxt > now else now + self.sim.heartbeat_interval
             self._broadcast([self._heartbeat(), self._sys_status()])
         self._flush_statustext()
 
@@ -489,11 +490,14 @@ class MavlinkServer:
             return
         mask = msg.type_mask
         if not (mask & _TYPE_MASK_IGNORE_ATTITUDE) or mask & (_TYPE_MASK_IGNORE_RATES | _TYPE_MASK_IGNORE_THRUST):
+            # Attitude setpoints are not flown (rates + thrust only); rejected and counted.
             self.counters.unsupported_setpoints += 1
             self.sim.autopilot.counters.rejected_setpoints += 1
-            return
-        self.sim.rate_setpoint((msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), msg.thrust)
+        else:
+            self.sim.rate_setpoint((msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), msg.thrust)
         if self.lockstep:
+            # Even a rejected setpoint answers the tick it names: the controller is alive, and the
+            # vehicle's own failsafes deal with what it sends.
             self._answer(msg.time_boot_ms)
 
     def _on_actuator_controls(self, msg: Any, src: tuple[int, int]) -> None:
