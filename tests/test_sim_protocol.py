@@ -207,6 +207,60 @@ def test_malformed_bytes_and_unaddressed_frames_ignored(client: Client) -> None:
     assert "unaddressed 3" in sim.stderr and "rejected setpoints 1" in sim.stderr
 
 
+def test_fuzzed_frames_do_not_crash(client: Client) -> None:
+    """Random bytes and valid frames with hostile field values: counted, answered or ignored."""
+    import math
+    import random
+
+    rng = random.Random(1234)
+    weird = [math.nan, math.inf, -math.inf, 1e30, -1e30, 0.0, -1.0, 1.0, 2.0**31, 21196.0]
+
+    def val() -> float:
+        return rng.choice(weird) if rng.random() < 0.6 else rng.uniform(-1e4, 1e4)
+
+    with SimBridge(client.port, "--speed", "2") as sim:
+        vehicle_heartbeat(client)
+        mav = client.mav
+        commands = [400, 176, 21, 511, 512, 520, 0, 65535, rng.randrange(65536)]
+        for i in range(1500):
+            kind = i % 6
+            if kind == 0:
+                client.conn.write(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300))))
+            elif kind == 1:
+                mav.command_long_send(rng.choice([0, 1, 2]), rng.choice([0, 1, 5]), rng.choice(commands),
+                                      rng.randrange(256), *[val() for _ in range(7)])
+            elif kind == 2:
+                mav.set_attitude_target_send(rng.randrange(2**32), rng.choice([0, 1]), rng.choice([0, 1]),
+                                             rng.randrange(256), [val() for _ in range(4)], val(), val(),
+                                             val(), val())
+            elif kind == 3:
+                mav.hil_actuator_controls_send(rng.randrange(2**63), [val() for _ in range(16)],
+                                               rng.randrange(256), rng.randrange(2**63))
+            elif kind == 4:
+                mav.param_request_read_send(1, 1, bytes(rng.randrange(1, 128) for _ in range(16)),
+                                            rng.randrange(-32768, 32768))
+            else:
+                frame = bytearray(mavlink.MAVLink_command_long_message(
+                    1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav))
+                frame[rng.randrange(len(frame))] ^= 1 << rng.randrange(8)
+                client.conn.write(bytes(frame))
+            if i % 100 == 0:
+                client.drain(0.01)
+        client.drain(0.5)
+        client.acks.clear()
+        assert client.command(176, 1, 4, 3).result == ACCEPTED         # still serving commands
+        assert client.command(400, 0, 21196).result == ACCEPTED        # disarm (forced) whatever it is
+        hb = vehicle_heartbeat(client, lambda m: not m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        assert hb is not None
+        rc = sim.stop()
+    assert rc in (0, 5), sim.stderr     # 5 only if the fuzz flew it away: a clean physics stop
+    assert "Traceback" not in sim.stderr
+    import re
+    counts = {k: int(v) for k, v in re.findall(r"(malformed|unaddressed|rejected setpoints) (\d+)", sim.stderr)}
+    # The fuzz reached every filter: junk counted, misaddressed frames and bad setpoints rejected.
+    assert counts["malformed"] > 100 and counts["unaddressed"] > 10 and counts["rejected setpoints"] > 10
+
+
 def test_signing_only_signed_frames_count(client: Client, tmp_path: Path) -> None:
     key_hex = hashlib.sha256(b"test passphrase").hexdigest()
     key_file = tmp_path / "key.hex"
@@ -329,7 +383,9 @@ def test_lockstep_fallback_and_resume(client: Client) -> None:
             if any("resumed" in s for s in client.statustexts):
                 break
         assert any("resumed" in s for s in client.statustexts)
-        # Lockstep again: the current tick waits for its answer.
+        # Lockstep again: the current tick waits for its answer (disarmed on the ground first, so that
+        # a slow test machine cannot meet the fallback timeout again while it looks).
+        assert client.command(400, 0).result == ACCEPTED
         client.drain(0.3)
         held = client.next_tick(allow_repeat=True).time_boot_ms
         assert client.next_tick(allow_repeat=True).time_boot_ms == held

@@ -53,6 +53,9 @@ CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 
+#: Longest control period (ATTITUDE interval) accepted, µs: a tick every second at least.
+MAX_CONTROL_PERIOD_US = 1_000_000
+
 #: Streams whose interval SET_MESSAGE_INTERVAL may change, and their config field names.
 STREAMS: dict[int, str] = {
     MSG_ATTITUDE: "attitude",
@@ -208,7 +211,7 @@ class Simulator:
 
     def _period_steps(self, interval_us: float) -> int | None:
         """Physics steps in an ATTITUDE interval (µs), or None unless whole ms and whole steps."""
-        if not math.isfinite(interval_us) or interval_us <= 0:
+        if not math.isfinite(interval_us) or interval_us <= 0 or interval_us > MAX_CONTROL_PERIOD_US:
             return None
         us = round(interval_us)
         if abs(interval_us - us) > 1e-6 or us % 1000 != 0:
@@ -330,7 +333,7 @@ class Simulator:
         """MAV_CMD_SET_MESSAGE_INTERVAL: interval in µs, −1 off, 0 default; returns a MAV_RESULT.
 
         The ATTITUDE interval is the control period: it must be a whole number of milliseconds and of
-        physics steps (DENIED otherwise) and cannot be switched off. HEARTBEAT's interval is wall time.
+        physics steps, at most 1 s (DENIED otherwise), and cannot be switched off. HEARTBEAT's interval is wall time.
         """
         if not (math.isfinite(msg_id) and math.isfinite(interval_us)):
             return MAV_RESULT_DENIED
