@@ -1,4 +1,4 @@
-"""Unit tests of the autopilot state machine (sim_bridge.autopilot) and the clocks, without sockets."""
+"""Unit tests without sockets: the autopilot state machine, the clocks and the in-process Simulator."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from companion.config import load_config
 from sim_bridge import autopilot as ap
 from sim_bridge.autopilot import Autopilot, Demand, Mode
 from sim_bridge.clock import LockstepGate, RealTimePacer
+from sim_bridge.simulator import Simulator
 
 CFG = load_config(None, sections=("autopilot",)).autopilot
 LOSS = CFG.offboard_loss_timeout
@@ -259,3 +260,72 @@ def test_lockstep_gate() -> None:
     assert not g.answer(36) and not g.answered             # an old tick's answer
     assert g.answer(40) and g.answered
     assert not g.resend_due(20.0) and not g.fallback_due(20.0, armed=True)
+
+
+# ------------------------------------------------------------------ the in-process simulator
+
+
+def make_sim(seed: int = 1) -> Simulator:
+    return Simulator(load_config(None, sections=("vehicle", "autopilot", "sim")), seed=seed)
+
+
+def test_simulator_failsafe_fires_on_the_physics_step() -> None:
+    """Motor-setpoint loss with a 4 ms tick: hold is commanded at t_last + 0.05 s to one physics step,
+    inside a control period, not at the next tick."""
+    sim = make_sim()
+    assert sim.set_message_interval(30, 4000) == ap.MAV_RESULT_ACCEPTED
+    assert sim.control_period == pytest.approx(0.004)
+    held_at: list[float] = []
+    original = sim.vehicle.command_hold
+
+    def spy() -> None:
+        held_at.append(sim.t)
+        original()
+
+    sim.vehicle.command_hold = spy
+    u = math.sqrt(sim.hover_thrust)
+    sim.command(400, [1])
+    held_at.clear()                        # arming in hold commands hold once
+    sim.motor_setpoint([u] * 4)
+    assert sim.command(176, [1, 6, 0])[0] == ap.MAV_RESULT_ACCEPTED
+    while sim.t < 0.5 - 1e-9:
+        sim.sample_tick()
+        sim.motor_setpoint([u] * 4)
+        sim.advance_period()
+    last = sim.t                           # no more setpoints from here on
+    sim.motor_setpoint([u] * 4)
+    modes = []
+    for _ in range(20):
+        sim.advance_period()
+        modes.append(sim.sample_tick().truth["mode"])
+    assert held_at == [pytest.approx(last + MOTOR_LOSS, abs=1e-9)]
+    # 0.5 + 0.05 = 0.55 s is not a tick time (4 ms ticks): the first tick after it shows the hold.
+    assert modes.index("AUTO.LOITER") == math.ceil(MOTOR_LOSS / 0.004) - 1
+
+
+def test_simulator_ticks_and_streams() -> None:
+    sim = make_sim()
+    ticks = []
+    for _ in range(100):
+        ticks.append(sim.sample_tick())
+        sim.advance_period()
+    assert [t.time_boot_ms for t in ticks[:3]] == [0, 10, 20]
+    assert all(t.attitude is not None for t in ticks)
+    assert sum(t.send_local_position for t in ticks) == 30           # 30 Hz over 1 s
+    assert sum(t.send_altitude for t in ticks) == 10
+    assert ticks[0].truth["mode"] == "AUTO.LOITER" and ticks[0].truth["armed"] == 0
+    assert sim.set_message_interval(30, 4500) == ap.MAV_RESULT_DENIED     # 4.5 physics steps
+    assert sim.set_message_interval(30, 2_000_000) == ap.MAV_RESULT_DENIED
+    assert sim.set_message_interval(30, math.nan) == ap.MAV_RESULT_DENIED
+    assert sim.control_period == pytest.approx(0.01)
+
+
+def test_simulator_commands() -> None:
+    sim = make_sim()
+    assert sim.command(512, [148]) == (ap.MAV_RESULT_ACCEPTED, [148])
+    assert sim.command(512, [2])[0] == ap.MAV_RESULT_DENIED      # SYSTEM_TIME only ends ticks
+    assert sim.command(4242, [])[0] == ap.MAV_RESULT_UNSUPPORTED
+    assert sim.command(400, [math.nan])[0] == ap.MAV_RESULT_DENIED
+    assert sim.command(400, [1, math.nan])[0] == ap.MAV_RESULT_ACCEPTED
+    assert sim.command(21, [])[0] == ap.MAV_RESULT_ACCEPTED
+    assert sim.autopilot.mode is Mode.LAND
