@@ -323,3 +323,34 @@ def test_busy_port_exits_1(tmp_path):
                               env=ENV, capture_output=True, text=True, timeout=60)
     assert comp.returncode == 1
     assert "busy" in comp.stderr
+
+
+def test_wall_clock_flight_against_a_real_time_simulator(tmp_path):
+    """No lockstep: the companion picks its own fixed-rate loop and still flies, on the vehicle's time base."""
+    port = free_udp_port()
+    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
+    cmd = sim_cmd(port, truth)
+    cmd.remove("--lockstep")
+    sim = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        comp = subprocess.run(companion_cmd(port, "rates", log, "--duration", "2"), env=ENV,
+                              capture_output=True, text=True, timeout=GUARD)
+    finally:
+        stop(sim)
+    assert comp.returncode == 0, comp.stderr
+    summary = json.loads(log_paths(log)[2].read_text())
+    assert summary["clock"] == "wall"
+    loop = summary["loop"]
+    print(f"\n[wall clock] {loop['steps']} steps at {loop['achieved_rate_hz']:.1f} Hz, overruns {loop['overruns']}, "
+          f"jitter median/p99/max {loop['period_jitter']['median_us']:.0f}/{loop['period_jitter']['p99_us']:.0f}/"
+          f"{loop['period_jitter']['max_us']:.0f} us")
+    flight, tr = read_csv(log), read_csv(truth)
+    rows = [i for i, p in enumerate(flight["phase"]) if p == "scenario" and flight["z_fresh"][i] == 1.0]
+    assert len(rows) > 100
+    assert min(tr["z"]) < -1.0  # it took off
+    # the log's t is the simulator's clock: the measured altitude matches the truth at that time
+    import numpy as np
+
+    tz = np.interp([flight["t"][i] for i in rows], tr["t"], tr["z"])
+    err = np.abs(np.array([flight["meas_z"][i] for i in rows]) - tz)
+    assert float(np.median(err)) < 0.02

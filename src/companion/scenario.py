@@ -82,7 +82,17 @@ class Scenario:
 
     def relative_command(self, t: float) -> tuple[float, float, float, float]:
         """(roll rad, pitch rad, yaw rad relative to takeoff, altitude m up relative to takeoff)."""
-        return tuple(self.channel_value(ch, t) for ch in CHANNELS)  # type: ignore[return-value]
+        # Between segment starts a steps-only scenario is constant: keep the last answer (hot path).
+        cache = self.__dict__.get("_cache")
+        if cache is not None and cache[0] <= t < cache[1]:
+            return cache[2]
+        value = tuple(self.channel_value(ch, t) for ch in CHANNELS)
+        if all(seg.kind == "step" for seg in self.segments):
+            starts = [seg.at for seg in self.segments]
+            lo = max([a for a in starts if a <= t], default=-math.inf)
+            hi = min([a for a in starts if a > t], default=math.inf)
+            object.__setattr__(self, "_cache", (lo, hi, value))
+        return value  # type: ignore[return-value]
 
     def command_at(self, t: float, yaw0: float = 0.0, z0: float = 0.0) -> tuple[float, float, float, float]:
         """Controller command at scenario time ``t``.

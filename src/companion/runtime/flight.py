@@ -65,6 +65,8 @@ ATTITUDE_MSG_ID = 30
 MOTOR_STALE_LIMIT = 0.05    # s without fresh attitude before motor commands stop (DESIGN §3)
 HOVER_MEASURE_WINDOW = (4.0, 7.5)  # s of scenario time: the hover after the takeoff step settles
 HOVER_PARAM = "MPC_THR_HOVER"
+_NAN8 = [math.nan] * 8
+MAX_SKIP = 12  # periods a late wall-clock step may cover with a pre-computed discretization
 
 
 @dataclass
@@ -187,6 +189,7 @@ class Flight:
         self.rate_check_counts: dict[str, int] | None = None
         self.logged_landed = False
         self.loop_started = False
+        self.setpoint_ms: int | None = None
 
     # ------------------------------------------------------------------ printing
     def note(self, text: str) -> None:
@@ -218,7 +221,22 @@ class Flight:
         self._wait(lambda: tr.done, budget)
         return tr
 
+    def _warm_caches(self) -> None:
+        """Discretize the observer and the reference model for 1..MAX_SKIP periods before flying.
+
+        On the wall clock a late wake-up steps over k periods at once; a first-time discretization
+        (matrix exponential, and scipy's import) inside the loop would cost tens of ms and cause the
+        very overruns it is meant to absorb.
+        """
+        coefficients = getattr(self.ctrl.observer, "_coefficients", None)
+        for k in range(1, MAX_SKIP + 1):
+            if coefficients is not None:
+                coefficients(k * self.period)
+            self.ref.step((0.0, 0.0, 0.0, 0.0), k * self.period)
+        self.ref.reset(np.zeros(8))
+
     def _startup(self) -> None:
+        self._warm_caches()
         try:
             self.link.open()
         except LinkError as exc:
@@ -480,16 +498,15 @@ class Flight:
         if flying and not self.ref_started:
             self.ref.reset(np.array(est, dtype=float))
             self.ref_started = True
-        ref_x = self.ref.x.copy() if self.ref_started else np.full(8, math.nan)
+        ref_x = self.ref.x.tolist() if self.ref_started else _NAN8
         if self.ref_started and self.state in ("scenario", "wait_land", "landing"):
             self.ref.step(cmd, dt)
         # what to send
         if self.s.output == "motors":
-            values = tuple(float(m) for m in out.motors) if out.motors is not None else (0.0,) * 4
+            values = tuple(out.motors.tolist()) if out.motors is not None else (0.0,) * 4
         else:
-            rates = out.rates if out.rates is not None else np.zeros(3)
-            values = (float(rates[0]), float(rates[1]), float(rates[2]),
-                      float(out.thrust if out.thrust is not None else 0.0))
+            rates = out.rates.tolist() if out.rates is not None else [0.0, 0.0, 0.0]
+            values = (rates[0], rates[1], rates[2], float(out.thrust if out.thrust is not None else 0.0))
         stale = self._attitude_stale_for(t, now)
         if flying:
             if self.s.output == "rates":
@@ -500,8 +517,9 @@ class Flight:
             else:
                 send = StepOutput("motors", values, armed_flag=True) if stale <= MOTOR_STALE_LIMIT + 1e-9 \
                     else StepOutput("none", values)
-            for i, flag in enumerate(out.saturated):
-                self.sat_counts[i] += int(bool(flag))
+            if any(out.saturated):
+                for i, flag in enumerate(out.saturated):
+                    self.sat_counts[i] += int(bool(flag))
             if self.state == "scenario" and self.measure_hover and self.t0 is not None:
                 self._measure_hover(t - self.t0, values, est)
         else:
@@ -519,12 +537,11 @@ class Flight:
                 self.dev["yaw"].append(wrap_pi(self.last_att[2] - ref_x[4]))
             if z_fresh:
                 self.dev["z"].append(self.last_z - ref_x[6])
-        la = self.last_att or (math.nan, math.nan, math.nan)
-        row = [t, phase, *cmd, la[0], la[1], la[2], self.last_z, att_fresh, z_fresh,
-               *(float(v) for v in est), ref_x[0], ref_x[2], ref_x[4], ref_x[6],
-               *(float(v) for v in out.u), *values, *(bool(s) for s in out.saturated),
-               send.kind != "none", self.tel.landed]
-        self._row = row
+        if self.log.flight is not None:
+            la = self.last_att or (math.nan, math.nan, math.nan)
+            self._row = [t, phase, *cmd, la[0], la[1], la[2], self.last_z, att_fresh, z_fresh,
+                         *est.tolist(), ref_x[0], ref_x[2], ref_x[4], ref_x[6],
+                         *out.u.tolist(), *values, *out.saturated, send.kind != "none", self.tel.landed]
         return send
 
     def _measure_hover(self, ts: float, values: tuple[float, ...], est: Any) -> None:
@@ -548,6 +565,9 @@ class Flight:
         if out.kind == "none":
             self.last_answer = None
             return
+        # On the wall clock a setpoint carries the vehicle time of the attitude it was computed from.
+        if tick_ms is None and self.setpoint_ms is not None:
+            tick_ms = self.setpoint_ms
         if out.kind == "rates":
             ms = tick_ms if tick_ms is not None else round(t * 1000)
             v = out.values
@@ -555,7 +575,7 @@ class Flight:
             def answer() -> None:
                 link.send_rates(ms, (v[0], v[1], v[2]), v[3])
         else:
-            usec = tick_ms * 1000 if tick_ms is not None else round(t * 1e6)
+            usec = tick_ms * 1000 if tick_ms is not None else round(t * 1e6)  # µs
             v = out.values
             armed = out.armed_flag
             lockstep = self.vehicle_clock
@@ -588,7 +608,8 @@ class Flight:
         self._send(out, t, tick_ms)
         # On the vehicle clock the log ends at touchdown: the disarm is seen in a wall-clock heartbeat,
         # and rows up to it would make two lockstep runs differ.
-        if not (self.vehicle_clock and self.t_touchdown is not None and t > self.t_touchdown):
+        if self.log.flight is not None and not (self.vehicle_clock and self.t_touchdown is not None
+                                                and t > self.t_touchdown):
             self.log.row(self._row)
         if self.state == "done":
             raise FlightAbort(EXIT_INTERRUPTED if self.stop_requested else EXIT_OK,
@@ -658,6 +679,10 @@ class Flight:
             if last_rx is not None and now - last_rx > self.s.link_loss_timeout:
                 raise FlightAbort(EXIT_LINK, f"link lost: no telemetry from the vehicle for "
                                              f"{self.s.link_loss_timeout:g} s", hold=True)
+            att = self.tel.attitude
+            if self.tel.attitude_new and att is not None:
+                sched.align(att.received)
+                self.setpoint_ms = round(att.t * 1000)
             vt = self.tel.vehicle_time_now(now)
             t = vt if vt is not None else now - t_fallback0
             if self.t_prev is not None and t <= self.t_prev:

@@ -40,8 +40,8 @@ def flight_columns(output: str, saturation_names: Sequence[str]) -> tuple[str, .
 
 def _fmt(v: Any) -> str:
     if isinstance(v, str):
-        return v
-    if isinstance(v, bool):
+        return '"' + v.replace('"', '""') + '"' if ("," in v or '"' in v) else v
+    if isinstance(v, bool) or type(v).__name__ == "bool_":
         return "1" if v else "0"
     if v is None:
         return "nan"
@@ -65,7 +65,17 @@ class CsvWriter:
     def write(self, values: Sequence[Any]) -> None:
         if self._file is None:
             return
-        self._writer.writerow([_fmt(v) for v in values])
+        isfinite = math.isfinite
+        parts = []
+        for v in values:
+            tv = type(v)
+            if tv is float:
+                parts.append(repr(v) if isfinite(v) else "nan")
+            elif tv is str and "," not in v and '"' not in v:
+                parts.append(v)
+            else:
+                parts.append(_fmt(v))
+        self._file.write(",".join(parts) + "\n")
         self._file.flush()
 
     def close(self) -> None:

@@ -203,6 +203,8 @@ class MavLink:
         self._last_heartbeat_sent = -1e9
         self.last_rx = None  # monotonic time of the last accepted vehicle message
         self._is_udp = False
+        self._vehicle_src = (ids.vehicle_system_id, ids.vehicle_component_id)
+        self._own_src = (ids.system_id, ids.component_id)
 
     # ------------------------------------------------------------------ open / close
     def open(self) -> None:
@@ -307,6 +309,8 @@ class MavLink:
                 continue
             for msg in msgs:
                 self._accept(msg, out)
+        if out:
+            self.last_rx = self.clock()
         return out
 
     def _reset_parser(self) -> None:
@@ -318,29 +322,32 @@ class MavLink:
 
     def _accept(self, msg: Any, out: list[Any]) -> None:
         c = self.counters
-        if msg.get_type() == "BAD_DATA":
+        kind = msg._type
+        if kind == "BAD_DATA":
             if "signature" in str(getattr(msg, "reason", "")).lower():
                 c.rx_bad_signature += 1
             else:
                 c.rx_bad += 1
             return
-        src = (msg.get_srcSystem(), msg.get_srcComponent())
-        if src == (self.ids.system_id, self.ids.component_id):
-            c.rx_echo += 1
+        header = msg._header
+        src = (header.srcSystem, header.srcComponent)
+        if src != self._vehicle_src:
+            if src == self._own_src:
+                c.rx_echo += 1
+            else:
+                c.rx_foreign += 1
             return
-        if src != (self.ids.vehicle_system_id, self.ids.vehicle_component_id):
-            c.rx_foreign += 1
-            return
-        target_sys = getattr(msg, "target_system", 0)
-        target_comp = getattr(msg, "target_component", 0)
-        if target_sys not in (0, self.ids.system_id) or (
-                target_sys != 0 and target_comp not in (0, self.ids.component_id)):
-            c.rx_foreign += 1
-            return
+        if hasattr(msg, "target_system"):
+            target_sys = msg.target_system
+            target_comp = getattr(msg, "target_component", 0)
+            if target_sys not in (0, self.ids.system_id) or (
+                    target_sys != 0 and target_comp not in (0, self.ids.component_id)):
+                c.rx_foreign += 1
+                return
         c.rx_messages += 1
-        self.last_rx = self.clock()
-        self._log_frame(msg.get_msgbuf())
-        if msg.get_type() == "COMMAND_ACK":
+        if self._tlog is not None:
+            self._log_frame(msg.get_msgbuf())
+        if kind == "COMMAND_ACK":
             self._on_ack(msg)
         out.append(msg)
 
@@ -354,7 +361,8 @@ class MavLink:
         except OSError:
             return
         self.counters.tx_messages += 1
-        self._log_frame(msg.get_msgbuf())
+        if self._tlog is not None:
+            self._log_frame(msg.get_msgbuf())
 
     def heartbeat(self, now: float | None = None, force: bool = False) -> None:
         """Send our 1 Hz heartbeat (onboard controller, no autopilot) when due."""

@@ -234,6 +234,22 @@ class FixedRateScheduler:
         self.start: float | None = None
         self.k = 0
 
+    def align(self, arrival: float, margin: float | None = None, gain: float = 0.1) -> None:
+        """Phase-lock the deadlines to just after the samples' arrival (wall time ``arrival``, s).
+
+        A slow first-order loop on the schedule's phase (never on its period): each call moves the
+        deadlines a fraction ``gain`` of the way towards ``arrival + margin``, by at most 5 % of a
+        period, so a step computes from the samples that have just arrived instead of ones up to a
+        period old. ``margin`` defaults to 0.2 ms + 10 % of the period (room for the samples' jitter).
+        """
+        if self.start is None:
+            return
+        p = self.period
+        m = (0.0002 + 0.1 * p) if margin is None else margin
+        last = self.start + (self.k - 1) * p  # the deadline just stepped at
+        err = math.remainder(last - (arrival + m), p)  # > 0: the deadline came later than wanted
+        self.start -= max(-0.05 * p, min(0.05 * p, gain * err))
+
     def next_deadline(self) -> float:
         if self.start is None:
             self.start = self.clock()
