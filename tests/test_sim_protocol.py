@@ -75,6 +75,7 @@ class Flight:
         self.h = 0.0
         self.tick: Tick | None = None
         self.landed_states: list[tuple[int, int]] = []
+        self.disarmed_seen_ms: int | None = None   # first tick by which a heartbeat said disarmed
 
     def answer(self, tick: Tick) -> None:
         self.h, climb = altitude_of(tick, self.h)
@@ -91,6 +92,10 @@ class Flight:
         ess = tick.msgs.get("EXTENDED_SYS_STATE")
         if ess is not None:
             self.landed_states.append((tick.time_boot_ms, ess.landed_state))
+        hb = self.c.heartbeat
+        if (self.disarmed_seen_ms is None and tick.time_boot_ms > 100 and hb is not None
+                and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED):
+            self.disarmed_seen_ms = tick.time_boot_ms
         if before_answer is not None:
             before_answer(tick)
         self.answer(tick)
@@ -465,6 +470,8 @@ def test_land_and_auto_disarm(client: Client, tmp_path: Path) -> None:
     disarm_t = min(r["t"] for r in rows if r["t"] > 1.0 and r["armed"] == 0)
     # Auto-disarm land_disarm_delay (2 s) after touchdown, in simulation time (to one tick).
     assert disarm_t - touchdown_ms / 1000 == pytest.approx(2.0, abs=PERIOD_MS / 1000 + 1e-6)
+    # The heartbeat announcing the disarm came with the tick that first shows it, not a wall second later.
+    assert f.disarmed_seen_ms == round(disarm_t * 1000)
     descent = [r["vz"] for r in rows if r["mode"] == "AUTO.LAND" and 0.3 < -r["z"] < 0.7]
     assert descent and sum(descent) / len(descent) == pytest.approx(0.5, abs=0.1)   # land_speed
 

@@ -211,6 +211,7 @@ class MavlinkServer:
         self._tick_msgs: list[Any] = []
         self._next_heartbeat = 0.0
         self._was_armed = False
+        self._hb_state = (sim.autopilot.armed, sim.autopilot.custom_mode)
         self._params = self._param_table()
         self._fds = [lk.fd for lk in self.links if lk.fd is not None]
         self._boot_unix = time.time()
@@ -280,6 +281,7 @@ class MavlinkServer:
         """One control period of physics, then the next tick; True when the run is over."""
         self.sim.advance_period()
         self._flush_statustext()
+        self._heartbeat_on_change()
         self._new_tick(self.now())
         return self.duration is not None and self.sim.t >= self.duration - 0.5 * self.sim.physics_dt
 
@@ -346,6 +348,16 @@ class MavlinkServer:
             self._next_heartbeat = nxt if nxt > now else now + self.sim.heartbeat_interval
             self._broadcast([self._heartbeat(), self._sys_status()])
         self._flush_statustext()
+
+    def _heartbeat_on_change(self) -> None:
+        # A mode or arming change (commanded, failsafe or auto-disarm) shows at once in a heartbeat,
+        # sent before the next tick: at 1 Hz of wall time a lockstep run at 10x would show it only
+        # ~10 s of simulation later.
+        ap = self.sim.autopilot
+        state = (ap.armed, ap.custom_mode)
+        if state != self._hb_state:
+            self._hb_state = state
+            self._broadcast([self._heartbeat()])
 
     def _heartbeat(self) -> Any:
         ap = self.sim.autopilot
@@ -546,6 +558,4 @@ class MavlinkServer:
         link.send_bundle(out)
         self._flush_statustext()
         self.gate.activity(now)
-        if result == apmod.MAV_RESULT_ACCEPTED and msg.command in (176, 400, 21):
-            # A mode or arming change shows at once in a heartbeat, as PX4 does.
-            self._broadcast([self._heartbeat()])
+        self._heartbeat_on_change()
