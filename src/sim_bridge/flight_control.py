@@ -51,14 +51,15 @@ def effectiveness_matrix(vehicle: VehicleConfig) -> np.ndarray:
                      [r.spin_sign * d for r in vehicle.rotors]], dtype=float)
 
 
-def _fit(base: Sequence[float], step: Sequence[float], lo: float, hi: float) -> float:
-    """Largest k in [0, 1] with ``lo ≤ base_i + k·step_i ≤ hi`` for every i (0 if none fits)."""
+def _fit4(b0: float, b1: float, b2: float, b3: float, s0: float, s1: float, s2: float, s3: float,
+          lo: float, hi: float) -> float:
+    """Largest k in [0, 1] with ``lo ≤ b_i + k·s_i ≤ hi`` for the four rotors (0 if none fits)."""
     k = 1.0
-    for b0, s in zip(base, step, strict=True):
+    for b, s in ((b0, s0), (b1, s1), (b2, s2), (b3, s3)):
         if s > 0.0:
-            lim = (hi - b0) / s
+            lim = (hi - b) / s
         elif s < 0.0:
-            lim = (lo - b0) / s
+            lim = (lo - b) / s
         else:
             continue
         if lim < k:
@@ -72,11 +73,12 @@ class Allocator:
     Parameters
     ----------
     vehicle : VehicleConfig
-        Rotor positions, spin directions, b, d, Ω_min, Ω_max.
+        Four rotors (positions, spin directions), b, d, Ω_min, Ω_max, J_z, motor time constant.
 
     Notes
     -----
-    Clipping policy (it never makes things worse than the unconstrained solution clipped per rotor):
+    ``Ω̄ = A⁺·[T, M_x, M_y, M_z]`` with ``A`` from :func:`effectiveness_matrix`. Clipping policy (it
+    never makes things worse than the unconstrained solution clipped per rotor):
 
     1. The collective thrust is limited to what the rotors can give with zero torque.
     2. Roll and pitch torque are scaled down together (their direction kept) by the largest factor
@@ -87,41 +89,110 @@ class Allocator:
     """
 
     def __init__(self, vehicle: VehicleConfig) -> None:
+        if len(vehicle.rotors) != 4:
+            raise ValueError(f"the allocator handles 4 rotors, got {len(vehicle.rotors)}")
         self.matrix = effectiveness_matrix(vehicle)
         pinv = np.linalg.pinv(self.matrix)
         self._cols = tuple(tuple(float(v) for v in pinv[:, j]) for j in range(4))
         self.lo = vehicle.omega_min ** 2
         self.hi = vehicle.omega_max ** 2
-        n = len(vehicle.rotors)
         # Collective range: with zero torque Ω̄ = T·c_T, so T is bounded by each rotor's limits.
         c_t = self._cols[0]
         self.thrust_min = max(self.lo / c for c in c_t if c > 0.0) if self.lo > 0.0 else 0.0
         self.thrust_max = min(self.hi / c for c in c_t if c > 0.0)
-        self.n_rotors = n
+        # Rotor-acceleration reaction on yaw: J_z/τ per rad/s of commanded speed change, sign s_i.
+        tau = vehicle.motor_time_constant
+        self._spin = tuple(float(r.spin_sign) for r in vehicle.rotors)
+        self._kz = tuple(r.spin_sign * vehicle.torque_coefficient for r in vehicle.rotors)
+        self._kj = vehicle.rotor_inertia / tau if tau > 0.0 else 0.0
+        self._speed_floor = 0.05 * vehicle.omega_max
         self.rp_scale = 1.0
         self.yaw_scale = 1.0
 
+    def _base(self, thrust: float, mx: float, my: float) -> tuple[float, float, float, float]:
+        """Ω² for the collective (clipped) plus the largest feasible share of the roll/pitch torque."""
+        thrust = min(max(thrust, self.thrust_min), self.thrust_max)
+        c_t, c_x, c_y, _ = self._cols
+        b0, b1, b2, b3 = thrust * c_t[0], thrust * c_t[1], thrust * c_t[2], thrust * c_t[3]
+        r0 = mx * c_x[0] + my * c_y[0]
+        r1 = mx * c_x[1] + my * c_y[1]
+        r2 = mx * c_x[2] + my * c_y[2]
+        r3 = mx * c_x[3] + my * c_y[3]
+        k = _fit4(b0, b1, b2, b3, r0, r1, r2, r3, self.lo, self.hi)
+        self.rp_scale = k
+        return b0 + k * r0, b1 + k * r1, b2 + k * r2, b3 + k * r3
+
+    def _with_yaw(self, base: tuple[float, float, float, float], mz: float) -> list[float]:
+        """Ω² of ``base`` plus the largest feasible share of the yaw torque ``mz``, clipped."""
+        c_z = self._cols[3]
+        y0, y1, y2, y3 = mz * c_z[0], mz * c_z[1], mz * c_z[2], mz * c_z[3]
+        b0, b1, b2, b3 = base
+        lo, hi = self.lo, self.hi
+        k = _fit4(b0, b1, b2, b3, y0, y1, y2, y3, lo, hi)
+        self.yaw_scale = k
+        out = [b0 + k * y0, b1 + k * y1, b2 + k * y2, b3 + k * y3]
+        for i in range(4):
+            w2 = out[i]
+            if w2 < lo:
+                out[i] = lo
+            elif w2 > hi:
+                out[i] = hi
+        return out
+
     def allocate(self, thrust: float, mx: float, my: float, mz: float) -> list[float]:
         """Per-rotor Ω² (rad²/s²) for thrust (N) and body torques (N·m), clipped by the policy above."""
-        thrust = min(max(thrust, self.thrust_min), self.thrust_max)
-        c_t, c_x, c_y, c_z = self._cols
-        base = [thrust * c for c in c_t]
-        rp = [mx * a + my * b for a, b in zip(c_x, c_y, strict=True)]
-        k = _fit(base, rp, self.lo, self.hi)
-        base = [b0 + k * s for b0, s in zip(base, rp, strict=True)]
-        yaw = [mz * c for c in c_z]
-        ky = _fit(base, yaw, self.lo, self.hi)
-        self.rp_scale, self.yaw_scale = k, ky
-        lo, hi = self.lo, self.hi
-        out = []
-        for b0, s in zip(base, yaw, strict=True):
-            w2 = b0 + ky * s
-            out.append(lo if w2 < lo else (hi if w2 > hi else w2))
-        return out
+        return self._with_yaw(self._base(thrust, mx, my), mz)
 
     def rotor_speeds(self, thrust: float, mx: float, my: float, mz: float) -> list[float]:
         """Per-rotor speed commands Ω (rad/s): the square root of :meth:`allocate`."""
-        return [math.sqrt(w2) for w2 in self.allocate(thrust, mx, my, mz)]
+        sqrt = math.sqrt
+        return [sqrt(w2) for w2 in self.allocate(thrust, mx, my, mz)]
+
+    def rotor_speeds_compensated(self, thrust: float, mx: float, my: float, mz: float,
+                                 omega: Sequence[float]) -> list[float]:
+        """Rotor speed commands (rad/s) whose yaw torque *including the rotors' acceleration reaction*
+        is ``mz`` now.
+
+        Speeding a rotor up takes motor torque whose reaction yaws the body (``−ḣ_r``, DESIGN §1); with
+        a motor lag τ the rotors accelerate at ``(Ω_cmd − Ω)/τ``, so the instantaneous yaw torque is
+        ``Σ s_i·(d·Ω_i² + J_z·(Ω_cmd,i − Ω_i)/τ)``. For the paper's rotors the reaction term is about
+        17 times the drag term for the same speed change: uncompensated, a yaw command would jump
+        the body's yaw rate at once and then crawl. Two Newton steps on the yaw torque that is
+        allocated (analytic slope, starting from the one that keeps the current speed split) make the
+        total match ``mz``; thrust, roll and pitch are allocated as in :meth:`allocate`, and the yaw
+        is clipped the same way. Without rotor inertia or motor lag this is :meth:`rotor_speeds`.
+
+        Parameters
+        ----------
+        thrust, mx, my, mz : float
+            Collective thrust (N) and the body torques wanted now (N·m).
+        omega : sequence of 4 float
+            Current rotor speeds, rad/s.
+        """
+        kj = self._kj
+        if kj == 0.0:
+            return self.rotor_speeds(thrust, mx, my, mz)
+        sqrt = math.sqrt
+        base = self._base(thrust, mx, my)
+        s0, s1, s2, s3 = self._spin
+        k0, k1, k2, k3 = self._kz
+        c0, c1, c2, c3 = self._cols[3]
+        w0, w1, w2, w3 = omega
+        drag_now = k0 * w0 * w0 + k1 * w1 * w1 + k2 * w2 * w2 + k3 * w3 * w3
+        floor = self._speed_floor
+        x = drag_now
+        for _ in range(3):
+            o0, o1, o2, o3 = (sqrt(v) for v in self._with_yaw(base, x))
+            err = drag_now + kj * (s0 * (o0 - w0) + s1 * (o1 - w1) + s2 * (o2 - w2) + s3 * (o3 - w3)) - mz
+            if _ == 2:
+                break
+            # d(total)/dx = kj·Σ s_i·c_z,i/(2·Ω_cmd,i) (unsaturated), speeds floored.
+            slope = 0.5 * kj * (s0 * c0 / max(o0, floor) + s1 * c1 / max(o1, floor)
+                                + s2 * c2 / max(o2, floor) + s3 * c3 / max(o3, floor))
+            if slope <= 0.0:
+                break
+            x -= err / slope
+        return [o0, o1, o2, o3]
 
     def wrench(self, omega_sq: Sequence[float]) -> tuple[float, float, float, float]:
         """Thrust (N) and body torques (N·m) that the rotors give at ``omega_sq`` (Ω², rad²/s²)."""
@@ -187,40 +258,64 @@ class PidRateLoop:
 
 
 class FirstOrderRateLoop:
-    """Per-axis first-order rate loop ``ω̇ = k·(ω_sp(t − delay) − ω)`` realised as a torque command.
+    """Per-axis first-order rate loop ``ω̇ = k·(ω_sp(t − delay) − ω)``, realised as a torque command.
 
-    Torque ``I·α + ω × I·ω`` with ``α = k·(ω_sp(t − delay) − ω)``; the delay is a line of
-    ``round(delay/dt)`` physics steps. Setpoints are clipped to ``±max_rate``. The motor lag of the
-    physics still lies between this torque command and the body.
+    The torque command reaches the body through the motor lag τ (roll and pitch; the allocator
+    cancels it on yaw, see :meth:`Allocator.rotor_speeds_compensated`). A bare
+    ``α = k·(ω_sp − ω)`` would then respond later and with overshoot, so the loop follows the model:
+
+    * model rate ``ω_m``: ``ω̇_m = k·(ω_sp(t − d) − ω_m)``, exact per step, with
+      ``d = max(delay − τ_axis, 0)`` (the actuator lag supplies the rest of the delay);
+    * the model's acceleration ``α_m`` is fed forward as torque ``I·α_m + ω × I·ω``;
+    * the body is expected to follow ``ω_f``, the model seen through the actuator lag
+      (``α_f`` = ``α_m`` lagged by τ_axis, ``ω̇_f = α_f``); the PID of ``autopilot.rate_loop.pid``
+      acts on ``ω_f − ω`` only, so it corrects disturbances without fighting the expected lag.
+
+    With these, the body's step response is the model's within a few per cent (the lag is not a
+    pure delay; 2.6 % rms of a step for the bundled roll values). A delay shorter than the motor
+    lag cannot be realised on roll and pitch: they respond at least τ late. Setpoints are clipped
+    to ``±max_rate``.
 
     Parameters
     ----------
     config : Config
-        ``autopilot.rate_loop`` (``max_rate``, ``first_order.gain``, ``first_order.delay``).
+        ``autopilot.rate_loop`` (``max_rate``, ``first_order``, ``pid``) and the vehicle.
     dt : float
         Update period, s.
     """
 
     def __init__(self, config: Config, dt: float) -> None:
         rl = config.autopilot.rate_loop
+        v = config.vehicle
         self.dt = dt
         self.max_rate = rl.max_rate.as_tuple()
         self.gain = rl.first_order.gain.as_tuple()
-        self.n_delay = tuple(round(d / dt) for d in rl.first_order.delay.as_tuple())
-        inertia = config.vehicle.inertia
-        self.inertia = (inertia.xx, inertia.yy, inertia.zz)
+        self._decay = tuple(math.exp(-k * dt) for k in self.gain)
+        tau = v.motor_time_constant
+        yaw_compensated = tau > 0.0 and v.rotor_inertia > 0.0
+        self.actuator_lag = (tau, tau, 0.0 if yaw_compensated else tau)
+        self._lag_decay = tuple(math.exp(-dt / lag) if lag > 0.0 else 0.0 for lag in self.actuator_lag)
+        self.n_delay = tuple(max(round((d - lag) / dt), 0)
+                             for d, lag in zip(rl.first_order.delay.as_tuple(), self.actuator_lag, strict=True))
+        self.inertia = (v.inertia.xx, v.inertia.yy, v.inertia.zz)
+        self._track = PidRateLoop(config, dt)
         self.reset()
 
     def reset(self, rates: Sequence[float] | None = None) -> None:
-        """Fill the delay lines with the current rates (rad/s; zero if None)."""
-        r = (0.0, 0.0, 0.0) if rates is None else tuple(float(v) for v in rates)
+        """Start the model at the current rates (rad/s; zero if None), at rest."""
+        r = (0.0, 0.0, 0.0) if rates is None else (float(rates[0]), float(rates[1]), float(rates[2]))
         self._lines = [[r[i]] * max(n, 1) for i, n in enumerate(self.n_delay)]
         self._pos = [0, 0, 0]
+        self.model = list(r)
+        self._expected = list(r)
+        self._alpha_f = [0.0, 0.0, 0.0]
+        self._track.reset(rates)
 
     def update(self, setpoint: Sequence[float], rates: Sequence[float], integrate: bool = True
                ) -> tuple[float, float, float]:
         """Body torques (N·m) for a rate setpoint and the measured body rates (rad/s, FRD)."""
-        alpha = [0.0, 0.0, 0.0]
+        dt = self.dt
+        ff = [0.0, 0.0, 0.0]
         for i in range(3):
             lim = self.max_rate[i]
             sp = setpoint[i]
@@ -233,8 +328,18 @@ class FirstOrderRateLoop:
                 self._pos[i] = (j + 1) % len(line)
             else:
                 delayed = sp
-            alpha[i] = self.gain[i] * (delayed - rates[i])
-        return _torques(self.inertia, alpha, rates)
+            old = self.model[i]
+            new = delayed + (old - delayed) * self._decay[i]
+            ff[i] = (new - old) / dt
+            self.model[i] = new
+        # The PID tracks the expected (lagged) response; its own ω×Iω term feeds the rigid body forward.
+        tx, ty, tz = self._track.update(self._expected, rates, integrate)
+        for i in range(3):
+            e = self._lag_decay[i]
+            self._alpha_f[i] = ff[i] + (self._alpha_f[i] - ff[i]) * e
+            self._expected[i] += self._alpha_f[i] * dt
+        ixx, iyy, izz = self.inertia
+        return tx + ixx * ff[0], ty + iyy * ff[1], tz + izz * ff[2]
 
 
 def _torques(inertia: Sequence[float], alpha: Sequence[float], w: Sequence[float]
@@ -435,4 +540,4 @@ class FlightController:
             # On the ground the rate loop would only wind up (PX4 resets it when landed).
             self.rate_loop.reset(rates)
         mx, my, mz = self.rate_loop.update(rate_sp, rates, integrate=not resting)
-        physics.set_rotor_commands(self.allocator.rotor_speeds(thrust, mx, my, mz))
+        physics.set_rotor_commands(self.allocator.rotor_speeds_compensated(thrust, mx, my, mz, physics.omega))

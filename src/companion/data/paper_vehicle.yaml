@@ -46,14 +46,14 @@ autopilot:
     pid:
       roll: {p: 20.0, i: 10.0, d: 0.0, i_limit: 5.0}
       pitch: {p: 20.0, i: 10.0, d: 0.0, i_limit: 5.0}
-      # Yaw is stiffer: the rotors' acceleration reaction (J_z·Ω̇) feeds a yaw command straight
-      # through, and with p 10 / i 5 the step then crawls the last 20 % (no first-order shape).
-      yaw: {p: 20.0, i: 40.0, d: 0.0, i_limit: 5.0}
+      # The allocator cancels the rotors' acceleration reaction on yaw (flight_control.Allocator),
+      # so yaw is a plain integrator to the loop and takes the same gains.
+      yaw: {p: 20.0, i: 10.0, d: 0.0, i_limit: 5.0}
     # Used when type is first_order; the values are the default PID's first-order equivalent
     # (benchmarks/identify_rate_loop.py, a 0.5 rad/s step test with the motor lag in the way).
     first_order:
-      gain: {roll: 30.3, pitch: 30.3, yaw: 345.0}     # 1/s
-      delay: {roll: 0.0195, pitch: 0.0195, yaw: 0.0}  # s
+      gain: {roll: 30.3, pitch: 30.3, yaw: 21.4}      # 1/s
+      delay: {roll: 0.0195, pitch: 0.0195, yaw: 0.0013}   # s
   stabilizer:                    # the simulator's own hold (AUTO.LOITER) and land, PX4-like gains
     attitude_gain: 6.5           # 1/s, MC_ROLL_P / MC_PITCH_P
     yaw_gain: 2.8                # 1/s, MC_YAW_P
@@ -89,11 +89,11 @@ controller:
   law: hgo                       # the paper's HGO law (comparison laws are not built yet)
   # The controller's model of the autopilot's rate loop, ω̇ = k·(ω_sp(t − delay) − ω):
   # first-order gain and delay fitted to a step test of the simulator's default PID.
-  # Measured by benchmarks/identify_rate_loop.py: roll/pitch fit rms 3.8 % of the step; yaw 5 %
-  # (the rotors' acceleration reaction gives yaw ~80 % of a step at once, the PID the rest).
+  # Measured by benchmarks/identify_rate_loop.py (0.5 rad/s steps): fit rms 3.8 % of the step on
+  # roll/pitch (the motor lag makes most of the delay), 1.9 % on yaw.
   rate_loop_model:
-    gain: {roll: 30.3, pitch: 30.3, yaw: 345.0}       # 1/s
-    delay: {roll: 0.0195, pitch: 0.0195, yaw: 0.0}    # s
+    gain: {roll: 30.3, pitch: 30.3, yaw: 21.4}        # 1/s
+    delay: {roll: 0.0195, pitch: 0.0195, yaw: 0.0013} # s
   hover_thrust: 0.372            # m·g / (4·b·Ω_max²) for the paper's vehicle
   tilt_compensation: true        # U1 / (cos φ cos θ): keeps altitude while tilted (not in the paper)
   link:
