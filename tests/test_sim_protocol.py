@@ -428,8 +428,10 @@ def test_setpoints_fly_and_setpoint_loss_failsafe(client: Client, tmp_path: Path
         last = f.fly_until(3000)     # climb towards 1 m, answering every tick
         assert client.command(400, 0).result == DENIED                  # in the air: refused
         stop_ms = last.time_boot_ms  # the last answered tick: its setpoint is the newest
-        text = client.wait_statustext("Failsafe")
+        # STATUSTEXT is tick-synchronous: it comes just before the tick whose samples show the failsafe.
+        text = client.wait("STATUSTEXT", lambda m: "Failsafe" in m.text).text
         assert "AUTO.LOITER" in text
+        announced_ms = client.wait("SYSTEM_TIME").time_boot_ms
         assert mode_name(vehicle_heartbeat(client, lambda m: m.custom_mode != 6 << 16)) == "LOITER"
         client.drain(1.0)            # the stabilizer holds for a while (real-time fallback)
         assert sim.stop() == 0
@@ -440,6 +442,7 @@ def test_setpoints_fly_and_setpoint_loss_failsafe(client: Client, tmp_path: Path
     timeout = 1.0 if kind == "rates" else 0.05
     # Judged in simulation time: the failsafe fires exactly the timeout after the newest setpoint.
     assert first_hold == pytest.approx(stop_ms / 1000 + timeout, abs=1e-6)
+    assert announced_ms == round(first_hold * 1000)
     assert all(r["mode"] == "OFFBOARD" for r in rows if 0.02 < r["t"] < first_hold)
     after = [r for r in rows if r["t"] > first_hold + 0.5]
     assert after and min(-r["z"] for r in after) > 0.4                  # held, not dropped

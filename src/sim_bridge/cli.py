@@ -73,9 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep", action="store_true",
                    help="advance only when the current tick is answered (announced as HIL_ENABLED)")
     p.add_argument("--speed", type=float, default=1.0, metavar="X",
-                   help="simulation seconds per wall second in real-time pacing (default 1)")
+                   help="simulation seconds per wall second in real-time pacing, and in a lockstep "
+                        "run's fallback (default 1)")
     p.add_argument("--duration", type=float, metavar="S",
-                   help="stop after S seconds of simulation time (default: run until interrupted)")
+                   help="stop after S seconds of simulation time (default: run until interrupted); in "
+                        "lockstep, time waits for answers, so a run without a controller never ends")
     p.add_argument("--seed", type=int, metavar="N", help="sensor noise seed (overrides sim.seed)")
     p.add_argument("--truth-log", metavar="FILE", help="write the true state per control period as CSV")
     p.add_argument("--signing-key", metavar="FILE",
