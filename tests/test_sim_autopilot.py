@@ -329,3 +329,14 @@ def test_simulator_commands() -> None:
     assert sim.command(400, [1, math.nan])[0] == ap.MAV_RESULT_ACCEPTED
     assert sim.command(21, [])[0] == ap.MAV_RESULT_ACCEPTED
     assert sim.autopilot.mode is Mode.LAND
+
+
+def test_offboard_loss_action_land() -> None:
+    import dataclasses
+    a = Autopilot(dataclasses.replace(CFG, offboard_loss_action="land"))
+    a.arm_disarm(0.0, True, force=False, landed=True)
+    a.on_rate_setpoint(0.0, (0.0, 0.0, 0.0), 0.5)
+    a.set_mode(0.0, 1, 6, 0)
+    a.update(LOSS, landed=False)
+    assert a.mode is Mode.LAND and a.demand is Demand.LAND
+    assert any("AUTO.LAND" in text for _, text in a.messages)
