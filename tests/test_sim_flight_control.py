@@ -218,6 +218,25 @@ def test_stabilizer_catches_worse_still():
     assert max(max(abs(r["roll"]), abs(r["pitch"])) for r in late) < math.radians(1.0)
 
 
+@pytest.mark.parametrize("before", ["motors", "rates"])
+def test_stabilizer_takes_over_from_a_bad_command(before):
+    """The companion stops mid-flight after a bad command (motor asymmetry, or zero thrust)."""
+    v = SimulatedVehicle(_config())
+    v.reset_state(altitude=3.0)
+    if before == "motors":
+        v.command_motors([0.55, 0.65, 0.62, 0.58])
+    else:
+        v.command_rates((0.5, -0.3, 0.0), 0.0)
+    _run(v, 0.25)
+    h0 = -v.truth()["z"]
+    v.command_hold()
+    rows = _run(v, 5.0)
+    assert min(-r["z"] for r in rows) > 1.0 and not v.landed
+    late = [r for r in rows if r["t"] > v.t - 1.0]
+    assert max(max(abs(r["roll"]), abs(r["pitch"])) for r in late) < math.radians(0.5)
+    assert -late[-1]["z"] == pytest.approx(h0, abs=0.1)
+
+
 def test_hold_keeps_altitude_and_heading_after_a_climb():
     v = SimulatedVehicle(_config())
     v.command_rates((0.0, 0.0, 0.3), 0.45)       # climb and turn
@@ -301,6 +320,19 @@ def test_identical_runs_are_bit_identical():
         return log
 
     assert run() == run()
+
+
+def test_non_finite_commands_are_refused_not_flown():
+    v = SimulatedVehicle(_config())
+    with pytest.raises(ValueError):
+        v.command_rates((math.nan, 0.0, 0.0), 0.5)
+    with pytest.raises(ValueError):
+        v.command_rates((0.0, 0.0, 0.0), math.inf)
+    with pytest.raises(ValueError):
+        v.command_motors([0.5, 0.5, math.nan, 0.5])
+    with pytest.raises(ValueError):
+        v.command_motors([0.5, 0.5, 0.5])
+    assert v.mode == "idle"
 
 
 def test_advance_raises_physics_termination():

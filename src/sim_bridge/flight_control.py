@@ -487,8 +487,8 @@ class FlightController:
 
     def set_motors(self, physics: QuadrotorPhysics, u: Sequence[float]) -> None:
         """Direct motor commands, 4 values 0..1 (clipped), Ω_cmd = u·Ω_max."""
-        if len(u) != 4:
-            raise ValueError(f"expected 4 motor commands, got {len(u)}")
+        if len(u) != 4 or not all(math.isfinite(x) for x in u):
+            raise ValueError(f"expected 4 finite motor commands, got {list(u)!r}")
         uc = tuple(0.0 if not (x > 0.0) else (1.0 if x > 1.0 else float(x)) for x in u)
         self.mode = "motors"
         self.motor_u = uc
@@ -496,8 +496,8 @@ class FlightController:
 
     def set_rates(self, physics: QuadrotorPhysics, rates: Sequence[float], thrust: float) -> None:
         """Body-rate setpoint (rad/s, FRD) and thrust fraction t ∈ 0..1 (collective t·4·b·Ω_max²)."""
-        if len(rates) != 3:
-            raise ValueError(f"expected 3 body rates, got {len(rates)}")
+        if len(rates) != 3 or not all(math.isfinite(x) for x in rates) or not math.isfinite(thrust):
+            raise ValueError(f"expected 3 finite body rates and a finite thrust, got {list(rates)!r}, {thrust!r}")
         if self.mode not in ("rates", "hold", "land"):
             self.rate_loop.reset((physics.p, physics.q, physics.r))
         self.mode = "rates"
@@ -517,12 +517,10 @@ class FlightController:
         was = self.mode
         if was not in ("rates", "hold", "land"):
             self.rate_loop.reset((physics.p, physics.q, physics.r))
-        # From hold to land (or back) the climb-rate integrator carries over (bumpless).
+        # From hold to land (or back) the climb-rate integrator carries over (bumpless). Taking over
+        # from the companion it starts at zero (hover feed-forward m·g), not from the thrust it was
+        # flying, which may be what went wrong.
         self.stabilizer.start(mode, physics, keep_integral=was in ("hold", "land"))
-        if was == "rates" and not physics.resting:
-            # Start the integrator from the thrust being flown, so the hand-over does not jolt.
-            s = self.stabilizer
-            s.integral = min(max(self.thrust_sp / s.mass - s.g, -s.g), s.g)
         self.mode = mode
 
     def control(self, physics: QuadrotorPhysics) -> None:

@@ -89,13 +89,28 @@ class SimulatedVehicle:
         self.control.set_idle(self.physics)
 
     def command_motors(self, u: Sequence[float]) -> None:
-        """Direct motor commands: 4 values 0..1 in rotor order 1–4 (clipped), Ω_cmd = u·Ω_max."""
+        """Direct motor commands: 4 values 0..1 in rotor order 1–4 (clipped), Ω_cmd = u·Ω_max.
+
+        Held until the next command (the autopilot layer decides how long that may be).
+
+        Raises
+        ------
+        ValueError
+            Not 4 values, or a value that is not finite.
+        """
         self.control.set_motors(self.physics, u)
 
     def command_rates(self, rates: Sequence[float], thrust: float) -> None:
         """Body-rate setpoint p, q, r (rad/s, FRD) and collective thrust fraction 0..1.
 
-        Flown by the autopilot's rate loop (``autopilot.rate_loop``); thrust t means t·4·b·Ω_max².
+        Flown by the autopilot's rate loop (``autopilot.rate_loop``); thrust t (clipped to 0..1)
+        means collective thrust t·4·b·Ω_max². Rates beyond ``autopilot.rate_loop.max_rate`` are
+        clipped there. Calling it again keeps the rate loop's state (a setpoint stream).
+
+        Raises
+        ------
+        ValueError
+            Not 3 rates, or a value that is not finite.
         """
         self.control.set_rates(self.physics, rates, thrust)
 
