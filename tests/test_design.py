@@ -132,3 +132,10 @@ def test_property_observer_poles_are_hurwitz_roots_over_epsilon(paper_config, ep
     for root in expected:
         # each root appears once per channel (4 channels)
         assert np.sum(np.abs(got - root) < 1e-6 * max(1.0, abs(root))) >= 4
+
+
+def test_validate_accepts_the_bundled_design_at_250_hz(paper_config):
+    from companion.core.design import validate
+
+    assert paper_config.controller.loop_rate_hz == 250.0
+    assert validate(paper_config) == []
