@@ -322,6 +322,16 @@ def test_identical_runs_are_bit_identical():
     assert run() == run()
 
 
+def test_vehicle_started_in_the_air_hovers_under_the_stabilizer():
+    v = SimulatedVehicle(_config(**{"sim.initial.altitude": 5.0, "sim.initial.yaw": 1.0}))
+    assert v.mode == "hold" and not v.landed
+    _run(v, 3.0, every=10)
+    tr = v.truth()
+    assert tr["z"] == pytest.approx(-5.0, abs=0.02) and tr["yaw"] == pytest.approx(1.0, abs=0.01)
+    ground = SimulatedVehicle(_config())
+    assert ground.mode == "idle" and ground.landed
+
+
 def test_non_finite_commands_are_refused_not_flown():
     v = SimulatedVehicle(_config())
     with pytest.raises(ValueError):

@@ -5,6 +5,9 @@ control law; it derives its allocation from the rotor geometry in the ``vehicle`
 
 * :class:`Allocator` maps a desired collective thrust and body torques to per-rotor Ω² and clips
   them with a fixed priority: collective thrust, then roll/pitch, then yaw (yaw is given up first).
+  The flight controller uses its reaction-aware form: the yaw torque asked for includes the
+  reaction of the rotors speeding up and down (J_z·Ω̇), which for the paper's rotors is many times
+  the drag-torque change and would otherwise make yaw jump and then crawl.
 * :class:`PidRateLoop` / :class:`FirstOrderRateLoop` turn a body-rate setpoint into body torques
   (``autopilot.rate_loop``).
 * :class:`Stabilizer` flies AUTO.LOITER (level, hold altitude and heading) and AUTO.LAND (level,

@@ -22,7 +22,8 @@ State: position ``(x, y, z)`` and velocity ``(vx, vy, vz)`` in NED (m, m/s), qua
   ½ρS·C_Z·w² against w along z (Eq. 1 prints + for it, which would accelerate; we oppose the motion).
 * Motor lag: ``Ω̇_i = (Ω_cmd,i − Ω_i)/τ`` with the command held over a step. It is integrated exactly
   (``Ω(t) = Ω_cmd + (Ω_0 − Ω_cmd)·e^{−t/τ}``) and evaluated at the RK4 stage times, so the rotor
-  speeds and ``Ω̇`` are exact for any τ ≥ 0 and the rigid body sees them consistently.
+  speeds and ``Ω̇`` are exact for any τ > 0 and the rigid body sees them consistently. With τ = 0
+  the rotors jump to the command at the start of a step and the (impulsive) reaction is left out.
 * Fixed-step RK4 for the rigid body; the quaternion is renormalized after each step.
 * Ground at ``z = 0`` (the starting ground). The vehicle cannot sink in (z and downward speed are
   clipped); while in contact with the upward thrust component not above its weight, it rests:

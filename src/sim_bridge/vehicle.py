@@ -36,6 +36,11 @@ class SimulatedVehicle:
     seed : int, optional
         Seed of the sensor noise; None takes ``sim.seed``.
 
+    Notes
+    -----
+    The vehicle starts at rest on the ground, motors stopped (idle), or, with
+    ``sim.initial.altitude`` > 0, hovering there under the stabilizer (hold, rotors at hover speed).
+
     Attributes
     ----------
     physics_dt : float
@@ -59,6 +64,13 @@ class SimulatedVehicle:
         self.sensors = SensorSuite(config, self.physics, self.seed)
         v = config.vehicle
         self.hover_thrust = v.mass * v.gravity / (4.0 * v.thrust_coefficient * v.omega_max ** 2)
+        init = config.sim.initial
+        if init.altitude > 0.0:
+            # Started in the air: hovering under the stabilizer (hold) until told otherwise, rather
+            # than dropping with the motors off in the first instant.
+            hover = math.sqrt(v.mass * v.gravity / (4.0 * v.thrust_coefficient))
+            self.physics.reset(altitude=init.altitude, yaw=init.yaw, omega=[hover] * 4)
+            self.command_hold()
 
     # ------------------------------------------------------------------ time and state
 
