@@ -340,3 +340,14 @@ def test_offboard_loss_action_land() -> None:
     a.update(LOSS, landed=False)
     assert a.mode is Mode.LAND and a.demand is Demand.LAND
     assert any("AUTO.LAND" in text for _, text in a.messages)
+
+
+def test_simulator_started_in_the_air_holds() -> None:
+    cfg = load_config(None, sections=("vehicle", "autopilot", "sim"),
+                      overrides={"sim.initial": {"altitude": 5.0, "yaw": 0.0}})
+    sim = Simulator(cfg, seed=1)
+    assert sim.autopilot.armed and sim.autopilot.mode is Mode.LOITER
+    for _ in range(200):
+        sim.sample_tick()
+        sim.advance_period()
+    assert -sim.vehicle.truth()["z"] == pytest.approx(5.0, abs=0.2)

@@ -512,11 +512,14 @@ def test_cli_usage_and_start_errors(tmp_path: Path) -> None:
 
 
 def test_physics_termination_exits_5_with_complete_log(client: Client, tmp_path: Path) -> None:
+    # Started in the air (armed, in hold) with a roll disturbance far beyond the rotors' authority.
     cfg = config_file(tmp_path, sim__initial={"altitude": 20.0, "yaw": 0.0},
-                      sim__limits={"flyaway_distance": 1000.0, "max_speed": 3.0, "max_body_rate": 50.0})
+                      sim__disturbance_torque=[60.0, 0.0, 0.0])
     truth = tmp_path / "truth.csv"
     with SimBridge(client.port, "--config", str(cfg), "--truth-log", str(truth), "--speed", "4") as sim:
-        assert sim.wait() == 5        # disarmed at 20 m: it falls and exceeds 3 m/s
-    assert "physics termination" in sim.stderr
+        hb = vehicle_heartbeat(client)
+        assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED and mode_name(hb) == "LOITER"
+        assert sim.wait() == 5
+    assert "physics termination" in sim.stderr and "body rate" in sim.stderr   # with the reason
     lines = truth.read_text().splitlines()
     assert len(lines) > 5 and all(len(x.split(",")) == 22 for x in lines[1:])

@@ -14,7 +14,8 @@ would re-capture the altitude to hold).
 Rules (DESIGN §3, PX4 semantics):
 
 - The vehicle boots disarmed in AUTO.LOITER (hold): PX4 without a manual control input has nothing
-  to fly in MANUAL, so requests for MANUAL are denied and arming happens in hold or offboard.
+  to fly in MANUAL, so requests for MANUAL are denied and arming happens in hold or offboard. A
+  vehicle configured to start in the air boots armed in hold instead (:meth:`Autopilot.start_in_air`).
 - OFFBOARD is entered only while the newest valid setpoint is younger than
   ``offboard_loss_timeout`` (PX4 COM_OF_LOSS_T); one fresh setpoint is enough.
 - In OFFBOARD the newest setpoint kind is flown. Rates: the last rate setpoint is flown until
@@ -156,6 +157,13 @@ class Autopilot:
         self.messages: list[tuple[int, str]] = []
         max_rate = config.rate_loop.max_rate
         self._max_rate = (max_rate.roll, max_rate.pitch, max_rate.yaw)
+
+    def start_in_air(self, t: float) -> None:
+        """Boot armed in AUTO.LOITER: a vehicle configured to start in the air holds itself."""
+        self.armed = True
+        self.mode = Mode.LOITER
+        self.messages.append((SEVERITY_INFO, "Started in the air: armed, AUTO.LOITER"))
+        self._refresh_demand(t, force=True)
 
     # ------------------------------------------------------------------ status
 

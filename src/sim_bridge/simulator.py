@@ -182,6 +182,9 @@ class Simulator:
         self.period_steps = steps
         self.heartbeat_interval = 1.0 / ap.stream_rates.heartbeat   # wall seconds
         self.on_period_change: Callable[[float], None] | None = None
+        if not self.landed:
+            # Configured to start in the air (sim.initial.altitude > 0): hold rather than drop.
+            self.autopilot.start_in_air(self.t)
         self._apply()
 
     # ------------------------------------------------------------------ status
