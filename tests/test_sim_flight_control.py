@@ -350,3 +350,31 @@ def test_advance_raises_physics_termination():
     v.reset_state(altitude=50.0, omega=(0.0, 0.0, 0.0, 0.0))
     with pytest.raises(PhysicsTermination, match="over-speed"):
         v.advance(2000)
+
+
+_COMMANDS = st.one_of(
+    st.tuples(st.just("idle")),
+    st.tuples(st.just("motors"), st.lists(st.floats(0.0, 1.0), min_size=4, max_size=4)),
+    st.tuples(st.just("rates"), st.lists(st.floats(-4.0, 4.0), min_size=3, max_size=3), st.floats(0.0, 1.0)),
+    st.tuples(st.just("hold")),
+    st.tuples(st.just("land")),
+)
+
+
+@settings(max_examples=12, deadline=None)
+@given(st.lists(st.tuples(_COMMANDS, st.integers(1, 400)), min_size=1, max_size=8))
+def test_any_command_sequence_stays_finite_and_above_ground(sequence):
+    v = SimulatedVehicle(_config())
+    try:
+        for command, steps in sequence:
+            kind, *args = command
+            getattr(v, f"command_{kind}")(*args)
+            for _ in range(steps // 20 + 1):
+                v.advance(20)
+                tr = v.truth()
+                assert all(math.isfinite(x) for x in tr.values())
+                assert tr["z"] <= 0.0
+                if v.landed:
+                    assert tr["vz"] == 0.0 and tr["roll"] == 0.0 and tr["pitch"] == 0.0
+    except PhysicsTermination as exc:       # a legitimate end (e.g. a flip at full power), with a reason
+        assert exc.reason
