@@ -541,7 +541,12 @@ class MavlinkServer:
             params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
         else:
             params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
-        result, replies = self.sim.command(msg.command, params)
+        try:
+            result, replies = self.sim.command(msg.command, params)
+        except Exception as exc:   # PhysicsTermination is not raised here; anything else is a bug
+            key = f"command_error_{type(exc).__name__}"
+            self.counters.extra[key] = self.counters.extra.get(key, 0) + 1
+            result, replies = apmod.MAV_RESULT_FAILED, []   # still acknowledged, as every command is
         ack = mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, src[0], src[1])
         out = [ack]
         for mid in replies:
