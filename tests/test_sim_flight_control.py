@@ -274,8 +274,8 @@ def test_land_descends_at_land_speed_and_reports_landed():
     assert v.landed
     mid = [-r["vz"] for r in rows if 0.5 < -r["z"] < 2.0]
     assert len(mid) > 100
-    assert np.mean(mid) == pytest.approx(-v.config.autopilot.land_speed, abs=0.03)
-    assert max(abs(x + 0.5) for x in mid) < 0.08
+    assert np.mean(mid) == pytest.approx(-v.config.autopilot.land_speed, abs=0.005)
+    assert max(abs(x + 0.5) for x in mid) < 0.01
     tr = v.truth()
     assert tr["z"] == 0.0 and tr["vz"] == 0.0
     _run(v, 2.0, every=10)

@@ -403,6 +403,7 @@ class Stabilizer:
         self.yaw_sp = 0.0
         self.on_ground = False
         self.integral = 0.0
+        self.climb_sp = 0.0
 
     def start(self, mode: Literal["hold", "land"], physics: QuadrotorPhysics, *,
               keep_integral: bool = False) -> None:
@@ -412,6 +413,8 @@ class Stabilizer:
         _, _, self.yaw_sp = physics.euler()
         # Hold engaged while resting on the ground keeps the vehicle landed (PX4's land detector).
         self.on_ground = physics.resting
+        # Land's descent-rate setpoint starts at the climb rate of the moment (a smooth trajectory).
+        self.climb_sp = -physics.vz
         if not keep_integral:
             self.integral = 0.0
 
@@ -438,15 +441,22 @@ class Stabilizer:
         h = -ph.z
         climb = -ph.vz
         if self.mode == "land":
-            climb_sp = -self.land_speed
+            # The setpoint approaches −land_speed as a first-order trajectory (time constant
+            # 1/climb_rate_gain) whose acceleration is fed forward, as PX4's trajectory generator
+            # does: the PI then has nothing to catch up and the descent settles at land_speed
+            # without the overshoot a stepped setpoint gives.
+            a_ff = s.climb_rate_gain * (-self.land_speed - self.climb_sp)
+            self.climb_sp += a_ff * self.dt
+            climb_sp = self.climb_sp
         else:
+            a_ff = 0.0
             climb_sp = s.altitude_gain * (self.altitude_sp - h)
             climb_sp = min(max(climb_sp, -s.max_descent_rate), s.max_climb_rate)
         e = climb_sp - climb
         self.integral += s.climb_rate_integral * e * self.dt
         # Integral bounded to ±g: beyond that it only winds up.
         self.integral = min(max(self.integral, -self.g), self.g)
-        a_up = s.climb_rate_gain * e + self.integral
+        a_up = s.climb_rate_gain * e + self.integral + a_ff
         tilt_cos = 1.0 - 2.0 * (qx * qx + qy * qy)
         tilt_cos = max(tilt_cos, self.min_tilt_cos)
         thrust = self.mass * max(self.g + a_up, 0.0) / tilt_cos
