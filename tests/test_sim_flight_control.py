@@ -192,9 +192,11 @@ def test_motor_commands_map_to_rotor_speeds_and_idle_stops_them():
 # --------------------------------------------------------------------------- stabilizer
 
 
-def test_stabilizer_catches_a_tilted_moving_vehicle():
+@pytest.mark.parametrize("yaw", [0.0, 2.0, -2.5])
+def test_stabilizer_catches_a_tilted_moving_vehicle(yaw):
     v = SimulatedVehicle(_config())
-    v.reset_state(altitude=2.0, roll=math.radians(10.0), velocity=(0.0, 1.0, 0.0), rates=(0.3, -0.2, 0.1))
+    v.reset_state(altitude=2.0, roll=math.radians(10.0), pitch=math.radians(-3.0), yaw=yaw,
+                  velocity=(0.0, 1.0, 0.0), rates=(0.3, -0.2, 0.1))
     v.command_hold()
     rows = _run(v, 5.0)
     tilt = max(max(abs(r["roll"]), abs(r["pitch"])) for r in rows)
@@ -203,7 +205,7 @@ def test_stabilizer_catches_a_tilted_moving_vehicle():
     end = rows[-1]
     assert abs(end["roll"]) < math.radians(0.5) and abs(end["pitch"]) < math.radians(0.5)
     assert -end["z"] == pytest.approx(2.0, abs=0.05)
-    assert abs(end["yaw"]) < math.radians(1.0)
+    assert abs(math.remainder(end["yaw"] - yaw, 2 * math.pi)) < math.radians(1.0)
 
 
 def test_stabilizer_catches_worse_still():

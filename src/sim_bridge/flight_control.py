@@ -362,14 +362,6 @@ def make_rate_loop(config: Config, dt: float) -> PidRateLoop | FirstOrderRateLoo
     return PidRateLoop(config, dt)
 
 
-def _wrap(a: float) -> float:
-    """Angle wrapped to (−π, π]."""
-    a = math.fmod(a + math.pi, 2.0 * math.pi)
-    if a <= 0.0:
-        a += 2.0 * math.pi
-    return a - math.pi
-
-
 class Stabilizer:
     """AUTO.LOITER and AUTO.LAND of the simulated autopilot (PX4-like cascade, no position loop).
 
@@ -432,8 +424,8 @@ class Stabilizer:
         qw, qx, qy, qz = ph.qw, ph.qx, ph.qy, ph.qz
         # q⁻¹ = (qw, −qx, −qy, −qz); q_sp = (cy, 0, 0, sy).
         ew = qw * cy + qz * sy
-        ex = -qx * cy + qy * sy
-        ey = -qy * cy - qx * sy
+        ex = -qx * cy - qy * sy
+        ey = qx * sy - qy * cy
         ez = -qz * cy + qw * sy
         sign = 2.0 if ew >= 0.0 else -2.0
         rate_sp = (s.attitude_gain * sign * ex, s.attitude_gain * sign * ey, s.yaw_gain * sign * ez)
