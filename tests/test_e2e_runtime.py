@@ -354,3 +354,49 @@ def test_wall_clock_flight_against_a_real_time_simulator(tmp_path):
     tz = np.interp([flight["t"][i] for i in rows], tr["t"], tr["z"])
     err = np.abs(np.array([flight["meas_z"][i] for i in rows]) - tz)
     assert float(np.median(err)) < 0.02
+
+
+def test_sigint_lands_and_exits_130(tmp_path):
+    port = free_udp_port()
+    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
+    sim = subprocess.Popen(sim_cmd(port, truth), env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)
+    comp = subprocess.Popen(companion_cmd(port, "rates", log), env=ENV, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for_scenario_time(log, 4.0, comp)
+        comp.send_signal(signal.SIGINT)
+        _out, err = comp.communicate(timeout=120)
+    finally:
+        if comp.poll() is None:
+            comp.kill()
+            comp.communicate()
+        stop(sim)
+    assert comp.returncode == 130, err
+    tr = read_csv(truth)
+    modes = [m for i, m in enumerate(tr["mode"]) if i == 0 or m != tr["mode"][i - 1]]
+    assert modes[-2:] == ["OFFBOARD", "AUTO.LAND"]  # handed back to the vehicle's own landing
+    assert tr["armed"][-1] == 0.0 and tr["z"][-1] > -0.05  # down and disarmed before the exit
+    flight = read_csv(log)
+    assert "land" in flight["phase"]
+
+
+def test_measured_tilt_beyond_the_envelope_aborts_to_hold_with_5(tmp_path):
+    port = free_udp_port()
+    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
+    sim = subprocess.Popen(sim_cmd(port, truth), env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)
+    try:
+        # the 10° roll step at 8 s goes beyond a 6° envelope
+        comp = subprocess.run(companion_cmd(port, "motors", log, "--set", "controller.envelope.max_meas_tilt=0.1"),
+                              env=ENV, capture_output=True, text=True, timeout=GUARD)
+        time.sleep(1.0)
+    finally:
+        stop(sim)
+    assert comp.returncode == 5, comp.stderr
+    assert "envelope" in comp.stderr
+    tr = read_csv(truth)
+    assert tr["mode"][-1] == "AUTO.LOITER"
+    flight = read_csv(log)
+    t0 = flight["t"][flight["phase"].index("scenario")]
+    assert 8.0 < flight["t"][-1] - t0 < 10.0  # the reference takes about 1 s to 5.7°

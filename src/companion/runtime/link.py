@@ -295,7 +295,11 @@ class MavLink:
             if not data:
                 break
             try:
-                msgs = mav.parse_buffer(data)
+                msg = mav.parse_char(data)
+                while msg is not None:
+                    self._accept(msg, out)
+                    # parse what is left only when something is (the usual datagram holds one frame)
+                    msg = mav.parse_char(b"") if mav.buf_len() > 0 else None
             except Exception:  # robust parsing returns BAD_DATA; anything else is also just bad bytes
                 self.counters.rx_bad += 1
                 self._reset_parser()
@@ -305,10 +309,6 @@ class MavLink:
                 # swallow the next datagram's frames.
                 self.counters.rx_bad += 1
                 self._reset_parser()
-            if not msgs:
-                continue
-            for msg in msgs:
-                self._accept(msg, out)
         if out:
             self.last_rx = self.clock()
         return out
