@@ -400,3 +400,23 @@ def test_measured_tilt_beyond_the_envelope_aborts_to_hold_with_5(tmp_path):
     flight = read_csv(log)
     t0 = flight["t"][flight["phase"].index("scenario")]
     assert 8.0 < flight["t"][-1] - t0 < 10.0  # the reference takes about 1 s to 5.7°
+
+
+def test_signed_link_flies_and_an_unsigned_companion_is_refused(tmp_path):
+    key = tmp_path / "key.hex"
+    key.write_text("5f" * 32 + "\n")
+    port = free_udp_port()
+    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
+    sim = subprocess.Popen(sim_cmd(port, truth, "--signing-key", str(key)), env=ENV, stdout=subprocess.PIPE,
+                           stderr=subprocess.PIPE, text=True)
+    try:
+        unsigned = subprocess.run(companion_cmd(port, "motors", tmp_path / "u.csv", "--duration", "1"),
+                                  env=ENV, capture_output=True, text=True, timeout=GUARD)
+        signed = subprocess.run(companion_cmd(port, "motors", log, "--duration", "1", "--signing-key", str(key)),
+                                env=ENV, capture_output=True, text=True, timeout=GUARD)
+    finally:
+        stop(sim)
+    assert unsigned.returncode == 1 and "--signing-key" in unsigned.stderr
+    assert signed.returncode == 0, signed.stderr
+    summary = json.loads(log_paths(log)[2].read_text())
+    assert summary["link"]["rx_bad_signature"] == 0 and summary["link"]["rx_messages"] > 100

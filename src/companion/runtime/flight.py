@@ -264,8 +264,13 @@ class Flight:
         for msg_id, name in ((ATTITUDE_MSG_ID, "ATTITUDE"), (alt_id, ALTITUDE_MESSAGES[self.s.altitude_source])):
             tr = self._command_blocking(self.link.set_message_interval(msg_id, interval_us))
             if not tr.accepted:
+                hint = ""
+                if tr.result == CommandTransaction.TIMEOUT:
+                    hint = ("; the vehicle signs its frames: give the companion its --signing-key"
+                            if self.tel.signed and self.link.signing_key is None
+                            else "; it does not answer commands from us")
                 raise FlightAbort(EXIT_START, f"vehicle refused {name} at {self.s.rate_hz:g} Hz "
-                                              f"(SET_MESSAGE_INTERVAL: {tr.result_name})")
+                                              f"(SET_MESSAGE_INTERVAL: {tr.result_name}{hint})")
             self.note(f"{name} every {interval_us} us: {tr.result_name}"
                       + (f" after {tr.confirmation} retries" if tr.confirmation else ""))
         self.granted_alt_interval = interval_us * 1e-6

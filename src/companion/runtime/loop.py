@@ -64,6 +64,7 @@ class Telemetry:
     custom_mode: int | None = None
     heartbeats: int = 0
     heartbeat_received: float = -1.0    # wall time the newest heartbeat arrived, s
+    signed: bool = False                # the newest heartbeat came MAVLink 2 signed
     landed_state: int | None = None
     vehicle_time: float | None = None   # newest vehicle time seen, s
     vehicle_time_received: float = 0.0  # wall time it was received, s
@@ -130,6 +131,7 @@ class Telemetry:
             self.custom_mode = int(msg.custom_mode)
             self.heartbeats += 1
             self.heartbeat_received = now
+            self.signed = bool(getattr(msg._header, "incompat_flags", 0) & 1)  # MAVLINK_IFLAG_SIGNED
         elif kind == "EXTENDED_SYS_STATE":
             self.landed_state = int(msg.landed_state)
         elif kind == "SYSTEM_TIME":

@@ -117,7 +117,7 @@ def format_summary(result: FlightResult) -> str:
     s = result.summary
     lines = [f"exit {result.code}: {result.reason}"]
     ch = s.get("channels", {})
-    if ch:
+    if any(v.get("max_meas_deviation") is not None for v in ch.values()):
         lines.append(f"{'channel':8s} {'max |meas-ref|':>15s} {'rms':>10s}   (rad, z in m)")
         for name, v in ch.items():
             mx, rms = v.get("max_meas_deviation"), v.get("rms_meas_deviation")
