@@ -66,6 +66,7 @@ MOTOR_STALE_LIMIT = 0.05    # s without fresh attitude before motor commands sto
 HOVER_MEASURE_WINDOW = (4.0, 7.5)  # s of scenario time: the hover after the takeoff step settles
 HOVER_PARAM = "MPC_THR_HOVER"
 _NAN8 = [math.nan] * 8
+_NAN3 = (math.nan, math.nan, math.nan)
 MAX_SKIP = 12  # periods a late wall-clock step may cover with a pre-computed discretization
 
 
@@ -236,7 +237,6 @@ class Flight:
         self.ref.reset(np.zeros(8))
 
     def _startup(self) -> None:
-        self._warm_caches()
         try:
             self.link.open()
         except LinkError as exc:
@@ -543,10 +543,11 @@ class Flight:
             if z_fresh:
                 self.dev["z"].append(self.last_z - ref_x[6])
         if self.log.flight is not None:
-            la = self.last_att or (math.nan, math.nan, math.nan)
-            self._row = [t, phase, *cmd, la[0], la[1], la[2], self.last_z, att_fresh, z_fresh,
-                         *est.tolist(), ref_x[0], ref_x[2], ref_x[4], ref_x[6],
-                         *out.u.tolist(), *values, *out.saturated, send.kind != "none", self.tel.landed]
+            la = self.last_att or _NAN3
+            self._row = (t, phase,
+                         [*cmd, la[0], la[1], la[2], self.last_z if self.last_z is not None else math.nan,
+                          *est.tolist(), ref_x[0], ref_x[2], ref_x[4], ref_x[6], *out.u.tolist(), *values],
+                         (att_fresh, z_fresh, *out.saturated, send.kind != "none", self.tel.landed))
         return send
 
     def _measure_hover(self, ts: float, values: tuple[float, ...], est: Any) -> None:
@@ -615,7 +616,7 @@ class Flight:
         # and rows up to it would make two lockstep runs differ.
         if self.log.flight is not None and not (self.vehicle_clock and self.t_touchdown is not None
                                                 and t > self.t_touchdown):
-            self.log.row(self._row)
+            self.log.row_fast(*self._row)
         if self.state == "done":
             raise FlightAbort(EXIT_INTERRUPTED if self.stop_requested else EXIT_OK,
                               "interrupted; landed and disarmed" if self.stop_requested
@@ -739,6 +740,7 @@ class Flight:
             if self.vehicle_clock:
                 self._loop_vehicle()
             else:
+                self._warm_caches()  # on the vehicle clock every step is one tick: nothing to warm
                 self._loop_wall()
         except FlightAbort as stop:
             code, reason = stop.code, stop.reason

@@ -2,8 +2,8 @@
 
 The flight log holds only vehicle-clock data, so two lockstep runs compare equal byte for byte; wall
 timing (compute time, wake-up lateness) goes to the timing file beside it. Values are written with
-``repr`` (shortest round-trip form), rows flushed as they are written, so a log cut short by a crash
-is still parseable up to its last line.
+``repr`` (shortest round-trip form). Flight-log rows are flushed as they are written, so a log cut
+short by a crash is still parseable up to the last step answered; the timing file is buffered.
 """
 
 from __future__ import annotations
@@ -15,13 +15,15 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
+# t and phase, then numbers, then 0/1 flags (the row writer formats the three groups separately)
 STATE_COLUMNS = ("t", "phase", "cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_z",
-                 "meas_roll", "meas_pitch", "meas_yaw", "meas_z", "att_fresh", "z_fresh",
+                 "meas_roll", "meas_pitch", "meas_yaw", "meas_z",
                  "est_roll", "est_roll_rate", "est_pitch", "est_pitch_rate", "est_yaw", "est_yaw_rate",
                  "est_z", "est_z_rate", "ref_roll", "ref_pitch", "ref_yaw", "ref_z",
                  "u1", "u2", "u3", "u4")
 OUTPUT_COLUMNS = {"motors": ("motor1", "motor2", "motor3", "motor4"),
                   "rates": ("rate_p", "rate_q", "rate_r", "thrust")}
+FLAG_HEAD_COLUMNS = ("att_fresh", "z_fresh")
 TAIL_COLUMNS = ("sent", "landed")
 TIMING_COLUMNS = ("t", "step", "wake_late_us", "period_us", "compute_us", "periods", "att_age_ms", "z_age_ms")
 
@@ -35,7 +37,8 @@ def log_paths(log: str | Path) -> tuple[Path, Path, Path]:
 
 def flight_columns(output: str, saturation_names: Sequence[str]) -> tuple[str, ...]:
     """Header of the flight log for an output (``motors`` or ``rates``) and the core's saturation names."""
-    return STATE_COLUMNS + OUTPUT_COLUMNS[output] + tuple(saturation_names) + TAIL_COLUMNS
+    return (STATE_COLUMNS + OUTPUT_COLUMNS[output] + FLAG_HEAD_COLUMNS + tuple(saturation_names)
+            + TAIL_COLUMNS)
 
 
 def _fmt(v: Any) -> str:
@@ -54,8 +57,9 @@ def _fmt(v: Any) -> str:
 class CsvWriter:
     """A CSV file with a header row, one row per call, flushed at once."""
 
-    def __init__(self, path: Path, columns: Sequence[str]) -> None:
+    def __init__(self, path: Path, columns: Sequence[str], flush_every_row: bool = True) -> None:
         self.path = path
+        self.flush_every_row = flush_every_row
         self.columns = tuple(columns)
         self._file: TextIO | None = open(path, "w", newline="", encoding="utf-8")
         self._writer = csv.writer(self._file, lineterminator="\n")
@@ -76,7 +80,8 @@ class CsvWriter:
             else:
                 parts.append(_fmt(v))
         self._file.write(",".join(parts) + "\n")
-        self._file.flush()
+        if self.flush_every_row:
+            self._file.flush()
 
     def close(self) -> None:
         if self._file is not None:
@@ -95,12 +100,26 @@ class FlightLog:
         if log is not None:
             flight, timing, summary = log_paths(log)
             self.flight = CsvWriter(flight, self.columns)
-            self.timing = CsvWriter(timing, TIMING_COLUMNS)
+            # the timing file is diagnostics: buffered (a crash may cut its tail), the flight log is not
+            self.timing = CsvWriter(timing, TIMING_COLUMNS, flush_every_row=False)
             self.summary_path = summary
 
     def row(self, values: Sequence[Any]) -> None:
+        """One flight-log row of any values (formatted one by one)."""
         if self.flight is not None:
             self.flight.write(values)
+
+    def row_fast(self, t: float, phase: str, numbers: Sequence[float], flags: Sequence[Any]) -> None:
+        """One flight-log row from its parts: t, phase, the numeric columns, then the 0/1 flags.
+
+        The hot path of the control loop: ``repr`` of plain floats (nan and inf as Python writes them).
+        """
+        w = self.flight
+        if w is None or w._file is None:
+            return
+        w._file.write(f"{t!r},{phase},{','.join(map(repr, numbers))},"
+                      f"{','.join(['1' if f else '0' for f in flags])}\n")
+        w._file.flush()
 
     def timing_row(self, values: Sequence[Any]) -> None:
         if self.timing is not None:

@@ -47,6 +47,51 @@ MAV_RESULT_NAMES = {
 }
 
 
+# Fast path for the messages every tick brings (DESIGN §3: ATTITUDE, LOCAL_POSITION_NED,
+# EXTENDED_SYS_STATE, SYSTEM_TIME) and HEARTBEAT: an unsigned MAVLink 2 datagram holding exactly one
+# such frame is decoded here with one struct unpack, after the same CRC check pymavlink does. Anything
+# else (other messages, signed frames, several frames per datagram, a bad CRC) goes through pymavlink's
+# parser, which also does the counting of bad frames. These messages have no arrays or strings, so the
+# wire order is all there is to reorder.
+_FAST_MESSAGE_IDS = (30, 32, 245, 2, 0)
+_FAST: dict[int, tuple[Any, int, int, tuple[int, ...]]] = {}
+for _mid in _FAST_MESSAGE_IDS:
+    _cls = mavlink.mavlink_map[_mid]
+    if sum(_cls.lengths) == len(_cls.lengths):
+        _FAST[_mid] = (_cls, _cls.unpacker.size, _cls.crc_extra, tuple(_cls.orders))
+_x25crc = mavlink.x25crc
+
+
+def _fast_decode(data: bytes) -> Any:
+    """One frame of a hot message from one datagram, or None to use pymavlink's parser."""
+    n = len(data)
+    if n < 12 or data[0] != 0xFD or data[2] != 0:
+        return None
+    plen = data[1]
+    if n != plen + 12:
+        return None
+    msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+    entry = _FAST.get(msg_id)
+    if entry is None:
+        return None
+    cls, size, crc_extra, order = entry
+    crc = _x25crc(data[1:10 + plen])
+    crc.accumulate(bytes((crc_extra,)))
+    if crc.crc != (data[10 + plen] | (data[11 + plen] << 8)):
+        return None
+    payload = data[10:10 + plen]
+    if plen < size:
+        payload += bytes(size - plen)  # MAVLink 2 trims trailing zeros
+    t = cls.unpacker.unpack(payload[:size])
+    m = cls(*[t[i] for i in order])
+    m._signed = False
+    m._msgbuf = bytearray(data)
+    m._payload = data[6:10 + plen]
+    m._crc = crc.crc
+    m._header = mavlink.MAVLink_header(msg_id, 0, data[3], plen, data[4], data[5], data[6])
+    return m
+
+
 class LinkError(RuntimeError):
     """The link could not be opened (port busy, bad address, device missing)."""
 
@@ -287,6 +332,8 @@ class MavLink:
         if conn is None:
             return out
         mav = conn.mav
+        # the fast path needs whole datagrams and no signing (signed frames must be checked)
+        fast = self._is_udp and self.signing_key is None and mav.buf_len() == 0
         for _ in range(max_datagrams):
             try:
                 data = conn.recv() if self._is_udp else conn.recv(4096)
@@ -294,6 +341,11 @@ class MavLink:
                 break
             if not data:
                 break
+            if fast:
+                msg = _fast_decode(data)
+                if msg is not None:
+                    self._accept(msg, out)
+                    continue
             try:
                 msg = mav.parse_char(data)
                 while msg is not None:
