@@ -223,6 +223,20 @@ def lockstep_factor(output: str, duration: float | None) -> tuple[float, float, 
     return t_end, wall, comp.returncode
 
 
+def bare_sleep_loop(rate_hz: float, seconds: float) -> tuple[float, float, float]:
+    """Lateness of a bare absolute-deadline sleep loop: the machine's own floor for the jitter (µs)."""
+    p = 1.0 / rate_hz
+    t0 = time.monotonic()
+    late = []
+    for k in range(1, int(seconds * rate_hz)):
+        d = t0 + k * p
+        while (r := d - time.monotonic()) > 0:
+            if r > 0.0003:
+                time.sleep(r - 0.0002)
+        late.append(time.monotonic() - d)
+    return statistics.median(late) * 1e6, q(late, 0.99) * 1e6, max(late) * 1e6
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps, shorter flights")
@@ -238,6 +252,9 @@ def main() -> None:
     print(f"\n2. real time, wall clock, scripted vehicle, {seconds:g} s of scenario (plus start and land)")
     print(f"{'rate':>6s} {'achieved':>9s} {'jit med':>8s} {'jit p99':>8s} {'jit max':>8s} {'overruns':>8s} "
           f"{'lat med':>8s} {'lat p99':>8s}   (us)")
+    for rate in (250.0, 1000.0):
+        med, p99, mx = bare_sleep_loop(rate, 2.0)
+        print(f"{rate:6.0f} {'(bare sleep loop on this machine)':>36s} jitter {med:.0f}/{p99:.0f}/{mx:.0f}")
     for rate in (250.0, 1000.0):
         r = scripted_vehicle(rate, seconds, "rates")
         print(f"{rate:6.0f} {r['achieved_hz']:9.1f} {r['jitter_median_us']:8.0f} {r['jitter_p99_us']:8.0f} "

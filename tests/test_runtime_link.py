@@ -232,3 +232,24 @@ def test_px4_mode_names():
     assert px4_mode_name(6 << 16) == "OFFBOARD"
     assert px4_mode_name((4 << 16) | (3 << 24)) == "AUTO.LOITER"
     assert px4_mode_name((4 << 16) | (6 << 24)) == "AUTO.LAND"
+
+
+def test_fast_path_agrees_with_pymavlink_and_rejects_bad_crc(pair):
+    link, _vehicle, port = pair
+    pump(link, lambda got: got)
+    enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    good = bytes(enc.attitude_encode(7, 0.25, -0.5, 3.0, 0.1, 0.2, 0.3).pack(enc))
+    bad = bytearray(bytes(enc.attitude_encode(8, 0.75, 0, 0, 0, 0, 0).pack(enc)))
+    bad[14] ^= 0x10  # a flipped payload bit: CRC mismatch
+    two = bytes(enc.system_time_encode(1, 9).pack(enc)) + bytes(enc.attitude_encode(9, 0.5, 0, 0, 0, 0, 0).pack(enc))
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    bad_before = link.counters.rx_bad
+    for datagram in (good, bytes(bad), two):
+        raw.sendto(datagram, ("127.0.0.1", port))
+    raw.close()
+    got = pump(link, lambda got: sum(m.get_type() == "ATTITUDE" for m in got) >= 2)
+    att = [m for m in got if m.get_type() == "ATTITUDE"]
+    assert [(m.time_boot_ms, m.roll) for m in att] == [(7, 0.25), (9, 0.5)]
+    assert att[0].pitch == pytest.approx(-0.5) and att[0].yaw == pytest.approx(3.0)
+    assert any(m.get_type() == "SYSTEM_TIME" and m.time_boot_ms == 9 for m in got)
+    assert link.counters.rx_bad == bad_before + 1
