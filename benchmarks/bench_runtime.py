@@ -217,9 +217,9 @@ def lockstep_factor(output: str, duration: float | None) -> tuple[float, float, 
     wall = time.monotonic() - start
     sim.send_signal(2)
     sim.wait(timeout=30)
-    with open(tmp / "f.csv") as f:
+    with open(tmp / "truth.csv") as f:
         rows = f.read().splitlines()
-    t_end = float(rows[-1].split(",")[0])
+    t_end = float(rows[-1].split(",")[0])  # simulated time until the companion exited (disarmed)
     return t_end, wall, comp.returncode
 
 

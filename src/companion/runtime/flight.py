@@ -677,8 +677,12 @@ class Flight:
         sched = FixedRateScheduler(self.period, self.clock)
         last_start: float | None = None
         t_fallback0 = self.clock()
+
+        def fresh() -> bool:
+            # the period's attitude is in (the phase lock puts the deadline just after it)
+            return self.tel.attitude_new or self.inbox.has("ATTITUDE") or not self.loop_started
         while True:
-            lateness, periods = sched.wait(self.inbox, self.stats)
+            lateness, periods = sched.wait(self.inbox, self.stats, fresh=fresh, grace=0.25 * self.period)
             self.inbox.process_all()
             now = self.clock()
             last_rx = self.link.last_rx

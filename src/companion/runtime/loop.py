@@ -164,6 +164,10 @@ class Inbox:
         for msg in self.link.receive():
             self.queue.append((now, msg))
 
+    def has(self, kind: str) -> bool:
+        """True when a message of this type waits in the queue."""
+        return any(m.get_type() == kind for _, m in self.queue)
+
     def process_all(self) -> None:
         """Ingest everything queued (wall-clock loop)."""
         while self.queue:
@@ -192,6 +196,7 @@ class LoopStats:
     late_altitude: int = 0
     missing_altitude: int = 0
     duplicate_ticks: int = 0
+    grace_waits: int = 0        # wall clock: deadlines at which the sample had not arrived yet
     jitter: list[float] = field(default_factory=list)      # s, wake-up lateness (wall) / period error
     compute: list[float] = field(default_factory=list)     # s per step, controller + encode + send
     periods: list[float] = field(default_factory=list)     # s between step starts (wall)
@@ -215,7 +220,8 @@ class LoopStats:
         return {"steps": self.steps, "overruns": self.overruns, "skipped_periods": self.skipped_periods,
                 "late_attitude": self.late_attitude, "missing_attitude": self.missing_attitude,
                 "late_altitude": self.late_altitude, "missing_altitude": self.missing_altitude,
-                "duplicate_ticks": self.duplicate_ticks, "achieved_rate_hz": achieved,
+                "duplicate_ticks": self.duplicate_ticks, "grace_waits": self.grace_waits,
+                "achieved_rate_hz": achieved,
                 "period_jitter": jit, "compute": comp}
 
 
@@ -258,17 +264,28 @@ class FixedRateScheduler:
             self.k = 0
         return self.start + self.k * self.period
 
-    def wait(self, inbox: Inbox, stats: LoopStats) -> tuple[float, int]:
+    def wait(self, inbox: Inbox, stats: LoopStats, fresh: Callable[[], bool] | None = None,
+             grace: float = 0.0) -> tuple[float, int]:
         """Drain the socket until the next deadline; return (lateness s, periods elapsed since the last).
 
-        Spins for the final 0.2 ms because select() on a busy machine wakes late.
+        With ``fresh`` and ``grace``: when the period's sample has not arrived by the deadline
+        (``fresh()`` False), wait for it up to ``grace`` s longer rather than step on a prediction
+        and answer a period late. The grid of deadlines does not move. Spins for the final 0.2 ms
+        because select() on a busy machine wakes late.
         """
         deadline = self.next_deadline()
         link = inbox.link
+        end = deadline
         while True:
             now = self.clock()
-            remaining = deadline - now
+            remaining = end - now
             if remaining <= 0:
+                if end == deadline and grace > 0 and fresh is not None and not fresh():
+                    end = deadline + grace
+                    stats.grace_waits += 1
+                    continue
+                break
+            if end != deadline and fresh is not None and fresh():
                 break
             if remaining > 0.0003:
                 link.wait_readable(remaining - 0.0002)
