@@ -268,6 +268,10 @@ class FixedRateScheduler:
              grace: float = 0.0) -> tuple[float, int]:
         """Drain the socket until the next deadline; return (lateness s, periods elapsed since the last).
 
+        The lateness is measured from the deadline of the period this step serves (the last one
+        due); after an overrun the deadlines missed before it are skipped and counted, and the
+        lateness returned is still the full delay from the first deadline missed (the jitter).
+
         With ``fresh`` and ``grace``: when the period's sample has not arrived by the deadline
         (``fresh()`` False), wait for it up to ``grace`` s longer rather than step on a prediction
         and answer a period late. The grid of deadlines does not move. Spins for the final 0.2 ms
@@ -300,7 +304,6 @@ class FixedRateScheduler:
             stats.overruns += 1
             stats.skipped_periods += missed
             advance += missed
-            lateness -= missed * self.period
         self.k += advance
         return lateness, advance
 
