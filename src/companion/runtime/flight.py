@@ -215,6 +215,8 @@ class Flight:
                 self.inbox.process_all()
             if self.stop_requested >= 2:
                 raise FlightAbort(EXIT_INTERRUPTED, "interrupted twice", hold=True)
+            if self.stop_requested and not self.loop_started:
+                raise FlightAbort(EXIT_INTERRUPTED, "interrupted during start-up")
         return True
 
     def _command_blocking(self, tr: CommandTransaction) -> CommandTransaction:
@@ -733,8 +735,10 @@ class Flight:
         """Signal handler: the first SIGINT/SIGTERM lands the vehicle, the second holds and exits."""
         self.stop_requested += 1
         name = signal.Signals(signum).name
+        airborne = self.state not in ("preflight", "wait_offboard", "wait_arm", "wait_armed")
         self.say(f"companion: {name} received"
-                 + ("; landing (again to hold and exit at once)" if self.stop_requested == 1 else ""))
+                 + ("; landing (again to hold and exit at once)" if self.stop_requested == 1 and airborne
+                    else "; stopping" if self.stop_requested == 1 else ""))
 
     def run(self) -> FlightResult:
         """Fly; always closes the link and the logs and writes the summary."""
