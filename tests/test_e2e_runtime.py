@@ -159,6 +159,10 @@ def test_lockstep_flight_follows_the_reference_model(flights, cfg, output):
     check_bounds(flown, m, output)
     # the companion's own view agrees that it flew: offboard the whole scenario, no overrun counted
     assert flown.summary["exit_code"] == 0
+    assert flown.summary["clock"] == "vehicle"  # --clock auto saw the vehicle announce lockstep
+    if output == "rates":  # the hover thrust came from the vehicle's MPC_THR_HOVER
+        assert flown.summary["hover_thrust_source"] == "param"
+        assert flown.summary["hover_thrust"] == pytest.approx(cfg.controller.hover_thrust, abs=0.01)
     assert flown.summary["loop"]["overruns"] == 0
     assert flown.fallbacks == 0
     # the log covers preflight, scenario and land, with the roll doublet visible in the truth
@@ -420,3 +424,38 @@ def test_signed_link_flies_and_an_unsigned_companion_is_refused(tmp_path):
     assert signed.returncode == 0, signed.stderr
     summary = json.loads(log_paths(log)[2].read_text())
     assert summary["link"]["rx_bad_signature"] == 0 and summary["link"]["rx_messages"] > 100
+
+
+def short_flight(tmp_path, output: str, *extra: str) -> tuple[int, str, dict, dict, dict]:
+    port = free_udp_port()
+    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
+    sim = subprocess.Popen(sim_cmd(port, truth), env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)
+    try:
+        comp = subprocess.run(companion_cmd(port, output, log, *extra), env=ENV, capture_output=True, text=True,
+                              timeout=GUARD)
+    finally:
+        stop(sim)
+    summary = json.loads(log_paths(log)[2].read_text())
+    return comp.returncode, comp.stderr, summary, read_csv(log), read_csv(truth)
+
+
+def test_hover_thrust_is_measured_in_the_hover_when_asked(tmp_path):
+    # a wrong configured value: the hover after takeoff finds the vehicle's own (MPC_THR_HOVER 0.372)
+    code, err, summary, _, _ = short_flight(tmp_path, "rates", "--duration", "8", "--hover-thrust", "measure",
+                                            "--set", "controller.hover_thrust=0.33")
+    assert code == 0, err
+    print(f"\n[hover] measured {summary['hover_thrust']:.4f} ({summary['hover_thrust_source']})")
+    assert summary["hover_thrust_source"] == "measured"
+    assert summary["hover_thrust"] == pytest.approx(0.372, abs=0.01)
+
+
+@pytest.mark.parametrize("source", ["altitude", "global_position_int"])
+def test_other_altitude_sources_fly(tmp_path, source):
+    code, err, summary, flight, tr = short_flight(tmp_path, "motors", "--duration", "4",
+                                                  "--set", f"controller.link.altitude_source={source}")
+    assert code == 0, err
+    assert summary["loop"]["missing_altitude"] < 10  # asked for at the loop rate, and got it
+    rows = [i for i, p in enumerate(flight["phase"]) if p == "scenario"]
+    assert abs(flight["meas_z"][rows[-1]] - (-2.0)) < 0.1  # z down from an "up" message
+    assert min(tr["z"]) < -1.8
