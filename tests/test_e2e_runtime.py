@@ -459,3 +459,24 @@ def test_other_altitude_sources_fly(tmp_path, source):
     rows = [i for i, p in enumerate(flight["phase"]) if p == "scenario"]
     assert abs(flight["meas_z"][rows[-1]] - (-2.0)) < 0.1  # z down from an "up" message
     assert min(tr["z"]) < -1.8
+
+
+def test_faster_than_real_time_simulator_gets_the_vehicle_clock(tmp_path):
+    port = free_udp_port()
+    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
+    cmd = sim_cmd(port, truth, "--speed", "4")
+    cmd.remove("--lockstep")
+    sim = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        comp = subprocess.run(companion_cmd(port, "rates", log, "--duration", "4"), env=ENV, capture_output=True,
+                              text=True, timeout=GUARD)
+    finally:
+        stop(sim)
+    assert comp.returncode == 0, comp.stderr
+    summary = json.loads(log_paths(log)[2].read_text())
+    assert summary["clock"] == "vehicle"
+    rates = [float(m.group(1)) for e in summary["events"] if (m := re.search(r"([\d.]+)x real time", e))]
+    assert rates and 3.5 < rates[0] < 4.5  # it measured the simulator's pace
+    tr = read_csv(truth)
+    assert min(tr["z"]) < -1.5
+    print(f"\n[speed 4] {summary['loop']['steps']} steps, {summary['loop']['ticks_caught_up']} ticks caught up")

@@ -224,6 +224,16 @@ class Flight:
         self._wait(lambda: tr.done, budget)
         return tr
 
+    def _measure_vehicle_clock_rate(self, span: float = 0.5) -> float:
+        """Vehicle seconds per wall second over ``span`` s of wall time (1.0 when it cannot tell)."""
+        self._wait(lambda: self.tel.vehicle_time is not None, 2.0)
+        if self.tel.vehicle_time is None:
+            return 1.0
+        v0, w0 = self.tel.vehicle_time, self.tel.vehicle_time_received
+        self._wait(lambda: self.clock() - w0 >= span and self.tel.vehicle_time_received > w0, 2.0 * span + 1.0)
+        dw = self.tel.vehicle_time_received - w0
+        return (self.tel.vehicle_time - v0) / dw if dw > 0 else 1.0
+
     def _warm_caches(self) -> None:
         """Discretize the observer and the reference model for 1..MAX_SKIP periods before flying.
 
@@ -257,8 +267,16 @@ class Flight:
                                           f"{self.s.heartbeat_timeout:g} s")
         lockstep = self.tel.lockstep
         self.vehicle_clock = self.s.clock == "vehicle" or (self.s.clock == "auto" and lockstep)
+        self.vehicle_rate = 1.0
+        if self.s.clock == "auto" and not lockstep:
+            # DESIGN §3: a simulator running faster or slower than real time needs the vehicle clock
+            self.vehicle_rate = self._measure_vehicle_clock_rate()
+            if abs(self.vehicle_rate - 1.0) > 0.1:
+                self.vehicle_clock = True
+        pace = "lockstep" if lockstep else ("real time" if abs(self.vehicle_rate - 1.0) <= 0.1
+                                            else f"{self.vehicle_rate:.2f}x real time")
         self.note(f"vehicle found: mode {self.tel.mode_name}, {'armed' if self.tel.armed else 'disarmed'}, "
-                  f"{'lockstep' if lockstep else 'real time'}; running on the "
+                  f"{pace}; running on the "
                   f"{'vehicle' if self.vehicle_clock else 'wall'} clock at {self.s.rate_hz:g} Hz, "
                   f"output {self.s.output}")
         interval_us = round(1e6 / self.s.rate_hz)
@@ -626,6 +644,8 @@ class Flight:
 
     def _loop_vehicle(self) -> None:
         ticks = TickSource(self.inbox, self.clock)
+        ticks.catch_up = not self.tel.lockstep
+        self.ticks = ticks
         t_prev: float | None = None
         last_start: float | None = None
         while True:
@@ -746,9 +766,11 @@ class Flight:
         try:
             self._startup()
             if self.vehicle_clock:
+                if not self.tel.lockstep:
+                    self._warm_caches()  # catching up steps over several ticks at once
                 self._loop_vehicle()
             else:
-                self._warm_caches()  # on the vehicle clock every step is one tick: nothing to warm
+                self._warm_caches()  # in lockstep every step is one tick: nothing to warm
                 self._loop_wall()
         except FlightAbort as stop:
             code, reason = stop.code, stop.reason
@@ -784,6 +806,8 @@ class Flight:
             }
         loop = self.stats.summary()
         loop["clock"] = "vehicle" if self.vehicle_clock else "wall"
+        ticks = getattr(self, "ticks", None)
+        loop["ticks_caught_up"] = ticks.caught_up if ticks is not None else 0
         loop["rate_hz"] = self.s.rate_hz
         return {
             "exit_code": code,

@@ -315,6 +315,8 @@ class TickSource:
         self.inbox = inbox
         self.clock = clock
         self.last_tick_ms: int | None = None
+        self.catch_up = False   # True when the vehicle does not wait for answers (no lockstep)
+        self.caught_up = 0      # ticks skipped to catch up
 
     def next_tick(self, timeout: float, service: Callable[[], None]) -> tuple[int | None, bool]:
         """Wait up to ``timeout`` s of wall time for a tick.
@@ -330,6 +332,14 @@ class TickSource:
             if tick is not None:
                 if self.last_tick_ms is not None and tick <= self.last_tick_ms:
                     return tick, True
+                # Not in lockstep the vehicle does not wait: when we fell behind, take in the ticks
+                # already queued and step once at the newest (their samples are ingested in order).
+                while self.catch_up and self.inbox.has("SYSTEM_TIME"):
+                    newer = self.inbox.process_until_tick()
+                    if newer is None or newer <= tick:
+                        break
+                    tick = newer
+                    self.caught_up += 1
                 self.last_tick_ms = tick
                 return tick, False
             now = self.clock()
