@@ -27,7 +27,7 @@ from typing import Any
 
 from companion.config import ConfigError, load_config
 from companion.metrics import FlightMetrics, compute_metrics, metrics_table
-from companion.runtime.flight_log import log_paths, read_csv
+from companion.runtime.flight_log import log_paths, read_csv, strict_json
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -191,7 +191,7 @@ def run(args: argparse.Namespace) -> int:
         summary["outputs"][output] = part
         if part["exit_code"] != 0:
             code = part["exit_code"]
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True, default=float) + "\n",
-                                          encoding="utf-8")
+    (out_dir / "summary.json").write_text(json.dumps(strict_json(summary), indent=2, sort_keys=True,
+                                                     default=float, allow_nan=False) + "\n", encoding="utf-8")
     print(f"\ndemo: logs, summary.json and plots in {out_dir}/")
     return code

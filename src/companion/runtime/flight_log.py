@@ -126,14 +126,27 @@ class FlightLog:
             self.timing.write(values)
 
     def write_summary(self, summary: dict[str, Any]) -> None:
+        """The summary as strict JSON (a figure that does not exist, e.g. jitter on the vehicle clock, is null)."""
         if self.summary_path is not None:
-            self.summary_path.write_text(json.dumps(summary, indent=2, sort_keys=True, default=_json_default)
-                                         + "\n", encoding="utf-8")
+            self.summary_path.write_text(json.dumps(strict_json(summary), indent=2, sort_keys=True,
+                                                    default=_json_default, allow_nan=False) + "\n",
+                                         encoding="utf-8")
 
     def close(self) -> None:
         for w in (self.flight, self.timing):
             if w is not None:
                 w.close()
+
+
+def strict_json(o: Any) -> Any:
+    """A copy of ``o`` with NaN and infinities replaced by None (JSON has no such numbers)."""
+    if isinstance(o, dict):
+        return {k: strict_json(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [strict_json(v) for v in o]
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
 
 
 def _json_default(o: Any) -> Any:

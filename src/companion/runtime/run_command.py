@@ -128,11 +128,13 @@ def format_summary(result: FlightResult) -> str:
     if loop:
         comp = loop.get("compute", {})
         jit = loop.get("period_jitter", {})
-        lines.append(f"loop: {loop.get('steps')} steps on the {loop.get('clock')} clock, overruns "
-                     f"{loop.get('overruns')}, missing/late attitude {loop.get('missing_attitude')}/"
-                     f"{loop.get('late_attitude')}, step median {comp.get('median_us', math.nan):.0f} us, "
-                     f"jitter median/p99/max {jit.get('median_us', math.nan):.0f}/"
-                     f"{jit.get('p99_us', math.nan):.0f}/{jit.get('max_us', math.nan):.0f} us")
+        text = (f"loop: {loop.get('steps')} steps on the {loop.get('clock')} clock, overruns "
+                f"{loop.get('overruns')}, missing/late attitude {loop.get('missing_attitude')}/"
+                f"{loop.get('late_attitude')}, step median {comp.get('median_us', math.nan):.0f} us")
+        if math.isfinite(jit.get("median_us", math.nan)):  # wall clock only
+            text += (f", jitter median/p99/max {jit['median_us']:.0f}/{jit['p99_us']:.0f}/"
+                     f"{jit['max_us']:.0f} us, {loop.get('achieved_rate_hz', math.nan):.1f} Hz")
+        lines.append(text)
     sat = s.get("saturation_counts")
     if sat:
         lines.append("saturated steps: " + ", ".join(f"{k} {v}" for k, v in sat.items()))
