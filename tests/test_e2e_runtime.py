@@ -480,3 +480,38 @@ def test_faster_than_real_time_simulator_gets_the_vehicle_clock(tmp_path):
     tr = read_csv(truth)
     assert min(tr["z"]) < -1.5
     print(f"\n[speed 4] {summary['loop']['steps']} steps, {summary['loop']['ticks_caught_up']} ticks caught up")
+
+
+def test_without_arm_the_companion_waits_for_the_pilot_to_arm(tmp_path):
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink import mavutil
+
+    port, gcs_port = free_udp_port(), free_udp_port()
+    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
+    sim = subprocess.Popen(sim_cmd(port, truth, "--mavlink", f"udpout:127.0.0.1:{gcs_port}"), env=ENV,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cmd = companion_cmd(port, "rates", log, "--duration", "2")
+    cmd.remove("--arm")
+    cmd.remove("--quiet")
+    comp = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        give_up = time.monotonic() + 60
+        while time.monotonic() < give_up:  # the companion switches to OFFBOARD and waits, disarmed
+            hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
+            if hb is not None and (hb.custom_mode >> 16) & 0xFF == 6:
+                break
+        else:
+            raise AssertionError("never in OFFBOARD")
+        assert not (hb.base_mode & 128)
+        gcs.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # the pilot arms
+        _, err = comp.communicate(timeout=120)
+    finally:
+        if comp.poll() is None:
+            comp.kill()
+            comp.communicate()
+        stop(sim)
+        gcs.close()
+    assert comp.returncode == 0, err
+    assert "waiting for the vehicle to be armed" in err
+    assert "scenario" in read_csv(log)["phase"]
