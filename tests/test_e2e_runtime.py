@@ -180,16 +180,26 @@ def test_rates_output_tolerates_a_wrong_rate_loop_gain(flights, cfg, name):
     check_bounds(flown, m, "rates", factor=2.0)
 
 
+def first_difference(a: list[Any], b: list[Any]) -> str | None:
+    """Where two sequences first differ, in words (None if equal); cheap where pytest's diff is not."""
+    for i, (x, y) in enumerate(zip(a, b, strict=False)):
+        if x != y:
+            return f"row {i}: {x!r} != {y!r}"
+    return None if len(a) == len(b) else f"lengths {len(a)} != {len(b)}"
+
+
 def test_the_same_lockstep_flight_twice_is_identical(flights):
     a, b = flights("motors"), flights("motors_again")
     assert a.fallbacks == 0 and b.fallbacks == 0
-    assert a.log.read_bytes() == b.log.read_bytes()
+    difference = first_difference(a.log.read_text().splitlines(), b.log.read_text().splitlines())
+    assert difference is None, f"flight logs differ at {difference}"
     # the truth logs agree row for row over the span both simulators ran (each stops some wall-clock
     # time after its companion has exited, while frozen in lockstep)
     n = min(len(a.truth["t"]), len(b.truth["t"]))
     assert a.truth["t"][n - 1] >= a.flight["t"][-1]
     for col in a.truth:
-        assert a.truth[col][:n] == b.truth[col][:n], col
+        difference = first_difference(a.truth[col][:n], b.truth[col][:n])
+        assert difference is None, f"truth column {col} differs at {difference}"
 
 
 # --------------------------------------------------------------------------- failures

@@ -12,8 +12,9 @@ from hypothesis import strategies as st
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.core.angles import wrap_pi
 from companion.runtime.flight_log import CsvWriter, flight_columns, log_paths, read_csv
-from companion.runtime.loop import FixedRateScheduler, Inbox, LoopStats, Telemetry, TickSource, wrap_pi
+from companion.runtime.loop import FixedRateScheduler, Inbox, LoopStats, Telemetry, TickSource
 
 
 class FakeClock:
@@ -202,3 +203,20 @@ def test_log_files_and_round_trip(tmp_path):
 def test_period_stats_are_empty_safe():
     s = LoopStats().summary()
     assert math.isnan(s["period_jitter"]["p99_us"]) and s["steps"] == 0
+
+
+def test_a_resent_sample_is_not_new_again():
+    """A lockstep simulator resends an unanswered tick: its samples must not count as fresh twice."""
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    tel = Telemetry()
+    att = mav.attitude_encode(1000, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0)
+    pos = mav.local_position_ned_encode(1000, 0.0, 0.0, -2.0, 0.0, 0.0, 0.0)
+    tel.ingest(att, 1.0)
+    tel.ingest(pos, 1.0)
+    assert tel.attitude_new and tel.altitude_new
+    tel.mark_consumed()
+    tel.ingest(att, 1.1)  # the same tick again
+    tel.ingest(pos, 1.1)
+    assert not tel.attitude_new and not tel.altitude_new
+    tel.ingest(mav.attitude_encode(1004, 0.2, 0.0, 0.0, 0.0, 0.0, 0.0), 1.2)
+    assert tel.attitude_new and tel.attitude.values[0] == pytest.approx(0.2)

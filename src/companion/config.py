@@ -564,7 +564,8 @@ def bundled_config_path() -> Path:
     return Path(str(resources.files("companion") / "data" / BUNDLED_CONFIG))
 
 
-def _read_yaml(path: Path, label: str) -> dict[str, Any]:
+def read_yaml_document(path: Path, label: str) -> Any:
+    """Parse one YAML file; unreadable files and invalid YAML raise ConfigError naming ``label``."""
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
@@ -572,12 +573,16 @@ def _read_yaml(path: Path, label: str) -> dict[str, Any]:
     except OSError as exc:
         raise ConfigError(label, "file", f"cannot read: {exc.strerror or exc}") from None
     try:
-        data = yaml.safe_load(text)
+        return yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else "file"
         problem = getattr(exc, "problem", None) or "not valid YAML"
         raise ConfigError(label, where, f"not valid YAML: {problem}") from None
+
+
+def _read_yaml(path: Path, label: str) -> dict[str, Any]:
+    data = read_yaml_document(path, label)
     if data is None:
         data = {}
     if not isinstance(data, dict):

@@ -25,9 +25,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-import yaml
-
-from companion.config import ConfigError
+from companion.config import ConfigError, read_yaml_document
 
 CHANNELS: tuple[str, ...] = ("roll", "pitch", "yaw", "altitude")
 KINDS: tuple[str, ...] = ("step", "ramp")
@@ -215,16 +213,5 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     """
     p = Path(path) if path is not None else default_scenario_path()
     label = str(p)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(label, "file", "no such file") from None
-    except OSError as exc:
-        raise ConfigError(label, "file", f"cannot read: {exc.strerror or exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}" if mark is not None else "file"
-        raise ConfigError(label, where, "not valid YAML") from None
+    data = read_yaml_document(p, label)
     return parse_scenario(data, label)

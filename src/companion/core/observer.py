@@ -63,6 +63,13 @@ class HighGainObserver:
         self.initialized: list[bool] = [False] * N_OUTPUTS
 
     # -- discretization -------------------------------------------------------------------------
+    def prepare(self, dt: float) -> None:
+        """Discretize for period ``dt`` (s) now, so that a step with it costs no matrix exponential.
+
+        A runtime calls this before flying for every period it may step with.
+        """
+        self._coefficients(dt)
+
     def _coefficients(self, dt: float) -> tuple[list[_Corrected], list[_Predicted]]:
         key = round(dt * 1e7)  # 0.1 µs resolution: the same period always hits the cache
         found = self._cache.get(key)

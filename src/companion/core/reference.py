@@ -26,15 +26,23 @@ class ReferenceModel:
         self._cache: dict[int, Discretization] = {}
         self.x = np.zeros(8)
 
+    def prepare(self, dt: float) -> None:
+        """Discretize for period ``dt`` (s) now, outside the control loop."""
+        self._discretization(dt)
+
+    def _discretization(self, dt: float) -> Discretization:
+        key = round(dt * 1e7)
+        d = self._cache.get(key)
+        if d is None:
+            d = self._cache[key] = zoh(self.A_r, self.B_r, dt)
+        return d
+
     def reset(self, x0: Sequence[float]) -> None:
         """Start the reference at state x0 = [φ φ̇ θ θ̇ ψ ψ̇ z ż] (shape (8,))."""
         self.x = np.array(x0, dtype=float)
 
     def step(self, command: Sequence[float], dt: float) -> np.ndarray:
         """Advance by dt (s) with command [φ θ ψ z] held; returns the new state, shape (8,)."""
-        key = round(dt * 1e7)
-        d = self._cache.get(key)
-        if d is None:
-            d = self._cache[key] = zoh(self.A_r, self.B_r, dt)
+        d = self._discretization(dt)
         self.x = d.Phi @ self.x + d.Gamma @ np.asarray(command, dtype=float)
         return self.x.copy()

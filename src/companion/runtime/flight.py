@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from companion.config import Config
+from companion.core.angles import wrap_pi
 from companion.core.controller import AttitudeController, Measurement
 from companion.core.reference import ReferenceModel
 from companion.runtime import (
@@ -57,7 +58,6 @@ from companion.runtime.loop import (
     LoopStats,
     Telemetry,
     TickSource,
-    wrap_pi,
 )
 from companion.scenario import Scenario
 
@@ -241,12 +241,9 @@ class Flight:
         (matrix exponential, and scipy's import) inside the loop would cost tens of ms and cause the
         very overruns it is meant to absorb.
         """
-        coefficients = getattr(self.ctrl.observer, "_coefficients", None)
         for k in range(1, MAX_SKIP + 1):
-            if coefficients is not None:
-                coefficients(k * self.period)
-            self.ref.step((0.0, 0.0, 0.0, 0.0), k * self.period)
-        self.ref.reset(np.zeros(8))
+            self.ctrl.observer.prepare(k * self.period)
+            self.ref.prepare(k * self.period)
 
     def _startup(self) -> None:
         try:

@@ -29,14 +29,6 @@ ALTITUDE_MESSAGES = {"local_position_ned": "LOCAL_POSITION_NED", "altitude": "AL
 ALTITUDE_MESSAGE_IDS = {"local_position_ned": 32, "altitude": 141, "global_position_int": 33}
 
 
-def wrap_pi(a: float) -> float:
-    """Angle wrapped to (−π, π]."""
-    w = math.fmod(a + math.pi, 2.0 * math.pi)
-    if w <= 0.0:
-        w += 2.0 * math.pi
-    return w - math.pi
-
-
 @dataclass
 class Sample:
     """One received sample: vehicle time (s, from the message), values, wall receive time (s)."""
@@ -110,7 +102,9 @@ class Telemetry:
         if kind == "ATTITUDE":
             t = self._time(msg.time_boot_ms, now)
             values = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-            if all(math.isfinite(v) for v in values):
+            # a sample is new only if it is newer than the one we have: a lockstep simulator resends
+            # an unanswered tick, and its samples must not correct the observer a second time
+            if all(math.isfinite(v) for v in values) and (self.attitude is None or t > self.attitude.t):
                 self.attitude = Sample(t, values, now)
                 self.attitude_new = True
         elif kind == ALTITUDE_MESSAGES[self.altitude_source]:
@@ -123,7 +117,7 @@ class Telemetry:
             else:
                 z = -msg.relative_alt / 1000.0
                 t = self._time(msg.time_boot_ms, now)
-            if math.isfinite(z):
+            if math.isfinite(z) and (self.altitude is None or t > self.altitude.t):
                 self.altitude = Sample(t, (z,), now)
                 self.altitude_new = True
         elif kind == "HEARTBEAT":

@@ -15,6 +15,7 @@ from typing import Any
 import yaml
 
 from companion.config import ConfigError, load_config
+from companion.core.design import validate
 from companion.runtime.flight import Flight, FlightResult, RunSettings
 from companion.runtime.flight_log import FlightLog
 from companion.runtime.link import LinkIds, MavLink, read_signing_key
@@ -74,14 +75,20 @@ def _positive_flag(value: float | None, flag: str) -> None:
 def build_flight(args: argparse.Namespace, printer: Any = None) -> Flight:
     """Load everything `companion run` needs from its flags; raises ConfigError on bad input."""
     overrides = parse_overrides(args.set)
+    labels = {key: "--set" for key in overrides}
     if args.output is not None:
         overrides["controller.output"] = args.output
+        labels["controller.output"] = "--output"
     _positive_flag(args.rate, "--rate")
     _positive_flag(args.duration, "--duration")
     _positive_flag(args.heartbeat_timeout, "--heartbeat-timeout")
     if args.rate is not None:
         overrides["controller.loop_rate_hz"] = args.rate
-    cfg = load_config(args.config, sections=("vehicle", "controller", "autopilot"), overrides=overrides)
+        labels["controller.loop_rate_hz"] = "--rate"
+    cfg = load_config(args.config, sections=("vehicle", "controller", "autopilot"), overrides=overrides,
+                      override_labels=labels)
+    for warning in validate(cfg):  # singular mixer or unstable sampled loop raise ConfigError
+        print(f"companion run: warning: {warning}", file=sys.stderr)
     if cfg.autopilot.personality != "px4":
         raise ConfigError(cfg.source, "autopilot.personality",
                           f"companion run speaks PX4's modes only, got {cfg.autopilot.personality!r}")
@@ -101,8 +108,6 @@ def build_flight(args: argparse.Namespace, printer: Any = None) -> Flight:
     ids = LinkIds(c.link.system_id, c.link.component_id, c.link.vehicle_system_id, c.link.vehicle_component_id)
     link = MavLink(args.connect, ids, signing_key=key, tlog=args.tlog,
                    command_timeout=c.link.command_timeout, command_retries=c.link.command_retries)
-    from companion.core.controller import AttitudeController  # noqa: F401 - fail early if missing
-
     names = ("sat1", "sat2", "sat3", "sat4") if c.output == "motors" else ("sat_p", "sat_q", "sat_r", "sat_thrust")
     try:
         log = FlightLog(args.log, c.output, names)
