@@ -165,6 +165,6 @@ def metrics_table(m: FlightMetrics) -> str:
                          f"{v['rms_rate_estimate_error']:11.4f} m/s")
         else:
             lines.append(f"{ch:8s} {math.degrees(v['max_ref_deviation']):11.3f} deg "
-                         f"{math.degrees(v['rms_ref_deviation']):7.3f}°  "
+                         f"{math.degrees(v['rms_ref_deviation']):7.3f} deg"
                          f"{v['rms_rate_estimate_error']:11.4f} rad/s")
     return "\n".join(lines)
