@@ -59,6 +59,13 @@ def test_override_is_validated_and_named_by_its_flag():
     assert str(err.value).startswith("--rate: controller.loop_rate_hz: must be positive")
 
 
+def test_override_of_an_unknown_or_unread_section_is_refused():
+    with pytest.raises(ConfigError, match="unknown section"):
+        load_config(overrides={"foo.bar": 1}, override_labels={"foo.bar": "--set"})
+    with pytest.raises(ConfigError, match="does not read the sim section"):
+        load_config(sections=("vehicle", "controller"), overrides={"sim.seed": 3})
+
+
 def _del(path: str):
     def edit(tree):
         *parents, leaf = path.split(".")

@@ -329,6 +329,8 @@ class ControllerConfig:
     rate_loop_model: RateLoopModel = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     hover_thrust: float = _num(gt=0.0, lt=1.0)
     tilt_compensation: bool = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    # motors output: count the rotors' acceleration reaction (J_z·Ω̇) in the yaw allocation
+    rotor_reaction_compensation: bool = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     link: LinkConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
 
 
@@ -651,6 +653,13 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
     given_labels = override_labels or {}
     labels: dict[str, str] = {}
     for dotted, value in (overrides or {}).items():
+        section = dotted.split(".", 1)[0]
+        where = given_labels.get(dotted, "override")
+        if section not in SECTIONS:
+            raise ConfigError(where, dotted, "unknown section (expected one of " + ", ".join(SECTIONS) + ")")
+        if section not in wanted:
+            raise ConfigError(where, dotted, f"this program does not read the {section} section "
+                              "(it reads " + ", ".join(wanted) + ")")
         _set_dotted(raw, dotted, value)
         labels[dotted] = given_labels.get(dotted, "override")
     built: dict[str, Any] = {}

@@ -127,7 +127,8 @@ def _main(argv: Sequence[str] | None) -> int:
             return _usage(f"--mavlink: not a connection string: {url!r}")
     overrides = {} if args.seed is None else {"sim.seed": args.seed}
     try:
-        config = load_config(args.config, sections=("vehicle", "autopilot", "sim"), overrides=overrides)
+        config = load_config(args.config, sections=("vehicle", "autopilot", "sim"), overrides=overrides,
+                             override_labels={"sim.seed": "--seed"})
         key = read_signing_key(args.signing_key) if args.signing_key else None
         from sim_bridge.simulator import Simulator
         sim = Simulator(config, seed=config.sim.seed, lockstep=args.lockstep)
