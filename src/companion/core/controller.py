@@ -25,6 +25,7 @@ from companion.core.design import build_design
 from companion.core.mixer import Mixer
 from companion.core.observer import HighGainObserver, bound_estimate
 from companion.core.rate_output import RateOutput
+from companion.core.yaw_reaction import RotorReactionCompensation
 
 MOTOR_SATURATION_NAMES = ("sat1", "sat2", "sat3", "sat4")
 RATE_SATURATION_NAMES = ("sat_p", "sat_q", "sat_r", "sat_thrust")
@@ -101,6 +102,8 @@ class AttitudeController:
         self.tilt_compensation = controller.tilt_compensation
         self.weight = vehicle.mass * vehicle.gravity
         self.mixer = Mixer(vehicle)
+        self.reaction = (RotorReactionCompensation(vehicle, self.mixer)
+                         if controller.rotor_reaction_compensation and controller.output == "motors" else None)
         self.rate_output = RateOutput(vehicle, controller)
         self.hover_thrust = controller.hover_thrust
         self.observer = HighGainObserver(self.design, controller.observer.nominal_model)
@@ -113,11 +116,15 @@ class AttitudeController:
     def reset(self) -> None:
         """Forget the estimate and the last applied input."""
         self.observer.reset()
+        if self.reaction is not None:
+            self.reaction.reset()
         self._phi0 = [0.0, 0.0, 0.0, 0.0]
         self._latest_yaw: float | None = None
         self._latest_z: float | None = None
 
-    def _neutral(self) -> ControlOutput:
+    def _neutral(self, dt: float) -> ControlOutput:
+        if self.reaction is not None:
+            self.reaction.advance((0.0, 0.0, 0.0, 0.0), dt)  # the motors are stopped
         x = np.array(self.observer.x)
         motors = self.output == "motors"
         return ControlOutput(u=np.zeros(4), motors=np.zeros(4) if motors else None,
@@ -167,10 +174,10 @@ class AttitudeController:
         if not active:
             obs.hold(y)
             self._phi0 = [0.0, 0.0, 0.0, 0.0]
-            return self._neutral()
+            return self._neutral(dt)
         obs.step(y, self._phi0, dt)
         if not all(obs.initialized):
-            return self._neutral()
+            return self._neutral(dt)
         xb = bound_estimate(obs.x, self._latest_yaw, self._latest_z, self.bounds)
         du1, u2, u3, u4 = self.law(xb, command)
         tilt_cos = max(math.cos(xb[0]) * math.cos(xb[2]), MIN_TILT_COSINE)
@@ -179,10 +186,17 @@ class AttitudeController:
             u1 /= tilt_cos
         demand = np.array((u1, u2, u3, u4))
         if self.output == "motors":
-            mix = self.mixer.allocate((u1, u2, u3, u4))
-            applied = mix.applied
-            out = ControlOutput(u=np.array(applied), motors=np.array(self.mixer.motor_commands(mix.omega_squared)),
-                                rates=None, thrust=None, saturated=mix.saturated,
+            if self.reaction is not None:
+                mix, speeds, yaw_total = self.reaction.allocate((u1, u2, u3, u4), dt)
+                self.reaction.advance(speeds, dt)
+                applied = (mix.applied[0], mix.applied[1], mix.applied[2], yaw_total)
+                omega_max = self.mixer.omega_max
+                motors = np.array([v / omega_max for v in speeds])
+            else:
+                mix = self.mixer.allocate((u1, u2, u3, u4))
+                applied = mix.applied
+                motors = np.array(self.mixer.motor_commands(mix.omega_squared))
+            out = ControlOutput(u=np.array(applied), motors=motors, rates=None, thrust=None, saturated=mix.saturated,
                                 saturation_names=self.saturation_names, estimate=np.array(obs.x), demand=demand)
         else:
             sp = self.rate_output.setpoint((u1, u2, u3, u4), xb[0], xb[2], (xb[1], xb[3], xb[5]),

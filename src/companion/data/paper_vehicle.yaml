@@ -96,6 +96,9 @@ controller:
     delay: {roll: 0.0195, pitch: 0.0195, yaw: 0.0013} # s
   hover_thrust: 0.372            # m·g / (4·b·Ω_max²) for the paper's vehicle
   tilt_compensation: true        # U1 / (cos φ cos θ): keeps altitude while tilted (not in the paper)
+  # Motors output: the rotors' acceleration reaction J_z·Ω̇ is ~17× the drag-torque change of the
+  # same speed change; counting it in the yaw allocation keeps yaw on the reference (not in the paper).
+  rotor_reaction_compensation: false
   link:
     system_id: 1
     component_id: 191            # MAV_COMP_ID_ONBOARD_COMPUTER
