@@ -1,6 +1,7 @@
 """Time one control step (observer + law + output stage) of the pure core.
 
-Prints a table: median, p90 and p99 per step in µs over N steps, for each output. Run:
+Prints a table: median, p90 and p99 per step in µs over N steps, for each output stage (the motors
+output with and without the rotor-reaction yaw allocation). Run:
     python benchmarks/bench_control_step.py [--steps N]
 """
 
@@ -18,9 +19,10 @@ from companion.config import load_config
 from companion.core.controller import AttitudeController, Measurement
 
 
-def time_steps(output: str, steps: int) -> list[float]:
+def time_steps(output: str, reaction: bool, steps: int) -> list[float]:
     cfg = load_config()
-    ctrl = AttitudeController(cfg.vehicle, dataclasses.replace(cfg.controller, output=output))
+    ctrl = AttitudeController(cfg.vehicle, dataclasses.replace(cfg.controller, output=output,
+                                                               rotor_reaction_compensation=reaction))
     rng = np.random.default_rng(0)
     noise = rng.normal(0.0, 0.001, size=(steps, 4))
     dt = 1.0 / cfg.controller.loop_rate_hz
@@ -41,11 +43,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000, help="steps per output (default 20000)")
     args = parser.parse_args()
-    print(f"{'output':<8} {'steps':>7} {'median µs':>10} {'p90 µs':>8} {'p99 µs':>8}")
-    for output in ("motors", "rates"):
-        s = sorted(time_steps(output, args.steps))
+    print(f"{'output':<26} {'steps':>7} {'median µs':>10} {'p90 µs':>8} {'p99 µs':>8}")
+    for output, reaction, label in (("motors", False, "motors (paper's mixer)"),
+                                    ("motors", True, "motors + rotor reaction"),
+                                    ("rates", False, "rates")):
+        s = sorted(time_steps(output, reaction, args.steps))
         q = statistics.quantiles(s, n=100)
-        print(f"{output:<8} {len(s):>7} {statistics.median(s):>10.1f} {q[89]:>8.1f} {q[98]:>8.1f}")
+        print(f"{label:<26} {len(s):>7} {statistics.median(s):>10.1f} {q[89]:>8.1f} {q[98]:>8.1f}")
 
 
 if __name__ == "__main__":

@@ -76,8 +76,8 @@ class Mixer:
         M_inv = np.linalg.inv(M)
         self.matrix = M
         self._M = tuple(tuple(float(v) for v in row) for row in M)
-        # columns of M⁻¹: the rotor pattern of unit thrust, roll, pitch and yaw
-        self._cols = tuple(tuple(float(v) for v in M_inv[:, j]) for j in range(4))
+        # columns of M⁻¹: the rotor pattern (Ω̄ per unit) of thrust, roll, pitch and yaw
+        self.columns = tuple(tuple(float(v) for v in M_inv[:, j]) for j in range(4))
         self.lo = vehicle.omega_min**2
         self.hi = vehicle.omega_max**2
         self.omega_max = vehicle.omega_max
@@ -90,7 +90,7 @@ class Mixer:
 
     def allocate(self, U: Sequence[float]) -> MixResult:
         """Rotor speeds squared for U = [U1 (N), U2, U3, U4 (N·m)], clipped by the policy."""
-        c_t, c_r, c_p, c_y = self._cols
+        c_t, c_r, c_p, c_y = self.columns
         u1, u2, u3, u4 = U
         thrust = [u1 * a for a in c_t]
         attitude = [u2 * a + u3 * b for a, b in zip(c_r, c_p, strict=True)]
@@ -117,7 +117,7 @@ class Mixer:
     def _fit_without_yaw(self, thrust: list[float], attitude: list[float]) -> list[float]:
         """Stages 2 and 3: shift collective thrust, then scale roll/pitch down."""
         lo, hi = self.lo, self.hi
-        c_t = self._cols[0]
+        c_t = self.columns[0]
 
         def shift_for(scale: float) -> float | None:
             base = [t + scale * a for t, a in zip(thrust, attitude, strict=True)]

@@ -71,26 +71,38 @@ class RotorReactionCompensation:
             observer's nominal model must see.
         """
         k = self.rotor_inertia * self._lag(dt) / dt
-        mixer = self.mixer
-        w = self.omega
-        spin = self._spin
-        drag_now = sum(c * v * v for c, v in zip(self._drag, w, strict=True))
         u1, u2, u3, u4 = U
+        w0, w1, w2, w3 = self.omega
+        s0, s1, s2, s3 = self._spin
+        d0, d1, d2, d3 = self._drag
+        drag_now = d0 * w0 * w0 + d1 * w1 * w1 + d2 * w2 * w2 + d3 * w3 * w3
         x = drag_now  # start from the yaw torque that keeps the current speed split
-        for step in range(NEWTON_STEPS + 1):
-            mix = mixer.allocate((u1, u2, u3, x))
-            speeds = tuple(math.sqrt(max(v, 0.0)) for v in mix.omega_squared)
-            total = drag_now + k * sum(s * (o - v) for s, o, v in zip(spin, speeds, w, strict=True))
-            if step == NEWTON_STEPS or k == 0.0:
-                break
-            slope = 0.5 * k * sum(s * c / max(o, self._floor)
-                                  for s, c, o in zip(spin, self._yaw_column, speeds, strict=True))
-            if slope <= 0.0:
-                break
-            x -= (total - u4) / slope
+        if k > 0.0:
+            # Newton on x with the unclipped allocation Ω̄ = base + x·c; the mixer clips the result
+            c_t, c_r, c_p, c_y = self.mixer.columns
+            base = [u1 * a + u2 * b + u3 * c for a, b, c in zip(c_t, c_r, c_p, strict=True)]
+            floor_sq = self._floor * self._floor
+            c0, c1, c2, c3 = c_y
+            for _ in range(NEWTON_STEPS):
+                o0 = math.sqrt(max(base[0] + x * c0, floor_sq))
+                o1 = math.sqrt(max(base[1] + x * c1, floor_sq))
+                o2 = math.sqrt(max(base[2] + x * c2, floor_sq))
+                o3 = math.sqrt(max(base[3] + x * c3, floor_sq))
+                total = drag_now + k * (s0 * (o0 - w0) + s1 * (o1 - w1) + s2 * (o2 - w2) + s3 * (o3 - w3))
+                slope = 0.5 * k * (s0 * c0 / o0 + s1 * c1 / o1 + s2 * c2 / o2 + s3 * c3 / o3)
+                if slope <= 0.0:
+                    break
+                x -= (total - u4) / slope
+        mix = self.mixer.allocate((u1, u2, u3, x))
+        sq = mix.omega_squared
+        speeds = (math.sqrt(sq[0]), math.sqrt(sq[1]), math.sqrt(sq[2]), math.sqrt(sq[3]))
+        total = drag_now + k * (s0 * (speeds[0] - w0) + s1 * (speeds[1] - w1) + s2 * (speeds[2] - w2)
+                                + s3 * (speeds[3] - w3))
         return mix, speeds, total
 
     def advance(self, commands: Sequence[float], dt: float) -> None:
         """Move the modelled rotor speeds toward ``commands`` (rad/s) over ``dt`` s."""
         lag = self._lag(dt)
-        self.omega = [v + lag * (c - v) for v, c in zip(self.omega, commands, strict=True)]
+        w = self.omega
+        self.omega = [w[0] + lag * (commands[0] - w[0]), w[1] + lag * (commands[1] - w[1]),
+                      w[2] + lag * (commands[2] - w[2]), w[3] + lag * (commands[3] - w[3])]
