@@ -2,7 +2,8 @@
 
 1. Full step cost: MAVLink parse of one tick (ATTITUDE, LOCAL_POSITION_NED, EXTENDED_SYS_STATE,
    SYSTEM_TIME), telemetry bookkeeping, flight sequence, control core, reference model, setpoint encode
-   (and the flight-log row when enabled), in-process without sockets. Median and p99 in µs.
+   (and the flight-log row when enabled), in-process without sockets. Median and p99 in µs. The tick
+   arrives either as one datagram per frame or as the one datagram sim-bridge sends (``bundle``).
 2. Real time, wall clock, at 250 Hz and 1 kHz: `companion run` as a separate process against a scripted
    vehicle in this process that streams ticks on absolute deadlines; the companion's achieved rate,
    wake-up jitter (median, p99, max) and overruns from its summary, and the loop latency from the
@@ -71,7 +72,7 @@ class FakeConn:
         pass
 
 
-def step_cost(output: str, steps: int, with_log: bool) -> tuple[float, float]:
+def step_cost(output: str, steps: int, with_log: bool, bundled: bool = False) -> tuple[float, float]:
     cfg = load_config(None, overrides={"controller.output": output})
     link = MavLink("udpin:127.0.0.1:0", LinkIds())
     link.conn = FakeConn()
@@ -97,6 +98,8 @@ def step_cost(output: str, steps: int, with_log: bool) -> tuple[float, float]:
                       vehicle.extended_sys_state_encode(0, 2),
                       vehicle.system_time_encode(0, t_ms)]
             datagrams = [f.pack(vehicle) for f in frames]
+            if bundled:  # as sim-bridge sends a tick: one datagram
+                datagrams = [b"".join(datagrams)]
             link.conn.queue = datagrams
             start = time.perf_counter()
             fl.inbox.fill()
@@ -243,11 +246,13 @@ def main() -> None:
     a = ap.parse_args()
     n = 3000 if a.quick else 10000
     print("1. full step cost (parse 4 messages + sequence + core + reference + encode), in-process")
-    print(f"{'output':8s} {'log':>5s} {'median us':>10s} {'p99 us':>8s}")
+    print(f"{'output':8s} {'wire':>7s} {'log':>5s} {'median us':>10s} {'p99 us':>8s}")
     for output in ("motors", "rates"):
-        for with_log in (False, True):
-            med, p99 = step_cost(output, n, with_log)
-            print(f"{output:8s} {'on' if with_log else 'off':>5s} {med:10.1f} {p99:8.1f}")
+        for bundled in (False, True):
+            for with_log in (False, True):
+                med, p99 = step_cost(output, n, with_log, bundled)
+                print(f"{output:8s} {'bundle' if bundled else 'frames':>7s} {'on' if with_log else 'off':>5s} "
+                      f"{med:10.1f} {p99:8.1f}")
     seconds = 3.0 if a.quick else 8.0
     print(f"\n2. real time, wall clock, scripted vehicle, {seconds:g} s of scenario (plus start and land)")
     print(f"{'rate':>6s} {'achieved':>9s} {'jit med':>8s} {'jit p99':>8s} {'jit max':>8s} {'overruns':>8s} "

@@ -47,19 +47,24 @@ MAV_RESULT_NAMES = {
 }
 
 
-# Fast path for the messages every tick brings (DESIGN §3: ATTITUDE, LOCAL_POSITION_NED,
-# EXTENDED_SYS_STATE, SYSTEM_TIME) and HEARTBEAT: an unsigned MAVLink 2 datagram holding exactly one
-# such frame is decoded here with one struct unpack, after the same CRC check pymavlink does. Anything
-# else (other messages, signed frames, several frames per datagram, a bad CRC) goes through pymavlink's
-# parser, which also does the counting of bad frames. These messages have no arrays or strings, so the
-# wire order is all there is to reorder.
-_FAST_MESSAGE_IDS = (30, 32, 245, 2, 0)
+# Fast path for the messages every tick brings (DESIGN §3: ATTITUDE, LOCAL_POSITION_NED, ALTITUDE,
+# GLOBAL_POSITION_INT, EXTENDED_SYS_STATE, SYSTEM_TIME) and HEARTBEAT: an unsigned MAVLink 2 datagram
+# made only of whole such frames (sim-bridge bundles a tick into one datagram, as PX4 does) is decoded
+# here with one struct unpack per frame, after the same CRC check pymavlink does. Any other datagram
+# (other messages, signed frames, a bad CRC, trailing bytes) goes whole through pymavlink's parser,
+# which also does the counting of bad frames. These messages have no arrays or strings, so the wire
+# order is all there is to reorder.
+_FAST_MESSAGE_IDS = (30, 32, 141, 33, 245, 2, 0)
 _FAST: dict[int, tuple[Any, int, int, tuple[int, ...]]] = {}
 for _mid in _FAST_MESSAGE_IDS:
     _cls = mavlink.mavlink_map[_mid]
     if sum(_cls.lengths) == len(_cls.lengths):
         _FAST[_mid] = (_cls, _cls.unpacker.size, _cls.crc_extra, tuple(_cls.orders))
 _x25crc = mavlink.x25crc
+# pymavlink's x25crc wraps fastcrc's CRC-16/MCRF4XX when it is installed: call it directly (the same
+# function, without building a CRC object per frame).
+_mcrf4xx = getattr(mavlink, "mcrf4xx", None)
+_CRC_EXTRA_BYTE = {mid: bytes((entry[2],)) for mid, entry in _FAST.items()}
 
 
 def _fast_decode(data: bytes) -> Any:
@@ -75,9 +80,13 @@ def _fast_decode(data: bytes) -> Any:
     if entry is None:
         return None
     cls, size, crc_extra, order = entry
-    crc = _x25crc(data[1:10 + plen])
-    crc.accumulate(bytes((crc_extra,)))
-    if crc.crc != (data[10 + plen] | (data[11 + plen] << 8)):
+    if _mcrf4xx is not None:
+        crc = _mcrf4xx(_CRC_EXTRA_BYTE[msg_id], _mcrf4xx(data[1:10 + plen], 0xFFFF))
+    else:
+        x25 = _x25crc(data[1:10 + plen])
+        x25.accumulate(bytes((crc_extra,)))
+        crc = x25.crc
+    if crc != (data[10 + plen] | (data[11 + plen] << 8)):
         return None
     payload = data[10:10 + plen]
     if plen < size:
@@ -87,9 +96,31 @@ def _fast_decode(data: bytes) -> Any:
     m._signed = False
     m._msgbuf = bytearray(data)
     m._payload = data[6:10 + plen]
-    m._crc = crc.crc
+    m._crc = crc
     m._header = mavlink.MAVLink_header(msg_id, 0, data[3], plen, data[4], data[5], data[6])
     return m
+
+
+def _fast_decode_all(data: bytes) -> list[Any] | None:
+    """Every frame of a datagram made only of whole hot-message frames, or None to use pymavlink."""
+    n = len(data)
+    if n >= 12 and n == data[1] + 12:
+        m = _fast_decode(data)  # the usual case: one frame
+        return None if m is None else [m]
+    out = []
+    i = 0
+    while i < n:
+        if n - i < 12:
+            return None
+        end = i + data[i + 1] + 12
+        if end > n:
+            return None
+        m = _fast_decode(data[i:end])
+        if m is None:
+            return None
+        out.append(m)
+        i = end
+    return out
 
 
 class LinkError(RuntimeError):
@@ -342,9 +373,10 @@ class MavLink:
             if not data:
                 break
             if fast:
-                msg = _fast_decode(data)
-                if msg is not None:
-                    self._accept(msg, out)
+                msgs = _fast_decode_all(data)
+                if msgs is not None:
+                    for msg in msgs:
+                        self._accept(msg, out)
                     continue
             try:
                 msg = mav.parse_char(data)
