@@ -57,14 +57,38 @@ def effectiveness_matrix(vehicle: VehicleConfig) -> np.ndarray:
 def _fit4(b0: float, b1: float, b2: float, b3: float, s0: float, s1: float, s2: float, s3: float,
           lo: float, hi: float) -> float:
     """Largest k in [0, 1] with ``lo ≤ b_i + k·s_i ≤ hi`` for the four rotors (0 if none fits)."""
+    # Unrolled (hot path: up to 7 calls per physics step); the same comparisons in the same order.
     k = 1.0
-    for b, s in ((b0, s0), (b1, s1), (b2, s2), (b3, s3)):
-        if s > 0.0:
-            lim = (hi - b) / s
-        elif s < 0.0:
-            lim = (lo - b) / s
-        else:
-            continue
+    if s0 > 0.0:
+        lim = (hi - b0) / s0
+        if lim < k:
+            k = lim
+    elif s0 < 0.0:
+        lim = (lo - b0) / s0
+        if lim < k:
+            k = lim
+    if s1 > 0.0:
+        lim = (hi - b1) / s1
+        if lim < k:
+            k = lim
+    elif s1 < 0.0:
+        lim = (lo - b1) / s1
+        if lim < k:
+            k = lim
+    if s2 > 0.0:
+        lim = (hi - b2) / s2
+        if lim < k:
+            k = lim
+    elif s2 < 0.0:
+        lim = (lo - b2) / s2
+        if lim < k:
+            k = lim
+    if s3 > 0.0:
+        lim = (hi - b3) / s3
+        if lim < k:
+            k = lim
+    elif s3 < 0.0:
+        lim = (lo - b3) / s3
         if lim < k:
             k = lim
     return k if k > 0.0 else 0.0
@@ -133,14 +157,9 @@ class Allocator:
         lo, hi = self.lo, self.hi
         k = _fit4(b0, b1, b2, b3, y0, y1, y2, y3, lo, hi)
         self.yaw_scale = k
-        out = [b0 + k * y0, b1 + k * y1, b2 + k * y2, b3 + k * y3]
-        for i in range(4):
-            w2 = out[i]
-            if w2 < lo:
-                out[i] = lo
-            elif w2 > hi:
-                out[i] = hi
-        return out
+        w0, w1, w2, w3 = b0 + k * y0, b1 + k * y1, b2 + k * y2, b3 + k * y3
+        return [lo if w0 < lo else (hi if w0 > hi else w0), lo if w1 < lo else (hi if w1 > hi else w1),
+                lo if w2 < lo else (hi if w2 > hi else w2), lo if w3 < lo else (hi if w3 > hi else w3)]
 
     def allocate(self, thrust: float, mx: float, my: float, mz: float) -> list[float]:
         """Per-rotor Ω² (rad²/s²) for thrust (N) and body torques (N·m), clipped by the policy above."""
@@ -184,8 +203,10 @@ class Allocator:
         drag_now = k0 * w0 * w0 + k1 * w1 * w1 + k2 * w2 * w2 + k3 * w3 * w3
         floor = self._speed_floor
         x = drag_now
+        with_yaw = self._with_yaw
         for _ in range(3):
-            o0, o1, o2, o3 = (sqrt(v) for v in self._with_yaw(base, x))
+            sq = with_yaw(base, x)
+            o0, o1, o2, o3 = sqrt(sq[0]), sqrt(sq[1]), sqrt(sq[2]), sqrt(sq[3])
             err = drag_now + kj * (s0 * (o0 - w0) + s1 * (o1 - w1) + s2 * (o2 - w2) + s3 * (o3 - w3)) - mz
             if _ == 2:
                 break

@@ -347,13 +347,16 @@ class QuadrotorPhysics:
         cmd = self.omega_cmd
         if self.tau > 0.0:
             inv_tau = 1.0 / self.tau
-            dev = [w - c for w, c in zip(om0, cmd, strict=True)]
+            # Unrolled over the four rotors (hot path); the exact lag solution at the RK4 stages.
+            w0, w1, w2, w3 = om0
+            c0, c1, c2, c3 = cmd
+            e0, e1, e2, e3 = w0 - c0, w1 - c1, w2 - c2, w3 - c3
             eh, ef = self._e_half, self._e_full
-            om_a, omd_a = om0, [-e * inv_tau for e in dev]
-            om_b = [c + e * eh for c, e in zip(cmd, dev, strict=True)]
-            omd_b = [-e * eh * inv_tau for e in dev]
-            om_c = [c + e * ef for c, e in zip(cmd, dev, strict=True)]
-            omd_c = [-e * ef * inv_tau for e in dev]
+            om_a, omd_a = om0, (-e0 * inv_tau, -e1 * inv_tau, -e2 * inv_tau, -e3 * inv_tau)
+            om_b = (c0 + e0 * eh, c1 + e1 * eh, c2 + e2 * eh, c3 + e3 * eh)
+            omd_b = (-e0 * eh * inv_tau, -e1 * eh * inv_tau, -e2 * eh * inv_tau, -e3 * eh * inv_tau)
+            om_c = [c0 + e0 * ef, c1 + e1 * ef, c2 + e2 * ef, c3 + e3 * ef]
+            omd_c = (-e0 * ef * inv_tau, -e1 * ef * inv_tau, -e2 * ef * inv_tau, -e3 * ef * inv_tau)
         else:
             # No lag: the rotors jump to the command at the start of the step (no Ω̇ term).
             om_a = om_b = om_c = list(cmd)

@@ -153,7 +153,7 @@ class SensorSuite:
         c = self.cfg
         rng = self._att_rng
         u = rng.random()
-        n = rng.standard_normal(6)
+        n = rng.standard_normal(6).tolist()  # Python floats: the same values, cheaper arithmetic
         if u < c.attitude.dropout:
             return None
         st = self._delayed(self.att_delay)
@@ -162,12 +162,12 @@ class SensorSuite:
         ab, gb = self.att_bias, self.gyro_bias
         return AttitudeSample(
             self.physics.t,
-            roll + ab[0] + sa * float(n[0]),
-            pitch + ab[1] + sa * float(n[1]),
-            _wrap(yaw + ab[2] + sa * float(n[2])),
-            st[10] + gb[0] + sg * float(n[3]),
-            st[11] + gb[1] + sg * float(n[4]),
-            st[12] + gb[2] + sg * float(n[5]),
+            roll + ab[0] + sa * n[0],
+            pitch + ab[1] + sa * n[1],
+            _wrap(yaw + ab[2] + sa * n[2]),
+            st[10] + gb[0] + sg * n[3],
+            st[11] + gb[1] + sg * n[4],
+            st[12] + gb[2] + sg * n[5],
         )
 
     def position(self) -> PositionSample | None:
@@ -175,11 +175,11 @@ class SensorSuite:
         c = self.cfg.altitude
         rng = self._pos_rng
         u = rng.random()
-        n = rng.standard_normal(3)
+        n = rng.standard_normal(3).tolist()
         if u < c.dropout:
             return None
         st = self._delayed(self.pos_delay)
         s = c.noise_std
-        z = st[2] - c.bias + s * float(n[2])
-        return PositionSample(self.physics.t, st[0] + s * float(n[0]), st[1] + s * float(n[1]), z,
+        z = st[2] - c.bias + s * n[2]
+        return PositionSample(self.physics.t, st[0] + s * n[0], st[1] + s * n[1], z,
                               st[3], st[4], st[5], -z)

@@ -47,7 +47,9 @@ class TruthLog:
         f = self._file
         if f is None:
             return
-        f.write(",".join(_fmt(row[c]) for c in TRUTH_COLUMNS) + "\n")
+        # Floats (all but a few columns) formatted inline; the rest as _fmt does.
+        f.write(",".join([repr(v) if v.__class__ is float else _fmt(v)
+                          for v in map(row.__getitem__, TRUTH_COLUMNS)]) + "\n")
         self.rows += 1
         if self.rows % self.flush_every == 0:
             f.flush()
