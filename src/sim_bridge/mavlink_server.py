@@ -22,6 +22,7 @@ from __future__ import annotations
 import math
 import os
 import select
+import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -36,10 +37,15 @@ from pymavlink.dialects.v20 import common as mavlink
 from sim_bridge import autopilot as apmod
 from sim_bridge.clock import LockstepGate, RealTimePacer
 from sim_bridge.simulator import (
+    MSG_ALTITUDE,
+    MSG_ATTITUDE,
     MSG_AUTOPILOT_VERSION,
     MSG_EXTENDED_SYS_STATE,
+    MSG_GLOBAL_POSITION_INT,
     MSG_HEARTBEAT,
+    MSG_LOCAL_POSITION_NED,
     MSG_SYS_STATUS,
+    MSG_SYSTEM_TIME,
     Simulator,
     Tick,
 )
@@ -69,6 +75,33 @@ _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSO
             | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
             | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
             | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+
+# Tick messages packed here rather than by pymavlink (the same bytes: MAVLink 2 header, payload with
+# the trailing zeros trimmed, CRC with crc_extra), for unsigned links: they have scalar fields only,
+# so the wire order is the whole recipe. Signed links and other messages go through pymavlink.
+_FAST_PACK: dict[type, tuple[int, Any, tuple[str, ...], bytes]] = {}
+for _mid in (MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_ALTITUDE, MSG_GLOBAL_POSITION_INT,
+             MSG_EXTENDED_SYS_STATE, MSG_SYSTEM_TIME):
+    _cls = mavlink.mavlink_map[_mid]
+    if sum(_cls.lengths) == len(_cls.lengths):
+        _FAST_PACK[_cls] = (_mid, _cls.unpacker, tuple(_cls.ordered_fieldnames), bytes((_cls.crc_extra,)))
+_mcrf4xx = getattr(mavlink, "mcrf4xx", None)   # fastcrc's CRC-16/MCRF4XX, as pymavlink uses it
+_HEADER = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+
+
+def _pack_fast(msg: Any, spec: tuple[int, Any, tuple[str, ...], bytes], seq: int, src_system: int,
+               src_component: int) -> bytes:
+    """``msg.pack(mav)`` for an unsigned MAVLink 2 link, without pymavlink's per-frame objects."""
+    msg_id, unpacker, names, crc_extra = spec
+    payload = unpacker.pack(*[getattr(msg, n) for n in names])
+    plen = len(payload)
+    while plen > 1 and payload[plen - 1] == 0:
+        plen -= 1
+    frame = _HEADER.pack(253, plen, 0, 0, seq, src_system, src_component, msg_id & 0xFFFF, msg_id >> 16) \
+        + payload[:plen]
+    return frame + _CRC.pack(_mcrf4xx(crc_extra, _mcrf4xx(frame[1:], 0xFFFF)))
+
 
 _TYPE_MASK_IGNORE_RATES = 0b0000_0111
 _TYPE_MASK_IGNORE_THRUST = 0b0100_0000
@@ -119,8 +152,11 @@ class Link:
         """Pack ``msgs`` with this link's sequence numbers (and signature) and write them at once."""
         mav = self.mav
         parts = []
+        fast = _FAST_PACK if _mcrf4xx is not None and not mav.signing.sign_outgoing else {}
         for m in msgs:
-            parts.append(m.pack(mav))
+            spec = fast.get(m.__class__)
+            parts.append(m.pack(mav) if spec is None else _pack_fast(m, spec, mav.seq, mav.srcSystem,
+                                                                        mav.srcComponent))
             mav.seq = (mav.seq + 1) % 256
         try:
             self.conn.write(b"".join(parts))
