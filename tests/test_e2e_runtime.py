@@ -22,8 +22,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
-from companion.config import load_config
+from companion.config import bundled_config_path, load_config
 from companion.metrics import compute_metrics, metrics_table
 from companion.runtime.flight_log import log_paths, read_csv
 
@@ -474,7 +475,14 @@ def test_other_altitude_sources_fly(tmp_path, source):
 def test_faster_than_real_time_simulator_gets_the_vehicle_clock(tmp_path):
     port = free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    cmd = sim_cmd(port, truth, "--speed", "4")
+    # Off lockstep the simulator does not wait: at 4x a stall of the companion of 0.25 s of wall time
+    # (a busy CI machine) would be a 1 s setpoint loss. A longer offboard-loss timeout keeps this test
+    # about the clock choice, not about the machine's load.
+    tree = yaml.safe_load(bundled_config_path().read_text(encoding="utf-8"))
+    tree["autopilot"]["offboard_loss_timeout"] = 20.0
+    relaxed = tmp_path / "relaxed.yaml"
+    relaxed.write_text(yaml.safe_dump(tree), encoding="utf-8")
+    cmd = sim_cmd(port, truth, "--speed", "4", "--config", str(relaxed))
     cmd.remove("--lockstep")
     sim = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
