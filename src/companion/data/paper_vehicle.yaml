@@ -98,7 +98,7 @@ controller:
   tilt_compensation: true        # U1 / (cos φ cos θ): keeps altitude while tilted (not in the paper)
   # Motors output: the rotors' acceleration reaction J_z·Ω̇ is ~17× the drag-torque change of the
   # same speed change; counting it in the yaw allocation keeps yaw on the reference (not in the paper).
-  rotor_reaction_compensation: false
+  rotor_reaction_compensation: true
   link:
     system_id: 1
     component_id: 191            # MAV_COMP_ID_ONBOARD_COMPUTER
