@@ -53,6 +53,18 @@ def companion_cmd(port: int, output: str, log: Path, *extra: str) -> list[str]:
             "--output", output, "--log", str(log), "--quiet", *extra]
 
 
+def spawn(cmd: list[str]) -> subprocess.Popen:
+    """Start one of our programs as a separate OS process, output captured."""
+    return subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def reap(proc: subprocess.Popen) -> None:
+    """Kill a process that is still running (a failed test must not leave it behind)."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.communicate()
+
+
 def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 30.0) -> tuple[int, str, str]:
     """Stop a process we started (by its own handle) and collect its output."""
     if proc.poll() is None:
@@ -89,8 +101,7 @@ def fly(directory: Path, name: str, output: str, *extra: str) -> Flown:
     port = free_udp_port()
     truth = directory / f"{name}.truth.csv"
     log = directory / f"{name}.csv"
-    sim = subprocess.Popen(sim_cmd(port, truth), env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True)
+    sim = spawn(sim_cmd(port, truth))
     try:
         start = time.monotonic()
         comp = subprocess.run(companion_cmd(port, output, log, *extra), env=ENV, capture_output=True,
@@ -233,19 +244,15 @@ def wait_for_scenario_time(log: Path, seconds: float, proc: subprocess.Popen, gu
 def test_companion_killed_the_vehicle_fails_safe(tmp_path, cfg, output):
     port = free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = subprocess.Popen(sim_cmd(port, truth), env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True)
-    comp = subprocess.Popen(companion_cmd(port, output, log), env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    sim = spawn(sim_cmd(port, truth))
+    comp = spawn(companion_cmd(port, output, log))
     try:
         wait_for_scenario_time(log, 9.0, comp)  # in the +10° roll step
         comp.kill()
         comp.communicate(timeout=30)
         time.sleep(4.0)  # 0.5 s to the real-time fallback, then seconds of simulated hold
     finally:
-        if comp.poll() is None:
-            comp.kill()
-            comp.communicate()
+        reap(comp)
         _, _, _sim_err = stop(sim)
     flight, tr = read_csv(log), read_csv(truth)
     t_last = flight["t"][-1]  # the last tick the companion answered (rows are written as answered)
@@ -268,10 +275,8 @@ def test_companion_killed_the_vehicle_fails_safe(tmp_path, cfg, output):
 def test_simulator_killed_companion_exits_3_with_a_complete_log(tmp_path):
     port = free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = subprocess.Popen(sim_cmd(port, truth), env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True)
-    comp = subprocess.Popen(companion_cmd(port, "rates", log), env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    sim = spawn(sim_cmd(port, truth))
+    comp = spawn(companion_cmd(port, "rates", log))
     try:
         wait_for_scenario_time(log, 3.0, comp)
         sim.kill()
@@ -279,9 +284,7 @@ def test_simulator_killed_companion_exits_3_with_a_complete_log(tmp_path):
         out, err = comp.communicate(timeout=60)
         latency = time.monotonic() - killed
     finally:
-        if comp.poll() is None:
-            comp.kill()
-            comp.communicate()
+        reap(comp)
         stop(sim, signal.SIGKILL)
     print(f"\n[sim killed] companion exit {comp.returncode} {latency:.2f} s after the kill")
     assert comp.returncode == 3
@@ -301,10 +304,8 @@ def test_vehicle_leaving_offboard_exits_4(tmp_path):
     port, gcs_port = free_udp_port(), free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
-    sim = subprocess.Popen(sim_cmd(port, truth, "--mavlink", f"udpout:127.0.0.1:{gcs_port}"), env=ENV,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    comp = subprocess.Popen(companion_cmd(port, "motors", log), env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    sim = spawn(sim_cmd(port, truth, "--mavlink", f"udpout:127.0.0.1:{gcs_port}"))
+    comp = spawn(companion_cmd(port, "motors", log))
     try:
         assert gcs.wait_heartbeat(timeout=30) is not None
         wait_for_scenario_time(log, 2.0, comp)
@@ -312,9 +313,7 @@ def test_vehicle_leaving_offboard_exits_4(tmp_path):
         gcs.mav.command_long_send(1, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0)
         _out, err = comp.communicate(timeout=60)
     finally:
-        if comp.poll() is None:
-            comp.kill()
-            comp.communicate()
+        reap(comp)
         _, _, _sim_err = stop(sim)
         gcs.close()
     assert comp.returncode == 4, err
@@ -346,7 +345,7 @@ def test_wall_clock_flight_against_a_real_time_simulator(tmp_path):
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
     cmd = sim_cmd(port, truth)
     cmd.remove("--lockstep")
-    sim = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sim = spawn(cmd)
     try:
         comp = subprocess.run(companion_cmd(port, "rates", log, "--duration", "2"), env=ENV,
                               capture_output=True, text=True, timeout=GUARD)
@@ -374,18 +373,14 @@ def test_wall_clock_flight_against_a_real_time_simulator(tmp_path):
 def test_sigint_lands_and_exits_130(tmp_path):
     port = free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = subprocess.Popen(sim_cmd(port, truth), env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True)
-    comp = subprocess.Popen(companion_cmd(port, "rates", log), env=ENV, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+    sim = spawn(sim_cmd(port, truth))
+    comp = spawn(companion_cmd(port, "rates", log))
     try:
         wait_for_scenario_time(log, 4.0, comp)
         comp.send_signal(signal.SIGINT)
         _out, err = comp.communicate(timeout=120)
     finally:
-        if comp.poll() is None:
-            comp.kill()
-            comp.communicate()
+        reap(comp)
         stop(sim)
     assert comp.returncode == 130, err
     tr = read_csv(truth)
@@ -399,8 +394,7 @@ def test_sigint_lands_and_exits_130(tmp_path):
 def test_measured_tilt_beyond_the_envelope_aborts_to_hold_with_5(tmp_path):
     port = free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = subprocess.Popen(sim_cmd(port, truth), env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True)
+    sim = spawn(sim_cmd(port, truth))
     try:
         # the 10° roll step at 8 s goes beyond a 6° envelope
         comp = subprocess.run(companion_cmd(port, "motors", log, "--set", "controller.envelope.max_meas_tilt=0.1"),
@@ -422,8 +416,7 @@ def test_signed_link_flies_and_an_unsigned_companion_is_refused(tmp_path):
     key.write_text("5f" * 32 + "\n")
     port = free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = subprocess.Popen(sim_cmd(port, truth, "--signing-key", str(key)), env=ENV, stdout=subprocess.PIPE,
-                           stderr=subprocess.PIPE, text=True)
+    sim = spawn(sim_cmd(port, truth, "--signing-key", str(key)))
     try:
         unsigned = subprocess.run(companion_cmd(port, "motors", tmp_path / "u.csv", "--duration", "1"),
                                   env=ENV, capture_output=True, text=True, timeout=GUARD)
@@ -440,8 +433,7 @@ def test_signed_link_flies_and_an_unsigned_companion_is_refused(tmp_path):
 def short_flight(tmp_path, output: str, *extra: str) -> tuple[int, str, dict, dict, dict]:
     port = free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = subprocess.Popen(sim_cmd(port, truth), env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True)
+    sim = spawn(sim_cmd(port, truth))
     try:
         comp = subprocess.run(companion_cmd(port, output, log, *extra), env=ENV, capture_output=True, text=True,
                               timeout=GUARD)
@@ -484,7 +476,7 @@ def test_faster_than_real_time_simulator_gets_the_vehicle_clock(tmp_path):
     relaxed.write_text(yaml.safe_dump(tree), encoding="utf-8")
     cmd = sim_cmd(port, truth, "--speed", "4", "--config", str(relaxed))
     cmd.remove("--lockstep")
-    sim = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sim = spawn(cmd)
     try:
         comp = subprocess.run(companion_cmd(port, "rates", log, "--duration", "4"), env=ENV, capture_output=True,
                               text=True, timeout=GUARD)
@@ -507,12 +499,11 @@ def test_without_arm_the_companion_waits_for_the_pilot_to_arm(tmp_path):
     port, gcs_port = free_udp_port(), free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
-    sim = subprocess.Popen(sim_cmd(port, truth, "--mavlink", f"udpout:127.0.0.1:{gcs_port}"), env=ENV,
-                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sim = spawn(sim_cmd(port, truth, "--mavlink", f"udpout:127.0.0.1:{gcs_port}"))
     cmd = companion_cmd(port, "rates", log, "--duration", "2")
     cmd.remove("--arm")
     cmd.remove("--quiet")
-    comp = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    comp = spawn(cmd)
     try:
         give_up = time.monotonic() + 60
         while time.monotonic() < give_up:  # the companion switches to OFFBOARD and waits, disarmed
@@ -525,9 +516,7 @@ def test_without_arm_the_companion_waits_for_the_pilot_to_arm(tmp_path):
         gcs.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # the pilot arms
         _, err = comp.communicate(timeout=120)
     finally:
-        if comp.poll() is None:
-            comp.kill()
-            comp.communicate()
+        reap(comp)
         stop(sim)
         gcs.close()
     assert comp.returncode == 0, err
