@@ -92,13 +92,17 @@ class Mixer:
         """Rotor speeds squared for U = [U1 (N), U2, U3, U4 (N·m)], clipped by the policy."""
         c_t, c_r, c_p, c_y = self.columns
         u1, u2, u3, u4 = U
-        thrust = [u1 * a for a in c_t]
-        attitude = [u2 * a + u3 * b for a, b in zip(c_r, c_p, strict=True)]
-        yaw = [u4 * a for a in c_y]
-        raw = [t + a + y for t, a, y in zip(thrust, attitude, yaw, strict=True)]
+        thrust = [u1 * c_t[0], u1 * c_t[1], u1 * c_t[2], u1 * c_t[3]]
+        attitude = [u2 * c_r[0] + u3 * c_p[0], u2 * c_r[1] + u3 * c_p[1],
+                    u2 * c_r[2] + u3 * c_p[2], u2 * c_r[3] + u3 * c_p[3]]
+        yaw = [u4 * c_y[0], u4 * c_y[1], u4 * c_y[2], u4 * c_y[3]]
+        raw = [thrust[0] + attitude[0] + yaw[0], thrust[1] + attitude[1] + yaw[1],
+               thrust[2] + attitude[2] + yaw[2], thrust[3] + attitude[3] + yaw[3]]
         lo, hi = self.lo, self.hi
-        saturated = tuple(not lo - self._tol <= v <= hi + self._tol for v in raw)
-        if not any(saturated):
+        lo_tol, hi_tol = lo - self._tol, hi + self._tol
+        saturated = (not lo_tol <= raw[0] <= hi_tol, not lo_tol <= raw[1] <= hi_tol,
+                     not lo_tol <= raw[2] <= hi_tol, not lo_tol <= raw[3] <= hi_tol)
+        if not (saturated[0] or saturated[1] or saturated[2] or saturated[3]):
             w = raw
         else:
             base = [t + a for t, a in zip(thrust, attitude, strict=True)]
@@ -108,11 +112,15 @@ class Mixer:
                 w = [b + lam * y for b, y in zip(base, yaw, strict=True)]
             else:
                 w = self._fit_without_yaw(thrust, attitude)
-        w = [min(max(v, lo), hi) for v in w]  # rounding only: the stages already keep w inside
-        applied = tuple(sum(m * v for m, v in zip(row, w, strict=True)) for row in self._M)
-        return MixResult(omega_squared=(w[0], w[1], w[2], w[3]),
-                         applied=applied,  # type: ignore[arg-type]
-                         saturated=saturated)  # type: ignore[arg-type]
+        # rounding only: the stages already keep w inside
+        w0, w1, w2, w3 = (min(max(w[0], lo), hi), min(max(w[1], lo), hi),
+                          min(max(w[2], lo), hi), min(max(w[3], lo), hi))
+        m0, m1, m2, m3 = self._M
+        applied = (m0[0] * w0 + m0[1] * w1 + m0[2] * w2 + m0[3] * w3,
+                   m1[0] * w0 + m1[1] * w1 + m1[2] * w2 + m1[3] * w3,
+                   m2[0] * w0 + m2[1] * w1 + m2[2] * w2 + m2[3] * w3,
+                   m3[0] * w0 + m3[1] * w1 + m3[2] * w2 + m3[3] * w3)
+        return MixResult(omega_squared=(w0, w1, w2, w3), applied=applied, saturated=saturated)
 
     def _fit_without_yaw(self, thrust: list[float], attitude: list[float]) -> list[float]:
         """Stages 2 and 3: shift collective thrust, then scale roll/pitch down."""
