@@ -93,7 +93,10 @@ def test_torque_free_rotation_conserves_total_angular_momentum(rates, omega0, cm
     L0 = np.array(ph.angular_momentum_earth())
     ph.advance(1000)
     L1 = np.array(ph.angular_momentum_earth())
-    scale = max(float(np.linalg.norm(L0)), 0.1)  # kg·m²/s; the test is relative
+    # kg·m²/s; the test is relative to the larger of the total and the momentum the rotors exchange
+    # with the body (rotors spun up from rest carry up to J_z·7000 each while the total stays small)
+    exchanged = cfg.vehicle.rotor_inertia * sum(abs(c - w) for c, w in zip(cmd, omega0, strict=True))
+    scale = max(float(np.linalg.norm(L0)), exchanged, 0.1)
     assert float(np.linalg.norm(L1 - L0)) / scale < 1e-8
     # The body's own momentum is not conserved when the rotors change speed: the test has teeth.
     assert ph.omega == pytest.approx(
