@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 import yaml
 
-from companion.config import Config, bundled_config_path, load_config
+from companion.config import Config, load_config, read_config_tree
 
 
 @pytest.fixture(scope="session")
@@ -20,7 +20,8 @@ def paper_config() -> Config:
 
 @pytest.fixture(scope="session")
 def bundled_tree() -> dict[str, Any]:
-    return yaml.safe_load(bundled_config_path().read_text(encoding="utf-8"))
+    """The bundled file as data, its ``autopilot: NAME`` profile reference expanded (tests edit keys in it)."""
+    return read_config_tree()
 
 
 @pytest.fixture

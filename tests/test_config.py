@@ -159,3 +159,37 @@ def test_console_script_exits_2_without_traceback(write_config):
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "vehicle.mass" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_autopilot_section_may_name_a_bundled_profile(tmp_path):
+    from companion.config import autopilot_profile_path, autopilot_profiles
+    assert {"px4", "px4_ideal"} <= set(autopilot_profiles())
+    path = tmp_path / "named.yaml"
+    path.write_text("autopilot: px4_ideal\n", encoding="utf-8")
+    cfg = load_config(path, sections=("vehicle", "autopilot", "sim"),
+                      overrides={"autopilot.land_speed": 0.7})
+    assert cfg.autopilot.personality == "px4"
+    assert cfg.autopilot.land_speed == 0.7  # overrides reach into the expanded profile
+    # a named profile replaces the file's section, and its errors name the profile file
+    by_flag = load_config(None, sections=("vehicle", "autopilot", "sim"), autopilot_profile="px4_ideal")
+    assert by_flag.autopilot == load_config(path, sections=("autopilot",)).autopilot
+    assert str(autopilot_profile_path("px4_ideal")).endswith("autopilots/px4_ideal.yaml")
+
+
+def test_unknown_autopilot_profile_is_refused_naming_the_choices(tmp_path):
+    path = tmp_path / "typo.yaml"
+    path.write_text("autopilot: px5\n", encoding="utf-8")
+    with pytest.raises(ConfigError) as err:
+        load_config(path, sections=("vehicle", "autopilot", "sim"))
+    text = str(err.value)
+    assert str(path) in text and "autopilot" in text and "px5" in text and "px4_ideal" in text
+    with pytest.raises(ConfigError) as err:
+        load_config(None, sections=("autopilot",), autopilot_profile="nope")
+    assert str(err.value).startswith("--autopilot")
+
+
+def test_sim_bridge_autopilot_flag_with_an_unknown_profile_exits_2():
+    proc = subprocess.run([sys.executable, "-m", "sim_bridge.cli", "--autopilot", "px5", "--duration", "0.1"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "--autopilot" in proc.stderr and "px5" in proc.stderr and "Traceback" not in proc.stderr

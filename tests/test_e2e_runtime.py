@@ -24,7 +24,7 @@ from typing import Any
 import pytest
 import yaml
 
-from companion.config import bundled_config_path, load_config
+from companion.config import load_config, read_config_tree
 from companion.metrics import compute_metrics, metrics_table
 from companion.runtime.flight_log import log_paths, read_csv
 
@@ -470,7 +470,7 @@ def test_faster_than_real_time_simulator_gets_the_vehicle_clock(tmp_path):
     # Off lockstep the simulator does not wait: at 4x a stall of the companion of 0.25 s of wall time
     # (a busy CI machine) would be a 1 s setpoint loss. A longer offboard-loss timeout keeps this test
     # about the clock choice, not about the machine's load.
-    tree = yaml.safe_load(bundled_config_path().read_text(encoding="utf-8"))
+    tree = read_config_tree()
     tree["autopilot"]["offboard_loss_timeout"] = 20.0
     relaxed = tmp_path / "relaxed.yaml"
     relaxed.write_text(yaml.safe_dump(tree), encoding="utf-8")

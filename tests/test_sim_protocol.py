@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 import yaml
 
-from companion.config import bundled_config_path
+from companion.config import read_config_tree
 from sim_helpers import (
     Client,
     SimBridge,
@@ -51,7 +51,7 @@ def vehicle_heartbeat(c: Client, cond: Callable[[Any], bool] | None = None) -> A
 
 def config_file(tmp_path: Path, **changes: Any) -> Path:
     """A copy of the bundled configuration with dotted keys changed."""
-    data = yaml.safe_load(bundled_config_path().read_text())
+    data = read_config_tree()
     for dotted, value in changes.items():
         node = data
         parts = dotted.split("__")

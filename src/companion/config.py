@@ -29,6 +29,8 @@ import yaml
 
 SECTIONS: tuple[str, ...] = ("vehicle", "autopilot", "controller", "sim")
 BUNDLED_CONFIG = "paper_vehicle.yaml"
+#: Folder of the bundled autopilot profiles: ``autopilot: NAME`` in a file, or ``sim-bridge --autopilot NAME``.
+AUTOPILOT_PROFILE_DIR = "autopilots"
 
 
 class ConfigError(ValueError):
@@ -566,6 +568,64 @@ def bundled_config_path() -> Path:
     return Path(str(resources.files("companion") / "data" / BUNDLED_CONFIG))
 
 
+def autopilot_profiles() -> tuple[str, ...]:
+    """Names of the bundled autopilot profiles (``data/autopilots/NAME.yaml``), sorted."""
+    folder = resources.files("companion") / "data" / AUTOPILOT_PROFILE_DIR
+    return tuple(sorted(Path(str(f)).stem for f in folder.iterdir() if str(f).endswith(".yaml")))
+
+
+def autopilot_profile_path(name: str) -> Path:
+    """Path of the bundled autopilot profile ``name`` (it need not exist)."""
+    return Path(str(resources.files("companion") / "data" / AUTOPILOT_PROFILE_DIR / f"{name}.yaml"))
+
+
+def read_config_tree(path: str | Path | None = None) -> dict[str, Any]:
+    """A configuration file as plain data, its ``autopilot: NAME`` reference expanded.
+
+    For tools and tests that write an edited copy of a file (None reads the bundled one).
+    """
+    file = Path(path) if path is not None else bundled_config_path()
+    tree = _read_yaml(file, str(file))
+    if "autopilot" in tree:
+        tree["autopilot"], _ = resolve_autopilot_section(tree["autopilot"], str(file))
+    return tree
+
+
+def resolve_autopilot_section(raw: Any, label: str, key: str = "autopilot") -> tuple[Any, str]:
+    """Expand an ``autopilot: NAME`` reference into the bundled profile's section.
+
+    Parameters
+    ----------
+    raw : object
+        The section as written: a mapping (returned as it is) or the name of a bundled profile.
+    label : str
+        The file (or flag) the section came from, for errors.
+    key : str
+        The dotted key to name in errors.
+
+    Returns
+    -------
+    section, origin : mapping or object, str
+        The section's content and the file it now comes from.
+
+    Raises
+    ------
+    ConfigError
+        ``raw`` names no bundled profile.
+    """
+    if not isinstance(raw, str):
+        return raw, label
+    names = autopilot_profiles()
+    if raw not in names:
+        raise ConfigError(label, key, f"unknown autopilot profile {raw!r} (expected a mapping or one of "
+                          + ", ".join(names) + ")")
+    path = autopilot_profile_path(raw)
+    data = _read_yaml(path, str(path))
+    if set(data) != {"autopilot"}:
+        raise ConfigError(str(path), "file", "an autopilot profile holds one section, autopilot")
+    return data["autopilot"], str(path)
+
+
 def read_yaml_document(path: Path, label: str) -> Any:
     """Parse one YAML file; unreadable files and invalid YAML raise ConfigError naming ``label``."""
     try:
@@ -605,7 +665,8 @@ def _set_dotted(tree: dict[str, Any], dotted: str, value: Any) -> None:
 
 def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str] = SECTIONS,
                 overrides: typing.Mapping[str, Any] | None = None,
-                override_labels: typing.Mapping[str, str] | None = None) -> Config:
+                override_labels: typing.Mapping[str, str] | None = None,
+                autopilot_profile: str | None = None, autopilot_profile_label: str = "--autopilot") -> Config:
     """Load and validate a configuration.
 
     Parameters
@@ -620,6 +681,11 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
         validated like the file's own values.
     override_labels : mapping of str to str, optional
         For an overridden key, what to name in error messages instead of the file (e.g. ``--rate``).
+    autopilot_profile : str, optional
+        Name of a bundled autopilot profile that replaces the ``autopilot`` section (as
+        ``sim-bridge --autopilot NAME``); overrides still apply on top of it.
+    autopilot_profile_label : str
+        What to name in errors about ``autopilot_profile``.
 
     Returns
     -------
@@ -650,6 +716,10 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
             raw[name], origin[name] = copy.deepcopy(user[name]), label
         else:
             raw[name], origin[name] = copy.deepcopy(bundled[name]), str(bundled_path)
+    if autopilot_profile is not None:
+        raw["autopilot"], origin["autopilot"] = autopilot_profile, autopilot_profile_label
+    # ``autopilot: NAME`` names a bundled profile: expand it before overrides reach into it
+    raw["autopilot"], origin["autopilot"] = resolve_autopilot_section(raw["autopilot"], origin["autopilot"])
     given_labels = override_labels or {}
     labels: dict[str, str] = {}
     for dotted, value in (overrides or {}).items():
@@ -662,6 +732,9 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
                               "(it reads " + ", ".join(wanted) + ")")
         _set_dotted(raw, dotted, value)
         labels[dotted] = given_labels.get(dotted, "override")
+    if isinstance(raw["autopilot"], str):  # an override named a profile (--set autopilot=NAME)
+        where = labels.get("autopilot", origin["autopilot"])
+        raw["autopilot"], origin["autopilot"] = resolve_autopilot_section(raw["autopilot"], where)
     built: dict[str, Any] = {}
     for name in SECTIONS:
         source = origin[name]

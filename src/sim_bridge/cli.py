@@ -16,7 +16,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from companion.config import ConfigError, load_config
+from companion.config import ConfigError, autopilot_profiles, load_config
 
 DEFAULT_URL = "udpout:127.0.0.1:14540"
 
@@ -67,6 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", metavar="FILE",
                    help="YAML configuration (vehicle, autopilot, sim sections); default: the bundled "
                         "paper vehicle")
+    p.add_argument("--autopilot", metavar="NAME",
+                   help="bundled autopilot profile to play instead of the configuration's autopilot "
+                        f"section: {', '.join(autopilot_profiles())} (default: the file's; the bundled "
+                        "file says px4)")
     p.add_argument("--mavlink", metavar="URL", action="append",
                    help=f"pymavlink connection string; repeat to mirror (e.g. a GCS on 14550); "
                         f"default {DEFAULT_URL}")
@@ -128,7 +132,7 @@ def _main(argv: Sequence[str] | None) -> int:
     overrides = {} if args.seed is None else {"sim.seed": args.seed}
     try:
         config = load_config(args.config, sections=("vehicle", "autopilot", "sim"), overrides=overrides,
-                             override_labels={"sim.seed": "--seed"})
+                             override_labels={"sim.seed": "--seed"}, autopilot_profile=args.autopilot)
         key = read_signing_key(args.signing_key) if args.signing_key else None
         from sim_bridge.simulator import Simulator
         sim = Simulator(config, seed=config.sim.seed, lockstep=args.lockstep)
