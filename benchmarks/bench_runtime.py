@@ -32,9 +32,11 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.config import load_config
+from companion.runtime.autopilots.px4 import Px4
 from companion.runtime.flight import Flight, RunSettings
 from companion.runtime.flight_log import FlightLog, log_paths
 from companion.runtime.link import LinkIds, MavLink
+from companion.runtime.sequence import AIRBORNE
 from companion.scenario import load_scenario
 
 ENV = dict(os.environ, MAVLINK20="1")
@@ -81,14 +83,12 @@ def step_cost(output: str, steps: int, with_log: bool, bundled: bool = False) ->
     with tempfile.TemporaryDirectory() as tmp:
         log = FlightLog(Path(tmp) / "f.csv" if with_log else None, output, names)
         fl = Flight(RunSettings(output=output, quiet=True), cfg, load_scenario(None), link, log)
-        fl.vehicle_clock = True
-        fl.loop_started = True
+        fl.prepare(Px4(), vehicle_clock=True)
         vehicle = mavlink.MAVLink(_Null(), srcSystem=1, srcComponent=1)
-        # first steps: on the ground, then "armed" in the scenario
-        fl.state = "scenario"
-        fl.t0 = 0.0
-        fl.t_first = 0.0
-        fl.wall_first = time.monotonic()
+        # "armed" in the scenario from the first step
+        fl.begin_step(0.0, time.monotonic())
+        fl.seq.state = AIRBORNE
+        fl.scenario_phase.start(0.0, 0.0, 0.0)
         times = []
         for k in range(steps):
             t_ms = 4 * (k + 1)
@@ -102,9 +102,11 @@ def step_cost(output: str, steps: int, with_log: bool, bundled: bool = False) ->
                 datagrams = [b"".join(datagrams)]
             link.conn.queue = datagrams
             start = time.perf_counter()
-            fl.inbox.fill()
-            tick = fl.inbox.process_until_tick()
-            fl._one_step(t_ms / 1000.0, 0.004, time.monotonic(), tick)
+            fl.session.inbox.fill()
+            tick = fl.session.inbox.process_until_tick()
+            now = time.monotonic()
+            fl.begin_step(t_ms / 1000.0, now)
+            fl.finish_step(t_ms / 1000.0, 0.004, now, tick)
             times.append(time.perf_counter() - start)
         log.close()
     warm = times[steps // 10:]

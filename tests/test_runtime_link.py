@@ -13,7 +13,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.config import ConfigError
-from companion.runtime.link import LinkError, LinkIds, MavLink, px4_mode_name, read_signing_key
+from companion.runtime.autopilots.px4 import px4_mode_name
+from companion.runtime.link import LinkError, LinkIds, MavLink, read_signing_key
 
 GUARD = 10.0  # s, wall-clock guard against hangs only
 
@@ -97,7 +98,7 @@ def test_unanswered_command_is_retried_with_confirmation_then_times_out(pair):
 def test_temporarily_rejected_is_retried_and_in_progress_waits(pair):
     link, vehicle, _ = pair
     pump(link, lambda got: got)
-    tr = link.set_mode_px4(6, label="OFFBOARD")
+    tr = link.do_set_mode(6, label="OFFBOARD")
     answers = iter([mavlink.MAV_RESULT_TEMPORARILY_REJECTED, mavlink.MAV_RESULT_IN_PROGRESS,
                     mavlink.MAV_RESULT_ACCEPTED])
     seen = []

@@ -13,8 +13,10 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.core.angles import wrap_pi
+from companion.runtime.autopilots.px4 import Px4
 from companion.runtime.flight_log import CsvWriter, flight_columns, log_paths, read_csv
-from companion.runtime.loop import FixedRateScheduler, Inbox, LoopStats, Telemetry, TickSource
+from companion.runtime.loop import FixedRateScheduler, LoopStats, TickSource
+from companion.runtime.telemetry import Inbox, Telemetry
 
 
 class FakeClock:
@@ -129,14 +131,15 @@ def test_telemetry_altitude_sources_are_z_down():
 
 
 def test_telemetry_heartbeat_flags_and_mode():
-    tel = Telemetry()
+    tel = Telemetry(dialect=Px4())
     tel.ingest(msg("HEARTBEAT", type=2, autopilot=12, base_mode=1 | 128 | 32, custom_mode=6 << 16,
                    system_status=4), 5.0)
-    assert tel.armed and tel.lockstep and tel.mode_name == "OFFBOARD" and tel.main_mode == 6
+    assert tel.armed and tel.lockstep and tel.mode_name == "OFFBOARD" and tel.in_control
+    assert tel.autopilot == 12 and tel.vehicle_type == 2
     assert tel.heartbeat_received == 5.0
     tel.ingest(msg("HEARTBEAT", type=2, autopilot=12, base_mode=1, custom_mode=(4 << 16) | (6 << 24),
                    system_status=4), 6.0)
-    assert not tel.armed and not tel.lockstep and tel.mode_name == "AUTO.LAND"
+    assert not tel.armed and not tel.lockstep and tel.mode_name == "AUTO.LAND" and not tel.in_control
 
 
 def test_nan_attitude_is_not_a_sample():

@@ -30,12 +30,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from companion.config import ConfigError
 
-# PX4 custom_mode encoding (DESIGN §3): (main_mode << 16) | (sub_mode << 24).
-PX4_MAIN_OFFBOARD = 6
-PX4_MAIN_AUTO = 4
-PX4_SUB_LOITER = 3
-PX4_SUB_LAND = 6
-
 MAV_RESULT_NAMES = {
     mavlink.MAV_RESULT_ACCEPTED: "ACCEPTED",
     mavlink.MAV_RESULT_TEMPORARILY_REJECTED: "TEMPORARILY_REJECTED",
@@ -125,17 +119,6 @@ def _fast_decode_all(data: bytes) -> list[Any] | None:
 
 class LinkError(RuntimeError):
     """The link could not be opened (port busy, bad address, device missing)."""
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    """Human name of a PX4 custom_mode (``OFFBOARD``, ``AUTO.LOITER``, ``AUTO.LAND``, ...)."""
-    main = (custom_mode >> 16) & 0xFF
-    sub = (custom_mode >> 24) & 0xFF
-    names = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
-    if main == PX4_MAIN_AUTO:
-        subs = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
-        return "AUTO." + subs.get(sub, str(sub))
-    return names.get(main, f"MODE{main}.{sub}")
 
 
 def read_signing_key(path: str | Path) -> bytes:
@@ -531,10 +514,13 @@ class MavLink:
                             label=f"SET_MESSAGE_INTERVAL {mavlink.mavlink_map[msg_id].msgname} "
                                   f"{interval_us:.0f} us" if msg_id in mavlink.mavlink_map else "")
 
-    def set_mode_px4(self, main: int, sub: int = 0, label: str = "") -> CommandTransaction:
-        """MAV_CMD_DO_SET_MODE (176) with PX4's custom main/sub mode."""
+    def do_set_mode(self, custom_mode: float, custom_sub_mode: float = 0.0, label: str = "") -> CommandTransaction:
+        """MAV_CMD_DO_SET_MODE (176), custom mode enabled: param2 and param3 as the autopilot reads them.
+
+        PX4 reads its main and sub mode there, ArduPilot its mode number in param2.
+        """
         return self.command(mavlink.MAV_CMD_DO_SET_MODE,
-                            (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub), label=label)
+                            (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom_mode, custom_sub_mode), label=label)
 
     def arm(self, arm: bool = True, force: bool = False) -> CommandTransaction:
         """MAV_CMD_COMPONENT_ARM_DISARM (400); ``force`` sends PX4's 21196 magic."""

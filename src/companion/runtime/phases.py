@@ -1,0 +1,63 @@
+"""What the vehicle flies between arming and the land request: a list of phases, the scenario last.
+
+A phase commands [roll, pitch, yaw, z] (rad, rad, rad, m NED down) at loop time t and says when it is
+finished. The sequence flies ``before_scenario`` phases first (the slot for issue 7's in-flight
+identification of the rate loop), then the scenario. Every phase is given the heading and z at
+arming (the ground), so that the scenario's altitudes are above the ground and its yaw relative to
+the takeoff heading however long the phases before it flew.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+from companion.scenario import Scenario
+
+
+class FlightPhase(Protocol):
+    """One airborne phase of the flight."""
+
+    name: str   # the flight log's ``phase`` column while it flies
+
+    def title(self) -> str:
+        """What it flies, for the progress line (``"scenario (44 s)"``)."""
+
+    def start(self, t: float, yaw0: float, z0: float) -> None:
+        """It starts at loop time ``t`` (s); heading (rad) and z (m NED) at arming."""
+
+    def command(self, t: float) -> tuple[float, float, float, float]:
+        """The command at loop time ``t`` (s)."""
+
+    def finished(self, t: float) -> bool:
+        """True once the phase is over at loop time ``t`` (s)."""
+
+
+class ScenarioPhase:
+    """The scenario (DESIGN §3a), flown for ``duration`` s from its start."""
+
+    name = "scenario"
+
+    def __init__(self, scenario: Scenario, duration: float) -> None:
+        self.scenario = scenario
+        self.duration = duration
+        self.t0: float | None = None
+        self.yaw0 = 0.0
+        self.z0 = 0.0
+
+    def title(self) -> str:
+        return f"scenario ({self.duration:g} s)"
+
+    def start(self, t: float, yaw0: float, z0: float) -> None:
+        self.t0, self.yaw0, self.z0 = t, yaw0, z0
+
+    def command(self, t: float) -> tuple[float, float, float, float]:
+        assert self.t0 is not None
+        return self.scenario.command_at(t - self.t0, self.yaw0, self.z0)
+
+    def finished(self, t: float) -> bool:
+        return self.t0 is not None and t - self.t0 >= self.duration - 1e-9
+
+
+def heading_text(yaw0: float, z0: float) -> str:
+    return f"heading {math.degrees(yaw0):.1f} deg, z {z0:.3f} m"

@@ -1,0 +1,58 @@
+"""The safety checks of a flight (issue 4, DESIGN §3 and §7), each ending the run with its exit status.
+
+Leaving the control mode or disarming in flight: 4 at once. Commanded or measured tilt beyond the
+envelope: hold, 5. No fresh attitude, or no telemetry, for the link-loss timeout: hold, 3.
+"""
+
+from __future__ import annotations
+
+import math
+
+from companion.config import Envelope
+from companion.runtime import EXIT_ENVELOPE, EXIT_LINK, EXIT_MODE
+from companion.runtime.outcome import FlightAbort
+from companion.runtime.telemetry import Telemetry
+
+
+def check_in_control(tel: Telemetry, control_mode: str, since: float) -> None:
+    """Exit 4 when a heartbeat received after wall time ``since`` shows the vehicle out of our control."""
+    if not tel.heartbeat_received > since:
+        return
+    if not tel.in_control:
+        raise FlightAbort(EXIT_MODE, f"vehicle left {control_mode} (now {tel.mode_name}): "
+                                     "pilot takeover or its own failsafe; stopped commanding")
+    if not tel.armed:
+        raise FlightAbort(EXIT_MODE, "vehicle disarmed in flight; stopped commanding")
+
+
+def check_envelope(cmd: tuple[float, float, float, float], attitude: tuple[float, float, float] | None,
+                   envelope: Envelope) -> None:
+    """Exit 5 (hold) when the commanded tilt or the measured tilt (rad) leaves the envelope."""
+    tilt_cmd = max(abs(cmd[0]), abs(cmd[1]))
+    if tilt_cmd > envelope.max_cmd_tilt + 1e-9:
+        raise FlightAbort(EXIT_ENVELOPE, f"commanded tilt {math.degrees(tilt_cmd):.1f} deg beyond "
+                                         f"the envelope ({math.degrees(envelope.max_cmd_tilt):.1f} deg)",
+                          hold=True)
+    if attitude is not None:
+        tilt = max(abs(attitude[0]), abs(attitude[1]))
+        if tilt > envelope.max_meas_tilt:
+            raise FlightAbort(EXIT_ENVELOPE, f"measured tilt {math.degrees(tilt):.1f} deg beyond the "
+                                             f"envelope ({math.degrees(envelope.max_meas_tilt):.1f} deg)",
+                              hold=True)
+
+
+def check_attitude_fresh(stale_for: float, timeout: float) -> None:
+    """Exit 3 (hold) when no fresh attitude came for ``timeout`` s of the loop's clock."""
+    if stale_for > timeout:
+        raise FlightAbort(EXIT_LINK, f"stale data: no fresh attitude for {timeout:g} s", hold=True)
+
+
+def check_link_alive(last_rx: float | None, now: float, timeout: float) -> None:
+    """Exit 3 (hold) when nothing came from the vehicle for ``timeout`` s of wall time."""
+    if last_rx is not None and now - last_rx > timeout:
+        raise FlightAbort(EXIT_LINK, f"link lost: no telemetry from the vehicle for {timeout:g} s", hold=True)
+
+
+def no_tick(timeout: float) -> FlightAbort:
+    """The vehicle clock's link loss: no tick for ``timeout`` s of wall time (exit 3, hold)."""
+    return FlightAbort(EXIT_LINK, f"link lost: no tick from the vehicle for {timeout:g} s (wall)", hold=True)

@@ -1,0 +1,248 @@
+"""Start-up as separate steps, each ending in one checked line (PASS / WARN / FAIL).
+
+`companion run` runs them in order and stops at the first FAIL with its exit status; a bench check
+(`companion preflight`, issue 8) can run the same steps without flying and print them as a table.
+Steps: open the link; the vehicle's heartbeat; its autopilot (the dialect); the clock to run on; the
+stream rates granted; the parameters the dialect reads; signing; the samples as they arrive.
+Every wait here is on the wall clock, through :meth:`Session.wait`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from companion.runtime import EXIT_START
+from companion.runtime.autopilots import (
+    AutopilotDialect,
+    autopilot_label,
+    dialect_for_heartbeat,
+    dialect_named,
+)
+from companion.runtime.link import CommandTransaction, LinkError
+from companion.runtime.session import Session
+from companion.runtime.telemetry import ALTITUDE_MESSAGE_IDS, ALTITUDE_MESSAGES
+
+PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
+ATTITUDE_MSG_ID = 30
+
+
+@dataclass(frozen=True)
+class Check:
+    """The outcome of one start-up step.
+
+    Attributes
+    ----------
+    item : str
+        What was checked (``link``, ``heartbeat``, ``autopilot``, ``ATTITUDE``, a parameter name, ...).
+    status : str
+        PASS, WARN or FAIL.
+    detail : str
+        One line for people.
+    code : int
+        Exit status of `companion run` when FAIL (DESIGN §3a).
+    """
+
+    item: str
+    status: str
+    detail: str
+    code: int = EXIT_START
+
+    @property
+    def failed(self) -> bool:
+        return self.status == FAIL
+
+
+def open_link(session: Session, url: str) -> Check:
+    """Open the connection (port busy, bad address, device missing: FAIL)."""
+    link = session.link
+    try:
+        link.open()
+    except LinkError as exc:
+        return Check("link", FAIL, f"could not open the link: {exc}")
+    ids = link.ids
+    return Check("link", PASS, f"listening on {url}; waiting for the vehicle's heartbeat "
+                               f"(system {ids.vehicle_system_id}, component {ids.vehicle_component_id})")
+
+
+def await_heartbeat(session: Session, url: str, timeout: float) -> Check:
+    """Wait ``timeout`` s (wall) for the vehicle's first heartbeat."""
+    session.link.heartbeat(force=True)
+
+    def have_heartbeat() -> bool:
+        session.inbox.process_all()  # it may still sit in the queue (the clock is not chosen yet)
+        return session.tel.heartbeats > 0
+
+    if not session.wait(have_heartbeat, timeout):
+        return Check("heartbeat", FAIL, f"no vehicle heartbeat on {url} within {timeout:g} s")
+    return Check("heartbeat", PASS, "vehicle heartbeat received")
+
+
+def identify_autopilot(session: Session, requested: str) -> tuple[Check, AutopilotDialect | None]:
+    """The dialect to fly with: ``requested`` (px4, ardupilot) or, for ``auto``, the heartbeat's.
+
+    A dialect named on the command line against a heartbeat that names another known autopilot is a
+    FAIL (its modes would be wrong); against an unknown one it is used, with a warning.
+    """
+    seen = session.tel.autopilot
+    label = autopilot_label(seen) if seen is not None else "none"
+    from_heartbeat = dialect_for_heartbeat(seen) if seen is not None else None
+    if requested == "auto":
+        if from_heartbeat is None:
+            return Check("autopilot", FAIL, f"the vehicle's heartbeat names autopilot {label}, which the "
+                                            "companion does not speak (--autopilot px4|ardupilot)"), None
+        dialect = from_heartbeat
+        check = Check("autopilot", PASS, f"autopilot {dialect.title} (from the heartbeat)")
+    else:
+        dialect = dialect_named(requested)
+        if from_heartbeat is not None and from_heartbeat.name != dialect.name:
+            return Check("autopilot", FAIL, f"--autopilot {requested}, but the vehicle's heartbeat names "
+                                            f"autopilot {label}"), None
+        status = PASS if from_heartbeat is not None else WARN
+        check = Check("autopilot", status, f"autopilot {dialect.title}"
+                      + ("" if status == PASS else f" as asked, though the heartbeat names {label}"))
+    session.tel.dialect = dialect
+    return check, dialect
+
+
+def vehicle_clock_rate(session: Session, span: float = 0.5) -> float:
+    """Vehicle seconds per wall second over ``span`` s of wall time (1.0 when it cannot tell)."""
+    tel = session.tel
+    session.wait(lambda: tel.vehicle_time is not None, 2.0)
+    if tel.vehicle_time is None:
+        return 1.0
+    v0, w0 = tel.vehicle_time, tel.vehicle_time_received
+    session.wait(lambda: session.clock() - w0 >= span and tel.vehicle_time_received > w0, 2.0 * span + 1.0)
+    dw = tel.vehicle_time_received - w0
+    return (tel.vehicle_time - v0) / dw if dw > 0 else 1.0
+
+
+@dataclass(frozen=True)
+class ClockChoice:
+    """Which clock the loop runs on, and why."""
+
+    vehicle_clock: bool
+    lockstep: bool
+    pace: float          # vehicle s per wall s (1.0 in lockstep or when not measured)
+
+    @property
+    def pace_text(self) -> str:
+        if self.lockstep:
+            return "lockstep"
+        return "real time" if abs(self.pace - 1.0) <= 0.1 else f"{self.pace:.2f}x real time"
+
+
+def choose_clock(session: Session, requested: str) -> ClockChoice:
+    """``--clock``: vehicle, wall, or auto (DESIGN §3: the vehicle clock in lockstep or off 1x speed)."""
+    lockstep = session.tel.lockstep
+    vehicle = requested == "vehicle" or (requested == "auto" and lockstep)
+    pace = 1.0
+    if requested == "auto" and not lockstep:
+        pace = vehicle_clock_rate(session)
+        if abs(pace - 1.0) > 0.1:
+            vehicle = True
+    return ClockChoice(vehicle, lockstep, pace)
+
+
+def _refusal_hint(session: Session, tr: CommandTransaction) -> str:
+    if tr.result != CommandTransaction.TIMEOUT:
+        return ""
+    if session.tel.signed and session.link.signing_key is None:
+        return "; the vehicle signs its frames: give the companion its --signing-key"
+    return "; it does not answer commands from us"
+
+
+def request_stream(session: Session, msg_id: int, name: str, rate_hz: float) -> Check:
+    """SET_MESSAGE_INTERVAL for one message at ``rate_hz``; refused or unanswered: FAIL."""
+    interval_us = round(1e6 / rate_hz)
+    tr = session.command(session.link.set_message_interval(msg_id, interval_us))
+    if not tr.accepted:
+        return Check(name, FAIL, f"vehicle refused {name} at {rate_hz:g} Hz "
+                                 f"(SET_MESSAGE_INTERVAL: {tr.result_name}{_refusal_hint(session, tr)})")
+    return Check(name, PASS, f"{name} every {interval_us} us: {tr.result_name}"
+                 + (f" after {tr.confirmation} retries" if tr.confirmation else ""))
+
+
+def request_streams(session: Session, rate_hz: float, altitude_source: str) -> list[Check]:
+    """ATTITUDE and the altitude message at the loop rate; the altitude messages not used switched off.
+
+    The lines stop at the first FAIL. Switching a message off (interval −1: less to encode, send and
+    parse) is only a WARN when refused.
+    """
+    checks = []
+    for msg_id, name in ((ATTITUDE_MSG_ID, "ATTITUDE"),
+                         (ALTITUDE_MESSAGE_IDS[altitude_source], ALTITUDE_MESSAGES[altitude_source])):
+        check = request_stream(session, msg_id, name, rate_hz)
+        checks.append(check)
+        if check.failed:
+            return checks
+    for source, msg_id in ALTITUDE_MESSAGE_IDS.items():
+        if source == altitude_source:
+            continue
+        tr = session.command(session.link.set_message_interval(msg_id, -1))
+        if not tr.accepted:
+            checks.append(Check(ALTITUDE_MESSAGES[source], WARN, f"could not switch {ALTITUDE_MESSAGES[source]} "
+                                                                 f"off ({tr.result_name})"))
+    return checks
+
+
+def read_params(session: Session, names: list[str], tries: int = 2, wait: float = 0.5) -> dict[str, float]:
+    """PARAM_REQUEST_READ each name (``tries`` times, ``wait`` s each); the values that came back."""
+    tel = session.tel
+    for name in names:
+        for _ in range(tries):
+            session.link.request_param(name)
+            if session.wait(lambda n=name: n in tel.params, wait):
+                break
+    return {n: tel.params[n] for n in names if n in tel.params}
+
+
+@dataclass(frozen=True)
+class HoverThrust:
+    """Where the rates output's hover thrust comes from, and the line that says so."""
+
+    value: float | None      # None: keep the configured value
+    source: str              # param | config | config (to be measured)
+    measure: bool            # measure it in the hover after takeoff
+    note: str | None
+
+
+def hover_thrust(session: Session, dialect: AutopilotDialect, hover_source: str, configured: float) -> HoverThrust:
+    """``--hover-thrust``: the dialect's hover parameter, the configuration, or measured in the hover."""
+    param = dialect.hover_param
+    if hover_source in ("auto", "param") and param is not None:
+        got = read_params(session, [param])
+        if param in got and 0.0 < got[param] < 1.0:
+            value = got[param]
+            return HoverThrust(value, "param", False, f"hover thrust {value:.4f} from the vehicle's {param}")
+    if hover_source in ("auto", "param"):
+        if hover_source == "auto":
+            return HoverThrust(None, "config (to be measured)", True,
+                               f"no {param} from the vehicle: hover thrust {configured:.4f} from the "
+                               "configuration, measured in the hover after takeoff")
+        return HoverThrust(None, "config", False,
+                           f"no {param} from the vehicle: hover thrust {configured:.4f} from the configuration")
+    if hover_source == "measure":
+        return HoverThrust(None, "config (to be measured)", True, None)
+    return HoverThrust(None, "config", False, f"hover thrust {configured:.4f} from the configuration")
+
+
+def check_signing(session: Session) -> Check:
+    """Signing as both sides have it: a signed vehicle needs our key; an unsigned link is a WARN."""
+    ours = session.link.signing_key is not None
+    theirs = session.tel.signed
+    if theirs and ours:
+        return Check("signing", PASS, "MAVLink 2 signing on both sides")
+    if theirs:
+        return Check("signing", FAIL, "the vehicle signs its frames: give the companion its --signing-key")
+    if ours:
+        return Check("signing", PASS, "MAVLink 2 signing: our frames signed, only signed frames accepted")
+    return Check("signing", WARN, "the link is not signed (MAVLink ids can be spoofed; see --signing-key)")
+
+
+def sample_rate_check(name: str, count: int, span: float, rate_hz: float) -> Check:
+    """A message received ``count`` times in ``span`` s against the asked ``rate_hz``: under 80 % is a WARN."""
+    got = count / span if span > 0 else math.nan
+    if not got >= 0.8 * rate_hz:
+        return Check(name, WARN, f"{name} arrives at {got:.1f} Hz, asked for {rate_hz:g} Hz")
+    return Check(name, PASS, f"{name} arrives at {got:.1f} Hz, asked for {rate_hz:g} Hz")

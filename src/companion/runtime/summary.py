@@ -1,0 +1,48 @@
+"""FLIGHT.summary.json (DESIGN §3a): the companion's own view of a flight, from what the run counted."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from companion.runtime.flight import Flight
+
+
+def deviation_stats(values: list[float]) -> dict[str, Any]:
+    """max and rms of |measured − reference| (rad or m) and the sample count; None without samples."""
+    a = np.asarray(values, dtype=float)
+    return {"max_meas_deviation": float(np.max(np.abs(a))) if a.size else None,
+            "rms_meas_deviation": float(np.sqrt(np.mean(a * a))) if a.size else None,
+            "samples": int(a.size)}
+
+
+def build_summary(flight: Flight, code: int, reason: str) -> dict[str, Any]:
+    """The summary of ``flight`` ending with exit status ``code`` and ``reason``."""
+    clock = "vehicle" if flight.vehicle_clock else "wall"
+    loop = flight.stats.summary()
+    loop["clock"] = clock
+    ticks = flight.ticks
+    loop["ticks_caught_up"] = ticks.caught_up if ticks is not None else 0
+    loop["rate_hz"] = flight.s.rate_hz
+    names = flight.ctrl.saturation_names
+    seq = flight.seq
+    scenario = flight.scenario_phase
+    tel = flight.session.tel
+    return {
+        "exit_code": code,
+        "exit_reason": reason,
+        "output": flight.s.output,
+        "clock": clock,
+        "channels": {ch: deviation_stats(values) for ch, values in flight.dev.items()},
+        "saturation_counts": {n: int(c) for n, c in zip(names, flight.sat_counts, strict=True)},
+        "loop": loop,
+        "link": flight.session.link.counters.as_dict(),
+        "hover_thrust": float(flight.ctrl.hover_thrust),
+        "hover_thrust_source": flight.hover_from,
+        "scenario": {"source": flight.scenario.source, "duration": flight.duration,
+                     "start_t": scenario.t0, "land_t": seq.t_land if seq is not None else None},
+        "statustext": [f"{'' if t is None else f'{t:.3f} s '}{text}" for t, _sev, text in tel.statustext],
+        "events": flight.events,
+    }

@@ -1,0 +1,189 @@
+"""What the vehicle said: the newest of each message (:class:`Telemetry`) and the queue of
+messages received but not yet taken in (:class:`Inbox`, so that a tick's messages stop at its
+SYSTEM_TIME on the vehicle clock).
+
+Mode names come from the autopilot dialect once it is known (:mod:`companion.runtime.autopilots`).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from companion.runtime.autopilots.base import AutopilotDialect
+    from companion.runtime.link import MavLink
+
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+MAV_MODE_FLAG_HIL_ENABLED = 32
+MAV_LANDED_STATE_ON_GROUND = 1
+
+ALTITUDE_MESSAGES = {"local_position_ned": "LOCAL_POSITION_NED", "altitude": "ALTITUDE",
+                     "global_position_int": "GLOBAL_POSITION_INT"}
+ALTITUDE_MESSAGE_IDS = {"local_position_ned": 32, "altitude": 141, "global_position_int": 33}
+
+
+@dataclass
+class Sample:
+    """One received sample: vehicle time (s, from the message), values, wall receive time (s)."""
+
+    t: float
+    values: tuple[float, ...]
+    received: float
+
+
+@dataclass
+class Telemetry:
+    """The newest of everything received from the vehicle.
+
+    ``attitude`` values: (roll, pitch, yaw, p, q, r), rad and rad/s (the body rates go to
+    ``Measurement.body_rates``, which the HGO ignores; DESIGN §3).
+    ``altitude`` values: (z,), m NED (down), whatever the configured source message.
+    The ``*_new`` flags say a sample arrived since :meth:`mark_consumed`.
+    """
+
+    altitude_source: str = "local_position_ned"
+    attitude: Sample | None = None
+    altitude: Sample | None = None
+    attitude_new: bool = False
+    altitude_new: bool = False
+    base_mode: int | None = None
+    custom_mode: int | None = None
+    heartbeats: int = 0
+    heartbeat_received: float = -1.0    # wall time the newest heartbeat arrived, s
+    signed: bool = False                # the newest heartbeat came MAVLink 2 signed
+    landed_state: int | None = None
+    vehicle_time: float | None = None   # newest vehicle time seen, s
+    vehicle_time_received: float = 0.0  # wall time it was received, s
+    autopilot: int | None = None        # HEARTBEAT.autopilot (MAV_AUTOPILOT) of the newest heartbeat
+    vehicle_type: int | None = None     # HEARTBEAT.type (MAV_TYPE)
+    dialect: AutopilotDialect | None = None  # decodes custom_mode once the autopilot is known
+    statustext: list[tuple[float | None, int, str]] = field(default_factory=list)
+    params: dict[str, float] = field(default_factory=dict)
+    message_counts: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def armed(self) -> bool:
+        return self.base_mode is not None and bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def lockstep(self) -> bool:
+        return self.base_mode is not None and bool(self.base_mode & MAV_MODE_FLAG_HIL_ENABLED)
+
+    @property
+    def mode_name(self) -> str:
+        """The vehicle's mode in its autopilot's words (``custom_mode N`` before the dialect is known)."""
+        if self.custom_mode is None:
+            return "UNKNOWN"
+        if self.dialect is None:
+            return f"custom_mode {self.custom_mode}"
+        return self.dialect.mode_name(self.custom_mode)
+
+    @property
+    def in_control(self) -> bool:
+        """The newest heartbeat shows the companion's control mode (OFFBOARD, GUIDED_NOGPS)."""
+        return self.custom_mode is not None and self.dialect is not None and self.dialect.in_control(
+            self.custom_mode)
+
+    @property
+    def landed(self) -> bool:
+        return self.landed_state == MAV_LANDED_STATE_ON_GROUND
+
+    def mark_consumed(self) -> None:
+        self.attitude_new = False
+        self.altitude_new = False
+
+    def _time(self, ms: int, now: float) -> float:
+        t = ms / 1000.0
+        if self.vehicle_time is None or t >= self.vehicle_time:
+            self.vehicle_time = t
+            self.vehicle_time_received = now
+        return t
+
+    def ingest(self, msg: Any, now: float) -> None:
+        """Record one accepted vehicle message received at wall time ``now`` (s)."""
+        kind = msg.get_type()
+        self.message_counts[kind] = self.message_counts.get(kind, 0) + 1
+        if kind == "ATTITUDE":
+            t = self._time(msg.time_boot_ms, now)
+            values = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+            # a sample is new only if it is newer than the one we have: a lockstep simulator resends
+            # an unanswered tick, and its samples must not correct the observer a second time
+            if all(math.isfinite(v) for v in values) and (self.attitude is None or t > self.attitude.t):
+                self.attitude = Sample(t, values, now)
+                self.attitude_new = True
+        elif kind == ALTITUDE_MESSAGES[self.altitude_source]:
+            if kind == "LOCAL_POSITION_NED":
+                z = float(msg.z)
+                t = self._time(msg.time_boot_ms, now)
+            elif kind == "ALTITUDE":
+                z = -float(msg.altitude_local)
+                t = self._time(msg.time_usec // 1000, now)
+            else:
+                z = -msg.relative_alt / 1000.0
+                t = self._time(msg.time_boot_ms, now)
+            if math.isfinite(z) and (self.altitude is None or t > self.altitude.t):
+                self.altitude = Sample(t, (z,), now)
+                self.altitude_new = True
+        elif kind == "HEARTBEAT":
+            self.base_mode = int(msg.base_mode)
+            self.custom_mode = int(msg.custom_mode)
+            self.autopilot = int(msg.autopilot)
+            self.vehicle_type = int(msg.type)
+            self.heartbeats += 1
+            self.heartbeat_received = now
+            self.signed = bool(getattr(msg._header, "incompat_flags", 0) & 1)  # MAVLINK_IFLAG_SIGNED
+        elif kind == "EXTENDED_SYS_STATE":
+            self.landed_state = int(msg.landed_state)
+        elif kind == "SYSTEM_TIME":
+            self._time(msg.time_boot_ms, now)
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
+            self.statustext.append((self.vehicle_time, int(msg.severity), text.rstrip("\x00")))
+        elif kind == "PARAM_VALUE":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
+            self.params[name.rstrip("\x00")] = float(msg.param_value)
+
+    def vehicle_time_now(self, now: float) -> float | None:
+        """Estimate of the vehicle clock at wall time ``now`` (s), from the newest message time."""
+        if self.vehicle_time is None:
+            return None
+        return self.vehicle_time + (now - self.vehicle_time_received)
+
+
+class Inbox:
+    """Messages received but not yet processed, so a tick's messages stop at its SYSTEM_TIME."""
+
+    def __init__(self, link: MavLink, telemetry: Telemetry, clock: Callable[[], float] = time.monotonic):
+        self.link = link
+        self.telemetry = telemetry
+        self.clock = clock
+        self.queue: deque[tuple[float, Any]] = deque()
+
+    def fill(self) -> None:
+        now = self.clock()
+        for msg in self.link.receive():
+            self.queue.append((now, msg))
+
+    def has(self, kind: str) -> bool:
+        """True when a message of this type waits in the queue."""
+        return any(m.get_type() == kind for _, m in self.queue)
+
+    def process_all(self) -> None:
+        """Ingest everything queued (wall-clock loop)."""
+        while self.queue:
+            now, msg = self.queue.popleft()
+            self.telemetry.ingest(msg, now)
+
+    def process_until_tick(self) -> int | None:
+        """Ingest queued messages up to and including the next SYSTEM_TIME; return its time_boot_ms."""
+        while self.queue:
+            now, msg = self.queue.popleft()
+            self.telemetry.ingest(msg, now)
+            if msg.get_type() == "SYSTEM_TIME":
+                return int(msg.time_boot_ms)
+        return None
