@@ -265,8 +265,9 @@ def test_lockstep_gate() -> None:
 # ------------------------------------------------------------------ the in-process simulator
 
 
-def make_sim(seed: int = 1) -> Simulator:
-    return Simulator(load_config(None, sections=("vehicle", "autopilot", "sim")), seed=seed)
+def make_sim(seed: int = 1, profile: str | None = None) -> Simulator:
+    return Simulator(load_config(None, sections=("vehicle", "autopilot", "sim"), autopilot_profile=profile),
+                     seed=seed)
 
 
 def test_simulator_failsafe_fires_on_the_physics_step() -> None:
@@ -304,7 +305,9 @@ def test_simulator_failsafe_fires_on_the_physics_step() -> None:
 
 
 def test_simulator_ticks_and_streams() -> None:
-    sim = make_sim()
+    # streams at exactly the asked rates: the idealized PX4 (the calibrated one delivers as PX4 SITL does,
+    # tests/test_sim_px4_calibrated.py)
+    sim = make_sim(profile="px4_ideal")
     ticks = []
     for _ in range(100):
         ticks.append(sim.sample_tick())

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.config import load_config
+from companion.config import ConfigError, load_config
 from sim_bridge.flight_control import Allocator, effectiveness_matrix
 from sim_bridge.physics import PhysicsTermination
 from sim_bridge.vehicle import SimulatedVehicle
@@ -115,34 +115,69 @@ def test_rate_setpoints_are_clipped_to_max_rate():
     assert max(r["p"] for r in rows) < v.config.autopilot.rate_loop.max_rate.roll * 1.1
 
 
-def test_bundled_rate_loop_model_describes_the_pid_step_response():
-    """The YAML's controller.rate_loop_model (from benchmarks/identify_rate_loop.py) fits the PID."""
+def _identify():
     sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from identify_rate_loop import first_order_response, step_response
+    import identify_rate_loop
+    return identify_rate_loop
 
-    cfg = _config()
+
+def test_bundled_rate_loop_model_describes_the_pid_step_response():
+    """The YAML's controller.rate_loop_model (from benchmarks/identify_rate_loop.py) fits the idealized PID."""
+    irl = _identify()
+    cfg = load_config(None, autopilot_profile="px4_ideal")
     model = cfg.controller.rate_loop_model
     for axis, name in enumerate(("roll", "pitch", "yaw")):
-        t, w = step_response(cfg, axis, 0.5, 0.5)
-        pred = first_order_response(t, getattr(model.gain, name), getattr(model.delay, name), 0.5)
-        rms = math.sqrt(float(np.mean((pred - w) ** 2))) / 0.5
+        r = irl.step_response(cfg, axis, 0.5, 0.5)
+        pred = irl.first_order_response(r.t, getattr(model.gain, name), getattr(model.delay, name), 0.5)
+        rms = math.sqrt(float(np.mean((pred - r.w) ** 2))) / 0.5
         assert rms < 0.05, (name, rms)
     assert cfg.autopilot.rate_loop.first_order.gain == model.gain
     assert cfg.autopilot.rate_loop.first_order.delay == model.delay
 
 
-@pytest.mark.parametrize("gain, delay", [(30.3, 0.0195), (10.0, 0.05), (60.0, 0.03)])
-def test_first_order_rate_loop_realises_its_model(gain, delay):
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-    from identify_rate_loop import first_order_response, step_response
+@pytest.mark.parametrize("case", _identify().REALISE_CASES, ids=lambda c: f"{c[2]}-k{c[0]:g}-d{c[1] * 1e3:g}ms")
+@pytest.mark.parametrize("profile", ["px4", "px4_ideal"])
+def test_first_order_rate_loop_realises_what_is_configured(case, profile):
+    """A step test of type first_order measures the configured (gain, delay) within 5 % and 1 ms
+    (DESIGN §5's ArduPilot roll/pitch 120–200 1/s at 18 ms and yaw 13–16 1/s at 120–125 ms among them),
+    the motor lag cancelled rather than in series with the loop."""
+    irl = _identify()
+    gain, delay, axis, step = case
+    cfg = load_config(None, autopilot_profile=profile,
+                      overrides={"autopilot.rate_loop.type": "first_order",
+                                 f"autopilot.rate_loop.first_order.gain.{axis}": gain,
+                                 f"autopilot.rate_loop.first_order.delay.{axis}": delay})
+    r = irl.step_response(cfg, irl.AXES.index(axis), step, 1.0 if delay > 0.05 else 0.5)
+    k, d, rms = irl.fit(r.t, r.w, step)
+    assert k == pytest.approx(gain, rel=0.05)
+    assert d == pytest.approx(delay, abs=0.001)
+    assert rms < 0.01
 
-    cfg = _config(**{"autopilot.rate_loop.type": "first_order",
-                     "autopilot.rate_loop.first_order.gain": gain,
-                     "autopilot.rate_loop.first_order.delay": delay})
-    for axis, tol in ((0, 0.04), (2, 0.01)):     # roll through the motor lag; yaw has it cancelled
-        t, w = step_response(cfg, axis, 0.5, 0.6)
-        rms = math.sqrt(float(np.mean((first_order_response(t, gain, delay, 0.5) - w) ** 2))) / 0.5
-        assert rms < tol, (axis, rms)
+
+def test_first_order_rate_loop_without_lag_cancellation_would_be_the_slow_one():
+    """The motor lag left in series (the lag inversion off) is what the old loop measured: far slower."""
+    irl = _identify()
+    cfg = load_config(None, overrides={"autopilot.rate_loop.type": "first_order",
+                                       "autopilot.rate_loop.first_order.gain.roll": 150.0,
+                                       "autopilot.rate_loop.first_order.delay.roll": 0.018})
+    v = SimulatedVehicle(cfg)
+    v.control.rate_loop.inverted = (False, False, False)
+    v.reset_state(altitude=50.0)
+    v.command_rates((0.0, 0.0, 0.0), v.hover_thrust)
+    v.advance(200)
+    v.command_rates((0.05, 0.0, 0.0), v.hover_thrust)
+    t, w = [0.0], [0.0]
+    for _ in range(500):
+        v.advance(1)
+        t.append(v.t - 0.2)
+        w.append(v.truth()["p"])
+    k, _, _ = irl.fit(np.array(t), np.array(w), 0.05)
+    assert k < 0.6 * 150.0
+
+
+def test_first_order_rate_loop_refuses_a_discrete_motor_model():
+    with pytest.raises(ConfigError, match="sim.motor_update_interval"):
+        SimulatedVehicle(_config(**{"autopilot.rate_loop.type": "first_order", "sim.motor_update_interval": 0.004}))
 
 
 def test_allocator_cancels_the_rotor_acceleration_reaction_on_yaw():
@@ -168,7 +203,8 @@ def test_allocator_cancels_the_rotor_acceleration_reaction_on_yaw():
 
 
 def test_thrust_fraction_means_collective_of_full_thrust():
-    v = SimulatedVehicle(_config())
+    # the idealized loop on the true rates: the calibrated one flies on a noisy gyro, the rotors jitter
+    v = SimulatedVehicle(load_config(None, autopilot_profile="px4_ideal"))
     v.reset_state(altitude=50.0)
     v.command_rates((0.0, 0.0, 0.0), v.hover_thrust)
     _run(v, 0.5)

@@ -350,7 +350,9 @@ def test_message_intervals_take_effect(client: Client) -> None:
                 out[k] = out.get(k, 0) + 1
         return out
 
-    with SimBridge(client.port, "--lockstep") as sim:
+    # streams at exactly the asked rates: the idealized PX4 (the calibrated one's delivery:
+    # tests/test_sim_px4_calibrated.py)
+    with SimBridge(client.port, "--lockstep", "--autopilot", "px4_ideal") as sim:
         client.next_tick()
         c = counts(100)   # 1 s of simulation at the defaults (100, 30, 10, 50 Hz)
         assert c["ATTITUDE"] == c["SYSTEM_TIME"] == c["EXTENDED_SYS_STATE"] == 100

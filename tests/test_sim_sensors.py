@@ -14,7 +14,9 @@ N = 20000
 
 
 def _vehicle(seed=None, **overrides):
-    return SimulatedVehicle(load_config(None, overrides=overrides or None), seed=seed)
+    # The sensor model as it stands alone: the idealized PX4, whose ATTITUDE rates are the gyro itself
+    # (the calibrated PX4's ATTITUDE carries its filtered gyro: tests/test_sim_px4_calibrated.py).
+    return SimulatedVehicle(load_config(None, overrides=overrides or None, autopilot_profile="px4_ideal"), seed=seed)
 
 
 def test_default_noise_statistics_on_the_ground():

@@ -200,13 +200,53 @@ class FirstOrderRateLoop:
 
 
 @dataclass(frozen=True)
-class RateLoopConfig:
-    """The autopilot's inner body-rate loop that flies SET_ATTITUDE_TARGET rate setpoints."""
+class Px4AxisGains:
+    """PX4's rate PID on one axis (MC_ROLLRATE_P/_I/_D/_K/_FF, MC_RR_INT_LIM), on normalized torque.
 
-    type: Literal["pid", "first_order"]
+    The output is a torque normalized to the airframe's authority (−1..1 of what the allocator can
+    give), per rad/s of rate error; PX4's defaults for roll.
+    """
+
+    p: float = _nonnegative(0.15)
+    i: float = _nonnegative(0.2)
+    d: float = _nonnegative(0.003)
+    k: float = _positive(1.0)
+    ff: float = _nonnegative(0.0)
+    i_limit: float = _nonnegative(0.3)
+
+
+@dataclass(frozen=True)
+class Px4RateControl:
+    """PX4 v1.16's multicopter rate controller and the gyro filtering in front of it (defaults PX4's).
+
+    ``imu_rate_hz`` is the rate the gyro is sampled and the controller runs (the SIH lockstep step:
+    min(IMU_GYRO_RATEMAX, IMU_INTEG_RATE) = 250 Hz in PX4 SITL); cutoffs in Hz.
+    """
+
+    roll: Px4AxisGains = Px4AxisGains()
+    pitch: Px4AxisGains = Px4AxisGains()
+    yaw: Px4AxisGains = Px4AxisGains(p=0.2, i=0.1, d=0.0)
+    imu_rate_hz: float = _positive(250.0)
+    gyro_rate_max_hz: float = _positive(800.0)     # IMU_GYRO_RATEMAX
+    gyro_cutoff: float = _positive(40.0)           # IMU_GYRO_CUTOFF, 2nd-order Butterworth
+    dgyro_cutoff: float = _nonnegative(30.0)       # IMU_DGYRO_CUTOFF, 1st order on the D term (0: off)
+    yaw_torque_cutoff: float = _nonnegative(2.0)   # MC_YAW_TQ_CUTOFF, 1st order on yaw torque (0: off)
+
+
+@dataclass(frozen=True)
+class RateLoopConfig:
+    """The autopilot's inner body-rate loop that flies SET_ATTITUDE_TARGET rate setpoints.
+
+    ``type``: ``pid`` (an idealized PID on the true rates, per physics step), ``first_order`` (the
+    per-axis first-order loop with delay, realised through the motors) or ``px4`` (PX4 v1.16's rate
+    controller with its gyro filters, on the airframe's normalized torque).
+    """
+
+    type: Literal["pid", "first_order", "px4"]
     max_rate: PositiveAxes
     pid: PidRateLoop
     first_order: FirstOrderRateLoop
+    px4: Px4RateControl = Px4RateControl()
 
 
 @dataclass(frozen=True)
@@ -232,6 +272,25 @@ class SourceId:
 
 
 @dataclass(frozen=True)
+class StreamDelivery:
+    """How an autopilot's MAVLink streams really go out (PX4 SITL, DESIGN §5b); None: at the asked rate.
+
+    The autopilot publishes its estimates on a grid (attitude every ``attitude_publish`` s, position
+    every ``position_publish`` s) and its MAVLink loop runs once per scheduler ``step`` (s); in a step it
+    does not run with probability ``skip_probability``, and runs before that step's publications with
+    ``late_probability``. A stream is sent by PX4's rule: when its interval, less 0.3·``main_loop_delay``,
+    has passed and its topic has a sample it has not sent.
+    """
+
+    step: float = _positive()
+    attitude_publish: float = _positive()
+    position_publish: float = _positive()
+    skip_probability: float = _num(ge=0.0, lt=1.0)
+    late_probability: float = _num(ge=0.0, lt=1.0)
+    main_loop_delay: float = _nonnegative()
+
+
+@dataclass(frozen=True)
 class AutopilotConfig:
     """The flight controller the simulator plays (PX4-like by default)."""
 
@@ -247,6 +306,7 @@ class AutopilotConfig:
     rate_loop: RateLoopConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     stabilizer: StabilizerConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     setpoint_source: SourceId | None = None
+    stream_delivery: StreamDelivery | None = None
 
 
 # --------------------------------------------------------------------------- controller
@@ -376,13 +436,17 @@ class Sensors:
 
 @dataclass(frozen=True)
 class DragConfig:
-    """Body drag of Eq. 1, F = ½·ρ·S·C·V² along each body axis (C_X for x and y, C_Z for z)."""
+    """Body drag: Eq. 1's F = ½·ρ·S·C·V² along each body axis (C_X for x and y, C_Z for z), plus the
+    first-order force −linear·v_air and torque −angular·ω that PX4's SIH applies (both 0 by default).
+    ``enabled: false`` switches all of them off."""
 
     enabled: bool
     air_density: float = _positive()
     area: float = _positive()
     cx: float = _nonnegative()
     cz: float = _nonnegative()
+    linear: float = _nonnegative(0.0)    # N·s/m: first-order drag −k·v_air (PX4 SIH's SIH_KDV)
+    angular: float = _nonnegative(0.0)   # N·m·s/rad: angular damping −k·ω (SIH_KDW)
 
 
 @dataclass(frozen=True)
@@ -416,6 +480,13 @@ class SimConfig:
                                                   metadata={"length": 3})  # type: ignore[assignment]
     initial: InitialState = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     limits: PhysicsLimits = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    # s: 0 integrates the motor lag exactly; h > 0 integrates it as PX4's SIH does, one forward-Euler
+    # step Ω += (h/τ)·(Ω_cmd − Ω) every h seconds with the speeds held in between (a whole number of
+    # physics steps; no rotor-acceleration reaction then, which SIH does not model either).
+    motor_update_interval: float = _nonnegative(0.0)
+    # The hover thrust the autopilot reports (PX4 MPC_THR_HOVER), a tuned parameter of the airframe;
+    # None: the physics' exact m·g/(4·b·Ω_max²).
+    hover_thrust_param: float | None = _num(gt=0.0, lt=1.0, default=None)
 
 
 @dataclass(frozen=True)
@@ -558,6 +629,11 @@ def _check_sim(s: SimConfig, source: str) -> None:
     if s.physics_rate_hz != int(s.physics_rate_hz):
         raise ConfigError(source, "sim.physics_rate_hz",
                           f"must be a whole number of Hz, got {s.physics_rate_hz:g}")
+    steps = s.motor_update_interval * s.physics_rate_hz
+    if s.motor_update_interval > 0.0 and (round(steps) < 1 or abs(steps - round(steps)) > 1e-6):
+        raise ConfigError(source, "sim.motor_update_interval",
+                          f"must be a whole number of physics steps ({1e3 / s.physics_rate_hz:g} ms), "
+                          f"got {s.motor_update_interval:g} s")
 
 
 _SECTION_CHECKS = {"vehicle": _check_vehicle, "controller": _check_controller, "sim": _check_sim}

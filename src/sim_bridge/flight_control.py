@@ -8,8 +8,9 @@ control law; it derives its allocation from the rotor geometry in the ``vehicle`
   The flight controller uses its reaction-aware form: the yaw torque asked for includes the
   reaction of the rotors speeding up and down (J_z·Ω̇), which for the paper's rotors is many times
   the drag-torque change and would otherwise make yaw jump and then crawl.
-* :class:`PidRateLoop` / :class:`FirstOrderRateLoop` turn a body-rate setpoint into body torques
-  (``autopilot.rate_loop``).
+* the rate loop turns a body-rate setpoint into body torques (``autopilot.rate_loop``):
+  :class:`PidRateLoop` and :class:`FirstOrderRateLoop` (:mod:`sim_bridge.rate_loops`), or PX4 v1.16's
+  rate controller :class:`Px4RateControl` (:mod:`sim_bridge.px4_rate_control`).
 * :class:`Stabilizer` flies AUTO.LOITER (level, hold altitude and heading) and AUTO.LAND (level,
   descend at ``autopilot.land_speed``), PX4-like cascades on top of the rate loop.
 * :class:`FlightController` ties them together and produces rotor-speed commands each physics step.
@@ -29,12 +30,15 @@ import numpy as np
 from companion.config import Config, VehicleConfig
 
 from .physics import QuadrotorPhysics
+from .px4_rate_control import Px4RateControl
+from .rate_loops import FirstOrderRateLoop, PidRateLoop
 
 __all__ = [
     "Allocator",
     "FirstOrderRateLoop",
     "FlightController",
     "PidRateLoop",
+    "Px4RateControl",
     "Stabilizer",
     "make_rate_loop",
 ]
@@ -119,6 +123,7 @@ class Allocator:
         if len(vehicle.rotors) != 4:
             raise ValueError(f"the allocator handles 4 rotors, got {len(vehicle.rotors)}")
         self.matrix = effectiveness_matrix(vehicle)
+        self._mom = tuple(tuple(float(v) for v in self.matrix[row]) for row in (1, 2, 3))
         pinv = np.linalg.pinv(self.matrix)
         self._cols = tuple(tuple(float(v) for v in pinv[:, j]) for j in range(4))
         self.lo = vehicle.omega_min ** 2
@@ -218,168 +223,28 @@ class Allocator:
             x -= err / slope
         return [o0, o1, o2, o3]
 
+    def moments(self, omega: Sequence[float]) -> tuple[float, float, float]:
+        """Body torques (N·m) the rotors give at speeds ``omega`` (rad/s): roll, pitch, yaw."""
+        w0, w1, w2, w3 = omega
+        s0, s1, s2, s3 = w0 * w0, w1 * w1, w2 * w2, w3 * w3
+        mx, my, mz = self._mom
+        return (mx[0] * s0 + mx[1] * s1 + mx[2] * s2 + mx[3] * s3,
+                my[0] * s0 + my[1] * s1 + my[2] * s2 + my[3] * s3,
+                mz[0] * s0 + mz[1] * s1 + mz[2] * s2 + mz[3] * s3)
+
     def wrench(self, omega_sq: Sequence[float]) -> tuple[float, float, float, float]:
         """Thrust (N) and body torques (N·m) that the rotors give at ``omega_sq`` (Ω², rad²/s²)."""
         t, mx, my, mz = (float(v) for v in self.matrix @ np.asarray(omega_sq, dtype=float))
         return t, mx, my, mz
 
 
-class PidRateLoop:
-    """PX4-like body-rate PID: rate error (rad/s) → angular acceleration (rad/s²) → torque (N·m).
-
-    ``α = P·e + I·∫e dt − D·ω̇`` per axis (derivative on the measurement, as PX4), the integral term
-    clipped to ``±i_limit`` (rad/s², anti-windup), setpoints clipped to ``±max_rate``. The torque is
-    ``I·α + ω × I·ω`` (the rigid-body coupling fed forward; the rotor gyroscopic terms are not).
-
-    Parameters
-    ----------
-    config : Config
-        ``autopilot.rate_loop`` and the vehicle's inertia.
-    dt : float
-        Update period, s (the physics step).
-    """
-
-    def __init__(self, config: Config, dt: float) -> None:
-        rl = config.autopilot.rate_loop
-        self.dt = dt
-        self.max_rate = rl.max_rate.as_tuple()
-        g = (rl.pid.roll, rl.pid.pitch, rl.pid.yaw)
-        self.kp = tuple(a.p for a in g)
-        self.ki = tuple(a.i for a in g)
-        self.kd = tuple(a.d for a in g)
-        self.i_limit = tuple(a.i_limit for a in g)
-        inertia = config.vehicle.inertia
-        self.inertia = (inertia.xx, inertia.yy, inertia.zz)
-        self.integral = [0.0, 0.0, 0.0]
-        self._prev: tuple[float, float, float] | None = None
-
-    def reset(self, rates: Sequence[float] | None = None) -> None:
-        """Clear the integrators (and the derivative memory; ``rates`` is the current ω, rad/s)."""
-        self.integral = [0.0, 0.0, 0.0]
-        self._prev = None if rates is None else (float(rates[0]), float(rates[1]), float(rates[2]))
-
-    def update(self, setpoint: Sequence[float], rates: Sequence[float], integrate: bool = True
-               ) -> tuple[float, float, float]:
-        """Body torques (N·m) for a rate setpoint and the measured body rates (rad/s, FRD).
-
-        ``integrate=False`` holds the integrators (e.g. while the vehicle rests on the ground).
-        """
-        dt = self.dt
-        prev = self._prev if self._prev is not None else rates
-        alpha = [0.0, 0.0, 0.0]
-        for i in range(3):
-            lim = self.max_rate[i]
-            sp = setpoint[i]
-            sp = -lim if sp < -lim else (lim if sp > lim else sp)
-            e = sp - rates[i]
-            if integrate:
-                acc = self.integral[i] + self.ki[i] * e * dt
-                il = self.i_limit[i]
-                self.integral[i] = -il if acc < -il else (il if acc > il else acc)
-            alpha[i] = self.kp[i] * e + self.integral[i] - self.kd[i] * (rates[i] - prev[i]) / dt
-        self._prev = (rates[0], rates[1], rates[2])
-        return _torques(self.inertia, alpha, rates)
-
-
-class FirstOrderRateLoop:
-    """Per-axis first-order rate loop ``ω̇ = k·(ω_sp(t − delay) − ω)``, realised as a torque command.
-
-    The torque command reaches the body through the motor lag τ (roll and pitch; the allocator
-    cancels it on yaw, see :meth:`Allocator.rotor_speeds_compensated`). A bare
-    ``α = k·(ω_sp − ω)`` would then respond later and with overshoot, so the loop follows the model:
-
-    * model rate ``ω_m``: ``ω̇_m = k·(ω_sp(t − d) − ω_m)``, exact per step, with
-      ``d = max(delay − τ_axis, 0)`` (the actuator lag supplies the rest of the delay);
-    * the model's acceleration ``α_m`` is fed forward as torque ``I·α_m + ω × I·ω``;
-    * the body is expected to follow ``ω_f``, the model seen through the actuator lag
-      (``α_f`` = ``α_m`` lagged by τ_axis, ``ω̇_f = α_f``); the PID of ``autopilot.rate_loop.pid``
-      acts on ``ω_f − ω`` only, so it corrects disturbances without fighting the expected lag.
-
-    With these, the body's step response is the model's within a few per cent (the lag is not a
-    pure delay; 2.6 % rms of a step for the bundled roll values). A delay shorter than the motor
-    lag cannot be realised on roll and pitch: they respond at least τ late. Setpoints are clipped
-    to ``±max_rate``.
-
-    Parameters
-    ----------
-    config : Config
-        ``autopilot.rate_loop`` (``max_rate``, ``first_order``, ``pid``) and the vehicle.
-    dt : float
-        Update period, s.
-    """
-
-    def __init__(self, config: Config, dt: float) -> None:
-        rl = config.autopilot.rate_loop
-        v = config.vehicle
-        self.dt = dt
-        self.max_rate = rl.max_rate.as_tuple()
-        self.gain = rl.first_order.gain.as_tuple()
-        self._decay = tuple(math.exp(-k * dt) for k in self.gain)
-        tau = v.motor_time_constant
-        yaw_compensated = tau > 0.0 and v.rotor_inertia > 0.0
-        self.actuator_lag = (tau, tau, 0.0 if yaw_compensated else tau)
-        self._lag_decay = tuple(math.exp(-dt / lag) if lag > 0.0 else 0.0 for lag in self.actuator_lag)
-        self.n_delay = tuple(max(round((d - lag) / dt), 0)
-                             for d, lag in zip(rl.first_order.delay.as_tuple(), self.actuator_lag, strict=True))
-        self.inertia = (v.inertia.xx, v.inertia.yy, v.inertia.zz)
-        self._track = PidRateLoop(config, dt)
-        self.reset()
-
-    def reset(self, rates: Sequence[float] | None = None) -> None:
-        """Start the model at the current rates (rad/s; zero if None), at rest."""
-        r = (0.0, 0.0, 0.0) if rates is None else (float(rates[0]), float(rates[1]), float(rates[2]))
-        self._lines = [[r[i]] * max(n, 1) for i, n in enumerate(self.n_delay)]
-        self._pos = [0, 0, 0]
-        self.model = list(r)
-        self._expected = list(r)
-        self._alpha_f = [0.0, 0.0, 0.0]
-        self._track.reset(rates)
-
-    def update(self, setpoint: Sequence[float], rates: Sequence[float], integrate: bool = True
-               ) -> tuple[float, float, float]:
-        """Body torques (N·m) for a rate setpoint and the measured body rates (rad/s, FRD)."""
-        dt = self.dt
-        ff = [0.0, 0.0, 0.0]
-        for i in range(3):
-            lim = self.max_rate[i]
-            sp = setpoint[i]
-            sp = -lim if sp < -lim else (lim if sp > lim else sp)
-            if self.n_delay[i] > 0:
-                line = self._lines[i]
-                j = self._pos[i]
-                delayed = line[j]
-                line[j] = sp
-                self._pos[i] = (j + 1) % len(line)
-            else:
-                delayed = sp
-            old = self.model[i]
-            new = delayed + (old - delayed) * self._decay[i]
-            ff[i] = (new - old) / dt
-            self.model[i] = new
-        # The PID tracks the expected (lagged) response; its own ω×Iω term feeds the rigid body forward.
-        tx, ty, tz = self._track.update(self._expected, rates, integrate)
-        for i in range(3):
-            e = self._lag_decay[i]
-            self._alpha_f[i] = ff[i] + (self._alpha_f[i] - ff[i]) * e
-            self._expected[i] += self._alpha_f[i] * dt
-        ixx, iyy, izz = self.inertia
-        return tx + ixx * ff[0], ty + iyy * ff[1], tz + izz * ff[2]
-
-
-def _torques(inertia: Sequence[float], alpha: Sequence[float], w: Sequence[float]
-             ) -> tuple[float, float, float]:
-    """``I·α + ω × I·ω`` for a diagonal inertia (kg·m²), α (rad/s²), ω (rad/s)."""
-    ixx, iyy, izz = inertia
-    p, q, r = w
-    return (ixx * alpha[0] + (izz - iyy) * q * r,
-            iyy * alpha[1] + (ixx - izz) * r * p,
-            izz * alpha[2] + (iyy - ixx) * p * q)
-
-
-def make_rate_loop(config: Config, dt: float) -> PidRateLoop | FirstOrderRateLoop:
-    """The rate loop ``autopilot.rate_loop.type`` selects."""
-    if config.autopilot.rate_loop.type == "first_order":
+def make_rate_loop(config: Config, dt: float) -> PidRateLoop | FirstOrderRateLoop | Px4RateControl:
+    """The rate loop ``autopilot.rate_loop.type`` selects (``pid``, ``first_order`` or ``px4``)."""
+    kind = config.autopilot.rate_loop.type
+    if kind == "first_order":
         return FirstOrderRateLoop(config, dt)
+    if kind == "px4":
+        return Px4RateControl(config, dt)
     return PidRateLoop(config, dt)
 
 
@@ -486,6 +351,11 @@ class FlightController:
     ``rates`` (body-rate setpoint + collective thrust fraction through the rate loop and allocator),
     ``hold`` and ``land`` (the :class:`Stabilizer` feeding the same rate loop).
 
+    A rate loop that runs on a grid (PX4's, at the IMU rate) computes and allocates only every
+    ``every`` physics steps and the rotor commands are held in between; a rates setpoint reaches it at
+    the first run strictly after the setpoint arrived (PX4 ran its controller on that step's gyro
+    sample before the setpoint came in).
+
     Parameters
     ----------
     config : Config
@@ -500,15 +370,19 @@ class FlightController:
         self.max_thrust = 4.0 * v.thrust_coefficient * v.omega_max ** 2
         self.allocator = Allocator(v)
         self.rate_loop = make_rate_loop(config, dt)
+        self.every = int(getattr(self.rate_loop, "every", 1))
         self.stabilizer = Stabilizer(config, dt)
         self.mode: Mode = "idle"
         self.rate_sp: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.thrust_sp = 0.0           # N, collective
         self.motor_u: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+        # Rates setpoints not yet seen by a grid-run loop: (physics step of arrival, rates, thrust N).
+        self._pending: list[tuple[int, tuple[float, float, float], float]] = []
 
     def set_idle(self, physics: QuadrotorPhysics) -> None:
         """Disarmed: motors stopped."""
         self.mode = "idle"
+        self._pending.clear()
         physics.stop_rotors()
 
     def set_motors(self, physics: QuadrotorPhysics, u: Sequence[float]) -> None:
@@ -517,6 +391,7 @@ class FlightController:
             raise ValueError(f"expected 4 finite motor commands, got {list(u)!r}")
         uc = tuple(0.0 if not (x > 0.0) else (1.0 if x > 1.0 else float(x)) for x in u)
         self.mode = "motors"
+        self._pending.clear()
         self.motor_u = uc
         physics.set_rotor_commands([x * self.omega_max for x in uc])
 
@@ -524,12 +399,23 @@ class FlightController:
         """Body-rate setpoint (rad/s, FRD) and thrust fraction t ∈ 0..1 (collective t·4·b·Ω_max²)."""
         if len(rates) != 3 or not all(math.isfinite(x) for x in rates) or not math.isfinite(thrust):
             raise ValueError(f"expected 3 finite body rates and a finite thrust, got {list(rates)!r}, {thrust!r}")
+        sp = (float(rates[0]), float(rates[1]), float(rates[2]))
+        t = 0.0 if not (thrust > 0.0) else (1.0 if thrust > 1.0 else float(thrust))
+        entering = self.mode != "rates"
         if self.mode not in ("rates", "hold", "land"):
             self.rate_loop.reset((physics.p, physics.q, physics.r))
         self.mode = "rates"
-        self.rate_sp = (float(rates[0]), float(rates[1]), float(rates[2]))
-        t = 0.0 if not (thrust > 0.0) else (1.0 if thrust > 1.0 else float(thrust))
-        self.thrust_sp = t * self.max_thrust
+        if entering or not self.rate_loop.runs_on_grid:
+            self._pending.clear()
+            self.rate_sp, self.thrust_sp = sp, t * self.max_thrust
+        else:
+            pending = self._pending
+            if pending and pending[-1][0] == physics.steps:
+                pending[-1] = (physics.steps, sp, t * self.max_thrust)
+            else:
+                pending.append((physics.steps, sp, t * self.max_thrust))
+                if len(pending) > 2:
+                    del pending[0]
 
     def set_hold(self, physics: QuadrotorPhysics) -> None:
         """AUTO.LOITER: level, hold the altitude and heading of this moment."""
@@ -541,6 +427,7 @@ class FlightController:
 
     def _engage(self, mode: Literal["hold", "land"], physics: QuadrotorPhysics) -> None:
         was = self.mode
+        self._pending.clear()
         if was not in ("rates", "hold", "land"):
             self.rate_loop.reset((physics.p, physics.q, physics.r))
         # From hold to land (or back) the climb-rate integrator carries over (bumpless). Taking over
@@ -549,19 +436,37 @@ class FlightController:
         self.stabilizer.start(mode, physics, keep_integral=was in ("hold", "land"))
         self.mode = mode
 
+    def _take_pending(self, step: int) -> None:
+        """Make the newest setpoint that arrived before ``step`` the current one."""
+        pending = self._pending
+        while pending and pending[0][0] < step:
+            _, self.rate_sp, self.thrust_sp = pending.pop(0)
+
     def control(self, physics: QuadrotorPhysics) -> None:
         """Compute and apply this step's rotor commands (no-op in idle and motors modes)."""
         mode = self.mode
         if mode == "idle" or mode == "motors":
             return
         if mode == "rates":
-            rate_sp, thrust = self.rate_sp, self.thrust_sp
+            rate_sp = thrust = None
         else:
             rate_sp, thrust = self.stabilizer.update(physics)
+        step = physics.steps
+        if self.every > 1 and step % self.every != 0:
+            return                      # between runs of a grid loop the commands are held
+        if mode == "rates":
+            if self._pending:
+                self._take_pending(step)
+            rate_sp, thrust = self.rate_sp, self.thrust_sp
         rates = (physics.p, physics.q, physics.r)
         resting = physics.resting
+        loop = self.rate_loop
         if resting:
             # On the ground the rate loop would only wind up (PX4 resets it when landed).
-            self.rate_loop.reset(rates)
-        mx, my, mz = self.rate_loop.update(rate_sp, rates, integrate=not resting)
-        physics.set_rotor_commands(self.allocator.rotor_speeds_compensated(thrust, mx, my, mz, physics.omega))
+            loop.reset(rates)
+        torque_now = self.allocator.moments(physics.omega) if loop.needs_rotor_torque else None
+        mx, my, mz = loop.update(rate_sp, rates, not resting, torque_now)
+        alloc = self.allocator
+        physics.set_rotor_commands(alloc.rotor_speeds_compensated(thrust, mx, my, mz, physics.omega))
+        if loop.runs_on_grid:
+            loop.saturation(alloc.rp_scale, alloc.yaw_scale)

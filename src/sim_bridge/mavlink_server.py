@@ -339,20 +339,27 @@ class MavlinkServer:
     def _encode_tick(self, tick: Tick) -> list[Any]:
         ms = tick.time_boot_ms
         msgs: list[Any] = []
+        for e in tick.earlier_attitudes:
+            msgs.append(mavlink.MAVLink_attitude_message(round(e.t * 1000.0), e.roll, e.pitch, e.yaw,
+                                                         e.p, e.q, e.r))
         a = tick.attitude
         if a is not None:
-            msgs.append(mavlink.MAVLink_attitude_message(ms, a.roll, a.pitch, a.yaw, a.p, a.q, a.r))
+            # a sample carries the time it was taken (an autopilot publishing on a grid may send an
+            # older one than the tick's)
+            msgs.append(mavlink.MAVLink_attitude_message(round(a.t * 1000.0), a.roll, a.pitch, a.yaw,
+                                                         a.p, a.q, a.r))
         pos = tick.position
         if pos is not None:
+            pms = round(pos.t * 1000.0)
             if tick.send_local_position:
                 msgs.append(mavlink.MAVLink_local_position_ned_message(
-                    ms, pos.x, pos.y, pos.z, pos.vx, pos.vy, pos.vz))
+                    pms, pos.x, pos.y, pos.z, pos.vx, pos.vy, pos.vz))
             if tick.send_altitude:
                 h = pos.altitude
                 msgs.append(mavlink.MAVLink_altitude_message(
-                    ms * 1000, HOME_ALT_M + h, HOME_ALT_M + h, h, h, h, h))
+                    pms * 1000, HOME_ALT_M + h, HOME_ALT_M + h, h, h, h, h))
             if tick.send_global_position:
-                msgs.append(self._global_position(ms, pos, a))
+                msgs.append(self._global_position(pms, pos, a))
         msgs.append(mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED,
                                                                tick.landed_state))
         msgs.append(mavlink.MAVLink_system_time_message(int(self._boot_unix * 1e6) + ms * 1000, ms))

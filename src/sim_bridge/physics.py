@@ -14,16 +14,21 @@ State: position ``(x, y, z)`` and velocity ``(vx, vy, vz)`` in NED (m, m/s), qua
   body (the reaction of the motor on the body, DESIGN §2). The moments are ``r_i × F_i``:
   ``M_x = Σ −y_i·T_i``, ``M_y = Σ x_i·T_i``. They come from the geometry, never from a linear model.
 * Rotor angular momentum ``h_r = H·ẑ_body`` with ``H = J_z·Σ(−s_i·Ω_i)`` (a ccw rotor spins about −z).
-  Euler's equation for body plus rotors, ``I·ω̇ = M − ω × (I·ω) − ω × h_r − ḣ_r + M_dist``, conserves
+  Euler's equation for body plus rotors, ``I·ω̇ = M − ω × (I·ω) − ω × h_r − ḣ_r + M_dist − k_ω·ω``, conserves
   the total angular momentum ``I·ω + h_r`` when the external moments vanish.
 * Translational: ``m·v̇ = m·g·ẑ_earth + R·(F_drag − T·ẑ_body)``. The drag is Eq. 1's ½·ρ·S·C·V² on the
   air-relative velocity in body axes ``(u, v, w) = Rᵀ·(v − wind)``: in the body x–y plane a force of
   magnitude ½ρS·C_X·(u² + v²) against the horizontal air velocity (Eq. 1's cos β, sin β split), and
   ½ρS·C_Z·w² against w along z (Eq. 1 prints + for it, which would accelerate; we oppose the motion).
+  Optionally also PX4 SIH's first-order drag ``−k_v·(v − wind)`` and angular damping ``−k_ω·ω``
+  (``sim.drag.linear``, ``sim.drag.angular``).
 * Motor lag: ``Ω̇_i = (Ω_cmd,i − Ω_i)/τ`` with the command held over a step. It is integrated exactly
   (``Ω(t) = Ω_cmd + (Ω_0 − Ω_cmd)·e^{−t/τ}``) and evaluated at the RK4 stage times, so the rotor
   speeds and ``Ω̇`` are exact for any τ > 0 and the rigid body sees them consistently. With τ = 0
   the rotors jump to the command at the start of a step and the (impulsive) reaction is left out.
+  With ``sim.motor_update_interval`` h > 0 the lag is integrated as PX4's SIH integrates it: one
+  forward-Euler step ``Ω += (h/τ)·(Ω_cmd − Ω)`` every h, the speeds held in between (this acts about
+  h/2 earlier than the exact lag; no reaction torque, as SIH has none).
 * Fixed-step RK4 for the rigid body; the quaternion is renormalized after each step.
 * Ground at ``z = 0`` (the starting ground). The vehicle cannot sink in (z and downward speed are
   clipped); while in contact with the upward thrust component not above its weight, it rests:
@@ -180,13 +185,18 @@ class QuadrotorPhysics:
         if s.drag.enabled:
             half = 0.5 * s.drag.air_density * s.drag.area
             self._drag_xy, self._drag_z = half * s.drag.cx, half * s.drag.cz
+            self._drag_lin, self._damp = s.drag.linear, s.drag.angular
         else:
             self._drag_xy = self._drag_z = 0.0
+            self._drag_lin = self._damp = 0.0
         self.wind = tuple(float(w) for w in s.wind)
         self.disturbance = tuple(float(m) for m in s.disturbance_torque)
         self.max_speed = s.limits.max_speed
         self.max_body_rate = s.limits.max_body_rate
         self.flyaway_distance = s.limits.flyaway_distance
+        # PX4 SIH's motor integration: one Euler step of the lag every `_motor_every` physics steps.
+        self._motor_every = round(s.motor_update_interval * s.physics_rate_hz) if self.tau > 0.0 else 0
+        self._motor_gain = s.motor_update_interval / self.tau if self._motor_every else 0.0
         # Motor-lag decay over half and a whole step (exact solution of the first-order lag).
         if self.tau > 0.0:
             self._e_half = math.exp(-0.5 * self.dt / self.tau)
@@ -322,11 +332,18 @@ class QuadrotorPhysics:
         ax_ = (r11 * fx + r12 * fy + r13 * fz) * inv_m
         ay_ = (r21 * fx + r22 * fy + r23 * fz) * inv_m
         az_ = (r31 * fx + r32 * fy + r33 * fz) * inv_m + self.g
+        kl = self._drag_lin
+        if kl != 0.0:
+            # first-order drag, the same in every frame: −k·(v − wind)/m
+            ax_ -= kl * (vx - self.wind[0]) * inv_m
+            ay_ -= kl * (vy - self.wind[1]) * inv_m
+            az_ -= kl * (vz - self.wind[2]) * inv_m
         ixx, iyy, izz = self.ixx, self.iyy, self.izz
         dist = self.disturbance
-        pd = (mx + dist[0] - (izz - iyy) * q * r - q * h) / ixx
-        qd = (my + dist[1] - (ixx - izz) * r * p + p * h) / iyy
-        rd = (mz + dist[2] - (iyy - ixx) * p * q - hdot) / izz
+        c = self._damp
+        pd = (mx + dist[0] - c * p - (izz - iyy) * q * r - q * h) / ixx
+        qd = (my + dist[1] - c * q - (ixx - izz) * r * p + p * h) / iyy
+        rd = (mz + dist[2] - c * r - (iyy - ixx) * p * q - hdot) / izz
         return (ax_, ay_, az_,
                 -0.5 * (qx * p + qy * q + qz * r),
                 0.5 * (qw * p + qy * r - qz * q),
@@ -345,7 +362,14 @@ class QuadrotorPhysics:
         dt = self.dt
         om0 = self.omega
         cmd = self.omega_cmd
-        if self.tau > 0.0:
+        if self._motor_every:
+            # SIH: the speeds take one Euler step of the lag, then hold (no Ω̇, no reaction torque)
+            if self.steps % self._motor_every == 0:
+                g = self._motor_gain
+                om0 = [w + g * (c - w) for w, c in zip(om0, cmd, strict=True)]
+            om_a = om_b = om_c = om0 if isinstance(om0, list) else list(om0)
+            omd_a = omd_b = omd_c = (0.0, 0.0, 0.0, 0.0)
+        elif self.tau > 0.0:
             inv_tau = 1.0 / self.tau
             # Unrolled over the four rotors (hot path); the exact lag solution at the RK4 stages.
             w0, w1, w2, w3 = om0

@@ -6,7 +6,11 @@ step) plus a constant bias plus Gaussian noise, or nothing (dropout), per ``sim.
 * attitude: roll, pitch, yaw with noise σ ``attitude.noise_std`` (rad), per-axis bias, latency,
   dropout probability; yaw wrapped to (−π, π] after noise and bias;
 * body rates (in the same message, from the same delayed state) as a gyro gives them: noise σ
-  ``rates.noise_std`` (rad/s) and per-axis bias;
+  ``rates.noise_std`` (rad/s) and per-axis bias; with PX4's rate controller
+  (``autopilot.rate_loop.type: px4``) the rates are instead what PX4's ATTITUDE carries, its filtered
+  gyro (``vehicle_angular_velocity``, :class:`AngularVelocityFilter`): the gyro sampled at the IMU rate
+  with that noise and bias, then IMU_GYRO_CUTOFF's low-pass; the rate controller flies on the same
+  signal;
 * position: x, y, z (NED) with noise σ ``altitude.noise_std`` (m) on each axis and the bias
   ``altitude.bias`` (m, up; so z is offset by −bias), latency and dropout; ``altitude = −z`` of the
   sample (same draw). Velocities are the delayed true velocities (no noise is configured for them).
@@ -17,7 +21,10 @@ content, as a slow estimator's would be.
 Determinism: each channel draws from its own generator, spawned from the seed, in a fixed order per
 sample (one uniform for the dropout, then all the normals, whether or not the sample is dropped), so
 two runs with the same seed and the same sequence of calls are bit-identical, and the attitude draws do
-not depend on how often position is sampled.
+not depend on how often position is sampled. The IMU gyro has a third generator.
+
+A sample can be taken some physics steps in the past (``age``), as an autopilot that publishes on a
+grid sends what it published last; the delay line keeps as much history as is asked for.
 """
 
 from __future__ import annotations
@@ -28,11 +35,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config import Config
+from companion.config import Config, ConfigError
 
+from .filters import AlphaFilter, LowPass2p
 from .physics import QuadrotorPhysics, euler_from_quaternion
 
-__all__ = ["AttitudeSample", "PositionSample", "SensorSuite"]
+__all__ = ["AngularVelocityFilter", "AttitudeSample", "PositionSample", "SensorSuite"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,6 +108,73 @@ def _state_of(ph: QuadrotorPhysics) -> _State:
     return (ph.x, ph.y, ph.z, ph.vx, ph.vy, ph.vz, ph.qw, ph.qx, ph.qy, ph.qz, ph.p, ph.q, ph.r)
 
 
+class AngularVelocityFilter:
+    """PX4's ``vehicle_angular_velocity``: the gyro sampled at the IMU rate and filtered.
+
+    Each sample is the true body rate plus the bias and Gaussian noise σ (rad/s) of
+    ``sim.sensors.rates``; it passes IMU_GYRO_CUTOFF's second-order Butterworth (the angular velocity,
+    which the rate controller flies on and ATTITUDE carries), and the difference of successive filtered
+    samples passes IMU_DGYRO_CUTOFF's first-order filter (the angular acceleration of the D term), as
+    PX4's VehicleAngularVelocity does.
+
+    Parameters
+    ----------
+    config : Config
+        ``autopilot.rate_loop.px4`` (IMU rate, cutoffs), ``sim.sensors.rates`` and the physics rate.
+    rng : numpy.random.Generator
+        The gyro's noise generator.
+
+    Raises
+    ------
+    ConfigError
+        If the IMU rate is not a whole fraction of the physics rate.
+    """
+
+    def __init__(self, config: Config, rng: np.random.Generator) -> None:
+        px4 = config.autopilot.rate_loop.px4
+        physics_hz = float(config.sim.physics_rate_hz)
+        imu_hz = min(px4.imu_rate_hz, px4.gyro_rate_max_hz)
+        n = round(physics_hz / imu_hz)
+        if n < 1 or abs(n * imu_hz - physics_hz) > 1e-6 * physics_hz:
+            raise ConfigError(config.source_of("autopilot.rate_loop.px4.imu_rate_hz"),
+                              "autopilot.rate_loop.px4.imu_rate_hz",
+                              f"the IMU rate {imu_hz:g} Hz must divide the physics rate {physics_hz:g} Hz")
+        self.every = n
+        self.rate_hz = physics_hz / n
+        self.dt = 1.0 / self.rate_hz
+        self._rng = rng
+        self.noise_std = config.sim.sensors.rates.noise_std
+        self.bias = config.sim.sensors.rates.bias.as_tuple()
+        self._lp = [LowPass2p(self.rate_hz, px4.gyro_cutoff) for _ in range(3)]
+        self._dlp = [AlphaFilter(px4.dgyro_cutoff) for _ in range(3)]
+        self.rates = (0.0, 0.0, 0.0)
+        self.acceleration = (0.0, 0.0, 0.0)
+        self._prev = [0.0, 0.0, 0.0]
+
+    def reset(self, rates: tuple[float, float, float]) -> None:
+        """Settle the filters at the (noise-free) body rates ``rates`` (rad/s), zero acceleration."""
+        for i in range(3):
+            self._lp[i].reset(rates[i])
+            self._dlp[i].reset(0.0)
+            self._prev[i] = rates[i]
+        self.rates = (rates[0], rates[1], rates[2])
+        self.acceleration = (0.0, 0.0, 0.0)
+
+    def sample(self, true_rates: tuple[float, float, float]) -> None:
+        """Take one IMU sample of the true body rates (rad/s) and update the filtered outputs."""
+        n = self._rng.standard_normal(3).tolist()
+        sd, b, inv_dt = self.noise_std, self.bias, self.rate_hz
+        out = [0.0, 0.0, 0.0]
+        acc = [0.0, 0.0, 0.0]
+        for i in range(3):
+            w = self._lp[i].apply(true_rates[i] + b[i] + sd * n[i])
+            acc[i] = self._dlp[i].apply((w - self._prev[i]) * inv_dt, self.dt)
+            self._prev[i] = w
+            out[i] = w
+        self.rates = (out[0], out[1], out[2])
+        self.acceleration = (acc[0], acc[1], acc[2])
+
+
 class SensorSuite:
     """Noisy, biased, delayed, dropping measurements of a :class:`QuadrotorPhysics`.
 
@@ -126,42 +201,79 @@ class SensorSuite:
         dt = physics.dt
         self.att_delay = round(s.attitude.latency / dt)
         self.pos_delay = round(s.altitude.latency / dt)
-        depth = max(self.att_delay, self.pos_delay)
-        self._line: deque[_State] | None = deque(maxlen=depth + 1) if depth > 0 else None
-        if self._line is not None:
-            self._line.append(_state_of(physics))
-        att_ss, pos_ss = np.random.SeedSequence(int(seed)).spawn(2)
+        att_ss, pos_ss, gyro_ss = np.random.SeedSequence(int(seed)).spawn(3)
         self._att_rng = np.random.Generator(np.random.PCG64(att_ss))
         self._pos_rng = np.random.Generator(np.random.PCG64(pos_ss))
         self.att_bias = s.attitude.bias.as_tuple()
         self.gyro_bias = s.rates.bias.as_tuple()
+        #: PX4's filtered gyro, when the autopilot flies PX4's rate controller (None otherwise).
+        self.gyro: AngularVelocityFilter | None = None
+        if config.autopilot.rate_loop.type == "px4":
+            self.gyro = AngularVelocityFilter(config, np.random.Generator(np.random.PCG64(gyro_ss)))
+            self.gyro.reset((physics.p, physics.q, physics.r))
+        self._line: deque[_State] | None = None
+        self.keep_history(max(self.att_delay, self.pos_delay))
+
+    def keep_history(self, depth: int) -> None:
+        """Keep at least ``depth`` physics steps of history in the delay line."""
+        line = self._line
+        if depth <= 0 or (line is not None and line.maxlen is not None and line.maxlen > depth):
+            return
+        self._line = deque(line if line is not None else (self._state(),), maxlen=depth + 1)
+
+    def _state(self) -> _State:
+        st = _state_of(self.physics)
+        g = self.gyro
+        if g is None:
+            return st
+        w = g.rates
+        return (*st[:10], w[0], w[1], w[2])
+
+    def reset_gyro(self) -> None:
+        """Settle the gyro filters at the current true rates (after the state was set by hand)."""
+        if self.gyro is not None:
+            ph = self.physics
+            self.gyro.reset((ph.p, ph.q, ph.r))
 
     def record(self) -> None:
-        """Append the physics' current state to the delay line (once per physics step)."""
+        """Sample the IMU when due and append the state to the delay line (once per physics step)."""
+        g = self.gyro
+        if g is not None and self.physics.steps % g.every == 0:
+            ph = self.physics
+            g.sample((ph.p, ph.q, ph.r))
         if self._line is not None:
-            self._line.append(_state_of(self.physics))
+            self._line.append(self._state())
 
     def _delayed(self, n: int) -> _State:
         line = self._line
         if n == 0 or line is None:
-            return _state_of(self.physics)
+            return self._state()
         idx = len(line) - 1 - n
         return line[max(idx, 0)]
 
-    def attitude(self) -> AttitudeSample | None:
-        """An ATTITUDE sample now, or None if it is dropped."""
+    def attitude(self, age: int = 0) -> AttitudeSample | None:
+        """An ATTITUDE sample, or None if it is dropped.
+
+        Parameters
+        ----------
+        age : int
+            Physics steps in the past the sample was taken (0: now); on top of the configured latency.
+        """
         c = self.cfg
         rng = self._att_rng
         u = rng.random()
         n = rng.standard_normal(6).tolist()  # Python floats: the same values, cheaper arithmetic
         if u < c.attitude.dropout:
             return None
-        st = self._delayed(self.att_delay)
+        self.keep_history(self.att_delay + age)
+        st = self._delayed(self.att_delay + age)
         roll, pitch, yaw = euler_from_quaternion(st[6], st[7], st[8], st[9])
-        sa, sg = c.attitude.noise_std, c.rates.noise_std
+        sa = c.attitude.noise_std
         ab, gb = self.att_bias, self.gyro_bias
+        # PX4's filtered gyro already carries the gyro's noise and bias.
+        sg, gb = (0.0, (0.0, 0.0, 0.0)) if self.gyro is not None else (c.rates.noise_std, gb)
         return AttitudeSample(
-            self.physics.t,
+            self.physics.t - age * self.physics.dt,
             roll + ab[0] + sa * n[0],
             pitch + ab[1] + sa * n[1],
             _wrap(yaw + ab[2] + sa * n[2]),
@@ -170,16 +282,17 @@ class SensorSuite:
             st[12] + gb[2] + sg * n[5],
         )
 
-    def position(self) -> PositionSample | None:
-        """A position/altitude sample now, or None if it is dropped."""
+    def position(self, age: int = 0) -> PositionSample | None:
+        """A position/altitude sample, or None if it is dropped (``age`` as for :meth:`attitude`)."""
         c = self.cfg.altitude
         rng = self._pos_rng
         u = rng.random()
         n = rng.standard_normal(3).tolist()
         if u < c.dropout:
             return None
-        st = self._delayed(self.pos_delay)
+        self.keep_history(self.pos_delay + age)
+        st = self._delayed(self.pos_delay + age)
         s = c.noise_std
         z = st[2] - c.bias + s * n[2]
-        return PositionSample(self.physics.t, st[0] + s * n[0], st[1] + s * n[1], z,
+        return PositionSample(self.physics.t - age * self.physics.dt, st[0] + s * n[0], st[1] + s * n[1], z,
                               st[3], st[4], st[5], -z)

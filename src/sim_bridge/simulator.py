@@ -24,6 +24,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from companion.config import Config, ConfigError
 from sim_bridge.autopilot import (
     FORCE_DISARM_MAGIC,
@@ -33,6 +35,7 @@ from sim_bridge.autopilot import (
     Autopilot,
     Demand,
 )
+from sim_bridge.stream_delivery import StreamScheduler
 
 # Message ids (common.xml) of the streams and of the messages a request can name.
 MSG_HEARTBEAT = 0
@@ -62,6 +65,13 @@ STREAMS: dict[int, str] = {
     MSG_LOCAL_POSITION_NED: "local_position_ned",
     MSG_ALTITUDE: "altitude",
     MSG_GLOBAL_POSITION_INT: "global_position_int",
+}
+#: The estimate each stream carries (for an autopilot that publishes them on a grid).
+STREAM_TOPICS: dict[int, str] = {
+    MSG_ATTITUDE: "attitude",
+    MSG_LOCAL_POSITION_NED: "position",
+    MSG_ALTITUDE: "position",
+    MSG_GLOBAL_POSITION_INT: "position",
 }
 
 #: Messages MAV_CMD_REQUEST_MESSAGE can ask for (sent once, on the wall clock). SYSTEM_TIME is not
@@ -93,6 +103,9 @@ class Tick:
         position stream is due this period or on dropout.
     send_local_position, send_altitude, send_global_position : bool
         Which position messages are due this period.
+    earlier_attitudes : list
+        Attitude samples the autopilot sent earlier in this period than ``attitude`` (oldest first;
+        only with ``autopilot.stream_delivery``, when a period spans more than one send).
     landed_state : int
         MAV_LANDED_STATE for EXTENDED_SYS_STATE.
     truth : dict
@@ -108,6 +121,7 @@ class Tick:
     send_global_position: bool
     landed_state: int
     truth: dict[str, Any] = field(default_factory=dict)
+    earlier_attitudes: list[Any] = field(default_factory=list)
 
 
 class _Stream:
@@ -169,7 +183,10 @@ class Simulator:
         self.physics_dt = float(vehicle.physics_dt)
         self._physics_rate = round(1.0 / self.physics_dt)
         self._applied_version = -1
-        self.hover_thrust = float(vehicle.hover_thrust)
+        # MPC_THR_HOVER as the autopilot reports it: a tuned parameter where configured, else the
+        # physics' exact hover thrust.
+        param = config.sim.hover_thrust_param
+        self.hover_thrust = float(vehicle.hover_thrust) if param is None else float(param)
         self.streams: dict[int, _Stream] = {}
         for msg_id, name in STREAMS.items():
             self.streams[msg_id] = _Stream(_rate_to_interval(getattr(ap.stream_rates, name)))
@@ -180,6 +197,20 @@ class Simulator:
                               f"the control period 1/{att_rate:g} Hz must be a whole number of ms and of "
                               f"physics steps ({self.physics_dt * 1e3:g} ms)")
         self.period_steps = steps
+        # An autopilot that sends its streams as PX4 SITL does (autopilot.stream_delivery): samples
+        # published on a grid, sent by PX4's rule; a period without a sent ATTITUDE is a tick without it.
+        self.scheduler: StreamScheduler | None = None
+        if ap.stream_delivery is not None:
+            seed_value = int(getattr(vehicle, "seed", config.sim.seed if seed is None else seed))
+            rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(seed_value).spawn(4)[3]))
+            try:
+                self.scheduler = StreamScheduler(
+                    ap.stream_delivery, self.physics_dt,
+                    {mid: (STREAM_TOPICS[mid], self.streams[mid].interval) for mid in STREAMS}, rng)
+            except ValueError as exc:
+                raise ConfigError(config.source_of("autopilot.stream_delivery"), "autopilot.stream_delivery",
+                                  str(exc)) from None
+            self._keep_history()
         self.heartbeat_interval = 1.0 / ap.stream_rates.heartbeat   # wall seconds
         self.on_period_change: Callable[[float], None] | None = None
         if not self.landed:
@@ -212,6 +243,13 @@ class Simulator:
         """HEARTBEAT base_mode."""
         return self.autopilot.base_mode(self.lockstep)
 
+    def _keep_history(self) -> None:
+        """Let the sensors keep as much history as a grid-published sample can be old."""
+        sched = self.scheduler
+        keep = getattr(getattr(self.vehicle, "sensors", None), "keep_history", None)
+        if sched is not None and keep is not None:
+            keep(self.period_steps + 2 * sched.step + max(sched.publish.values()))
+
     def _period_steps(self, interval_us: float) -> int | None:
         """Physics steps in an ATTITUDE interval (µs), or None unless whole ms and whole steps."""
         if not math.isfinite(interval_us) or interval_us <= 0 or interval_us > MAX_CONTROL_PERIOD_US:
@@ -239,14 +277,36 @@ class Simulator:
         row["t"] = t
         row["armed"] = int(self.autopilot.armed)
         row["mode"] = self.autopilot.mode_name
-        attitude = v.sample_attitude()
-        send_lp = self.streams[MSG_LOCAL_POSITION_NED].due(t, tol)
-        send_alt = self.streams[MSG_ALTITUDE].due(t, tol)
-        send_gp = self.streams[MSG_GLOBAL_POSITION_INT].due(t, tol)
-        position = v.sample_position() if (send_lp or send_alt or send_gp) else None
+        earlier: list[Any] = []
+        if self.scheduler is not None:
+            attitude, earlier, position, send_lp, send_alt, send_gp = self._scheduled_samples()
+        else:
+            attitude = v.sample_attitude()
+            send_lp = self.streams[MSG_LOCAL_POSITION_NED].due(t, tol)
+            send_alt = self.streams[MSG_ALTITUDE].due(t, tol)
+            send_gp = self.streams[MSG_GLOBAL_POSITION_INT].due(t, tol)
+            position = v.sample_position() if (send_lp or send_alt or send_gp) else None
         return Tick(t=t, time_boot_ms=self.time_boot_ms, attitude=attitude, position=position,
                     send_local_position=send_lp, send_altitude=send_alt, send_global_position=send_gp,
-                    landed_state=self.autopilot.landed_state(self.landed), truth=row)
+                    landed_state=self.autopilot.landed_state(self.landed), truth=row, earlier_attitudes=earlier)
+
+    def _scheduled_samples(self) -> tuple[Any, list[Any], Any, bool, bool, bool]:
+        """The period's samples as the stream scheduler sends them.
+
+        Returns (attitude, earlier attitudes, position, send LOCAL_POSITION_NED, ALTITUDE,
+        GLOBAL_POSITION_INT). A sample is the one published at the grid instant it was sent for.
+        """
+        assert self.scheduler is not None
+        v = self.vehicle
+        now = round(self.t / self.physics_dt)
+        sent = self.scheduler.advance(now)
+        attitudes = [v.sample_attitude(now - pub) for pub in sent.get(MSG_ATTITUDE, ())]
+        attitude = attitudes.pop() if attitudes else None
+        earlier = [a for a in attitudes if a is not None]
+        pos_ids = [mid for mid in (MSG_LOCAL_POSITION_NED, MSG_ALTITUDE, MSG_GLOBAL_POSITION_INT) if mid in sent]
+        position = v.sample_position(now - max(sent[mid][-1] for mid in pos_ids)) if pos_ids else None
+        return (attitude, earlier, position, MSG_LOCAL_POSITION_NED in sent, MSG_ALTITUDE in sent,
+                MSG_GLOBAL_POSITION_INT in sent)
 
     def advance_period(self) -> None:
         """Advance the physics one control period, running failsafe checks on time.
@@ -370,6 +430,9 @@ class Simulator:
         stream = self.streams[mid]
         stream.interval = interval
         stream.next_due = self.t
+        if self.scheduler is not None:
+            self.scheduler.set_interval(mid, interval, round(self.t / self.physics_dt))
+            self._keep_history()
         return MAV_RESULT_ACCEPTED
 
     # ------------------------------------------------------------------ internals

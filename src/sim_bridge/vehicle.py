@@ -62,6 +62,7 @@ class SimulatedVehicle:
         self.physics_dt = self.physics.dt
         self.control = FlightController(config, self.physics_dt)
         self.sensors = SensorSuite(config, self.physics, self.seed)
+        self._attach_gyro()
         v = config.vehicle
         self.hover_thrust = v.mass * v.gravity / (4.0 * v.thrust_coefficient * v.omega_max ** 2)
         init = config.sim.initial
@@ -71,6 +72,11 @@ class SimulatedVehicle:
             hover = math.sqrt(v.mass * v.gravity / (4.0 * v.thrust_coefficient))
             self.physics.reset(altitude=init.altitude, yaw=init.yaw, omega=[hover] * 4)
             self.command_hold()
+
+    def _attach_gyro(self) -> None:
+        if self.sensors.gyro is not None:
+            # PX4's rate controller flies on the filtered gyro that ATTITUDE carries.
+            self.control.rate_loop.gyro = self.sensors.gyro  # type: ignore[union-attr]
 
     # ------------------------------------------------------------------ time and state
 
@@ -175,13 +181,13 @@ class SimulatedVehicle:
             "omega1": w[0], "omega2": w[1], "omega3": w[2], "omega4": w[3],
         }
 
-    def sample_attitude(self) -> AttitudeSample | None:
-        """An ATTITUDE sample (angles, gyro rates) now; None when it is dropped."""
-        return self.sensors.attitude()
+    def sample_attitude(self, age: int = 0) -> AttitudeSample | None:
+        """An ATTITUDE sample (angles, gyro rates) ``age`` physics steps ago; None when it is dropped."""
+        return self.sensors.attitude(age)
 
-    def sample_position(self) -> PositionSample | None:
-        """A position/altitude sample now (NED, altitude up); None when it is dropped."""
-        return self.sensors.position()
+    def sample_position(self, age: int = 0) -> PositionSample | None:
+        """A position/altitude sample (NED, altitude up) ``age`` steps ago; None when it is dropped."""
+        return self.sensors.position(age)
 
     def reset_state(self, *, altitude: float = 0.0, roll: float = 0.0, pitch: float = 0.0,
                     yaw: float = 0.0, velocity: Sequence[float] = (0.0, 0.0, 0.0),
@@ -201,3 +207,4 @@ class SimulatedVehicle:
         self.control.motor_u = tuple(w / self.config.vehicle.omega_max for w in self.physics.omega)
         self.physics.omega_cmd = list(self.physics.omega)
         self.sensors = SensorSuite(self.config, self.physics, self.seed)
+        self._attach_gyro()
