@@ -20,7 +20,7 @@ Modes:
   (DESIGN §5's ArduPilot values and others): does a step test measure what is configured?
 
 Run: ``python benchmarks/identify_rate_loop.py [--config FILE] [--autopilot NAME] [--type pid|first_order|px4]
-[--step RAD_S ...] [--window S] [--realise]``.
+[--step RAD_S ...] [--window S] [--repeats N] [--noise-free] [--realise]``.
 """
 
 from __future__ import annotations
@@ -49,6 +49,10 @@ REALISE_CASES: tuple[tuple[float, float, str, float], ...] = (
 )
 
 
+#: Overrides that switch the gyro's noise off.
+NOISE_FREE: dict[str, Any] = {"sim.sensors.rates.noise_std": 0.0, "sim.sensors.rates.flying_noise_std": None}
+
+
 @dataclass
 class StepResponse:
     """Times since the setpoint step (s), the measured rate (rad/s), the step (rad/s), clipped steps."""
@@ -59,15 +63,24 @@ class StepResponse:
     clipped: int
 
 
-def step_response(config: Any, axis: int, step: float, window: float, pre: float = 0.2) -> StepResponse:
+def step_response(config: Any, axis: int, step: float, window: float, pre: float = 0.2,
+                  repeats: int = 1) -> StepResponse:
     """Rate-setpoint step on ``axis`` from a hover; the response as a user of the autopilot sees it.
 
     For a loop that runs on a grid (PX4's), the setpoint arrives half a run after a run and the
     response is the filtered gyro (ATTITUDE's rates) at each run; otherwise the true body rate at
     every physics step. ``clipped`` counts the controller runs after the step at which the allocator
-    could not give the asked torque.
+    could not give the asked torque. With ``repeats`` > 1 the response is the mean of that many steps
+    with different noise (seeds 0, 1, ...), as one measures a loop under gyro noise.
     """
-    v = SimulatedVehicle(config)
+    if repeats > 1:
+        runs = [_one_step(config, axis, step, window, pre, seed) for seed in range(repeats)]
+        return StepResponse(runs[0].t, np.mean([r.w for r in runs], axis=0), step, sum(r.clipped for r in runs))
+    return _one_step(config, axis, step, window, pre, None)
+
+
+def _one_step(config: Any, axis: int, step: float, window: float, pre: float, seed: int | None) -> StepResponse:
+    v = SimulatedVehicle(config, seed=seed)
     v.reset_state(altitude=50.0)
     v.command_rates((0.0, 0.0, 0.0), v.hover_thrust)
     every = v.control.every
@@ -158,9 +171,9 @@ def rise_and_overshoot(r: StepResponse) -> tuple[float, float]:
     return rise, max(float(w.max()) - 1.0, 0.0)
 
 
-def characterise(config: Any, axis: int, step: float, window: float) -> dict[str, float]:
-    """Both fits, rise and overshoot of one step test (dictionary of floats, SI)."""
-    r = step_response(config, axis, step, window)
+def characterise(config: Any, axis: int, step: float, window: float, repeats: int = 1) -> dict[str, float]:
+    """Both fits, rise and overshoot of a step test (dictionary of floats, SI)."""
+    r = step_response(config, axis, step, window, repeats=repeats)
     k, d, rms = fit(r.t, r.w, step)
     wn, z, d2, rms2 = fit_second_order(r.t, r.w, step)
     rise, over = rise_and_overshoot(r)
@@ -168,12 +181,12 @@ def characterise(config: Any, axis: int, step: float, window: float) -> dict[str
             "rise": rise, "overshoot": over, "clipped": float(r.clipped)}
 
 
-def _table(config: Any, steps: list[float], windows: dict[str, float]) -> None:
+def _table(config: Any, steps: list[float], windows: dict[str, float], repeats: int) -> None:
     print(f"{'axis':<6} {'step':>5} | {'k (1/s)':>8} {'τ (ms)':>7} {'rms':>6} | {'ωn':>6} {'ζ':>5} "
           f"{'τ2 (ms)':>7} {'rms':>6} | {'rise (ms)':>9} {'overshoot':>9} {'clipped':>7}")
     for i, name in enumerate(AXES):
         for step in steps:
-            c = characterise(config, i, step, windows[name])
+            c = characterise(config, i, step, windows[name], repeats)
             print(f"{name:<6} {step:5.2f} | {c['gain']:8.2f} {c['delay'] * 1e3:7.1f} {c['rms']:6.1%} | "
                   f"{c['wn']:6.2f} {c['zeta']:5.2f} {c['delay2'] * 1e3:7.1f} {c['rms2']:6.1%} | "
                   f"{c['rise'] * 1e3:9.0f} {c['overshoot']:9.0%} {c['clipped']:7.0f}")
@@ -208,6 +221,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--step", type=float, nargs="+", default=None,
                     help="rate steps, rad/s (default 0.25 0.5 1.0 for px4, 0.5 otherwise)")
     ap.add_argument("--window", type=float, default=None, help="fit window after the step, s (default 0.5, yaw 1.0)")
+    ap.add_argument("--repeats", type=int, default=None,
+                    help="steps averaged per fit, different noise each (default 8 for px4, 1 otherwise)")
+    ap.add_argument("--noise-free", action="store_true",
+                    help="gyro noise off: the loop's own response (noise only scatters single steps)")
     ap.add_argument("--realise", action="store_true",
                     help="configure type first_order with several (gain, delay) pairs and measure them")
     args = ap.parse_args(argv)
@@ -218,20 +235,24 @@ def main(argv: list[str] | None = None) -> int:
             ok = realise_table(args.config, args.autopilot)
             print("all within 5 % and 1 ms" if ok else "NOT all within 5 % and 1 ms")
             return 0 if ok else 1
-        overrides = {"autopilot.rate_loop.type": args.type} if args.type else None
+        overrides: dict[str, Any] = {"autopilot.rate_loop.type": args.type} if args.type else {}
+        if args.noise_free:
+            overrides.update(NOISE_FREE)
         cfg = load_config(args.config, sections=("vehicle", "autopilot", "sim"), autopilot_profile=args.autopilot,
-                          overrides=overrides)
+                          overrides=overrides or None)
     except ConfigError as exc:
         print(f"identify_rate_loop: {exc}", file=sys.stderr)
         return 2
     rl = cfg.autopilot.rate_loop
     steps = args.step or ([0.25, 0.5, 1.0] if rl.type == "px4" else [0.5])
     windows = {a: args.window for a in AXES} if args.window else DEFAULT_WINDOW
+    repeats = args.repeats or (8 if rl.type == "px4" and not args.noise_free else 1)
     seen = "ATTITUDE's rates (PX4's filtered gyro), setpoint between runs" if rl.type == "px4" else "true body rate"
     print(f"rate loop {rl.type}, {cfg.source}: physics {cfg.sim.physics_rate_hz:g} Hz, motor tau "
-          f"{cfg.vehicle.motor_time_constant:g} s; response: {seen}; fit windows roll/pitch "
-          f"{windows['roll']:g} s, yaw {windows['yaw']:g} s")
-    _table(cfg, steps, windows)
+          f"{cfg.vehicle.motor_time_constant:g} s; response: {seen}, mean of {repeats} step(s)"
+          f"{', gyro noise off' if args.noise_free else ''}; fit windows roll/pitch {windows['roll']:g} s, "
+          f"yaw {windows['yaw']:g} s")
+    _table(cfg, steps, windows, repeats)
     print("fits: first order + delay A·(1 − exp(−k·(t − τ))); second order (ωn, ζ) + delay τ2")
     return 0
 

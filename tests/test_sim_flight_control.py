@@ -176,7 +176,7 @@ def test_first_order_rate_loop_without_lag_cancellation_would_be_the_slow_one():
 
 
 def test_first_order_rate_loop_refuses_a_discrete_motor_model():
-    with pytest.raises(ConfigError, match="sim.motor_update_interval"):
+    with pytest.raises(ConfigError, match=r"sim\.motor_update_interval"):
         SimulatedVehicle(_config(**{"autopilot.rate_loop.type": "first_order", "sim.motor_update_interval": 0.004}))
 
 

@@ -401,20 +401,31 @@ class ControllerConfig:
 
 @dataclass(frozen=True)
 class AttitudeSensor:
-    """Angles in ATTITUDE: Gaussian noise σ (rad), bias (rad), latency (s), dropout probability."""
+    """Angles in ATTITUDE: Gaussian noise σ (rad), bias (rad), latency (s), dropout probability.
+
+    ``estimate_time_constant`` T (s): 0 gives the true attitude plus that noise; T > 0 (with PX4's
+    rate controller) gives the attitude the autopilot integrates from the IMU gyro it flies on, pulled
+    toward the truth with time constant T, as an estimator's output is.
+    """
 
     noise_std: float = _nonnegative()
     bias: Axes = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     latency: float = _nonnegative()
     dropout: float = _num(ge=0.0, lt=1.0)
+    estimate_time_constant: float = _nonnegative(0.0)
 
 
 @dataclass(frozen=True)
 class GyroSensor:
-    """Body rates in ATTITUDE: Gaussian noise σ (rad/s) and bias (rad/s)."""
+    """Body rates in ATTITUDE: Gaussian noise σ (rad/s) and bias (rad/s).
+
+    ``flying_noise_std``: σ per axis while the rotors give thrust, as PX4's SIH raises its gyro noise
+    once armed (0.14, 0.07, 0.03 rad/s); None keeps ``noise_std`` throughout.
+    """
 
     noise_std: float = _nonnegative()
     bias: Axes = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    flying_noise_std: NonnegativeAxes | None = None
 
 
 @dataclass(frozen=True)

@@ -112,7 +112,8 @@ class AngularVelocityFilter:
     """PX4's ``vehicle_angular_velocity``: the gyro sampled at the IMU rate and filtered.
 
     Each sample is the true body rate plus the bias and Gaussian noise σ (rad/s) of
-    ``sim.sensors.rates``; it passes IMU_GYRO_CUTOFF's second-order Butterworth (the angular velocity,
+    ``sim.sensors.rates`` (``flying_noise_std`` while the rotors turn, as SIH once armed); it passes
+    IMU_GYRO_CUTOFF's second-order Butterworth (the angular velocity,
     which the rate controller flies on and ATTITUDE carries), and the difference of successive filtered
     samples passes IMU_DGYRO_CUTOFF's first-order filter (the angular acceleration of the D term), as
     PX4's VehicleAngularVelocity does.
@@ -143,8 +144,15 @@ class AngularVelocityFilter:
         self.rate_hz = physics_hz / n
         self.dt = 1.0 / self.rate_hz
         self._rng = rng
-        self.noise_std = config.sim.sensors.rates.noise_std
-        self.bias = config.sim.sensors.rates.bias.as_tuple()
+        gyro = config.sim.sensors.rates
+        self.noise_std = gyro.noise_std
+        self.flying_noise = None if gyro.flying_noise_std is None else gyro.flying_noise_std.as_tuple()
+        self.bias = gyro.bias.as_tuple()
+        t_est = config.sim.sensors.attitude.estimate_time_constant
+        #: Decay of the estimate's error per IMU sample (0: no estimate error is kept).
+        self._est_decay = math.exp(-self.dt / t_est) if t_est > 0.0 else 0.0
+        #: Error of the attitude estimate, body axes, rad (small angles).
+        self.estimate_error = [0.0, 0.0, 0.0]
         self._lp = [LowPass2p(self.rate_hz, px4.gyro_cutoff) for _ in range(3)]
         self._dlp = [AlphaFilter(px4.dgyro_cutoff) for _ in range(3)]
         self.rates = (0.0, 0.0, 0.0)
@@ -153,6 +161,7 @@ class AngularVelocityFilter:
 
     def reset(self, rates: tuple[float, float, float]) -> None:
         """Settle the filters at the (noise-free) body rates ``rates`` (rad/s), zero acceleration."""
+        self.estimate_error = [0.0, 0.0, 0.0]
         for i in range(3):
             self._lp[i].reset(rates[i])
             self._dlp[i].reset(0.0)
@@ -160,14 +169,21 @@ class AngularVelocityFilter:
         self.rates = (rates[0], rates[1], rates[2])
         self.acceleration = (0.0, 0.0, 0.0)
 
-    def sample(self, true_rates: tuple[float, float, float]) -> None:
-        """Take one IMU sample of the true body rates (rad/s) and update the filtered outputs."""
+    def sample(self, true_rates: tuple[float, float, float], flying: bool = False) -> None:
+        """Take one IMU sample of the true body rates (rad/s) and update the filtered outputs.
+
+        ``flying``: the rotors give thrust (the noise is ``flying_noise_std`` where configured).
+        """
         n = self._rng.standard_normal(3).tolist()
-        sd, b, inv_dt = self.noise_std, self.bias, self.rate_hz
+        b, inv_dt = self.bias, self.rate_hz
+        sd = self.flying_noise if (flying and self.flying_noise is not None) else (self.noise_std,) * 3
         out = [0.0, 0.0, 0.0]
         acc = [0.0, 0.0, 0.0]
+        decay, err = self._est_decay, self.estimate_error
         for i in range(3):
-            w = self._lp[i].apply(true_rates[i] + b[i] + sd * n[i])
+            # the estimate integrates the gyro's error, the estimator pulls it back toward the truth
+            err[i] = (err[i] + (b[i] + sd[i] * n[i]) * self.dt) * decay
+            w = self._lp[i].apply(true_rates[i] + b[i] + sd[i] * n[i])
             acc[i] = self._dlp[i].apply((w - self._prev[i]) * inv_dt, self.dt)
             self._prev[i] = w
             out[i] = w
@@ -227,7 +243,18 @@ class SensorSuite:
         if g is None:
             return st
         w = g.rates
-        return (*st[:10], w[0], w[1], w[2])
+        e = g.estimate_error
+        if e[0] == 0.0 and e[1] == 0.0 and e[2] == 0.0:
+            return (*st[:10], w[0], w[1], w[2])
+        # q_est = q ⊗ δq(e): the estimate's error is a small rotation in body axes
+        qw, qx, qy, qz = st[6:10]
+        hx, hy, hz = 0.5 * e[0], 0.5 * e[1], 0.5 * e[2]
+        ew = qw - qx * hx - qy * hy - qz * hz
+        ex = qx + qw * hx + qy * hz - qz * hy
+        ey = qy + qw * hy + qz * hx - qx * hz
+        ez = qz + qw * hz + qx * hy - qy * hx
+        n = 1.0 / math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
+        return (*st[:6], ew * n, ex * n, ey * n, ez * n, w[0], w[1], w[2])
 
     def reset_gyro(self) -> None:
         """Settle the gyro filters at the current true rates (after the state was set by hand)."""
@@ -240,7 +267,8 @@ class SensorSuite:
         g = self.gyro
         if g is not None and self.physics.steps % g.every == 0:
             ph = self.physics
-            g.sample((ph.p, ph.q, ph.r))
+            w = ph.omega
+            g.sample((ph.p, ph.q, ph.r), w[0] > 0.0 or w[1] > 0.0 or w[2] > 0.0 or w[3] > 0.0)
         if self._line is not None:
             self._line.append(self._state())
 

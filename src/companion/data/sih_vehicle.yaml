@@ -33,8 +33,13 @@ sim:
   physics_rate_hz: 1000
   seed: 0
   sensors:
-    attitude: {noise_std: 0.001, bias: 0.0, latency: 0.0, dropout: 0.0}   # rad, EKF2's attitude
-    rates: {noise_std: 0.01, bias: 0.0}       # rad/s per IMU sample: SIH's gyro noise (then PX4's filter)
+    # rad: ATTITUDE's angles are PX4's estimate, the attitude integrated from the gyro PX4 flies on
+    # (SIH's noise), pulled toward the truth in about 1 s (EKF2's corrections; chosen between the 0.5 s
+    # and 2 s flown, which put the companion's roll deviation at 1.9° and 1.6°), plus 0.001 rad of noise
+    attitude: {noise_std: 0.001, bias: 0.0, latency: 0.0, dropout: 0.0, estimate_time_constant: 1.0}
+    # rad/s per IMU sample, before PX4's gyro filter: SIH's gyro noise, 0.01 disarmed and per axis
+    # (0.14, 0.07, 0.03) once armed (ATTITUDE's rates in the hover then show 0.03-0.09 rad/s)
+    rates: {noise_std: 0.01, bias: 0.0, flying_noise_std: {roll: 0.14, pitch: 0.07, yaw: 0.03}}
     altitude: {noise_std: 0.005, bias: 0.0, latency: 0.0, dropout: 0.0}   # m
   drag:                          # SIH: first-order drag SIH_KDV·v and angular damper SIH_KDW·ω, no quadratic term
     enabled: true
