@@ -1,0 +1,87 @@
+"""Figures of a flight from its log alone (companion.log_metrics), on synthetic logs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.config import load_config
+from companion.core.reference import ReferenceModel
+from companion.log_metrics import judge_flight
+
+DT = 0.004
+
+
+def _log(n: int, cmd: np.ndarray, meas: np.ndarray, att_fresh: np.ndarray | None = None) -> dict[str, list]:
+    t = np.arange(n) * DT
+    fresh = np.ones(n) if att_fresh is None else att_fresh
+    log: dict[str, list] = {"t": list(t), "phase": ["scenario"] * n, "att_fresh": list(fresh),
+                            "z_fresh": [1.0] * n}
+    for i, ch in enumerate(("roll", "pitch", "yaw", "z")):
+        log[f"cmd_{ch}"] = list(cmd[:, i])
+        log[f"meas_{ch}"] = list(meas[:, i])
+    return log
+
+
+def _reference(cmd: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    ref = ReferenceModel(load_config(None).controller)
+    ref.reset(x0)
+    out = np.empty((len(cmd), 8))
+    for k in range(len(cmd)):
+        out[k] = ref.x
+        ref.step(cmd[k], DT)
+    return out
+
+
+def test_a_flight_on_its_reference_deviates_by_nothing():
+    n = 2000
+    cmd = np.zeros((n, 4))
+    cmd[:, 3] = -2.0
+    cmd[500:, 0] = math.radians(10.0)
+    # the reference restarted at the change at the measured value with zero rate: a measured trajectory
+    # that is the reference itself
+    first = _reference(cmd[:500], np.zeros(8))
+    second = _reference(cmd[500:], np.concatenate([[first[-1, 0] + 0.0, 0.0], [0.0, 0.0], [0.0, 0.0],
+                                                    [first[-1, 6], 0.0]]))
+    xr = np.vstack([first, second])
+    meas = xr[:, [0, 2, 4, 6]]
+    f = judge_flight(_log(n, cmd, meas), load_config(None).controller)
+    assert f.max_deviation["roll"] < 1e-9 and f.max_deviation["z"] == pytest.approx(
+        float(np.max(np.abs(first[:, 6] - xr[:500, 6]))), abs=1e-9)
+    assert f.attitude_rate_hz == pytest.approx(n / ((n - 1) * DT)) and f.steps_without_attitude == 0.0
+
+
+def test_deviation_yaw_wander_and_attitude_rate():
+    n = 5000
+    cmd = np.zeros((n, 4))
+    cmd[2000:3000, 0] = math.radians(10.0)          # a roll step and back: the doublet window
+    cmd[4000:, 2] = math.radians(10.0)              # then a yaw step ends the window
+    meas = np.zeros((n, 4))
+    meas[:, 2] = np.where(np.arange(n) < 4000, math.radians(3.0), math.radians(10.0))   # yaw off by 3°
+    meas[:, 2] += 2.0 * math.pi                     # on another branch: still 3°
+    fresh = np.ones(n)
+    fresh[::5] = 0.0                                # a fifth of the steps without a fresh attitude
+    fresh[[0, 2000, 3000, 4000]] = 1.0              # but fresh where the commands change
+    f = judge_flight(_log(n, cmd, meas, fresh), load_config(None).controller)
+    assert math.degrees(f.yaw_wander) == pytest.approx(3.0, abs=1e-6)
+    assert f.wander_window == pytest.approx((2000 * DT, 3999 * DT))
+    # the yaw reference restarts at the measured 3° at each change and heads for the command (0°): the
+    # deviation is its travel within a segment, under 3°; after the yaw step it restarts at 10°: none
+    assert 2.0 < math.degrees(f.max_deviation["yaw"]) < 3.0
+    assert np.nanmax(np.abs(f.series["dev_yaw"][4000:])) < 1e-9
+    assert f.steps_without_attitude == pytest.approx((n // 5 - 4) / n)
+    assert f.attitude_rate_hz == pytest.approx((n - n // 5 + 4) / ((n - 1) * DT))
+    # roll measured at 0 while the reference goes to 10°: the deviation is the reference's travel
+    assert 5.0 < math.degrees(f.max_deviation["roll"]) <= 10.0
+
+
+def test_preflight_and_land_rows_are_left_out():
+    n = 300
+    cmd = np.zeros((n, 4))
+    log = _log(n, cmd, np.zeros((n, 4)))
+    log["phase"] = ["preflight"] * 100 + ["scenario"] * 150 + ["land"] * 50
+    log["meas_roll"] = [1.0] * 100 + [0.0] * 150 + [1.0] * 50
+    f = judge_flight(log, load_config(None).controller)
+    assert f.steps == 150 and f.max_deviation["roll"] < 1e-12
