@@ -23,7 +23,7 @@ from companion.log_metrics import figures_table, judge_flight
 from companion.runtime.flight_log import read_csv
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
-import real_px4_comparison as rp  # noqa: E402
+import real_px4_comparison as rp
 
 pytestmark = pytest.mark.e2e
 
