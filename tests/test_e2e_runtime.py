@@ -96,12 +96,17 @@ class Flown:
         return int(m.group(1)) if m else -1
 
 
+#: The rates-output figures of these tests are judged on the idealized PX4 (issues 7 and 11: "today
+#: 0.41°"); the calibrated PX4 (the default) is judged against the real one in tests/test_real_px4_flight.py.
+IDEAL_PX4 = ("--autopilot", "px4_ideal")
+
+
 def fly(directory: Path, name: str, output: str, *extra: str) -> Flown:
     """One lockstep flight of the bundled scenario; the simulator is stopped once the companion exits."""
     port = free_udp_port()
     truth = directory / f"{name}.truth.csv"
     log = directory / f"{name}.csv"
-    sim = spawn(sim_cmd(port, truth))
+    sim = spawn(sim_cmd(port, truth, *(IDEAL_PX4 if output == "rates" else ())))
     try:
         start = time.monotonic()
         comp = subprocess.run(companion_cmd(port, output, log, *extra), env=ENV, capture_output=True,
@@ -430,10 +435,11 @@ def test_signed_link_flies_and_an_unsigned_companion_is_refused(tmp_path):
     assert summary["link"]["rx_bad_signature"] == 0 and summary["link"]["rx_messages"] > 100
 
 
-def short_flight(tmp_path, output: str, *extra: str) -> tuple[int, str, dict, dict, dict]:
+def short_flight(tmp_path, output: str, *extra: str, sim_extra: tuple[str, ...] = ()
+                 ) -> tuple[int, str, dict, dict, dict]:
     port = free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = spawn(sim_cmd(port, truth))
+    sim = spawn(sim_cmd(port, truth, *sim_extra))
     try:
         comp = subprocess.run(companion_cmd(port, output, log, *extra), env=ENV, capture_output=True, text=True,
                               timeout=GUARD)
@@ -455,8 +461,10 @@ def test_hover_thrust_is_measured_in_the_hover_when_asked(tmp_path):
 
 @pytest.mark.parametrize("source", ["altitude", "global_position_int"])
 def test_other_altitude_sources_fly(tmp_path, source):
+    # streams at the asked rate: the idealized PX4 (the calibrated one sends position at most every 8 ms)
     code, err, summary, flight, tr = short_flight(tmp_path, "motors", "--duration", "4",
-                                                  "--set", f"controller.link.altitude_source={source}")
+                                                  "--set", f"controller.link.altitude_source={source}",
+                                                  sim_extra=IDEAL_PX4)
     assert code == 0, err
     assert summary["loop"]["missing_altitude"] < 10  # asked for at the loop rate, and got it
     rows = [i for i, p in enumerate(flight["phase"]) if p == "scenario"]
