@@ -2,7 +2,8 @@
 
 The companion exactly as it flew the real PX4: ``companion run --output rates --arm`` with the bundled
 configuration (the paper's vehicle model, its rate model 30.3/30.3/21.4 1/s and 19.5/19.5/1.3 ms, the
-hover thrust from MPC_THR_HOVER), the bundled scenario. The simulator plays:
+hover thrust from MPC_THR_HOVER, the rates output's formula of then: :func:`todays_formula`), the
+bundled scenario. The simulator plays:
 
 * ``calibrated``: ``sim-bridge --config sih_vehicle.yaml`` (PX4 SIH's quadrotor, the calibrated px4
   profile);
@@ -56,6 +57,25 @@ def sim_args(kind: str) -> list[str]:
             "sih+ideal": ["--config", str(SIH_CONFIG), "--autopilot", "px4_ideal"]}[kind]
 
 
+def todays_formula() -> list[str]:
+    """``--set`` flags that keep the rates output's formula as it was flown on the real PX4.
+
+    The real flights used one effective gain 1/(1/k + τ) per axis, no command preview and no
+    disturbance rejection; where this companion's schema has those choices (a later rates output),
+    they are set so; where it has not, today's formula is the only one.
+    """
+    ctl = load_config(None).controller
+    flags: list[str] = []
+    model = ctl.rate_loop_model
+    if hasattr(model, "compensation"):
+        flags += ["--set", "controller.rate_loop_model.compensation=effective_gain"]
+    if hasattr(model, "preview"):
+        flags += ["--set", "controller.rate_loop_model.preview=false"]
+    if hasattr(ctl, "disturbance"):
+        flags += ["--set", "controller.disturbance.rates=none"]
+    return flags
+
+
 def fly(kind: str, directory: Path, clock: str, seed: int, guard: float = 300.0) -> tuple[int, Path, float]:
     """One flight of the bundled scenario against the simulator ``kind``; (exit code, log, wall s)."""
     port = free_udp_port()
@@ -72,6 +92,7 @@ def fly(kind: str, directory: Path, clock: str, seed: int, guard: float = 300.0)
                 "--clock", "vehicle" if clock == "lockstep" else "wall"]
     if clock == "lockstep":
         comp_cmd += ["--set", "controller.link.link_loss_timeout=5.0"]
+    comp_cmd += todays_formula()
     sim = subprocess.Popen(sim_cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     start = time.monotonic()
     try:

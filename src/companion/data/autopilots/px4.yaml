@@ -34,8 +34,8 @@ autopilot:
   rate_loop:
     type: px4
     max_rate: {roll: 3.84, pitch: 3.84, yaw: 3.49}   # rad/s: 220, 220, 200 °/s as PX4
-    # PID on the body-rate error; the output is an angular acceleration (rad/s² per rad/s),
-    # turned into torque with the vehicle's inertia.
+    # Used when type is pid (the idealized loop of px4_ideal): PID on the true body-rate error; the
+    # output is an angular acceleration (rad/s² per rad/s), turned into torque with the vehicle's inertia.
     pid:
       roll: {p: 20.0, i: 10.0, d: 0.0, i_limit: 5.0}
       pitch: {p: 20.0, i: 10.0, d: 0.0, i_limit: 5.0}
