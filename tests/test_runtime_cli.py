@@ -16,6 +16,8 @@ from companion.cli import main
     (["run", "--set", "controller.observer.epsilon=-1"], "controller.observer.epsilon"),
     (["run", "--set", "controller.nonsense=1"], "controller.nonsense"),
     (["run", "--set", "no-equals-sign"], "KEY=VALUE"),
+    (["run", "--connect", "bogus"], "--connect: 'bogus': expected udpin:HOST:PORT"),
+    (["run", "--connect", "serial:/dev/ttyUSB0"], "serial needs DEVICE:BAUD"),
 ])
 def test_bad_input_exits_2_with_one_line(argv, words, capsys):
     assert main(argv) == 2

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import socket
+import struct
 import time
 
 import pytest
@@ -236,21 +237,159 @@ def test_px4_mode_names():
 
 
 def test_fast_path_agrees_with_pymavlink_and_rejects_bad_crc(pair):
-    link, _vehicle, port = pair
+    link, vehicle, port = pair
     pump(link, lambda got: got)
     enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     good = bytes(enc.attitude_encode(7, 0.25, -0.5, 3.0, 0.1, 0.2, 0.3).pack(enc))
     bad = bytearray(bytes(enc.attitude_encode(8, 0.75, 0, 0, 0, 0, 0).pack(enc)))
     bad[14] ^= 0x10  # a flipped payload bit: CRC mismatch
     two = bytes(enc.system_time_encode(1, 9).pack(enc)) + bytes(enc.attitude_encode(9, 0.5, 0, 0, 0, 0, 0).pack(enc))
-    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     bad_before = link.counters.rx_bad
-    for datagram in (good, bytes(bad), two):
-        raw.sendto(datagram, ("127.0.0.1", port))
-    raw.close()
+    for datagram in (good, bytes(bad), two):  # from the vehicle's address (the pinned one)
+        vehicle.conn.port.sendto(datagram, ("127.0.0.1", port))
     got = pump(link, lambda got: sum(m.get_type() == "ATTITUDE" for m in got) >= 2)
     att = [m for m in got if m.get_type() == "ATTITUDE"]
     assert [(m.time_boot_ms, m.roll) for m in att] == [(7, 0.25), (9, 0.5)]
     assert att[0].pitch == pytest.approx(-0.5) and att[0].yaw == pytest.approx(3.0)
     assert any(m.get_type() == "SYSTEM_TIME" and m.time_boot_ms == 9 for m in got)
     assert link.counters.rx_bad == bad_before + 1
+
+
+# --------------------------------------------------------------------------- address pinning (issue 9)
+
+
+def test_the_vehicle_is_pinned_to_its_first_address_and_a_second_is_foreign(pair):
+    """A second sender claiming 1/1 (a spoofer, a second simulator) is counted, said once, never believed."""
+    link, vehicle, port = pair
+    notices: list[str] = []
+    link.on_notice = notices.append
+    pump(link, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
+    assert link.vehicle_address is not None
+    spoofer = Vehicle(port)  # same ids, another UDP address
+    try:
+        for _ in range(3):  # "disarmed, AUTO.LAND" from the spoofer
+            spoofer.conn.mav.heartbeat_send(2, 12, 1, (4 << 16) | (6 << 24), 4)
+            spoofer.conn.mav.attitude_send(5, 0.7, 0, 0, 0, 0, 0)
+        vehicle.conn.mav.attitude_send(6, 0.1, 0, 0, 0, 0, 0)
+        got = pump(link, lambda got: any(m.get_type() == "ATTITUDE" for m in got))
+        assert [m.roll for m in got if m.get_type() == "ATTITUDE"] == [pytest.approx(0.1)]
+        assert not any(m.get_type() == "HEARTBEAT" for m in got)
+        assert link.counters.rx_foreign_address == 6
+        assert len(notices) == 1 and "counted as foreign" in notices[0]
+        # what we send goes to the pinned vehicle only
+        link.heartbeat(force=True)
+        assert vehicle.recv("HEARTBEAT", timeout=5) is not None
+        assert spoofer.recv("HEARTBEAT", timeout=0.5) is None
+    finally:
+        spoofer.close()
+
+
+def test_nothing_is_sent_before_the_vehicle_is_heard():
+    port = free_udp_port()
+    link = MavLink(f"udpin:127.0.0.1:{port}", LinkIds())
+    link.open()
+    try:
+        link.heartbeat(force=True)
+        assert link.counters.tx_messages == 1 and link.vehicle_address is None
+    finally:
+        link.close()
+
+
+def raw_frame(msg_id: int, payload: bytes, crc_extra: int, sysid: int = 1, compid: int = 1) -> bytes:
+    """A MAVLink 2 frame of any message id, encoded by hand (pymavlink's dialect may lack it)."""
+    header = bytes((0xFD, len(payload), 0, 0, 0, sysid, compid, msg_id & 0xFF, (msg_id >> 8) & 0xFF, msg_id >> 16))
+    crc = mavlink.x25crc(header[1:] + payload)
+    crc.accumulate(bytes((crc_extra,)))
+    return header + payload + struct.pack("<H", crc.crc)
+
+
+def test_px4_events_are_decoded_and_unknown_ids_counted_apart_from_foreign(pair):
+    from companion.runtime.autopilots.px4 import Px4, px4_event_id
+
+    link, vehicle, port = pair
+    events = []
+    link.on_event = events.append
+    pump(link, lambda got: got)
+    takeoff = px4_event_id("commander_takeoff_detected")
+    payload = struct.pack("<IIHBBB40s", takeoff, 12_345, 7, 0, 0, 0x66, bytes(40)).rstrip(b"\x00")
+    sender = vehicle.conn.port.getsockname()  # the pinned address is the vehicle's
+    assert link.vehicle_address == ("127.0.0.1", sender[1])
+    vehicle.conn.port.sendto(raw_frame(410, payload, 160), ("127.0.0.1", port))
+    vehicle.conn.port.sendto(raw_frame(411, struct.pack("<HB", 7, 0), 106), ("127.0.0.1", port))
+    vehicle.conn.port.sendto(raw_frame(436, bytes(9), 0), ("127.0.0.1", port))
+    bad = bytearray(raw_frame(410, payload, 160))
+    bad[-1] ^= 0xFF  # a wrong CRC: counted, not decoded
+    vehicle.conn.port.sendto(bytes(bad), ("127.0.0.1", port))
+    vehicle.conn.mav.attitude_send(9, 0.1, 0, 0, 0, 0, 0)
+    pump(link, lambda got: any(m.get_type() == "ATTITUDE" for m in got))
+    assert len(events) == 1 and events[0].event_id == takeoff and events[0].time_boot_ms == 12_345
+    assert Px4().event_text(takeoff) == "Takeoff detected"
+    c = link.counters
+    assert c.unknown_ids == {410: 2, 411: 1, 436: 1} and c.rx_unknown == 4 and c.rx_foreign == 0
+    assert c.as_dict()["unknown_ids"] == {"410": 2, "411": 1, "436": 1}
+
+
+# --------------------------------------------------------------------------- connection strings (issue 8)
+
+
+@pytest.mark.parametrize(("text", "kind", "where"), [
+    ("udpin:0.0.0.0:14540", "udpin", ("0.0.0.0", 14540)),
+    ("udp:127.0.0.1:14540", "udpin", ("127.0.0.1", 14540)),
+    ("udpout:10.0.0.2:14550", "udpout", ("10.0.0.2", 14550)),
+    ("tcp:127.0.0.1:5760", "tcp", ("127.0.0.1", 5760)),
+    ("tcpin:0.0.0.0:5760", "tcpin", ("0.0.0.0", 5760)),
+    ("/dev/ttyAMA0,921600", "serial", ("/dev/ttyAMA0", 921600)),
+    ("serial:/dev/ttyUSB0:57600", "serial", ("/dev/ttyUSB0", 57600)),
+    ("/dev/ttyACM0", "serial", ("/dev/ttyACM0", 57600)),
+])
+def test_connect_strings_in_pymavlink_forms(text, kind, where):
+    from companion.runtime.connection import parse_connect
+
+    ep = parse_connect(text)
+    assert ep.kind == kind
+    assert ((ep.device, ep.baud) if kind == "serial" else (ep.host, ep.port)) == where
+
+
+@pytest.mark.parametrize("text", ["bogus", "udpin:14540", "tcp:host:port", "serial:/dev/ttyUSB0",
+                                  "/dev/ttyAMA0,fast", "udpout:127.0.0.1:70000"])
+def test_malformed_connect_strings_say_what_was_expected(text):
+    from companion.runtime.connection import parse_connect
+
+    with pytest.raises(ConfigError, match="expected udpin:HOST:PORT") as err:
+        parse_connect(text)
+    assert str(err.value).startswith("--connect: ")
+
+
+def test_refused_tcp_connection_is_one_clear_link_error(capfd):
+    port = free_udp_port()  # nothing listens on TCP there either
+    with pytest.raises(LinkError, match="refused: nothing listens there"):
+        MavLink(f"tcp:127.0.0.1:{port}", LinkIds()).open()
+    assert "sleeping" not in capfd.readouterr().out
+
+
+def test_missing_serial_device_is_a_link_error():
+    with pytest.raises(LinkError, match="cannot open serial device /nonexistent/tty"):
+        MavLink("/nonexistent/tty,921600", LinkIds()).open()
+
+
+def test_serial_link_over_a_pseudo_terminal():
+    """pyserial opens the pty's device at 921600 baud; frames go both ways (one peer: no address)."""
+    master, slave = os.openpty()
+    link = MavLink(f"{os.ttyname(slave)},921600", LinkIds())
+    try:
+        link.open()
+        enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        os.write(master, enc.heartbeat_encode(2, 12, 1, 6 << 16, 4).pack(enc))
+        got = pump(link, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
+        assert got[0].autopilot == 12
+        link.heartbeat(force=True)
+        parser = mavlink.MAVLink(None)
+        end = time.monotonic() + GUARD
+        m = None
+        while m is None and time.monotonic() < end:
+            m = parser.parse_char(os.read(master, 280))
+        assert m is not None and m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)

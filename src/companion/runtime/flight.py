@@ -33,7 +33,7 @@ from companion.core.reference import ReferenceModel
 from companion.runtime import EXIT_INTERRUPTED, EXIT_LINK, EXIT_OK
 from companion.runtime.autopilots import AutopilotDialect
 from companion.runtime.flight_log import FlightLog
-from companion.runtime.link import MavLink
+from companion.runtime.link import MavLink, VehicleEvent
 from companion.runtime.loop import LoopStats, TickSource
 from companion.runtime.measurements import MeasurementTracker
 from companion.runtime.outcome import FlightAbort, FlightResult, RunSettings
@@ -131,6 +131,9 @@ class Flight:
         self.last_answer: Callable[[], None] | None = None
         self.setpoint_ms: int | None = None   # wall clock: vehicle time of the attitude a setpoint is from
         self._row: tuple[Any, ...] | None = None
+        self.vehicle_events: list[str] = []
+        link.on_notice = self.note
+        link.on_event = self._on_event
 
     @property
     def link(self) -> MavLink:
@@ -145,6 +148,15 @@ class Flight:
         """Print and remember one line of progress."""
         self.events.append(text)
         self.say(f"companion: {text}")
+
+    def _on_event(self, event: VehicleEvent) -> None:
+        """An EVENT (#410) from the vehicle: said when the dialect names it, always listed in the summary."""
+        text = self.dialect.event_text(event.event_id) if self.dialect is not None else None
+        line = f"{event.time_boot_ms / 1000:.3f} s {text or f'event 0x{event.event_id:08x}'}"
+        if len(self.vehicle_events) < 200:
+            self.vehicle_events.append(line)
+        if text is not None:
+            self.note(f"vehicle event at {line}")
 
     def _require(self, check: Check, say_pass: bool = True) -> None:
         """Say a start-up step's line; a FAIL ends the run with its exit status."""

@@ -7,7 +7,12 @@ runtime waits for a command's acknowledgement before it answers the current tick
 
 Filtering (DESIGN §3): telemetry is accepted only from the vehicle's (system, component); our own
 echoes and frames addressed to someone else are dropped and counted; malformed frames (bad CRC,
-bad signature, garbage) are counted and dropped, never raised.
+bad signature, garbage) are counted and dropped, never raised. On UDP the vehicle is pinned to the
+address it was first heard from: frames claiming its ids from any other address are counted as
+foreign (and said once), never believed, and everything we send goes to the pinned address only
+(pymavlink's udpin would answer every address it has heard). Messages our dialect does not know
+(PX4's events protocol, 410 EVENT and 411 CURRENT_EVENT_SEQUENCE, 436 CURRENT_MODE, ...) are counted
+by id apart from foreign frames; EVENT is decoded (CRC checked) and handed to ``on_event``.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.config import ConfigError
+from companion.runtime.connection import Endpoint, parse_connect
 
 MAV_RESULT_NAMES = {
     mavlink.MAV_RESULT_ACCEPTED: "ACCEPTED",
@@ -117,6 +123,19 @@ def _fast_decode_all(data: bytes) -> list[Any] | None:
     return out
 
 
+def _decode_event(buf: bytes, head: int, plen: int) -> VehicleEvent | None:
+    """EVENT (#410) from a whole MAVLink 2 frame, or None when its CRC is wrong."""
+    if len(buf) < head + plen + 2:
+        return None
+    crc = _x25crc(buf[1:head + plen])
+    crc.accumulate(bytes((EVENT_CRC_EXTRA,)))
+    if crc.crc != (buf[head + plen] | (buf[head + plen + 1] << 8)):
+        return None
+    payload = buf[head:head + plen] + bytes(max(0, _EVENT_LAYOUT.size - plen))  # MAVLink 2 trims zeros
+    event_id, time_ms, seq, _dcomp, _dsys, levels, args = _EVENT_LAYOUT.unpack(payload[:_EVENT_LAYOUT.size])
+    return VehicleEvent(event_id, time_ms, seq, levels, args)
+
+
 class LinkError(RuntimeError):
     """The link could not be opened (port busy, bad address, device missing)."""
 
@@ -153,13 +172,40 @@ class LinkCounters:
     rx_bad: int = 0             # malformed frames (bad CRC, garbage, truncated)
     rx_bad_signature: int = 0   # unsigned or wrongly signed while signing is on
     rx_foreign: int = 0         # from another system/component, or addressed to someone else
+    rx_foreign_address: int = 0  # the vehicle's ids from another network address than the pinned one
+    rx_unknown: int = 0         # from the vehicle, a message id the common dialect does not have
     rx_echo: int = 0            # our own frames coming back
     tx_messages: int = 0
     commands_sent: int = 0
     command_retries: int = 0
 
-    def as_dict(self) -> dict[str, int]:
-        return dict(self.__dict__)
+    unknown_ids: dict[int, int] = field(default_factory=dict)  # message id -> count (rx_unknown)
+
+    def as_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = dict(self.__dict__)
+        d["unknown_ids"] = {str(k): v for k, v in sorted(self.unknown_ids.items())}
+        return d
+
+
+@dataclass(frozen=True)
+class VehicleEvent:
+    """One EVENT (#410) of the MAVLink events protocol, as PX4 sends takeoff and landing.
+
+    ``event_id`` is the autopilot's event id (PX4: FNV-1a hash of the event's name, component 1 in
+    the top byte); ``time_boot_ms`` the vehicle time it happened; ``log_levels`` 4 bits internal,
+    4 bits external (0 emergency .. 7 debug).
+    """
+
+    event_id: int
+    time_boot_ms: int
+    sequence: int
+    log_levels: int
+    arguments: bytes
+
+
+EVENT_MSG_ID = 410
+EVENT_CRC_EXTRA = 160   # MAVLink common.xml EVENT
+_EVENT_LAYOUT = struct.Struct("<IIHBBB40s")  # id, time, sequence, dest comp, dest sys, log levels, args
 
 
 @dataclass
@@ -249,6 +295,7 @@ class MavLink:
                  tlog: str | Path | None = None, command_timeout: float = 0.5, command_retries: int = 3,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.url = url
+        self.endpoint: Endpoint = parse_connect(url)  # ConfigError (exit 2) when malformed
         self.ids = ids
         self.signing_key = signing_key
         self.tlog_path = Path(tlog) if tlog is not None else None
@@ -261,9 +308,14 @@ class MavLink:
         self._pending: dict[int, CommandTransaction] = {}
         self._last_heartbeat_sent = -1e9
         self.last_rx = None  # monotonic time of the last accepted vehicle message
-        self._is_udp = False
+        self._is_udp = self.endpoint.is_udp
         self._vehicle_src = (ids.vehicle_system_id, ids.vehicle_component_id)
         self._own_src = (ids.system_id, ids.component_id)
+        self.vehicle_address: tuple[str, int] | None = None  # UDP: the pinned address of the vehicle
+        self._foreign_warned: set[tuple[str, int]] = set()
+        # one line for people (a foreign address, once each); an EVENT from the vehicle
+        self.on_notice: Callable[[str], None] | None = None
+        self.on_event: Callable[[VehicleEvent], None] | None = None
 
     # ------------------------------------------------------------------ open / close
     def open(self) -> None:
@@ -272,25 +324,29 @@ class MavLink:
         Raises
         ------
         LinkError
-            The port is busy, the address is invalid or the device cannot be opened.
+            The port is busy, the TCP connection is refused, the device cannot be opened.
         """
-        url = self.url
-        self._is_udp = url.startswith(("udp:", "udpin:", "udpout:", "udpbcast:"))
-        if url.startswith(("udpin:", "udp:")):
-            try:
-                host, port = url.split(":", 1)[1].rsplit(":", 1)
-                _probe_udp_bind(host, int(port))
-            except ValueError:
-                raise LinkError(f"bad UDP address {url!r} (expected udpin:HOST:PORT)") from None
+        ep = self.endpoint
+        if ep.kind == "udpin":
+            _probe_udp_bind(ep.host, ep.port)
         try:
             self.conn = mavutil.mavlink_connection(
-                url, source_system=self.ids.system_id, source_component=self.ids.component_id,
-                dialect="common", autoreconnect=False)
-        except (OSError, ValueError) as exc:
-            raise LinkError(f"cannot open {url}: {exc}") from None
-        except Exception as exc:  # pyserial and friends raise their own types
-            raise LinkError(f"cannot open {url}: {exc}") from None
+                ep.pymavlink_device, baud=ep.baud or 115200, source_system=self.ids.system_id,
+                source_component=self.ids.component_id, dialect="common", autoreconnect=False,
+                retries=0)  # one TCP attempt: no "Connection refused sleeping" retries
+        except ConnectionRefusedError:
+            raise LinkError(f"TCP connection to {ep.host}:{ep.port} refused: nothing listens there "
+                            "(is the vehicle's MAVLink TCP server up?)") from None
+        except OSError as exc:
+            what = f"serial device {ep.device}" if ep.kind == "serial" else str(ep)
+            raise LinkError(f"cannot open {what}: {exc.strerror or exc}") from None
+        except Exception as exc:  # pyserial's SerialException and friends
+            what = f"serial device {ep.device}" if ep.kind == "serial" else str(ep)
+            code = exc.args[0] if exc.args and isinstance(exc.args[0], int) else None
+            raise LinkError(f"cannot open {what}: {os.strerror(code) if code else exc}") from None
         self.conn.mav.robust_parsing = True
+        if self._is_udp:
+            self.conn.clients = set()  # nothing is sent until the vehicle's address is pinned
         if self.signing_key is not None:
             # allow_unsigned_callback None: only frames signed with our key are accepted.
             self.conn.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=None)
@@ -348,9 +404,17 @@ class MavLink:
         mav = conn.mav
         # the fast path needs whole datagrams and no signing (signed frames must be checked)
         fast = self._is_udp and self.signing_key is None and mav.buf_len() == 0
+        sock = conn.port if self._is_udp else None
+        addr: tuple[str, int] | None = None
         for _ in range(max_datagrams):
             try:
-                data = conn.recv() if self._is_udp else conn.recv(4096)
+                if sock is not None:
+                    # recvfrom ourselves: pymavlink's recv would add every sender to its answer list
+                    data, addr = sock.recvfrom(65535)
+                else:
+                    data = conn.recv(4096)
+            except (BlockingIOError, InterruptedError):
+                break
             except OSError:
                 break
             if not data:
@@ -359,12 +423,12 @@ class MavLink:
                 msgs = _fast_decode_all(data)
                 if msgs is not None:
                     for msg in msgs:
-                        self._accept(msg, out)
+                        self._accept(msg, out, addr)
                     continue
             try:
                 msg = mav.parse_char(data)
                 while msg is not None:
-                    self._accept(msg, out)
+                    self._accept(msg, out, addr)
                     # parse what is left only when something is (the usual datagram holds one frame)
                     msg = mav.parse_char(b"") if mav.buf_len() > 0 else None
             except Exception:  # robust parsing returns BAD_DATA; anything else is also just bad bytes
@@ -387,7 +451,28 @@ class MavLink:
         mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         mav.have_prefix_error = False
 
-    def _accept(self, msg: Any, out: list[Any]) -> None:
+    def _from_vehicle_address(self, addr: tuple[str, int] | None) -> bool:
+        """Pin the vehicle's UDP address on its first frame; False for its ids from another address."""
+        if addr is None:
+            return True  # TCP or serial: one peer
+        if self.vehicle_address is None:
+            self.vehicle_address = addr
+            if self.endpoint.kind == "udpin" and self.conn is not None:
+                self.conn.clients = {addr}  # pymavlink's udpin then answers this address only
+            return True
+        if addr == self.vehicle_address:
+            return True
+        self.counters.rx_foreign_address += 1
+        if addr not in self._foreign_warned:
+            self._foreign_warned.add(addr)
+            if self.on_notice is not None:
+                pinned = self.vehicle_address
+                self.on_notice(f"warning: frames with the vehicle's ids from {addr[0]}:{addr[1]}, not from "
+                               f"the vehicle's address {pinned[0]}:{pinned[1]}: counted as foreign, never believed "
+                               "(a second vehicle or simulator on this port?)")
+        return False
+
+    def _accept(self, msg: Any, out: list[Any], addr: tuple[str, int] | None = None) -> None:
         c = self.counters
         kind = msg._type
         if kind == "BAD_DATA":
@@ -396,6 +481,9 @@ class MavLink:
             else:
                 c.rx_bad += 1
             return
+        if kind.startswith("UNKNOWN_"):
+            self._accept_unknown(msg, addr)
+            return
         header = msg._header
         src = (header.srcSystem, header.srcComponent)
         if src != self._vehicle_src:
@@ -403,6 +491,8 @@ class MavLink:
                 c.rx_echo += 1
             else:
                 c.rx_foreign += 1
+            return
+        if not self._from_vehicle_address(addr):
             return
         if hasattr(msg, "target_system"):
             target_sys = msg.target_system
@@ -417,6 +507,40 @@ class MavLink:
         if kind == "COMMAND_ACK":
             self._on_ack(msg)
         out.append(msg)
+
+    def _accept_unknown(self, msg: Any, addr: tuple[str, int] | None) -> None:
+        """A frame whose id the common dialect lacks: pymavlink checks neither its CRC nor its signature."""
+        c = self.counters
+        buf = bytes(msg.get_msgbuf())
+        v2 = len(buf) >= 12 and buf[0] == 0xFD
+        if v2:
+            plen, src, msg_id, head = buf[1], (buf[5], buf[6]), buf[7] | (buf[8] << 8) | (buf[9] << 16), 10
+            signed = bool(buf[2] & 1)
+        elif len(buf) >= 8 and buf[0] == 0xFE:
+            plen, src, msg_id, head, signed = buf[1], (buf[3], buf[4]), buf[5], 6, False
+        else:
+            c.rx_bad += 1
+            return
+        if src != self._vehicle_src:
+            if src == self._own_src:
+                c.rx_echo += 1
+            else:
+                c.rx_foreign += 1
+            return
+        if self.signing_key is not None and not (
+                signed and self.conn.mav.check_signature(bytearray(buf), src[0], src[1])):
+            c.rx_bad_signature += 1
+            return
+        if not self._from_vehicle_address(addr):
+            return
+        c.rx_unknown += 1
+        c.unknown_ids[msg_id] = c.unknown_ids.get(msg_id, 0) + 1
+        if self._tlog is not None:
+            self._log_frame(buf)
+        if msg_id == EVENT_MSG_ID and self.on_event is not None:
+            event = _decode_event(buf, head, plen)
+            if event is not None:
+                self.on_event(event)
 
     # ------------------------------------------------------------------ send
     def send(self, msg: Any) -> None:

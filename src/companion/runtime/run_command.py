@@ -28,7 +28,9 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     """Register the flags of `companion run`."""
     parser.add_argument("--config", metavar="FILE", help="configuration YAML (default: the bundled paper vehicle)")
     parser.add_argument("--connect", metavar="URL", default=DEFAULT_URL,
-                        help=f"pymavlink connection string (default {DEFAULT_URL})")
+                        help="udpin:HOST:PORT (listen; default " + DEFAULT_URL + "), udpout:HOST:PORT, "
+                             "tcp:HOST:PORT, tcpin:HOST:PORT, or a serial device DEVICE,BAUD "
+                             "(/dev/ttyAMA0,921600) or serial:DEVICE:BAUD")
     parser.add_argument("--output", choices=("rates", "motors"),
                         help="rates: SET_ATTITUDE_TARGET body rates + thrust (any PX4); motors: "
                              "HIL_ACTUATOR_CONTROLS (our simulator). Default: the configuration's")

@@ -44,5 +44,6 @@ def build_summary(flight: Flight, code: int, reason: str) -> dict[str, Any]:
         "scenario": {"source": flight.scenario.source, "duration": flight.duration,
                      "start_t": scenario.t0, "land_t": seq.t_land if seq is not None else None},
         "statustext": [f"{'' if t is None else f'{t:.3f} s '}{text}" for t, _sev, text in tel.statustext],
+        "vehicle_events": flight.vehicle_events,
         "events": flight.events,
     }

@@ -105,6 +105,10 @@ class AutopilotDialect(ABC):
         """The parameters to read before the flight, and what the flight needs of them."""
         return []
 
+    def event_text(self, event_id: int) -> str | None:
+        """Words for an EVENT (#410) id this autopilot sends, or None for one it does not name."""
+        return None
+
     def altitude_order(self, configured: str) -> tuple[str, ...]:
         """Altitude sources to try: the configured one alone, or the dialect's order for ``auto``."""
         return self.altitude_sources if configured == "auto" else (configured,)

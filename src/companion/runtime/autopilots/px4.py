@@ -22,6 +22,24 @@ _MAIN_NAMES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 5: "ACRO", 6: "OFFBOARD", 
 _AUTO_SUB_NAMES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}
 
 
+def px4_event_id(name: str) -> int:
+    """PX4's id of a named event: the 24-bit FNV-1a hash of the name, autopilot component (1) on top.
+
+    As PX4's ``events::ID()`` (src/lib/events), which its Tools/px4events generator matches.
+    """
+    h = 0x811C9DC5
+    for byte in name.encode("ascii"):
+        h = ((h ^ byte) * 0x01000193) & 0xFFFFFFFF
+    return (h & 0xFFFFFF) | (1 << 24)
+
+
+# The events PX4's commander sends where older versions sent STATUSTEXT (DESIGN §5b)
+PX4_EVENTS = {px4_event_id(name): text for name, text in (
+    ("commander_takeoff_detected", "Takeoff detected"),
+    ("commander_landing_detected", "Landing detected"),
+)}
+
+
 def px4_mode_name(custom_mode: int) -> str:
     """Human name of a PX4 custom_mode (``OFFBOARD``, ``AUTO.LOITER``, ``AUTO.LAND``, ...)."""
     main = (custom_mode >> 16) & 0xFF
@@ -59,3 +77,6 @@ class Px4(AutopilotDialect):
 
     def param_rules(self, controller: ControllerConfig, output: str) -> list[ParamRule]:
         return []
+
+    def event_text(self, event_id: int) -> str | None:
+        return PX4_EVENTS.get(event_id)

@@ -1,0 +1,55 @@
+"""End to end over real sockets: address pinning, connection strings and events (issues 8, 9, 11).
+
+Separate OS processes, free ports, lockstep; short flights. Timeouts are guards, never assertions.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from companion.runtime.flight_log import log_paths, read_csv
+from test_e2e_runtime import ENV, GUARD, companion_cmd, free_udp_port, reap, sim_cmd, spawn, stop
+
+pytestmark = pytest.mark.e2e
+
+
+def test_a_second_simulator_on_the_port_is_foreign_and_said_once(tmp_path):
+    port = free_udp_port()
+    truth_a, truth_b, log = tmp_path / "a.csv", tmp_path / "b.csv", tmp_path / "f.csv"
+    sim_a = spawn(sim_cmd(port, truth_a))
+    cmd = companion_cmd(port, "motors", log, "--duration", "2")
+    cmd.remove("--quiet")
+    comp = spawn(cmd)
+    sim_b = None
+    try:
+        for line in comp.stderr:  # the first simulator is pinned before the second starts
+            if "vehicle found" in line:
+                break
+        sim_b = spawn(sim_cmd(port, truth_b))
+        _out, err = comp.communicate(timeout=GUARD)
+    finally:
+        reap(comp)
+        stop(sim_a)
+        if sim_b is not None:
+            stop(sim_b)
+    assert comp.returncode == 0, err
+    summary = json.loads(log_paths(log)[2].read_text())
+    assert summary["link"]["rx_foreign_address"] > 0
+    warnings = [e for e in summary["events"] if "counted as foreign" in e]
+    assert len(warnings) == 1 and err.count("counted as foreign") == 1
+    tb = read_csv(truth_b)
+    assert max(tb["armed"], default=0.0) == 0.0  # nothing the companion sent reached the second one
+    assert max(read_csv(truth_a)["armed"]) == 1.0
+
+
+def test_a_refused_tcp_connection_is_one_line_and_exit_1():
+    port = free_udp_port()
+    comp = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--connect", f"tcp:127.0.0.1:{port}"],
+                          env=ENV, capture_output=True, text=True, timeout=60)
+    assert comp.returncode == 1
+    assert "refused: nothing listens there" in comp.stderr
+    assert "sleeping" not in comp.stdout + comp.stderr and "Traceback" not in comp.stderr
