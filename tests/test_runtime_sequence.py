@@ -16,7 +16,17 @@ from companion.runtime.link import CommandTransaction
 from companion.runtime.measurements import MeasurementTracker
 from companion.runtime.outcome import FlightAbort, RunSettings
 from companion.runtime.phases import ScenarioPhase
-from companion.runtime.sequence import AIRBORNE, LANDING, WAIT_ARM, WAIT_CONTROL, WAIT_LAND, FlightSequence
+from companion.runtime.safety import SampleRateWatch, check_not_restarted
+from companion.runtime.sequence import (
+    AIRBORNE,
+    DISARMING,
+    DONE,
+    LANDING,
+    WAIT_ARM,
+    WAIT_CONTROL,
+    WAIT_LAND,
+    FlightSequence,
+)
 from companion.runtime.startup import FAIL, PASS, WARN, check_signing, identify_autopilot, sample_rate_check
 from companion.runtime.telemetry import Telemetry
 from companion.scenario import load_scenario
@@ -51,6 +61,10 @@ class ScriptedSession:
         self.link = ScriptedLink()
         self.tel = Telemetry(dialect=Px4())
         self.stop_requests = 0
+        self.wall = 100.0
+
+    def clock(self) -> float:
+        return self.wall
 
 
 def ack(tr: CommandTransaction, when: float, result: int = 0) -> None:
@@ -173,3 +187,112 @@ def test_leaving_the_control_mode_in_flight_is_exit_4():
     with pytest.raises(FlightAbort) as stop:
         seq.advance(0.8)
     assert stop.value.code == EXIT_MODE and "left OFFBOARD (now AUTO.LOITER)" in stop.value.reason
+
+
+def landed_sequence():
+    """A sequence in LANDING: armed, flown, the land request accepted, touchdown at t = 10."""
+    session, seq, notes = make_sequence([ScenarioPhase(load_scenario(None), 1.0)])
+    link, tel = session.link, session.tel
+    seq.advance(0.0)
+    seq.advance(0.5)
+    ack(link.sent[-1], 10.0)
+    seq.advance(0.6)
+    ack(link.sent[-1], 10.1)
+    seq.advance(0.7)
+    seq.advance(1.7)
+    ack(link.sent[-1], 10.2)
+    seq.advance(1.8)
+    assert seq.state == LANDING
+    tel.landed_state = 1
+    seq.advance(10.0)
+    assert seq.t_touchdown == 10.0
+    return session, seq, notes
+
+
+def test_offboard_again_after_the_disarm_ends_the_flight_normally():
+    """PX4 shows OFFBOARD again once disarmed after landing (DESIGN §5b): only the armed flag counts."""
+    session, seq, notes = landed_sequence()
+    heartbeat(session.tel, OFFBOARD, False, 11.0)
+    seq.advance(11.0)
+    assert seq.state == DONE and "vehicle disarmed itself" in notes[-1]
+
+
+def test_a_vehicle_that_stays_armed_is_asked_to_disarm_then_exit_4():
+    session, seq, notes = landed_sequence()
+    heartbeat(session.tel, LAND, True, 11.0)
+    seq.advance(14.0)
+    assert seq.state == LANDING  # the autopilot's own disarm (2 s after touchdown) may still come
+    seq.advance(15.1)
+    assert seq.state == DISARMING and session.link.sent[-1].label == "DISARM"
+    assert "still armed 5.1 s after touchdown; asking it to disarm" in notes[-1]
+    ack(session.link.sent[-1], 11.5, result=4)  # FAILED
+    with pytest.raises(FlightAbort) as stop:
+        seq.advance(15.2)
+    assert stop.value.code == EXIT_MODE and "did not disarm after landing, even when asked" in stop.value.reason
+
+
+def test_a_vehicle_that_disarms_when_asked_ends_the_flight():
+    session, seq, notes = landed_sequence()
+    seq.advance(15.1)
+    ack(session.link.sent[-1], 100.5)
+    session.wall = 101.0
+    heartbeat(session.tel, OFFBOARD, False, 101.0)
+    seq.advance(15.2)
+    assert seq.state == DONE and "disarmed when asked" in notes[-1]
+
+
+def test_a_disarm_that_never_shows_is_exit_4_after_its_wall_clock_wait():
+    session, seq, _ = landed_sequence()
+    seq.advance(15.1)
+    ack(session.link.sent[-1], 100.5)  # ACCEPTED, but the heartbeats go on saying armed
+    session.wall = 100.0 + 3.5
+    heartbeat(session.tel, LAND, True, 103.4)
+    with pytest.raises(FlightAbort) as stop:
+        seq.advance(15.2)
+    assert stop.value.code == EXIT_MODE and "still armed 3 s after the request" in stop.value.reason
+
+
+def test_sample_rate_watch_warns_once_then_holds_under_the_minimum():
+    watch = SampleRateWatch(250.0, 50.0)
+    steps = [k * 0.004 for k in range(1, 1001)]
+    warned = [watch.update(t, k % 2 == 0) for k, t in enumerate(steps[:500])]  # 125 Hz for 2 s
+    assert [w for w in warned if w is not None] == [pytest.approx(125.0, rel=0.02)]  # said once
+    with pytest.raises(FlightAbort) as stop:
+        for k, t in enumerate(steps[500:]):
+            watch.update(t, k % 10 == 0)  # 25 Hz
+    assert stop.value.code == 3 and stop.value.hold and "min_sample_rate (50 Hz)" in stop.value.reason
+
+
+def test_a_restart_is_seen_as_the_vehicle_clock_going_back():
+    tel = Telemetry(dialect=Px4())
+    enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    for ms in (40_000, 40_004, 40_003):  # a reordered datagram is no restart
+        tel.ingest(enc.system_time_encode(0, ms), 1.0)
+    check_not_restarted(tel)
+    tel.ingest(enc.system_time_encode(0, 120), 2.0)
+    with pytest.raises(FlightAbort) as stop:
+        check_not_restarted(tel)
+    assert stop.value.code == EXIT_MODE and "vehicle restarted" in stop.value.reason
+
+
+def test_command_outcomes_in_words():
+    tr = CommandTransaction(176, (0.0,) * 7, "AUTO.LOITER")  # type: ignore[arg-type]
+    assert tr.outcome(2.0) == "not acknowledged within 2.0 s"
+    assert tr.outcome() == "sent, not waited for"
+    tr.result, tr.confirmation = CommandTransaction.TIMEOUT, 3
+    assert tr.outcome() == "no acknowledgement after 4 attempts"
+    tr.result = 0
+    assert tr.outcome() == "ACCEPTED"
+
+
+def test_a_log_that_cannot_be_written_is_said_once_and_flying_goes_on(tmp_path):
+    from companion.runtime.flight_log import CsvWriter
+
+    said: list[str] = []
+    writer = CsvWriter(tmp_path / "f.csv", ("t", "x"), on_error=lambda path, exc: said.append(exc.strerror))
+    writer._file.close()
+    writer._file = open("/dev/full", "w")  # the disk is full from here on
+    for k in range(3):
+        writer.write([k * 0.1, 1.0])  # ENOSPC at the first flush, then nothing more is tried
+    writer.close()
+    assert len(said) == 1 and writer.rows == 0 and writer.error is not None

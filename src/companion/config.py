@@ -307,10 +307,13 @@ class LinkConfig:
     component_id: int = _num(ge=1, le=255)
     vehicle_system_id: int = _num(ge=1, le=255)
     vehicle_component_id: int = _num(ge=1, le=255)
-    altitude_source: Literal["local_position_ned", "altitude", "global_position_int"] = field(
+    # auto: LOCAL_POSITION_NED where it comes, else GLOBAL_POSITION_INT (the autopilot dialect's order)
+    altitude_source: Literal["auto", "local_position_ned", "altitude", "global_position_int"] = field(
         default=dataclasses.MISSING)  # type: ignore[assignment]
     heartbeat_timeout: float = _positive()
     link_loss_timeout: float = _positive()
+    # Hz of fresh attitude under which a flight ends (hold, exit 3) once it lasts 1 s (DESIGN §7)
+    min_sample_rate: float = _positive()
     command_timeout: float = _positive()
     command_retries: int = _num(ge=0)
 

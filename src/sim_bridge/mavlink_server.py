@@ -436,7 +436,8 @@ class MavlinkServer:
     def _param_table(self) -> list[tuple[str, float]]:
         ap = self.sim.config.autopilot
         return [("MPC_THR_HOVER", self.sim.hover_thrust), ("COM_OF_LOSS_T", ap.offboard_loss_timeout),
-                ("COM_DISARM_LAND", ap.land_disarm_delay), ("MPC_LAND_SPEED", ap.land_speed)]
+                ("COM_DISARM_LAND", ap.land_disarm_delay), ("MPC_LAND_SPEED", ap.land_speed),
+                ("SIM_MOTOR_SP", 1.0)]  # 1: takes HIL_ACTUATOR_CONTROLS (a real PX4 has no such parameter)
 
     def _param_value(self, index: int) -> Any:
         name, value = self._params[index]

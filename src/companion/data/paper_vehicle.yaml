@@ -66,9 +66,10 @@ controller:
     component_id: 191            # MAV_COMP_ID_ONBOARD_COMPUTER
     vehicle_system_id: 1
     vehicle_component_id: 1
-    altitude_source: local_position_ned   # or altitude, global_position_int
+    altitude_source: auto        # LOCAL_POSITION_NED where it comes, else GLOBAL_POSITION_INT; or name one
     heartbeat_timeout: 10.0      # s to wait for the vehicle's first heartbeat
     link_loss_timeout: 0.5       # s of wall time without telemetry before giving up (exit 3)
+    min_sample_rate: 50.0        # Hz of fresh ATTITUDE under which, for 1 s in flight, it holds (exit 3)
     command_timeout: 0.5         # s before a COMMAND_LONG is resent
     command_retries: 3
 

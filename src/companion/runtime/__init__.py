@@ -11,4 +11,5 @@ EXIT_USAGE = 2
 EXIT_LINK = 3
 EXIT_MODE = 4
 EXIT_ENVELOPE = 5
+EXIT_LOG = 6          # flown and landed, but the log is incomplete
 EXIT_INTERRUPTED = 130

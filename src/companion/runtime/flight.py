@@ -30,7 +30,7 @@ from companion.config import Config
 from companion.core.angles import wrap_pi
 from companion.core.controller import AttitudeController
 from companion.core.reference import ReferenceModel
-from companion.runtime import EXIT_INTERRUPTED, EXIT_LINK, EXIT_OK
+from companion.runtime import EXIT_INTERRUPTED, EXIT_LINK, EXIT_LOG, EXIT_OK
 from companion.runtime.autopilots import AutopilotDialect
 from companion.runtime.flight_log import FlightLog
 from companion.runtime.link import MavLink, VehicleEvent
@@ -38,13 +38,17 @@ from companion.runtime.loop import LoopStats, TickSource
 from companion.runtime.measurements import MeasurementTracker
 from companion.runtime.outcome import FlightAbort, FlightResult, RunSettings
 from companion.runtime.phases import FlightPhase, ScenarioPhase
-from companion.runtime.safety import check_attitude_fresh, check_envelope
+from companion.runtime.safety import SampleRateWatch, check_attitude_fresh, check_envelope, check_not_restarted
 from companion.runtime.sequence import AIRBORNE, DONE, LANDING, PREFLIGHT, FlightSequence
 from companion.runtime.session import Session
 from companion.runtime.startup import (
+    ATTITUDE_MSG_ID,
     WARN,
     Check,
     await_heartbeat,
+    check_motor_setpoints,
+    check_params,
+    check_signing,
     choose_clock,
     hover_thrust,
     identify_autopilot,
@@ -134,6 +138,11 @@ class Flight:
         self.vehicle_events: list[str] = []
         link.on_notice = self.note
         link.on_event = self._on_event
+        log.on_error = self._log_failed
+        link.on_tlog_error = log.report_error
+        self.rate_watch = SampleRateWatch(settings.rate_hz, settings.min_sample_rate)
+        self.t_last_step: float | None = None
+        self.altitude_source = settings.altitude_source   # resolved at start-up when "auto"
 
     @property
     def link(self) -> MavLink:
@@ -148,6 +157,11 @@ class Flight:
         """Print and remember one line of progress."""
         self.events.append(text)
         self.say(f"companion: {text}")
+
+    def _log_failed(self, text: str) -> None:
+        """A log file could not be written: said once (even --quiet), the flight goes on."""
+        self.events.append(f"warning: {text}")
+        self.printer(f"companion run: warning: {text}")
 
     def _on_event(self, event: VehicleEvent) -> None:
         """An EVENT (#410) from the vehicle: said when the dialect names it, always listed in the summary."""
@@ -202,9 +216,19 @@ class Flight:
         self.note(f"vehicle found: {dialect.title}, mode {tel.mode_name}, "
                   f"{'armed' if tel.armed else 'disarmed'}, {choice.pace_text}; running on the "
                   f"{'vehicle' if self.vehicle_clock else 'wall'} clock at {s.rate_hz:g} Hz, output {s.output}")
-        for check in request_streams(session, s.rate_hz, s.altitude_source):
+        signing = check_signing(session)
+        if signing.failed:  # nothing else would be answered
+            self._require(signing)
+        if s.output == "motors":
+            self._require(check_motor_setpoints(session, dialect), say_pass=False)
+        checks, chosen = request_streams(session, dialect, s.rate_hz, s.altitude_source)
+        for check in checks:
             self._require(check)
+        assert chosen is not None
+        self.altitude_source = chosen
         self.meas.altitude_interval = round(1e6 / s.rate_hz) * 1e-6
+        for check in check_params(session, dialect.param_rules(self.cfg.controller, s.output), s.set_params):
+            self._require(check, say_pass=check.item != dialect.hover_param)
         if s.output == "rates":
             h = hover_thrust(session, dialect, s.hover_source, self.ctrl.hover_thrust)
             if h.value is not None:
@@ -221,7 +245,7 @@ class Flight:
         span = t - seq.t_first
         if span <= 0:
             return
-        for name in ("ATTITUDE", ALTITUDE_MESSAGES[self.s.altitude_source]):
+        for name in ("ATTITUDE", ALTITUDE_MESSAGES[self.altitude_source]):
             count = self.tel.message_counts.get(name, 0) - self.rate_check_counts.get(name, 0)
             check = sample_rate_check(name, count, span, self.s.rate_hz)
             if check.status == WARN:
@@ -235,6 +259,10 @@ class Flight:
             session.loop_started = True
             self.meas.start(t, now)
             self.rate_check_counts = dict(self.tel.message_counts)
+        if session.stop_requests >= 2:  # both clocks: hold and exit at once
+            raise FlightAbort(EXIT_INTERRUPTED, "interrupted twice", hold=True)
+        check_not_restarted(self.tel)
+        self.t_last_step = t
         self.link.heartbeat(now)
         self.link.service(now)
         assert self.seq is not None
@@ -257,8 +285,16 @@ class Flight:
                               "interrupted; landed and disarmed" if stopped else "scenario flown; landed and disarmed")
 
     def after_step(self, t: float, now: float) -> None:
-        """Checks once the step's answer is out: attitude staleness."""
+        """Checks once the step's answer is out: attitude staleness, the attitude rate while flying."""
         check_attitude_fresh(self.meas.attitude_stale_for(t, now), self.s.link_loss_timeout)
+        seq = self.seq
+        if seq is not None and seq.flying:
+            low = self.rate_watch.update(t, self.meas.fresh_t == t)
+            if low is not None:
+                interval_us = round(1e6 / self.s.rate_hz)
+                self.note(f"warning: t={t:.3f} s: ATTITUDE arrives at {low:.1f} Hz, asked for {self.s.rate_hz:g} Hz; "
+                          "asking for it again")
+                self.link.set_message_interval(ATTITUDE_MSG_ID, interval_us)
 
     def sample_age_ms(self, t: float, which: str) -> float:
         """Vehicle-clock age of the newest attitude (``att``) or altitude (``z``) sample at ``t``, ms."""
@@ -377,13 +413,14 @@ class Flight:
             return
         self.link.abandon_commands()
         tr = self.dialect.request_hold(self.link)
+        waited = None
         if wait:
+            waited = self.link.command_timeout * (self.link.command_retries + 1) + 0.5
             try:
-                self.session.wait(lambda: tr.done,
-                                  self.link.command_timeout * (self.link.command_retries + 1) + 0.5)
+                self.session.wait(lambda: tr.done, waited)
             except FlightAbort:
                 pass
-        self.note(f"hold ({self.dialect.hold_mode}) requested: {tr.result_name}")
+        self.note(f"hold ({self.dialect.hold_mode}) requested: {tr.outcome(waited)}")
 
     def request_stop(self, signum: int, _frame: Any = None) -> None:
         """Signal handler: the first SIGINT/SIGTERM lands the vehicle, the second holds and exits."""
@@ -420,10 +457,13 @@ class Flight:
             code, reason = EXIT_INTERRUPTED, "interrupted"
             self._hold(wait=False)
         finally:
+            self.link.close()
+            self.log.close()
+            if code == EXIT_OK and not self.log.complete:
+                # flown and landed, but a file of the flight is cut short (DESIGN §3a: only instead of 0)
+                code, reason = EXIT_LOG, f"{reason}; but the log is incomplete: {self.log.errors[0]}"
             summary = self.summary(code, reason)
             self.log.write_summary(summary)
-            self.log.close()
-            self.link.close()
         if code == EXIT_OK:
             self.note(f"done ({code}): {reason}")
         else:

@@ -4,6 +4,10 @@ The flight log holds only vehicle-clock data, so two lockstep runs compare equal
 timing (compute time, wake-up lateness) goes to the timing file beside it. Values are written with
 ``repr`` (shortest round-trip form). Flight-log rows are flushed as they are written, so a log cut
 short by a crash is still parseable up to the last step answered; the timing file is buffered.
+
+A file that cannot be written (disk full, a file-size limit: EFBIG with SIGXFSZ ignored) never stops
+the flight: the first error is kept (and said once through ``on_error``), that file is closed, and the
+summary says where the log ends (exit 6 where the flight would otherwise end 0, DESIGN §3a).
 """
 
 from __future__ import annotations
@@ -11,7 +15,7 @@ from __future__ import annotations
 import csv
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -55,16 +59,52 @@ def _fmt(v: Any) -> str:
 
 
 class CsvWriter:
-    """A CSV file with a header row, one row per call, flushed at once."""
+    """A CSV file with a header row, one row per call, flushed at once.
 
-    def __init__(self, path: Path, columns: Sequence[str], flush_every_row: bool = True) -> None:
+    A write that fails (OSError: ENOSPC, EFBIG, ...) closes the file and is reported once through
+    ``on_error(path, error)``; later rows are dropped.
+    """
+
+    def __init__(self, path: Path, columns: Sequence[str], flush_every_row: bool = True,
+                 on_error: Callable[[Path, OSError], None] | None = None) -> None:
         self.path = path
         self.flush_every_row = flush_every_row
         self.columns = tuple(columns)
+        self.on_error = on_error
+        self.error: OSError | None = None
+        self.rows = 0
         self._file: TextIO | None = open(path, "w", newline="", encoding="utf-8")
         self._writer = csv.writer(self._file, lineterminator="\n")
         self._writer.writerow(self.columns)
         self._file.flush()
+
+    def fail(self, exc: OSError) -> None:
+        """Stop writing after ``exc``: close what can be closed, say it once."""
+        if self.error is not None:
+            return
+        self.error = exc
+        f, self._file = self._file, None
+        if f is not None:
+            try:
+                f.close()
+            except OSError:
+                pass
+        if self.on_error is not None:
+            self.on_error(self.path, exc)
+
+    def write_line(self, line: str) -> None:
+        """One preformatted line (with its newline)."""
+        f = self._file
+        if f is None:
+            return
+        try:
+            f.write(line)
+            if self.flush_every_row:
+                f.flush()
+        except OSError as exc:
+            self.fail(exc)
+            return
+        self.rows += 1
 
     def write(self, values: Sequence[Any]) -> None:
         if self._file is None:
@@ -79,13 +119,15 @@ class CsvWriter:
                 parts.append(v)
             else:
                 parts.append(_fmt(v))
-        self._file.write(",".join(parts) + "\n")
-        if self.flush_every_row:
-            self._file.flush()
+        self.write_line(",".join(parts) + "\n")
 
     def close(self) -> None:
         if self._file is not None:
-            self._file.close()
+            try:
+                self._file.close()
+            except OSError as exc:
+                self._file = None
+                self.fail(exc)
             self._file = None
 
 
@@ -97,12 +139,38 @@ class FlightLog:
         self.flight: CsvWriter | None = None
         self.timing: CsvWriter | None = None
         self.summary_path: Path | None = None
+        self.on_error: Callable[[str], None] | None = None   # one line for people, once per file
+        self.errors: list[str] = []
+        self.last_t: float | None = None    # t of the last flight-log row written
         if log is not None:
             flight, timing, summary = log_paths(log)
-            self.flight = CsvWriter(flight, self.columns)
+            self.flight = CsvWriter(flight, self.columns, on_error=self._failed)
             # the timing file is diagnostics: buffered (a crash may cut its tail), the flight log is not
-            self.timing = CsvWriter(timing, TIMING_COLUMNS, flush_every_row=False)
+            self.timing = CsvWriter(timing, TIMING_COLUMNS, flush_every_row=False, on_error=self._failed)
             self.summary_path = summary
+
+    def _failed(self, path: Path, exc: OSError) -> None:
+        where = "" if path != getattr(self.flight, "path", None) or self.last_t is None \
+            else f" after the row at t={self.last_t!r} s"
+        text = f"cannot write {path}: {exc.strerror or exc}; the file ends there{where} (flying on)"
+        self.errors.append(text)
+        if self.on_error is not None:
+            self.on_error(text)
+
+    def report_error(self, text: str) -> None:
+        """Another file of the flight (the tlog) could not be written."""
+        self.errors.append(text)
+        if self.on_error is not None:
+            self.on_error(text)
+
+    @property
+    def complete(self) -> bool:
+        return not self.errors
+
+    def status(self) -> dict[str, Any]:
+        """For the summary: whether the logs are complete, the errors, where the flight log ends."""
+        return {"complete": self.complete, "errors": list(self.errors),
+                "flight_rows": self.flight.rows if self.flight is not None else 0, "last_t": self.last_t}
 
     def row(self, values: Sequence[Any]) -> None:
         """One flight-log row of any values (formatted one by one)."""
@@ -117,9 +185,10 @@ class FlightLog:
         w = self.flight
         if w is None or w._file is None:
             return
-        w._file.write(f"{t!r},{phase},{','.join(map(repr, numbers))},"
-                      f"{','.join(['1' if f else '0' for f in flags])}\n")
-        w._file.flush()
+        w.write_line(f"{t!r},{phase},{','.join(map(repr, numbers))},"
+                     f"{','.join(['1' if f else '0' for f in flags])}\n")
+        if w.error is None:
+            self.last_t = t
 
     def timing_row(self, values: Sequence[Any]) -> None:
         if self.timing is not None:
@@ -128,9 +197,12 @@ class FlightLog:
     def write_summary(self, summary: dict[str, Any]) -> None:
         """The summary as strict JSON (a figure that does not exist, e.g. jitter on the vehicle clock, is null)."""
         if self.summary_path is not None:
-            self.summary_path.write_text(json.dumps(strict_json(summary), indent=2, sort_keys=True,
-                                                    default=_json_default, allow_nan=False) + "\n",
-                                         encoding="utf-8")
+            try:
+                self.summary_path.write_text(json.dumps(strict_json(summary), indent=2, sort_keys=True,
+                                                        default=_json_default, allow_nan=False) + "\n",
+                                             encoding="utf-8")
+            except OSError as exc:
+                self.report_error(f"cannot write {self.summary_path}: {exc.strerror or exc}")
 
     def close(self) -> None:
         for w in (self.flight, self.timing):

@@ -236,6 +236,19 @@ class CommandTransaction:
     def accepted(self) -> bool:
         return self.result == mavlink.MAV_RESULT_ACCEPTED
 
+    def outcome(self, waited: float | None = None) -> str:
+        """What happened, in words: ``ACCEPTED``, ``DENIED``, ``not acknowledged within 2.0 s``, ...
+
+        ``waited`` is how long (wall s) the caller waited for a command still pending; None when it
+        did not wait.
+        """
+        if self.result is None:
+            return ("sent, not waited for" if waited is None
+                    else f"not acknowledged within {waited:.1f} s")
+        if self.result == self.TIMEOUT:
+            return f"no acknowledgement after {self.confirmation + 1} attempts"
+        return self.result_name
+
     @property
     def result_name(self) -> str:
         if self.result is None:
@@ -316,6 +329,8 @@ class MavLink:
         # one line for people (a foreign address, once each); an EVENT from the vehicle
         self.on_notice: Callable[[str], None] | None = None
         self.on_event: Callable[[VehicleEvent], None] | None = None
+        self.tlog_error: str | None = None
+        self.on_tlog_error: Callable[[str], None] | None = None
 
     # ------------------------------------------------------------------ open / close
     def open(self) -> None:
@@ -356,7 +371,10 @@ class MavLink:
     def close(self) -> None:
         """Close the socket and the tlog (idempotent)."""
         if self._tlog is not None:
-            self._tlog.close()
+            try:
+                self._tlog.close()
+            except OSError:
+                pass
             self._tlog = None
         if self.conn is not None:
             try:
@@ -385,7 +403,17 @@ class MavLink:
     def _log_frame(self, buf: bytes | bytearray) -> None:
         if self._tlog is not None:
             usec = int(time.time() * 1.0e6) & ~3
-            self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
+            try:
+                self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
+            except OSError as exc:  # disk full, file-size limit: the tlog ends, the flight goes on
+                tlog, self._tlog = self._tlog, None
+                try:
+                    tlog.close()
+                except OSError:
+                    pass
+                self.tlog_error = f"cannot write {self.tlog_path}: {exc.strerror or exc}; the tlog ends there"
+                if self.on_tlog_error is not None:
+                    self.on_tlog_error(self.tlog_error)
 
     # ------------------------------------------------------------------ receive
     def receive(self, max_datagrams: int = 10000) -> list[Any]:
@@ -656,6 +684,12 @@ class MavLink:
         """PARAM_REQUEST_READ of one parameter by name."""
         self.send(self.conn.mav.param_request_read_encode(
             self.ids.vehicle_system_id, self.ids.vehicle_component_id, name.encode("ascii"), -1))
+
+    def set_param(self, name: str, value: float, param_type: int = mavlink.MAV_PARAM_TYPE_REAL32) -> None:
+        """PARAM_SET of one parameter (the vehicle answers with PARAM_VALUE, the value in force)."""
+        self.send(self.conn.mav.param_set_encode(
+            self.ids.vehicle_system_id, self.ids.vehicle_component_id, name.encode("ascii"), float(value),
+            int(param_type)))
 
     def send_rates(self, time_boot_ms: int, rates: tuple[float, float, float], thrust: float) -> None:
         """SET_ATTITUDE_TARGET, type_mask 128 (ignore attitude): body rates rad/s FRD, thrust 0..1."""

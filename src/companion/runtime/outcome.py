@@ -24,8 +24,12 @@ class RunSettings:
     heartbeat_timeout: float = 10.0
     link_loss_timeout: float = 0.5
     land_timeout: float = 60.0       # s of loop time from the land request to disarm
-    altitude_source: str = "local_position_ned"
-    autopilot: str = "px4"           # px4 | ardupilot | auto (from the heartbeat)
+    disarm_wait: float = 5.0         # s of loop time after touchdown before the vehicle is asked to disarm
+    disarm_answer_wait: float = 3.0  # s of wall time for that disarm to show in a heartbeat
+    min_sample_rate: float = 50.0    # Hz of fresh attitude under which the flight ends (1 s window)
+    altitude_source: str = "auto"    # local_position_ned | altitude | global_position_int | auto
+    autopilot: str = "auto"          # px4 | ardupilot | auto (from the heartbeat)
+    set_params: bool = False         # set the dialect's parameters the flight needs (else refuse)
     quiet: bool = False
 
 

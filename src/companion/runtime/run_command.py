@@ -44,9 +44,16 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="fly the scenario for S seconds (default: its own duration), then land")
     parser.add_argument("--arm", action="store_true", help="arm the vehicle (otherwise wait until it is armed)")
     parser.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (64 hex characters)")
+    parser.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default="auto",
+                        help="the autopilot's dialect (modes, hold, parameters); auto: from the heartbeat's "
+                             "autopilot field. Overrides the file's autopilot.personality")
+    parser.add_argument("--set-params", action="store_true",
+                        help="ArduPilot: set the parameters the flight needs (GUID_OPTIONS bit 3, "
+                             "GUID_TIMEOUT <= 1 s, ATC_ANGLE_BOOST 0 with tilt compensation) instead of refusing")
     parser.add_argument("--hover-thrust", choices=("auto", "param", "measure", "config"), default="auto",
                         help="rates output: where the hover thrust comes from; auto = the vehicle's "
-                             "MPC_THR_HOVER, else measured in the hover after takeoff")
+                             "MPC_THR_HOVER (PX4) or MOT_THST_HOVER (ArduPilot), else measured in the hover "
+                             "after takeoff")
     parser.add_argument("--heartbeat-timeout", type=float, metavar="S",
                         help="s to wait for the vehicle's heartbeat (default: the configuration's)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -91,9 +98,6 @@ def build_flight(args: argparse.Namespace, printer: Any = None) -> Flight:
                       override_labels=labels)
     for warning in validate(cfg):  # singular mixer or unstable sampled loop raise ConfigError
         print(f"companion run: warning: {warning}", file=sys.stderr)
-    if cfg.autopilot.personality != "px4":
-        raise ConfigError(cfg.source, "autopilot.personality",
-                          f"companion run speaks PX4's modes only, got {cfg.autopilot.personality!r}")
     c = cfg.controller
     rate = c.loop_rate_hz
     if abs(1e6 / rate - round(1e6 / rate)) > 1e-6:
@@ -104,9 +108,10 @@ def build_flight(args: argparse.Namespace, printer: Any = None) -> Flight:
     key = read_signing_key(args.signing_key) if args.signing_key else None
     settings = RunSettings(
         url=args.connect, output=c.output, rate_hz=rate, clock=args.clock, duration=args.duration,
-        arm=args.arm, hover_source=args.hover_thrust,
+        arm=args.arm, hover_source=args.hover_thrust, autopilot=args.autopilot, set_params=args.set_params,
         heartbeat_timeout=args.heartbeat_timeout if args.heartbeat_timeout is not None else c.link.heartbeat_timeout,
-        link_loss_timeout=c.link.link_loss_timeout, altitude_source=c.link.altitude_source, quiet=args.quiet)
+        link_loss_timeout=c.link.link_loss_timeout, min_sample_rate=c.link.min_sample_rate,
+        altitude_source=c.link.altitude_source, quiet=args.quiet)
     ids = LinkIds(c.link.system_id, c.link.component_id, c.link.vehicle_system_id, c.link.vehicle_component_id)
     link = MavLink(args.connect, ids, signing_key=key, tlog=args.tlog,
                    command_timeout=c.link.command_timeout, command_retries=c.link.command_retries)
@@ -157,6 +162,9 @@ def run(args: argparse.Namespace) -> int:
     previous = {}
     for sig in (signal.SIGINT, signal.SIGTERM):
         previous[sig] = signal.signal(sig, flight.request_stop)
+    if hasattr(signal, "SIGXFSZ"):
+        # a file-size limit then shows as EFBIG on the write, which the logs survive (exit 6)
+        previous[signal.SIGXFSZ] = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     try:
         result = flight.run()
     finally:

@@ -25,6 +25,58 @@ def check_in_control(tel: Telemetry, control_mode: str, since: float) -> None:
         raise FlightAbort(EXIT_MODE, "vehicle disarmed in flight; stopped commanding")
 
 
+class SampleRateWatch:
+    """Fresh attitude per window of loop time while flying (DESIGN §7, stream rate mid-flight).
+
+    Under 80 % of the asked rate over a window: :meth:`update` returns the rate measured, once per
+    episode, so the caller warns and asks for the stream again. Under ``min_rate`` over a whole
+    window: exit 3 (hold).
+
+    Parameters
+    ----------
+    asked_hz : float
+        The rate asked for (the loop rate), Hz.
+    min_rate : float
+        ``controller.link.min_sample_rate``, Hz.
+    window : float
+        s of loop time.
+    """
+
+    def __init__(self, asked_hz: float, min_rate: float, window: float = 1.0) -> None:
+        self.asked_hz = asked_hz
+        self.min_rate = min_rate
+        self.window = window
+        self.start: float | None = None
+        self.count = 0
+        self.low = False     # in a low-rate episode (warned already)
+
+    def update(self, t: float, fresh: bool) -> float | None:
+        """Count one step at loop time ``t`` (s); the measured rate (Hz) when a warning is due."""
+        if self.start is None:
+            self.start = t
+        self.count += int(fresh)
+        span = t - self.start
+        if span < self.window - 1e-9:
+            return None
+        rate = self.count / span
+        self.start, self.count = t, 0
+        if rate < self.min_rate:
+            raise FlightAbort(EXIT_LINK, f"ATTITUDE arrived at {rate:.1f} Hz for {span:.1f} s, under "
+                                         f"controller.link.min_sample_rate ({self.min_rate:g} Hz)", hold=True)
+        if rate < 0.8 * self.asked_hz:
+            warn = not self.low
+            self.low = True
+            return rate if warn else None
+        self.low = False
+        return None
+
+
+def check_not_restarted(tel: Telemetry) -> None:
+    """Exit 4 once the vehicle's clock has restarted (it rebooted: disarmed, in its boot mode)."""
+    if tel.restarts:
+        raise FlightAbort(EXIT_MODE, "vehicle restarted (its time_boot_ms went back); stopped commanding")
+
+
 def check_envelope(cmd: tuple[float, float, float, float], attitude: tuple[float, float, float] | None,
                    envelope: Envelope) -> None:
     """Exit 5 (hold) when the commanded tilt or the measured tilt (rad) leaves the envelope."""

@@ -2,7 +2,10 @@
 
 preflight (neutral setpoints streamed) → wait_control (OFFBOARD / GUIDED_NOGPS requested) → wait_arm
 (``--arm``) or wait_armed (a person arms) → the airborne phases (``before_scenario``, then the
-scenario) → wait_land (the land request) → landing (touchdown, the autopilot's own disarm) → done.
+scenario) → wait_land (the land request) → landing (touchdown, the autopilot's own disarm) → done;
+a vehicle still armed ``disarm_wait`` s after touchdown is asked to disarm (disarming), and one that
+still does not is exit 4 (DESIGN §3a). After its disarm PX4 shows OFFBOARD again: only the armed
+flag ends the landing, never the mode.
 Commands go through the autopilot dialect; on the vehicle clock the caller waits for their
 acknowledgement before it answers the tick, on the wall clock they resolve in later periods.
 """
@@ -11,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from companion.runtime import EXIT_INTERRUPTED, EXIT_LINK, EXIT_START
+from companion.runtime import EXIT_INTERRUPTED, EXIT_MODE, EXIT_START
 from companion.runtime.autopilots import AutopilotDialect
 from companion.runtime.link import CommandTransaction
 from companion.runtime.measurements import MeasurementTracker
@@ -21,7 +24,7 @@ from companion.runtime.safety import check_in_control
 from companion.runtime.session import Session
 
 PREFLIGHT, WAIT_CONTROL, WAIT_ARM, WAIT_ARMED = "preflight", "wait_control", "wait_arm", "wait_armed"
-AIRBORNE, WAIT_LAND, LANDING, DONE = "airborne", "wait_land", "landing", "done"
+AIRBORNE, WAIT_LAND, LANDING, DISARMING, DONE = "airborne", "wait_land", "landing", "disarming", "done"
 GROUND_STATES = (PREFLIGHT, WAIT_CONTROL, WAIT_ARM, WAIT_ARMED)
 
 
@@ -64,6 +67,7 @@ class FlightSequence:
         self.control_ack_at: float | None = None   # wall times of the acknowledgements
         self.arm_ack_at: float | None = None
         self.land_ack_at: float | None = None
+        self.disarm_sent_at: float | None = None   # wall time the disarm request went out
         self.yaw0 = 0.0
         self.z0 = 0.0
 
@@ -204,6 +208,25 @@ class FlightSequence:
             if not tel.armed and self._heartbeat_after(self.land_ack_at):
                 self.state = DONE
                 self.note(f"t={t:.3f} s: vehicle disarmed itself")
+            elif self.t_touchdown is not None and t - self.t_touchdown > self.s.disarm_wait:
+                self._ask_disarm(t, f"still armed {t - self.t_touchdown:.1f} s after touchdown")
             elif self.t_land is not None and t - self.t_land > self.s.land_timeout:
-                raise FlightAbort(EXIT_LINK, f"vehicle did not disarm within {self.s.land_timeout:g} s "
-                                             "of the land request")
+                self._ask_disarm(t, f"no disarm {self.s.land_timeout:g} s after the land request")
+        elif st == DISARMING:
+            tr = self.tr
+            assert tr is not None and self.disarm_sent_at is not None
+            if not tel.armed and self._heartbeat_after(self.disarm_sent_at):
+                self.state = DONE
+                self.note(f"t={t:.3f} s: vehicle disarmed when asked")
+            elif tr.done and not tr.accepted:
+                raise FlightAbort(EXIT_MODE, "vehicle did not disarm after landing, even when asked "
+                                             f"(disarm: {tr.outcome()})")
+            elif session.clock() - self.disarm_sent_at > self.s.disarm_answer_wait:
+                raise FlightAbort(EXIT_MODE, "vehicle did not disarm after landing, even when asked "
+                                             f"(still armed {self.s.disarm_answer_wait:g} s after the request)")
+
+    def _ask_disarm(self, t: float, why: str) -> None:
+        self.tr = self.dialect.request_disarm(self.session.link)
+        self.disarm_sent_at = self.session.clock()
+        self.state = DISARMING
+        self.note(f"t={t:.3f} s: {why}; asking it to disarm")

@@ -31,9 +31,9 @@ class Session:
 
     def __init__(self, link: MavLink, telemetry: Telemetry,
                  clock: Callable[[], float] = time.monotonic) -> None:
+        self.clock = clock
         self.link = link
         self.tel = telemetry
-        self.clock = clock
         self.inbox = Inbox(link, telemetry, clock)
         self.stop_requests = 0       # SIGINT/SIGTERM received
         self.loop_started = False    # the control loop has stepped once

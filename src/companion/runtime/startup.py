@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from companion.runtime import EXIT_START
 from companion.runtime.autopilots import (
     AutopilotDialect,
+    ParamRule,
     autopilot_label,
     dialect_for_heartbeat,
     dialect_named,
@@ -163,19 +164,22 @@ def request_stream(session: Session, msg_id: int, name: str, rate_hz: float) -> 
                  + (f" after {tr.confirmation} retries" if tr.confirmation else ""))
 
 
-def request_streams(session: Session, rate_hz: float, altitude_source: str) -> list[Check]:
+def request_streams(session: Session, dialect: AutopilotDialect, rate_hz: float,
+                    altitude_source: str) -> tuple[list[Check], str | None]:
     """ATTITUDE and the altitude message at the loop rate; the altitude messages not used switched off.
 
-    The lines stop at the first FAIL. Switching a message off (interval −1: less to encode, send and
-    parse) is only a WARN when refused.
+    Returns the lines (they stop at the first FAIL) and the altitude source chosen (None on a FAIL).
+    Switching a message off (interval −1: less to encode, send and parse) is only a WARN when refused.
     """
-    checks = []
-    for msg_id, name in ((ATTITUDE_MSG_ID, "ATTITUDE"),
-                         (ALTITUDE_MESSAGE_IDS[altitude_source], ALTITUDE_MESSAGES[altitude_source])):
-        check = request_stream(session, msg_id, name, rate_hz)
-        checks.append(check)
-        if check.failed:
-            return checks
+    check = request_stream(session, ATTITUDE_MSG_ID, "ATTITUDE", rate_hz)
+    if check.failed:
+        return [check], None
+    alt_checks, chosen = choose_altitude_source(session, dialect, altitude_source, rate_hz)
+    checks = [check, *alt_checks]
+    if chosen is None:
+        return checks, None
+    session.tel.altitude_source = chosen
+    altitude_source = chosen
     for source, msg_id in ALTITUDE_MESSAGE_IDS.items():
         if source == altitude_source:
             continue
@@ -183,7 +187,7 @@ def request_streams(session: Session, rate_hz: float, altitude_source: str) -> l
         if not tr.accepted:
             checks.append(Check(ALTITUDE_MESSAGES[source], WARN, f"could not switch {ALTITUDE_MESSAGES[source]} "
                                                                  f"off ({tr.result_name})"))
-    return checks
+    return checks, chosen
 
 
 def read_params(session: Session, names: list[str], tries: int = 2, wait: float = 0.5) -> dict[str, float]:
@@ -225,6 +229,92 @@ def hover_thrust(session: Session, dialect: AutopilotDialect, hover_source: str,
     if hover_source == "measure":
         return HoverThrust(None, "config (to be measured)", True, None)
     return HoverThrust(None, "config", False, f"hover thrust {configured:.4f} from the configuration")
+
+
+def check_params(session: Session, rules: list[ParamRule], set_params: bool) -> list[Check]:
+    """Read the dialect's parameters; one not acceptable is set (``--set-params``) or a FAIL naming it.
+
+    A required parameter the vehicle does not report is a FAIL; one only read is reported.
+    """
+    if not rules:
+        return []
+    tel = session.tel
+    got = read_params(session, [r.name for r in rules])
+    checks = []
+    for rule in rules:
+        if rule.name not in got:
+            status = FAIL if rule.required else WARN
+            checks.append(Check(rule.name, status, f"the vehicle did not report {rule.name} ({rule.why})"))
+            continue
+        value = got[rule.name]
+        if rule.acceptable is None or rule.acceptable(value):
+            checks.append(Check(rule.name, PASS, f"{rule.name} {value:g}"))
+            continue
+        if not set_params or rule.fix is None:
+            checks.append(Check(rule.name, FAIL, f"{rule.name} is {value:g}, the flight needs {rule.wanted_text}: "
+                                                 f"{rule.why}; set it on the vehicle, or run with --set-params"))
+            continue
+        wanted = rule.fix(value)
+        del tel.params[rule.name]
+        for _ in range(3):
+            session.link.set_param(rule.name, wanted, tel.param_types.get(rule.name, 9))
+            if session.wait(lambda n=rule.name: n in tel.params, 0.5):
+                break
+        now = tel.params.get(rule.name)
+        if now is not None and rule.acceptable(now):
+            checks.append(Check(rule.name, PASS, f"{rule.name} set {value:g} -> {now:g} (--set-params: {rule.why})"))
+        else:
+            checks.append(Check(rule.name, FAIL, f"{rule.name} could not be set to {wanted:g} "
+                                                 f"(the vehicle answered {'nothing' if now is None else f'{now:g}'})"))
+    return checks
+
+
+def choose_altitude_source(session: Session, dialect: AutopilotDialect, configured: str, rate_hz: float,
+                           wait: float = 1.0) -> tuple[list[Check], str | None]:
+    """The altitude message: the configured one, or for ``auto`` the first of the dialect's that comes.
+
+    An explicit source never falls back. For ``auto`` each candidate is asked for at the loop rate and
+    given ``wait`` s (wall) to arrive; the lines say which one was taken.
+    """
+    checks: list[Check] = []
+    order = dialect.altitude_order(configured)
+    tel = session.tel
+    for source in order:
+        name = ALTITUDE_MESSAGES[source]
+        check = request_stream(session, ALTITUDE_MESSAGE_IDS[source], name, rate_hz)
+        if check.failed and configured != "auto":
+            return [check], None
+        if check.failed:
+            checks.append(Check(name, WARN, f"auto altitude: {check.detail}"))
+            continue
+        if configured != "auto":
+            return [check], source
+        before = tel.message_counts.get(name, 0)
+        if session.wait(lambda n=name, b=before: tel.message_counts.get(n, 0) > b, wait):
+            checks.append(Check(name, PASS, f"{check.detail}; altitude from {name} (auto: it comes)"))
+            return checks, source
+        checks.append(Check(name, WARN, f"auto altitude: no {name} within {wait:g} s of asking; trying the next"))
+    checks.append(Check("altitude", FAIL, "no altitude message came: asked for "
+                                          + ", ".join(ALTITUDE_MESSAGES[s] for s in order)))
+    return checks, None
+
+
+MOTOR_SETPOINT_PARAM = "SIM_MOTOR_SP"   # our simulator's parameter: 1 = it takes HIL_ACTUATOR_CONTROLS
+
+
+def check_motor_setpoints(session: Session, dialect: AutopilotDialect) -> Check:
+    """``--output motors`` needs a vehicle that takes motor setpoints: our simulator says so in SIM_MOTOR_SP.
+
+    A real PX4 or ArduPilot has no such parameter (and ignores HIL_ACTUATOR_CONTROLS): FAIL, before arming.
+    """
+    got = read_params(session, [MOTOR_SETPOINT_PARAM])
+    if got.get(MOTOR_SETPOINT_PARAM) == 1.0:
+        return Check("motors", PASS, f"the vehicle takes motor setpoints ({MOTOR_SETPOINT_PARAM} 1)")
+    seen = (f"{MOTOR_SETPOINT_PARAM} is {got[MOTOR_SETPOINT_PARAM]:g}" if MOTOR_SETPOINT_PARAM in got
+            else f"no {MOTOR_SETPOINT_PARAM} parameter")
+    return Check("motors", FAIL, f"--output motors: the vehicle does not say it takes motor setpoints ({seen}: "
+                                 "not our simulator); a real PX4/ArduPilot takes no motor setpoints; "
+                                 "use --output rates")
 
 
 def check_signing(session: Session) -> Check:

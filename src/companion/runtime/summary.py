@@ -26,6 +26,13 @@ def build_summary(flight: Flight, code: int, reason: str) -> dict[str, Any]:
     ticks = flight.ticks
     loop["ticks_caught_up"] = ticks.caught_up if ticks is not None else 0
     loop["rate_hz"] = flight.s.rate_hz
+    if flight.vehicle_clock:
+        # steps per vehicle second (the wall-clock figure would be the simulator's pace, not a rate)
+        first, last = flight.meas.first_t, flight.t_last_step
+        steps = flight.stats.steps
+        loop["achieved_rate_hz"] = ((steps - 1) / (last - first)
+                                    if first is not None and last is not None and last > first and steps > 1
+                                    else None)
     names = flight.ctrl.saturation_names
     seq = flight.seq
     scenario = flight.scenario_phase
@@ -45,5 +52,6 @@ def build_summary(flight: Flight, code: int, reason: str) -> dict[str, Any]:
                      "start_t": scenario.t0, "land_t": seq.t_land if seq is not None else None},
         "statustext": [f"{'' if t is None else f'{t:.3f} s '}{text}" for t, _sev, text in tel.statustext],
         "vehicle_events": flight.vehicle_events,
+        "log": flight.log.status(),
         "events": flight.events,
     }

@@ -22,6 +22,8 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_MODE_FLAG_HIL_ENABLED = 32
 MAV_LANDED_STATE_ON_GROUND = 1
 
+RESTART_BACKSTEP = 1.0  # s the vehicle's clock must go back to count as a restart (not reordering)
+
 ALTITUDE_MESSAGES = {"local_position_ned": "LOCAL_POSITION_NED", "altitude": "ALTITUDE",
                      "global_position_int": "GLOBAL_POSITION_INT"}
 ALTITUDE_MESSAGE_IDS = {"local_position_ned": 32, "altitude": 141, "global_position_int": 33}
@@ -59,11 +61,13 @@ class Telemetry:
     landed_state: int | None = None
     vehicle_time: float | None = None   # newest vehicle time seen, s
     vehicle_time_received: float = 0.0  # wall time it was received, s
+    restarts: int = 0                   # times the vehicle's clock went back by more than 1 s (a reboot)
     autopilot: int | None = None        # HEARTBEAT.autopilot (MAV_AUTOPILOT) of the newest heartbeat
     vehicle_type: int | None = None     # HEARTBEAT.type (MAV_TYPE)
     dialect: AutopilotDialect | None = None  # decodes custom_mode once the autopilot is known
     statustext: list[tuple[float | None, int, str]] = field(default_factory=list)
     params: dict[str, float] = field(default_factory=dict)
+    param_types: dict[str, int] = field(default_factory=dict)   # MAV_PARAM_TYPE of each, as reported
     message_counts: dict[str, int] = field(default_factory=dict)
 
     @property
@@ -99,6 +103,10 @@ class Telemetry:
 
     def _time(self, ms: int, now: float) -> float:
         t = ms / 1000.0
+        if self.vehicle_time is not None and t < self.vehicle_time - RESTART_BACKSTEP:
+            # time_boot_ms restarts when the autopilot reboots (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)
+            self.restarts += 1
+            self.vehicle_time = None
         if self.vehicle_time is None or t >= self.vehicle_time:
             self.vehicle_time = t
             self.vehicle_time_received = now
@@ -116,7 +124,7 @@ class Telemetry:
             if all(math.isfinite(v) for v in values) and (self.attitude is None or t > self.attitude.t):
                 self.attitude = Sample(t, values, now)
                 self.attitude_new = True
-        elif kind == ALTITUDE_MESSAGES[self.altitude_source]:
+        elif kind == ALTITUDE_MESSAGES.get(self.altitude_source):
             if kind == "LOCAL_POSITION_NED":
                 z = float(msg.z)
                 t = self._time(msg.time_boot_ms, now)
@@ -147,6 +155,7 @@ class Telemetry:
         elif kind == "PARAM_VALUE":
             name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
             self.params[name.rstrip("\x00")] = float(msg.param_value)
+            self.param_types[name.rstrip("\x00")] = int(msg.param_type)
 
     def vehicle_time_now(self, now: float) -> float | None:
         """Estimate of the vehicle clock at wall time ``now`` (s), from the newest message time."""

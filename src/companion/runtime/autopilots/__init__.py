@@ -5,10 +5,11 @@ A new autopilot is one module here with one class, added to :data:`DIALECTS`.
 
 from __future__ import annotations
 
+from companion.runtime.autopilots.ardupilot import ArduPilot
 from companion.runtime.autopilots.base import AutopilotDialect, ParamRule
 from companion.runtime.autopilots.px4 import Px4
 
-DIALECTS: dict[str, type[AutopilotDialect]] = {cls.name: cls for cls in (Px4,)}
+DIALECTS: dict[str, type[AutopilotDialect]] = {cls.name: cls for cls in (Px4, ArduPilot)}
 
 # MAV_AUTOPILOT names of the values a heartbeat may carry, for the message naming what was seen
 MAV_AUTOPILOT_NAMES = {0: "GENERIC", 3: "ARDUPILOTMEGA", 8: "INVALID", 12: "PX4"}

@@ -30,8 +30,8 @@ class ParamRule:
         What the value means for the companion, for the message that names it.
     acceptable : callable or None
         ``acceptable(value) -> bool``; None for a parameter that is only read and reported.
-    wanted : float or None
-        The value ``--set-params`` writes when the one in force is not acceptable.
+    fix : callable or None
+        ``fix(value) -> value`` that ``--set-params`` writes when the one in force is not acceptable.
     wanted_text : str
         The requirement in words (``"bit 3 (8) set"``, ``"<= 1 s"``).
     """
@@ -39,7 +39,7 @@ class ParamRule:
     name: str
     why: str
     acceptable: Callable[[float], bool] | None = None
-    wanted: float | None = None
+    fix: Callable[[float], float] | None = None
     wanted_text: str = ""
 
     @property
