@@ -55,6 +55,7 @@ from companion.runtime.startup import (
     open_link,
     request_streams,
     sample_rate_check,
+    serial_budget_warnings,
 )
 from companion.runtime.summary import build_summary
 from companion.runtime.telemetry import ALTITUDE_MESSAGES, Telemetry
@@ -210,6 +211,10 @@ class Flight:
         check, dialect = identify_autopilot(session, s.autopilot)
         self._require(check, say_pass=False)
         assert dialect is not None
+        personality = self.cfg.autopilot.personality
+        if personality != dialect.name:
+            self.note(f"the configuration's autopilot.personality is {personality}; flying {dialect.title}'s "
+                      f"flow ({'the heartbeat' if s.autopilot == 'auto' else '--autopilot'} decides)")
         choice = choose_clock(session, s.clock)
         self.prepare(dialect, choice.vehicle_clock)
         tel = self.tel
@@ -226,6 +231,9 @@ class Flight:
             self._require(check)
         assert chosen is not None
         self.altitude_source = chosen
+        for text in serial_budget_warnings(session, s.rate_hz, s.output, chosen):
+            self.events.append(f"warning: {text}")
+            self.printer(f"companion run: warning: {text}")  # said with --quiet too: the link cannot carry it
         self.meas.altitude_interval = round(1e6 / s.rate_hz) * 1e-6
         for check in check_params(session, dialect.param_rules(self.cfg.controller, s.output), s.set_params):
             self._require(check, say_pass=check.item != dialect.hover_param)

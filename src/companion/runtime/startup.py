@@ -299,6 +299,24 @@ def choose_altitude_source(session: Session, dialect: AutopilotDialect, configur
     return checks, None
 
 
+def serial_budget_warnings(session: Session, rate_hz: float, output: str, altitude_source: str) -> list[str]:
+    """On a serial link: the lines that say the streams asked for do not fit its baud rate (issue 8).
+
+    The budget itself is :func:`companion.runtime.bandwidth.companion_link_budget` (a pure function of
+    the deploy work); without that module, or on a network link, there is nothing to say.
+    """
+    ep = session.link.endpoint
+    if ep.kind != "serial":
+        return []
+    try:
+        from companion.runtime import bandwidth
+    except ModuleNotFoundError:
+        return []
+    budget = bandwidth.companion_link_budget(ep.baud, rate_hz, output, altitude_source,
+                                             signed=session.link.signing_key is not None)
+    return list(budget.warnings)
+
+
 MOTOR_SETPOINT_PARAM = "SIM_MOTOR_SP"   # our simulator's parameter: 1 = it takes HIL_ACTUATOR_CONTROLS
 
 
