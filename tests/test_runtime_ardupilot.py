@@ -179,3 +179,45 @@ def test_ardupilot_personality_flies_with_set_params_lands_and_disarms_itself(tm
     assert any("requesting LAND" in e for e in summary["events"])
     tr = read_csv(truth)
     assert tr["armed"][-1] == 0.0 and min(tr["z"]) < -1.5
+
+
+@pytest.mark.e2e
+@pytest.mark.skipif(not ARDUPILOT_SIM, reason="sim-bridge has no ArduPilot personality in this checkout yet "
+                                              "(sim_bridge.ardupilot, from the simproto branch)")
+def test_ardupilot_personality_over_tcp_like_the_sitl(tmp_path):
+    """sim-bridge serves TCP as ArduPilot's SITL does (5760); --autopilot auto picks ArduPilot's flow."""
+    import json
+    import socket
+    import subprocess
+    import sys
+
+    from companion.runtime.flight_log import log_paths, read_csv
+    from test_e2e_runtime import ENV, GUARD, spawn, stop
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
+    sim = spawn([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--autopilot", "ardupilot",
+                 "--mavlink", f"tcpin:127.0.0.1:{port}", "--truth-log", str(truth)])
+    try:
+        give_up = time.monotonic() + 60
+        while time.monotonic() < give_up:  # the server is up once it accepts (then closes) a probe
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                break
+            except OSError:
+                time.sleep(0.1)
+        flown = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--connect", f"tcp:127.0.0.1:{port}",
+                                "--arm", "--output", "rates", "--log", str(log), "--quiet", "--duration", "4",
+                                "--set-params"], env=ENV, capture_output=True, text=True, timeout=GUARD)
+    finally:
+        stop(sim)
+    assert flown.returncode == 0, flown.stderr
+    summary = json.loads(log_paths(log)[2].read_text())
+    events = " | ".join(summary["events"])
+    assert "ArduPilot, mode" in events and "GUIDED_NOGPS accepted" in events
+    assert "altitude from GLOBAL_POSITION_INT" in events  # no LOCAL_POSITION_NED without GPS
+    assert "hover thrust" in events and "MOT_THST_HOVER" in events
+    tr = read_csv(truth)
+    assert tr["armed"][-1] == 0.0 and min(tr["z"]) < -1.5

@@ -10,7 +10,7 @@ import math
 from typing import TYPE_CHECKING
 
 from companion.runtime.loop import TickSource
-from companion.runtime.safety import no_tick
+from companion.runtime.safety import check_not_restarted, no_tick
 
 if TYPE_CHECKING:
     from companion.runtime.flight import Flight
@@ -33,6 +33,8 @@ def run_vehicle_clock(flight: Flight) -> None:
         if tick is None:
             raise no_tick(timeout)
         if dup:
+            # a tick older than the last one answered is a resend, or the clock of a vehicle that restarted
+            check_not_restarted(session.tel)
             stats.duplicate_ticks += 1
             flight.resend_answer()
             continue
