@@ -33,7 +33,8 @@ from companion.core.reference import ReferenceModel
 from companion.runtime import EXIT_INTERRUPTED, EXIT_LINK, EXIT_LOG, EXIT_OK
 from companion.runtime.autopilots import AutopilotDialect
 from companion.runtime.flight_log import FlightLog
-from companion.runtime.link import MavLink, VehicleEvent
+from companion.runtime.frames import VehicleEvent
+from companion.runtime.link import MavLink
 from companion.runtime.loop import LoopStats, TickSource
 from companion.runtime.measurements import MeasurementTracker
 from companion.runtime.outcome import FlightAbort, FlightResult, RunSettings

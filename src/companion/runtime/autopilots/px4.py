@@ -76,7 +76,11 @@ class Px4(AutopilotDialect):
         return link.do_set_mode(MAIN_AUTO, SUB_LAND, label="AUTO.LAND")
 
     def param_rules(self, controller: ControllerConfig, output: str) -> list[ParamRule]:
-        return []
+        if output != "rates":
+            return []
+        # read and reported: PX4 flies the last rate setpoint this long after the companion goes silent
+        return [ParamRule("COM_OF_LOSS_T", "s PX4 flies the last setpoint after the companion goes silent, "
+                                           "then its failsafe")]
 
     def event_text(self, event_id: int) -> str | None:
         return PX4_EVENTS.get(event_id)

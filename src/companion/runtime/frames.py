@@ -1,0 +1,127 @@
+"""Decoding frames without pymavlink's per-frame work: the hot tick messages, and EVENT (#410).
+
+Fast path for the messages every tick brings (DESIGN §3): see :func:`fast_decode_all`. EVENT is not
+in the ``common`` dialect pymavlink ships here, which hands it over as an unknown message with neither
+its CRC nor its signature checked: :func:`decode_event` checks the CRC and unpacks it.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from dataclasses import dataclass
+from typing import Any
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (COMMON.md)
+
+from pymavlink.dialects.v20 import common as mavlink
+
+# Fast path for the messages every tick brings (DESIGN §3: ATTITUDE, LOCAL_POSITION_NED, ALTITUDE,
+# GLOBAL_POSITION_INT, EXTENDED_SYS_STATE, SYSTEM_TIME) and HEARTBEAT: an unsigned MAVLink 2 datagram
+# made only of whole such frames (sim-bridge bundles a tick into one datagram, as PX4 does) is decoded
+# here with one struct unpack per frame, after the same CRC check pymavlink does. Any other datagram
+# (other messages, signed frames, a bad CRC, trailing bytes) goes whole through pymavlink's parser,
+# which also does the counting of bad frames. These messages have no arrays or strings, so the wire
+# order is all there is to reorder.
+_FAST_MESSAGE_IDS = (30, 32, 141, 33, 245, 2, 0)
+_FAST: dict[int, tuple[Any, int, int, tuple[int, ...]]] = {}
+for _mid in _FAST_MESSAGE_IDS:
+    _cls = mavlink.mavlink_map[_mid]
+    if sum(_cls.lengths) == len(_cls.lengths):
+        _FAST[_mid] = (_cls, _cls.unpacker.size, _cls.crc_extra, tuple(_cls.orders))
+_x25crc = mavlink.x25crc
+# pymavlink's x25crc wraps fastcrc's CRC-16/MCRF4XX when it is installed: call it directly (the same
+# function, without building a CRC object per frame).
+_mcrf4xx = getattr(mavlink, "mcrf4xx", None)
+_CRC_EXTRA_BYTE = {mid: bytes((entry[2],)) for mid, entry in _FAST.items()}
+
+
+def _fast_decode(data: bytes) -> Any:
+    """One frame of a hot message from one datagram, or None to use pymavlink's parser."""
+    n = len(data)
+    if n < 12 or data[0] != 0xFD or data[2] != 0:
+        return None
+    plen = data[1]
+    if n != plen + 12:
+        return None
+    msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
+    entry = _FAST.get(msg_id)
+    if entry is None:
+        return None
+    cls, size, crc_extra, order = entry
+    if _mcrf4xx is not None:
+        crc = _mcrf4xx(_CRC_EXTRA_BYTE[msg_id], _mcrf4xx(data[1:10 + plen], 0xFFFF))
+    else:
+        x25 = _x25crc(data[1:10 + plen])
+        x25.accumulate(bytes((crc_extra,)))
+        crc = x25.crc
+    if crc != (data[10 + plen] | (data[11 + plen] << 8)):
+        return None
+    payload = data[10:10 + plen]
+    if plen < size:
+        payload += bytes(size - plen)  # MAVLink 2 trims trailing zeros
+    t = cls.unpacker.unpack(payload[:size])
+    m = cls(*[t[i] for i in order])
+    m._signed = False
+    m._msgbuf = bytearray(data)
+    m._payload = data[6:10 + plen]
+    m._crc = crc
+    m._header = mavlink.MAVLink_header(msg_id, 0, data[3], plen, data[4], data[5], data[6])
+    return m
+
+
+def fast_decode_all(data: bytes) -> list[Any] | None:
+    """Every frame of a datagram made only of whole hot-message frames, or None to use pymavlink."""
+    n = len(data)
+    if n >= 12 and n == data[1] + 12:
+        m = _fast_decode(data)  # the usual case: one frame
+        return None if m is None else [m]
+    out = []
+    i = 0
+    while i < n:
+        if n - i < 12:
+            return None
+        end = i + data[i + 1] + 12
+        if end > n:
+            return None
+        m = _fast_decode(data[i:end])
+        if m is None:
+            return None
+        out.append(m)
+        i = end
+    return out
+
+
+def decode_event(buf: bytes, head: int, plen: int) -> VehicleEvent | None:
+    """EVENT (#410) from a whole MAVLink 2 frame, or None when its CRC is wrong."""
+    if len(buf) < head + plen + 2:
+        return None
+    crc = _x25crc(buf[1:head + plen])
+    crc.accumulate(bytes((EVENT_CRC_EXTRA,)))
+    if crc.crc != (buf[head + plen] | (buf[head + plen + 1] << 8)):
+        return None
+    payload = buf[head:head + plen] + bytes(max(0, _EVENT_LAYOUT.size - plen))  # MAVLink 2 trims zeros
+    event_id, time_ms, seq, _dcomp, _dsys, levels, args = _EVENT_LAYOUT.unpack(payload[:_EVENT_LAYOUT.size])
+    return VehicleEvent(event_id, time_ms, seq, levels, args)
+
+
+
+@dataclass(frozen=True)
+class VehicleEvent:
+    """One EVENT (#410) of the MAVLink events protocol, as PX4 sends takeoff and landing.
+
+    ``event_id`` is the autopilot's event id (PX4: FNV-1a hash of the event's name, component 1 in
+    the top byte); ``time_boot_ms`` the vehicle time it happened; ``log_levels`` 4 bits internal,
+    4 bits external (0 emergency .. 7 debug).
+    """
+
+    event_id: int
+    time_boot_ms: int
+    sequence: int
+    log_levels: int
+    arguments: bytes
+
+
+EVENT_MSG_ID = 410
+EVENT_CRC_EXTRA = 160   # MAVLink common.xml EVENT
+_EVENT_LAYOUT = struct.Struct("<IIHBBB40s")  # id, time, sequence, dest comp, dest sys, log levels, args
