@@ -414,6 +414,7 @@ def test_measured_tilt_beyond_the_envelope_aborts_to_hold_with_5(tmp_path):
 def test_signed_link_flies_and_an_unsigned_companion_is_refused(tmp_path):
     key = tmp_path / "key.hex"
     key.write_text("5f" * 32 + "\n")
+    key.chmod(0o600)  # a key file others can read may be refused, as ssh refuses one
     port = free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
     sim = spawn(sim_cmd(port, truth, "--signing-key", str(key)))

@@ -255,11 +255,11 @@ def test_a_disarm_that_never_shows_is_exit_4_after_its_wall_clock_wait():
 def test_sample_rate_watch_warns_once_then_holds_under_the_minimum():
     watch = SampleRateWatch(250.0, 50.0)
     steps = [k * 0.004 for k in range(1, 1001)]
-    warned = [watch.update(t, k % 2 == 0) for k, t in enumerate(steps[:500])]  # 125 Hz for 2 s
+    warned = [watch.update(t, k // 2) for k, t in enumerate(steps[:500])]  # 125 Hz for 2 s
     assert [w for w in warned if w is not None] == [pytest.approx(125.0, rel=0.02)]  # said once
     with pytest.raises(FlightAbort) as stop:
         for k, t in enumerate(steps[500:]):
-            watch.update(t, k % 10 == 0)  # 25 Hz
+            watch.update(t, 250 + k // 10)  # 25 Hz
     assert stop.value.code == 3 and stop.value.hold and "min_sample_rate (50 Hz)" in stop.value.reason
 
 

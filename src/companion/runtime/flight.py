@@ -298,7 +298,7 @@ class Flight:
         check_attitude_fresh(self.meas.attitude_stale_for(t, now), self.s.link_loss_timeout)
         seq = self.seq
         if seq is not None and seq.flying:
-            low = self.rate_watch.update(t, self.meas.fresh_t == t)
+            low = self.rate_watch.update(t, self.tel.attitude_samples)
             if low is not None:
                 interval_us = round(1e6 / self.s.rate_hz)
                 self.note(f"warning: t={t:.3f} s: ATTITUDE arrives at {low:.1f} Hz, asked for {self.s.rate_hz:g} Hz; "

@@ -180,7 +180,11 @@ class TickSource:
                 return tick, False
             now = self.clock()
             if now >= give_up:
-                return None, False
+                # one last look at the socket: a process descheduled past the deadline has not read it
+                self.inbox.fill()
+                if not self.inbox.has("SYSTEM_TIME"):
+                    return None, False
+                continue
             service()
             self.inbox.link.wait_readable(min(0.02, give_up - now))
             self.inbox.fill()

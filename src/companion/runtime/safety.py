@@ -26,11 +26,12 @@ def check_in_control(tel: Telemetry, control_mode: str, since: float) -> None:
 
 
 class SampleRateWatch:
-    """Fresh attitude per window of loop time while flying (DESIGN §7, stream rate mid-flight).
+    """ATTITUDE samples received per window of loop time while flying (DESIGN §7, stream rate mid-flight).
 
     Under 80 % of the asked rate over a window: :meth:`update` returns the rate measured, once per
     episode, so the caller warns and asks for the stream again. Under ``min_rate`` over a whole
-    window: exit 3 (hold).
+    window: exit 3 (hold). Samples are counted as they arrive (a vehicle-clock step that catches up
+    over several ticks takes several), so the figure is the stream's, not the loop's.
 
     Parameters
     ----------
@@ -47,19 +48,19 @@ class SampleRateWatch:
         self.min_rate = min_rate
         self.window = window
         self.start: float | None = None
-        self.count = 0
+        self.count0 = 0
         self.low = False     # in a low-rate episode (warned already)
 
-    def update(self, t: float, fresh: bool) -> float | None:
-        """Count one step at loop time ``t`` (s); the measured rate (Hz) when a warning is due."""
+    def update(self, t: float, samples: int) -> float | None:
+        """At loop time ``t`` (s) with ``samples`` received so far in all; the rate (Hz) when a warning is due."""
         if self.start is None:
-            self.start = t
-        self.count += int(fresh)
+            self.start, self.count0 = t, samples
+            return None
         span = t - self.start
         if span < self.window - 1e-9:
             return None
-        rate = self.count / span
-        self.start, self.count = t, 0
+        rate = (samples - self.count0) / span
+        self.start, self.count0 = t, samples
         if rate < self.min_rate:
             raise FlightAbort(EXIT_LINK, f"ATTITUDE arrived at {rate:.1f} Hz for {span:.1f} s, under "
                                          f"controller.link.min_sample_rate ({self.min_rate:g} Hz)", hold=True)

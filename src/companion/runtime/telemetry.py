@@ -61,6 +61,7 @@ class Telemetry:
     landed_state: int | None = None
     vehicle_time: float | None = None   # newest vehicle time seen, s
     vehicle_time_received: float = 0.0  # wall time it was received, s
+    attitude_samples: int = 0           # new ATTITUDE samples taken (resends and older ones not counted)
     restarts: int = 0                   # times the vehicle's clock went back by more than 1 s (a reboot)
     autopilot: int | None = None        # HEARTBEAT.autopilot (MAV_AUTOPILOT) of the newest heartbeat
     vehicle_type: int | None = None     # HEARTBEAT.type (MAV_TYPE)
@@ -124,6 +125,7 @@ class Telemetry:
             if all(math.isfinite(v) for v in values) and (self.attitude is None or t > self.attitude.t):
                 self.attitude = Sample(t, values, now)
                 self.attitude_new = True
+                self.attitude_samples += 1
         elif kind == ALTITUDE_MESSAGES.get(self.altitude_source):
             if kind == "LOCAL_POSITION_NED":
                 z = float(msg.z)
