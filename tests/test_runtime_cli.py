@@ -28,6 +28,7 @@ def test_bad_input_exits_2_with_one_line(argv, words, capsys):
 def test_bad_signing_key_and_scenario_files(tmp_path, capsys):
     key = tmp_path / "k.hex"
     key.write_text("not hex")
+    key.chmod(0o600)
     assert main(["run", "--signing-key", str(key)]) == 2
     assert "--signing-key" in capsys.readouterr().err
     sc = tmp_path / "s.yaml"

@@ -172,14 +172,18 @@ def test_signing_drops_unsigned_frames(tmp_path):
     key = bytes(range(32))
     port = free_udp_port()
     link = MavLink(f"udpin:127.0.0.1:{port}", LinkIds(), signing_key=key)
+    notices: list[str] = []
+    link.on_notice = notices.append
     link.open()
     plain, signed = Vehicle(port), Vehicle(port, key=key)
     try:
+        plain.conn.mav.attitude_send(1, 0.5, 0, 0, 0, 0, 0)
         plain.conn.mav.attitude_send(1, 0.5, 0, 0, 0, 0, 0)
         signed.conn.mav.attitude_send(2, 0.1, 0, 0, 0, 0, 0)
         got = pump(link, lambda got: any(m.get_type() == "ATTITUDE" for m in got))
         assert [m.roll for m in got if m.get_type() == "ATTITUDE"] == [pytest.approx(0.1)]
         assert link.counters.rx_bad_signature >= 1
+        assert len(notices) == 1 and "unsigned" in notices[0] and "refused by signing" in notices[0]
         link.heartbeat(force=True)
         hb = signed.recv("HEARTBEAT")
         assert hb.get_signed()
@@ -192,13 +196,20 @@ def test_signing_drops_unsigned_frames(tmp_path):
 def test_signing_key_file(tmp_path):
     good = tmp_path / "key.hex"
     good.write_text("ab" * 32 + "\n")
+    good.chmod(0o600)
     assert read_signing_key(good) == bytes([0xAB]) * 32
     bad = tmp_path / "bad.hex"
     bad.write_text("xyz")
+    bad.chmod(0o600)
     with pytest.raises(ConfigError, match="64 hexadecimal"):
         read_signing_key(bad)
     with pytest.raises(ConfigError, match="no such file"):
         read_signing_key(tmp_path / "missing")
+    readable = tmp_path / "readable.hex"
+    readable.write_text("ab" * 32 + "\n")
+    readable.chmod(0o644)
+    with pytest.raises(ConfigError, match="permissions 0644 are too open"):
+        read_signing_key(readable)
 
 
 def test_tlog_is_readable_by_pymavlink(tmp_path):

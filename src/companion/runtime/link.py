@@ -58,9 +58,19 @@ def read_signing_key(path: str | Path) -> bytes:
     Raises
     ------
     ConfigError
-        Missing file or content that is not 64 hex digits (exit status 2 at the command line).
+        Missing file, a file that others can read or write (as ssh refuses a private key), or content
+        that is not 64 hex digits (exit status 2 at the command line).
     """
     label = str(path)
+    try:
+        mode = Path(path).stat().st_mode
+    except FileNotFoundError:
+        raise ConfigError(label, "--signing-key", "no such file") from None
+    except OSError as exc:
+        raise ConfigError(label, "--signing-key", f"cannot read: {exc}") from None
+    if os.name == "posix" and mode & 0o077:
+        raise ConfigError(label, "--signing-key", f"permissions {mode & 0o777:04o} are too open: a signing key "
+                                                  f"must be readable by its owner only (chmod 600 {label})")
     try:
         text = Path(path).read_text(encoding="ascii").strip()
     except FileNotFoundError:
@@ -219,6 +229,7 @@ class MavLink:
         self._own_src = (ids.system_id, ids.component_id)
         self.vehicle_address: tuple[str, int] | None = None  # UDP: the pinned address of the vehicle
         self._foreign_warned: set[tuple[str, int]] = set()
+        self._rejected_said: set[str] = set()
         # one line for people (a foreign address, once each); an EVENT from the vehicle
         self.on_notice: Callable[[str], None] | None = None
         self.on_event: Callable[[VehicleEvent], None] | None = None
@@ -393,12 +404,26 @@ class MavLink:
                                "(a second vehicle or simulator on this port?)")
         return False
 
+    def _say_rejected(self, msg: Any, addr: tuple[str, int] | None) -> None:
+        """The first frame refused by signing, of each kind (unsigned, wrongly signed), said once."""
+        buf = bytes(getattr(msg, "data", b"") or b"")
+        kind = "signed with another key or replayed" if len(buf) > 2 and buf[0] == 0xFD and buf[2] & 1 \
+            else "unsigned"
+        if kind in self._rejected_said:
+            return
+        self._rejected_said.add(kind)
+        if self.on_notice is not None:
+            where = f" from {addr[0]}:{addr[1]}" if addr is not None else ""
+            self.on_notice(f"warning: a frame {kind}{where} refused by signing (counted in rx_bad_signature; "
+                           "said once per kind)")
+
     def _accept(self, msg: Any, out: list[Any], addr: tuple[str, int] | None = None) -> None:
         c = self.counters
         kind = msg._type
         if kind == "BAD_DATA":
             if "signature" in str(getattr(msg, "reason", "")).lower():
                 c.rx_bad_signature += 1
+                self._say_rejected(msg, addr)
             else:
                 c.rx_bad += 1
             return
