@@ -404,3 +404,35 @@ def test_serial_link_over_a_pseudo_terminal():
         link.close()
         os.close(master)
         os.close(slave)
+
+
+def test_incoming_samples_are_measured_for_a_bench_check(pair):
+    """The start-up step a preflight shows: ATTITUDE's rate, gaps and delay jitter, from real datagrams."""
+    import threading
+
+    from companion.runtime.session import Session
+    from companion.runtime.startup import PASS, WARN, measure_incoming
+    from companion.runtime.telemetry import Telemetry
+
+    link, vehicle, _ = pair
+    session = Session(link, Telemetry())
+    stop = threading.Event()
+
+    def stream() -> None:  # 100 Hz on the vehicle's clock
+        t0 = time.monotonic()
+        k = 0
+        while not stop.is_set():
+            k += 1
+            vehicle.conn.mav.attitude_send(10 * k, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            time.sleep(max(0.0, t0 + 0.01 * k - time.monotonic()))
+
+    sender = threading.Thread(target=stream, daemon=True)
+    sender.start()
+    try:
+        ok = measure_incoming(session, 100.0, span=1.0)
+        slow = measure_incoming(session, 250.0, span=0.5)
+    finally:
+        stop.set()
+        sender.join(5)
+    assert ok.status == PASS and "ATTITUDE at 100.0 Hz (asked 100)" in ok.detail and "jitter p99" in ok.detail
+    assert slow.status == WARN and "(asked 250)" in slow.detail

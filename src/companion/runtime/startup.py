@@ -9,6 +9,7 @@ Every wait here is on the wall clock, through :meth:`Session.wait`.
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 
@@ -346,6 +347,37 @@ def check_signing(session: Session) -> Check:
     if ours:
         return Check("signing", PASS, "MAVLink 2 signing: our frames signed, only signed frames accepted")
     return Check("signing", WARN, "the link is not signed (MAVLink ids can be spoofed; see --signing-key)")
+
+
+def _quantile(values: list[float], p: float) -> float:
+    s = sorted(values)
+    return s[min(len(s) - 1, max(0, math.ceil(p * len(s)) - 1))]
+
+
+def measure_incoming(session: Session, rate_hz: float, span: float = 2.0) -> Check:
+    """ATTITUDE as it arrives over ``span`` s (wall): rate, gaps, and the jitter of its delay.
+
+    The delay is the wall receive time minus the sample's vehicle time; its spread above its minimum
+    (p99) is the jitter a wall-clock loop sees. A lockstep vehicle's time stands still until it is
+    answered: nothing to measure there. Under 80 % of ``rate_hz``: WARN.
+    """
+    tel = session.tel
+    if tel.lockstep:
+        return Check("samples", PASS, "lockstep: the vehicle's time advances with our answers (not measured)")
+    start = session.clock()
+    session.wait(lambda: session.clock() - start >= span, span + 1.0)
+    got = [(w, t) for w, t in tel.attitude_arrivals if w >= start]
+    if len(got) < 3:
+        return Check("samples", FAIL, f"ATTITUDE: {len(got)} samples in {span:g} s")
+    times = [t for _, t in got]
+    rate = (len(got) - 1) / (times[-1] - times[0]) if times[-1] > times[0] else math.nan
+    gaps = [b - a for a, b in itertools.pairwise(times)]
+    delays = [w - t for w, t in got]
+    base = min(delays)
+    jitter = _quantile([d - base for d in delays], 0.99)
+    text = (f"ATTITUDE at {rate:.1f} Hz (asked {rate_hz:g}), gaps p99 {_quantile(gaps, 0.99) * 1e3:.1f} ms, "
+            f"max {max(gaps) * 1e3:.1f} ms; delay jitter p99 {jitter * 1e3:.1f} ms")
+    return Check("samples", PASS if rate >= 0.8 * rate_hz else WARN, text)
 
 
 def sample_rate_check(name: str, count: int, span: float, rate_hz: float) -> Check:

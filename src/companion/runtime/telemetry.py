@@ -62,6 +62,8 @@ class Telemetry:
     vehicle_time: float | None = None   # newest vehicle time seen, s
     vehicle_time_received: float = 0.0  # wall time it was received, s
     attitude_samples: int = 0           # new ATTITUDE samples taken (resends and older ones not counted)
+    # (wall receive time, vehicle time) of the newest ATTITUDE samples, s: their rate, gaps and jitter
+    attitude_arrivals: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=4096))
     restarts: int = 0                   # times the vehicle's clock went back by more than 1 s (a reboot)
     autopilot: int | None = None        # HEARTBEAT.autopilot (MAV_AUTOPILOT) of the newest heartbeat
     vehicle_type: int | None = None     # HEARTBEAT.type (MAV_TYPE)
@@ -126,6 +128,7 @@ class Telemetry:
                 self.attitude = Sample(t, values, now)
                 self.attitude_new = True
                 self.attitude_samples += 1
+                self.attitude_arrivals.append((now, t))
         elif kind == ALTITUDE_MESSAGES.get(self.altitude_source):
             if kind == "LOCAL_POSITION_NED":
                 z = float(msg.z)
