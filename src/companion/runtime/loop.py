@@ -157,6 +157,9 @@ class TickSource:
     def next_tick(self, timeout: float, service: Callable[[], None]) -> tuple[int | None, bool]:
         """Wait up to ``timeout`` s of wall time for a tick.
 
+        A wait that wakes past its deadline gives up without reading the socket again: what queued
+        while this process was stopped (SIGSTOP) is old, and no setpoint is computed from it (DESIGN §7).
+
         Returns
         -------
         (tick_ms, duplicate)
@@ -180,11 +183,7 @@ class TickSource:
                 return tick, False
             now = self.clock()
             if now >= give_up:
-                # one last look at the socket: a process descheduled past the deadline has not read it
-                self.inbox.fill()
-                if not self.inbox.has("SYSTEM_TIME"):
-                    return None, False
-                continue
+                return None, False
             service()
             self.inbox.link.wait_readable(min(0.02, give_up - now))
             self.inbox.fill()
