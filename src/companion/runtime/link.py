@@ -7,7 +7,12 @@ runtime waits for a command's acknowledgement before it answers the current tick
 
 Filtering (DESIGN §3): telemetry is accepted only from the vehicle's (system, component); our own
 echoes and frames addressed to someone else are dropped and counted; malformed frames (bad CRC,
-bad signature, garbage) are counted and dropped, never raised.
+bad signature, garbage) are counted and dropped, never raised. On UDP the vehicle is pinned to the
+address it was first heard from: frames claiming its ids from any other address are counted as
+foreign (and said once), never believed, and everything we send goes to the pinned address only
+(pymavlink's udpin would answer every address it has heard). Messages our dialect does not know
+(PX4's events protocol, 410 EVENT and 411 CURRENT_EVENT_SEQUENCE, 436 CURRENT_MODE, ...) are counted
+by id apart from foreign frames; EVENT is decoded (CRC checked) and handed to ``on_event``.
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.config import ConfigError
+from companion.runtime.connection import Endpoint, parse_connect
+from companion.runtime.frames import EVENT_MSG_ID, VehicleEvent, decode_event, fast_decode_all
 
 MAV_RESULT_NAMES = {
     mavlink.MAV_RESULT_ACCEPTED: "ACCEPTED",
@@ -41,82 +48,6 @@ MAV_RESULT_NAMES = {
 }
 
 
-# Fast path for the messages every tick brings (DESIGN §3: ATTITUDE, LOCAL_POSITION_NED, ALTITUDE,
-# GLOBAL_POSITION_INT, EXTENDED_SYS_STATE, SYSTEM_TIME) and HEARTBEAT: an unsigned MAVLink 2 datagram
-# made only of whole such frames (sim-bridge bundles a tick into one datagram, as PX4 does) is decoded
-# here with one struct unpack per frame, after the same CRC check pymavlink does. Any other datagram
-# (other messages, signed frames, a bad CRC, trailing bytes) goes whole through pymavlink's parser,
-# which also does the counting of bad frames. These messages have no arrays or strings, so the wire
-# order is all there is to reorder.
-_FAST_MESSAGE_IDS = (30, 32, 141, 33, 245, 2, 0)
-_FAST: dict[int, tuple[Any, int, int, tuple[int, ...]]] = {}
-for _mid in _FAST_MESSAGE_IDS:
-    _cls = mavlink.mavlink_map[_mid]
-    if sum(_cls.lengths) == len(_cls.lengths):
-        _FAST[_mid] = (_cls, _cls.unpacker.size, _cls.crc_extra, tuple(_cls.orders))
-_x25crc = mavlink.x25crc
-# pymavlink's x25crc wraps fastcrc's CRC-16/MCRF4XX when it is installed: call it directly (the same
-# function, without building a CRC object per frame).
-_mcrf4xx = getattr(mavlink, "mcrf4xx", None)
-_CRC_EXTRA_BYTE = {mid: bytes((entry[2],)) for mid, entry in _FAST.items()}
-
-
-def _fast_decode(data: bytes) -> Any:
-    """One frame of a hot message from one datagram, or None to use pymavlink's parser."""
-    n = len(data)
-    if n < 12 or data[0] != 0xFD or data[2] != 0:
-        return None
-    plen = data[1]
-    if n != plen + 12:
-        return None
-    msg_id = data[7] | (data[8] << 8) | (data[9] << 16)
-    entry = _FAST.get(msg_id)
-    if entry is None:
-        return None
-    cls, size, crc_extra, order = entry
-    if _mcrf4xx is not None:
-        crc = _mcrf4xx(_CRC_EXTRA_BYTE[msg_id], _mcrf4xx(data[1:10 + plen], 0xFFFF))
-    else:
-        x25 = _x25crc(data[1:10 + plen])
-        x25.accumulate(bytes((crc_extra,)))
-        crc = x25.crc
-    if crc != (data[10 + plen] | (data[11 + plen] << 8)):
-        return None
-    payload = data[10:10 + plen]
-    if plen < size:
-        payload += bytes(size - plen)  # MAVLink 2 trims trailing zeros
-    t = cls.unpacker.unpack(payload[:size])
-    m = cls(*[t[i] for i in order])
-    m._signed = False
-    m._msgbuf = bytearray(data)
-    m._payload = data[6:10 + plen]
-    m._crc = crc
-    m._header = mavlink.MAVLink_header(msg_id, 0, data[3], plen, data[4], data[5], data[6])
-    return m
-
-
-def _fast_decode_all(data: bytes) -> list[Any] | None:
-    """Every frame of a datagram made only of whole hot-message frames, or None to use pymavlink."""
-    n = len(data)
-    if n >= 12 and n == data[1] + 12:
-        m = _fast_decode(data)  # the usual case: one frame
-        return None if m is None else [m]
-    out = []
-    i = 0
-    while i < n:
-        if n - i < 12:
-            return None
-        end = i + data[i + 1] + 12
-        if end > n:
-            return None
-        m = _fast_decode(data[i:end])
-        if m is None:
-            return None
-        out.append(m)
-        i = end
-    return out
-
-
 class LinkError(RuntimeError):
     """The link could not be opened (port busy, bad address, device missing)."""
 
@@ -127,9 +58,19 @@ def read_signing_key(path: str | Path) -> bytes:
     Raises
     ------
     ConfigError
-        Missing file or content that is not 64 hex digits (exit status 2 at the command line).
+        Missing file, a file that others can read or write (as ssh refuses a private key), or content
+        that is not 64 hex digits (exit status 2 at the command line).
     """
     label = str(path)
+    try:
+        mode = Path(path).stat().st_mode
+    except FileNotFoundError:
+        raise ConfigError(label, "--signing-key", "no such file") from None
+    except OSError as exc:
+        raise ConfigError(label, "--signing-key", f"cannot read: {exc}") from None
+    if os.name == "posix" and mode & 0o077:
+        raise ConfigError(label, "--signing-key", f"permissions {mode & 0o777:04o} are too open: a signing key "
+                                                  f"must be readable by its owner only (chmod 600 {label})")
     try:
         text = Path(path).read_text(encoding="ascii").strip()
     except FileNotFoundError:
@@ -153,13 +94,21 @@ class LinkCounters:
     rx_bad: int = 0             # malformed frames (bad CRC, garbage, truncated)
     rx_bad_signature: int = 0   # unsigned or wrongly signed while signing is on
     rx_foreign: int = 0         # from another system/component, or addressed to someone else
+    rx_foreign_address: int = 0  # the vehicle's ids from another network address than the pinned one
+    rx_unknown: int = 0         # from the vehicle, a message id the common dialect does not have
     rx_echo: int = 0            # our own frames coming back
     tx_messages: int = 0
     commands_sent: int = 0
     command_retries: int = 0
 
-    def as_dict(self) -> dict[str, int]:
-        return dict(self.__dict__)
+    unknown_ids: dict[int, int] = field(default_factory=dict)  # message id -> count (rx_unknown)
+
+    def as_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = dict(self.__dict__)
+        d["unknown_ids"] = {str(k): v for k, v in sorted(self.unknown_ids.items())}
+        return d
+
+
 
 
 @dataclass
@@ -189,6 +138,19 @@ class CommandTransaction:
     @property
     def accepted(self) -> bool:
         return self.result == mavlink.MAV_RESULT_ACCEPTED
+
+    def outcome(self, waited: float | None = None) -> str:
+        """What happened, in words: ``ACCEPTED``, ``DENIED``, ``not acknowledged within 2.0 s``, ...
+
+        ``waited`` is how long (wall s) the caller waited for a command still pending; None when it
+        did not wait.
+        """
+        if self.result is None:
+            return ("sent, not waited for" if waited is None
+                    else f"not acknowledged within {waited:.1f} s")
+        if self.result == self.TIMEOUT:
+            return f"no acknowledgement after {self.confirmation + 1} attempts"
+        return self.result_name
 
     @property
     def result_name(self) -> str:
@@ -249,6 +211,7 @@ class MavLink:
                  tlog: str | Path | None = None, command_timeout: float = 0.5, command_retries: int = 3,
                  clock: Callable[[], float] = time.monotonic) -> None:
         self.url = url
+        self.endpoint: Endpoint = parse_connect(url)  # ConfigError (exit 2) when malformed
         self.ids = ids
         self.signing_key = signing_key
         self.tlog_path = Path(tlog) if tlog is not None else None
@@ -261,9 +224,17 @@ class MavLink:
         self._pending: dict[int, CommandTransaction] = {}
         self._last_heartbeat_sent = -1e9
         self.last_rx = None  # monotonic time of the last accepted vehicle message
-        self._is_udp = False
+        self._is_udp = self.endpoint.is_udp
         self._vehicle_src = (ids.vehicle_system_id, ids.vehicle_component_id)
         self._own_src = (ids.system_id, ids.component_id)
+        self.vehicle_address: tuple[str, int] | None = None  # UDP: the pinned address of the vehicle
+        self._foreign_warned: set[tuple[str, int]] = set()
+        self._rejected_said: set[str] = set()
+        # one line for people (a foreign address, once each); an EVENT from the vehicle
+        self.on_notice: Callable[[str], None] | None = None
+        self.on_event: Callable[[VehicleEvent], None] | None = None
+        self.tlog_error: str | None = None
+        self.on_tlog_error: Callable[[str], None] | None = None
 
     # ------------------------------------------------------------------ open / close
     def open(self) -> None:
@@ -272,25 +243,29 @@ class MavLink:
         Raises
         ------
         LinkError
-            The port is busy, the address is invalid or the device cannot be opened.
+            The port is busy, the TCP connection is refused, the device cannot be opened.
         """
-        url = self.url
-        self._is_udp = url.startswith(("udp:", "udpin:", "udpout:", "udpbcast:"))
-        if url.startswith(("udpin:", "udp:")):
-            try:
-                host, port = url.split(":", 1)[1].rsplit(":", 1)
-                _probe_udp_bind(host, int(port))
-            except ValueError:
-                raise LinkError(f"bad UDP address {url!r} (expected udpin:HOST:PORT)") from None
+        ep = self.endpoint
+        if ep.kind == "udpin":
+            _probe_udp_bind(ep.host, ep.port)
         try:
             self.conn = mavutil.mavlink_connection(
-                url, source_system=self.ids.system_id, source_component=self.ids.component_id,
-                dialect="common", autoreconnect=False)
-        except (OSError, ValueError) as exc:
-            raise LinkError(f"cannot open {url}: {exc}") from None
-        except Exception as exc:  # pyserial and friends raise their own types
-            raise LinkError(f"cannot open {url}: {exc}") from None
+                ep.pymavlink_device, baud=ep.baud or 115200, source_system=self.ids.system_id,
+                source_component=self.ids.component_id, dialect="common", autoreconnect=False,
+                retries=0)  # one TCP attempt: no "Connection refused sleeping" retries
+        except ConnectionRefusedError:
+            raise LinkError(f"TCP connection to {ep.host}:{ep.port} refused: nothing listens there "
+                            "(is the vehicle's MAVLink TCP server up?)") from None
+        except OSError as exc:
+            what = f"serial device {ep.device}" if ep.kind == "serial" else str(ep)
+            raise LinkError(f"cannot open {what}: {exc.strerror or exc}") from None
+        except Exception as exc:  # pyserial's SerialException and friends
+            what = f"serial device {ep.device}" if ep.kind == "serial" else str(ep)
+            code = exc.args[0] if exc.args and isinstance(exc.args[0], int) else None
+            raise LinkError(f"cannot open {what}: {os.strerror(code) if code else exc}") from None
         self.conn.mav.robust_parsing = True
+        if self._is_udp:
+            self.conn.clients = set()  # nothing is sent until the vehicle's address is pinned
         if self.signing_key is not None:
             # allow_unsigned_callback None: only frames signed with our key are accepted.
             self.conn.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=None)
@@ -300,7 +275,10 @@ class MavLink:
     def close(self) -> None:
         """Close the socket and the tlog (idempotent)."""
         if self._tlog is not None:
-            self._tlog.close()
+            try:
+                self._tlog.close()
+            except OSError:
+                pass
             self._tlog = None
         if self.conn is not None:
             try:
@@ -329,7 +307,17 @@ class MavLink:
     def _log_frame(self, buf: bytes | bytearray) -> None:
         if self._tlog is not None:
             usec = int(time.time() * 1.0e6) & ~3
-            self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
+            try:
+                self._tlog.write(struct.pack(">Q", usec) + bytes(buf))
+            except OSError as exc:  # disk full, file-size limit: the tlog ends, the flight goes on
+                tlog, self._tlog = self._tlog, None
+                try:
+                    tlog.close()
+                except OSError:
+                    pass
+                self.tlog_error = f"cannot write {self.tlog_path}: {exc.strerror or exc}; the tlog ends there"
+                if self.on_tlog_error is not None:
+                    self.on_tlog_error(self.tlog_error)
 
     # ------------------------------------------------------------------ receive
     def receive(self, max_datagrams: int = 10000) -> list[Any]:
@@ -348,23 +336,31 @@ class MavLink:
         mav = conn.mav
         # the fast path needs whole datagrams and no signing (signed frames must be checked)
         fast = self._is_udp and self.signing_key is None and mav.buf_len() == 0
+        sock = conn.port if self._is_udp else None
+        addr: tuple[str, int] | None = None
         for _ in range(max_datagrams):
             try:
-                data = conn.recv() if self._is_udp else conn.recv(4096)
+                if sock is not None:
+                    # recvfrom ourselves: pymavlink's recv would add every sender to its answer list
+                    data, addr = sock.recvfrom(65535)
+                else:
+                    data = conn.recv(4096)
+            except (BlockingIOError, InterruptedError):
+                break
             except OSError:
                 break
             if not data:
                 break
             if fast:
-                msgs = _fast_decode_all(data)
+                msgs = fast_decode_all(data)
                 if msgs is not None:
                     for msg in msgs:
-                        self._accept(msg, out)
+                        self._accept(msg, out, addr)
                     continue
             try:
                 msg = mav.parse_char(data)
                 while msg is not None:
-                    self._accept(msg, out)
+                    self._accept(msg, out, addr)
                     # parse what is left only when something is (the usual datagram holds one frame)
                     msg = mav.parse_char(b"") if mav.buf_len() > 0 else None
             except Exception:  # robust parsing returns BAD_DATA; anything else is also just bad bytes
@@ -387,14 +383,52 @@ class MavLink:
         mav.expected_length = mavlink.HEADER_LEN_V1 + 2
         mav.have_prefix_error = False
 
-    def _accept(self, msg: Any, out: list[Any]) -> None:
+    def _from_vehicle_address(self, addr: tuple[str, int] | None) -> bool:
+        """Pin the vehicle's UDP address on its first frame; False for its ids from another address."""
+        if addr is None:
+            return True  # TCP or serial: one peer
+        if self.vehicle_address is None:
+            self.vehicle_address = addr
+            if self.endpoint.kind == "udpin" and self.conn is not None:
+                self.conn.clients = {addr}  # pymavlink's udpin then answers this address only
+            return True
+        if addr == self.vehicle_address:
+            return True
+        self.counters.rx_foreign_address += 1
+        if addr not in self._foreign_warned:
+            self._foreign_warned.add(addr)
+            if self.on_notice is not None:
+                pinned = self.vehicle_address
+                self.on_notice(f"warning: frames with the vehicle's ids from {addr[0]}:{addr[1]}, not from "
+                               f"the vehicle's address {pinned[0]}:{pinned[1]}: counted as foreign, never believed "
+                               "(a second vehicle or simulator on this port?)")
+        return False
+
+    def _say_rejected(self, msg: Any, addr: tuple[str, int] | None) -> None:
+        """The first frame refused by signing, of each kind (unsigned, wrongly signed), said once."""
+        buf = bytes(getattr(msg, "data", b"") or b"")
+        kind = "signed with another key or replayed" if len(buf) > 2 and buf[0] == 0xFD and buf[2] & 1 \
+            else "unsigned"
+        if kind in self._rejected_said:
+            return
+        self._rejected_said.add(kind)
+        if self.on_notice is not None:
+            where = f" from {addr[0]}:{addr[1]}" if addr is not None else ""
+            self.on_notice(f"warning: a frame {kind}{where} refused by signing (counted in rx_bad_signature; "
+                           "said once per kind)")
+
+    def _accept(self, msg: Any, out: list[Any], addr: tuple[str, int] | None = None) -> None:
         c = self.counters
         kind = msg._type
         if kind == "BAD_DATA":
             if "signature" in str(getattr(msg, "reason", "")).lower():
                 c.rx_bad_signature += 1
+                self._say_rejected(msg, addr)
             else:
                 c.rx_bad += 1
+            return
+        if kind.startswith("UNKNOWN_"):
+            self._accept_unknown(msg, addr)
             return
         header = msg._header
         src = (header.srcSystem, header.srcComponent)
@@ -403,6 +437,8 @@ class MavLink:
                 c.rx_echo += 1
             else:
                 c.rx_foreign += 1
+            return
+        if not self._from_vehicle_address(addr):
             return
         if hasattr(msg, "target_system"):
             target_sys = msg.target_system
@@ -417,6 +453,40 @@ class MavLink:
         if kind == "COMMAND_ACK":
             self._on_ack(msg)
         out.append(msg)
+
+    def _accept_unknown(self, msg: Any, addr: tuple[str, int] | None) -> None:
+        """A frame whose id the common dialect lacks: pymavlink checks neither its CRC nor its signature."""
+        c = self.counters
+        buf = bytes(msg.get_msgbuf())
+        v2 = len(buf) >= 12 and buf[0] == 0xFD
+        if v2:
+            plen, src, msg_id, head = buf[1], (buf[5], buf[6]), buf[7] | (buf[8] << 8) | (buf[9] << 16), 10
+            signed = bool(buf[2] & 1)
+        elif len(buf) >= 8 and buf[0] == 0xFE:
+            plen, src, msg_id, head, signed = buf[1], (buf[3], buf[4]), buf[5], 6, False
+        else:
+            c.rx_bad += 1
+            return
+        if src != self._vehicle_src:
+            if src == self._own_src:
+                c.rx_echo += 1
+            else:
+                c.rx_foreign += 1
+            return
+        if self.signing_key is not None and not (
+                signed and self.conn.mav.check_signature(bytearray(buf), src[0], src[1])):
+            c.rx_bad_signature += 1
+            return
+        if not self._from_vehicle_address(addr):
+            return
+        c.rx_unknown += 1
+        c.unknown_ids[msg_id] = c.unknown_ids.get(msg_id, 0) + 1
+        if self._tlog is not None:
+            self._log_frame(buf)
+        if msg_id == EVENT_MSG_ID and self.on_event is not None:
+            event = decode_event(buf, head, plen)
+            if event is not None:
+                self.on_event(event)
 
     # ------------------------------------------------------------------ send
     def send(self, msg: Any) -> None:
@@ -532,6 +602,12 @@ class MavLink:
         """PARAM_REQUEST_READ of one parameter by name."""
         self.send(self.conn.mav.param_request_read_encode(
             self.ids.vehicle_system_id, self.ids.vehicle_component_id, name.encode("ascii"), -1))
+
+    def set_param(self, name: str, value: float, param_type: int = mavlink.MAV_PARAM_TYPE_REAL32) -> None:
+        """PARAM_SET of one parameter (the vehicle answers with PARAM_VALUE, the value in force)."""
+        self.send(self.conn.mav.param_set_encode(
+            self.ids.vehicle_system_id, self.ids.vehicle_component_id, name.encode("ascii"), float(value),
+            int(param_type)))
 
     def send_rates(self, time_boot_ms: int, rates: tuple[float, float, float], thrust: float) -> None:
         """SET_ATTITUDE_TARGET, type_mask 128 (ignore attitude): body rates rad/s FRD, thrust 0..1."""

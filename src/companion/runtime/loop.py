@@ -157,6 +157,9 @@ class TickSource:
     def next_tick(self, timeout: float, service: Callable[[], None]) -> tuple[int | None, bool]:
         """Wait up to ``timeout`` s of wall time for a tick.
 
+        A wait that wakes past its deadline gives up without reading the socket again: what queued
+        while this process was stopped (SIGSTOP) is old, and no setpoint is computed from it (DESIGN §7).
+
         Returns
         -------
         (tick_ms, duplicate)

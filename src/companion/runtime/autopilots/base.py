@@ -30,8 +30,8 @@ class ParamRule:
         What the value means for the companion, for the message that names it.
     acceptable : callable or None
         ``acceptable(value) -> bool``; None for a parameter that is only read and reported.
-    wanted : float or None
-        The value ``--set-params`` writes when the one in force is not acceptable.
+    fix : callable or None
+        ``fix(value) -> value`` that ``--set-params`` writes when the one in force is not acceptable.
     wanted_text : str
         The requirement in words (``"bit 3 (8) set"``, ``"<= 1 s"``).
     """
@@ -39,7 +39,7 @@ class ParamRule:
     name: str
     why: str
     acceptable: Callable[[float], bool] | None = None
-    wanted: float | None = None
+    fix: Callable[[float], float] | None = None
     wanted_text: str = ""
 
     @property
@@ -104,6 +104,10 @@ class AutopilotDialect(ABC):
     def param_rules(self, controller: ControllerConfig, output: str) -> list[ParamRule]:
         """The parameters to read before the flight, and what the flight needs of them."""
         return []
+
+    def event_text(self, event_id: int) -> str | None:
+        """Words for an EVENT (#410) id this autopilot sends, or None for one it does not name."""
+        return None
 
     def altitude_order(self, configured: str) -> tuple[str, ...]:
         """Altitude sources to try: the configured one alone, or the dialect's order for ``auto``."""
