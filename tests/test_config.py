@@ -193,3 +193,22 @@ def test_sim_bridge_autopilot_flag_with_an_unknown_profile_exits_2():
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
     assert "--autopilot" in proc.stderr and "px5" in proc.stderr and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize(("value", "key"), [
+    ("controller.observr.epsilon=0.1", "controller.observr"),              # a typo on the way to the key
+    ("controller.observer.epsilon.x=1", "controller.observer.epsilon.x"),  # through a number
+    ("controller.observer={epsilon: 0}", "controller.observer.epsilon"),   # inside a mapping it set
+    ("controller.observer=5", "controller.observer"),
+])
+def test_a_bad_set_is_blamed_on_set_not_on_the_bundled_file(value, key, capsys):
+    assert main(["run", "--set", value]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"companion run: error: --set: {key}: "), err
+    assert "paper_vehicle.yaml" not in err and "\n" not in err
+
+
+def test_a_bad_file_value_beside_a_good_set_is_still_the_files(write_config, capsys):
+    path = write_config(_set("controller.observer.epsilon", -1.0))
+    assert main(["run", "--config", str(path), "--set", "controller.observer.alpha1=9"]) == 2
+    assert f"{path}: controller.observer.epsilon: must be positive" in capsys.readouterr().err

@@ -19,10 +19,12 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "design": ("companion.design_report", "print the controller and observer design for a configuration"),
     "run": ("companion.runtime.run_command", "fly the vehicle over MAVLink with the HGO controller"),
     "demo": ("companion.runtime.demo_command",
-             "launch the simulator and fly the bundled scenario in lockstep, with metrics and plots"),
+             "launch the simulator and fly a scenario (the bundled one by default) in lockstep, "
+             "with metrics and plots"),
 }
 
 EXIT_USAGE = 2
+EXIT_INTERRUPTED = 130  # DESIGN §3a; Ctrl-C outside a flight (a flight handles its own signals)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -48,16 +50,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``companion`` console script; returns the exit status."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if getattr(args, "_run", None) is None:
-        parser.print_help(sys.stderr)
-        return EXIT_USAGE
+    command: str | None = None  # known once the arguments are parsed
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        command = args.command
+        if getattr(args, "_run", None) is None:
+            parser.print_help(sys.stderr)
+            return EXIT_USAGE
         return int(args._run(args))
     except ConfigError as exc:
-        print(f"companion {args.command}: error: {exc}", file=sys.stderr)
+        print(f"companion {command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"companion{f' {command}' if command else ''}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

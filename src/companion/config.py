@@ -730,8 +730,11 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
         if section not in wanted:
             raise ConfigError(where, dotted, f"this program does not read the {section} section "
                               "(it reads " + ", ".join(wanted) + ")")
-        _set_dotted(raw, dotted, value)
-        labels[dotted] = given_labels.get(dotted, "override")
+        try:
+            _set_dotted(raw, dotted, value)
+        except ConfigError as exc:
+            raise ConfigError(where, exc.key, exc.problem) from None
+        labels[dotted] = where
     if isinstance(raw["autopilot"], str):  # an override named a profile (--set autopilot=NAME)
         where = labels.get("autopilot", origin["autopilot"])
         raw["autopilot"], origin["autopilot"] = resolve_autopilot_section(raw["autopilot"], where)
@@ -744,10 +747,24 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
             if check is not None:
                 check(built[name], source)
         except ConfigError as exc:
-            if exc.key in labels:  # the bad value came from a flag, not from the file
-                raise ConfigError(labels[exc.key], exc.key, exc.problem) from None
+            flag = _override_label(exc.key, labels)
+            if flag is not None:  # the bad value came from a flag, not from the file
+                raise ConfigError(flag, exc.key, exc.problem) from None
             raise
     return Config(source=label, overridden=labels, **built)
+
+
+def _override_label(key: str, labels: typing.Mapping[str, str]) -> str | None:
+    """The flag to blame for an error at dotted ``key``, or None when the file is to blame.
+
+    An override is to blame when it set ``key`` itself, a mapping that holds ``key``
+    (``--set controller.observer={epsilon: 0}``), or a key below ``key`` that it created on its way
+    (``--set controller.observr.epsilon=0.1`` makes the unknown key ``controller.observr``).
+    """
+    for dotted, flag in labels.items():
+        if key == dotted or key.startswith((dotted + ".", dotted + "[")) or dotted.startswith(key + "."):
+            return flag
+    return None
 
 
 def to_dict(config: Any) -> Any:

@@ -16,7 +16,7 @@ from companion.core.design import (
     build_design,
     observer_discretization,
     sampled_loop_matrix,
-    sampled_step_deviation,
+    sampled_step_deviations,
     spectral_radius,
     validate,
 )
@@ -76,9 +76,9 @@ def design_summary(vehicle: VehicleConfig, controller: ControllerConfig, design:
     deviation = {}
     for corr in ("current", "previous"):
         deviation[corr] = {
-            name: (math.degrees(sampled_step_deviation(design, ch, step_rad, T, nominal, corr)) if ch < 3
-                   else sampled_step_deviation(design, ch, 1.0, T, nominal, corr))
-            for ch, name in enumerate(CHANNELS)
+            name: math.degrees(value) if ch < 3 else value
+            for ch, (name, value) in enumerate(zip(CHANNELS, sampled_step_deviations(
+                design, np.array([step_rad, step_rad, step_rad, 1.0]), T, nominal, corr), strict=True))
         }
     return {
         "loop_rate_hz": controller.loop_rate_hz,
@@ -154,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = {"controller.loop_rate_hz": args.rate} if args.rate is not None else None
     config = load_config(args.config, sections=("vehicle", "controller"), overrides=overrides,
                          override_labels={"controller.loop_rate_hz": "--rate"})
-    for warning in validate(config):
+    for warning in validate(config, flight=False):
         print(f"companion design: warning: {warning}", file=sys.stderr)
     design = build_design(config.vehicle, config.controller)
     summary = design_summary(config.vehicle, config.controller, design)

@@ -20,6 +20,19 @@ from companion.core.model import N_OUTPUTS, N_STATES, POSITION_STATES, LinearMod
 # The discrete observer is accurate while the fastest observer pole moves less than this per sample.
 OBSERVER_POLE_STEP_LIMIT = 0.5
 MATCHING_TOLERANCE = 1e-9
+# Highest loop rate a design is computed for, Hz. No loop can fly faster than 1 kHz (ATTITUDE's
+# time_boot_ms counts whole milliseconds, see FLIGHT_PERIOD_QUANTUM_US); ten times that still shows
+# how the sampled loop approaches the continuous design, and keeps the discrete poles (1 − ρ ≈ 1 rad/s
+# × T) far enough from 1 for the stability verdict to mean something in double precision.
+MAX_DESIGN_RATE_HZ = 10_000.0
+# A control period that can be flown is a whole number of milliseconds: ATTITUDE carries the sample
+# time in whole ms (time_boot_ms), the vehicle-clock loop takes dt from those times, and sim-bridge
+# refuses (DENIED) any other ATTITUDE interval; it must also be a whole number of physics steps.
+FLIGHT_PERIOD_QUANTUM_US = 1000
+MAX_FLIGHT_PERIOD_US = 1_000_000   # sim-bridge's longest control period (1 s)
+# The step-response checks evaluate the sampled loop at most this many times (every sample up to
+# 1 kHz over their 8 s; above, every k-th sample), so they cost the same at any rate.
+MAX_STEP_EVALUATIONS = 8000
 
 
 class DesignError(ValueError):
@@ -179,31 +192,92 @@ def sampled_loop_matrix(design: Design, period: float, nominal_model: bool,
     return sampled_loop(design, period, nominal_model, correction)[0]
 
 
+def power_and_sum(M: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """M^count and Σ_{j<count} M^j by binary doubling (about 2·log2(count) products).
+
+    Parameters
+    ----------
+    M : ndarray, shape (n, n)
+    count : int
+        At least 1.
+
+    Returns
+    -------
+    power, total : ndarray, shape (n, n)
+        With them, ``count`` steps of z⁺ = M·z + v (v constant) are z ← power·z + total·v.
+    """
+    if count < 1:
+        raise ValueError(f"count must be at least 1, got {count}")
+    n = M.shape[0]
+    power, total = np.eye(n), np.zeros((n, n))          # the accumulated block: 0 steps so far
+    base_power, base_total = M.copy(), np.eye(n)        # a block of 1 step, doubled each round
+    while True:
+        if count & 1:
+            # the accumulated steps, then the base block's: P_b·P_a and P_b·S_a + S_b
+            power, total = base_power @ power, base_power @ total + base_total
+        count >>= 1
+        if not count:
+            return power, total
+        base_power, base_total = base_power @ base_power, base_power @ base_total + base_total
+
+
+def sampled_step_deviations(design: Design, amplitudes: np.ndarray, period: float, nominal_model: bool,
+                            correction: str = "current", duration: float = 8.0) -> np.ndarray:
+    """Largest deviation of each channel's sampled step response from the continuous reference model.
+
+    For each channel separately: noise-free linear plant, observer and plant starting at rest and
+    agreeing, a step of ``amplitudes[channel]`` (rad, or m for altitude) at t = 0, compared with the
+    exactly discretized reference model for ``duration`` s.
+
+    The loop is evaluated at every sample when the run has at most :data:`MAX_STEP_EVALUATIONS`
+    samples (every rate up to 1 kHz for 8 s) and at every k-th sample otherwise,
+    k = ⌈samples / MAX_STEP_EVALUATIONS⌉ (a grid of 1 ms at most: the responses are smooth on that
+    scale, their fastest poles being 100 rad/s). Each evaluation is exact: k samples at once are
+    z ← M^k·z + (Σ_{j<k} M^j)·N·r. The cost is therefore the same at any rate.
+
+    Parameters
+    ----------
+    amplitudes : ndarray, shape (4,)
+        Step per channel (roll, pitch, yaw in rad; altitude in m).
+
+    Returns
+    -------
+    ndarray, shape (4,)
+        max |x_channel − x_ref,channel| over the evaluated samples (rad, or m).
+    """
+    amplitudes = np.asarray(amplitudes, dtype=float)
+    M, N = sampled_loop(design, period, nominal_model, correction)
+    samples = round(duration / period)
+    stride = max(1, math.ceil(samples / MAX_STEP_EVALUATIONS))
+    M_k, S_k = power_and_sum(M, stride) if stride > 1 else (M, None)
+    ref = zoh(design.A_r, design.B_r, period * stride)
+    R = np.diag(amplitudes)                      # one column per channel's step experiment
+    drive = N @ R if S_k is None else S_k @ (N @ R)
+    drive_ref = ref.Gamma @ R
+    Z = np.zeros((M.shape[0], 4))
+    X = np.zeros((design.A_r.shape[0], 4))
+    rows = np.array(POSITION_STATES)
+    cols = np.arange(4)
+    worst = np.zeros(4)
+    for _ in range(samples // stride):
+        Z = M_k @ Z + drive
+        X = ref.Phi @ X + drive_ref
+        np.maximum(worst, np.abs(Z[rows, cols] - X[rows, cols]), out=worst)
+    return worst
+
+
 def sampled_step_deviation(design: Design, channel: int, amplitude: float, period: float,
                            nominal_model: bool, correction: str = "current", duration: float = 8.0) -> float:
-    """Largest deviation of the sampled loop's step response from the continuous reference model.
-
-    Noise-free linear plant, observer and plant starting at rest and agreeing, a step of ``amplitude``
-    (rad or m) on ``channel`` (0 roll … 3 altitude) at t = 0, compared at every sample for ``duration``.
+    """Largest deviation of one channel's sampled step response (see :func:`sampled_step_deviations`).
 
     Returns
     -------
     float
         max |x_channel − x_ref,channel| over the samples (rad or m).
     """
-    M, N = sampled_loop(design, period, nominal_model, correction)
-    ref = zoh(design.A_r, design.B_r, period)
-    r = np.zeros(4)
-    r[channel] = amplitude
-    z = np.zeros(16)
-    xr = np.zeros(8)
-    i = POSITION_STATES[channel]
-    worst = 0.0
-    for _ in range(round(duration / period)):
-        z = M @ z + N @ r
-        xr = ref.Phi @ xr + ref.Gamma @ r
-        worst = max(worst, abs(z[i] - xr[i]))
-    return worst
+    amplitudes = np.zeros(4)
+    amplitudes[channel] = amplitude
+    return float(sampled_step_deviations(design, amplitudes, period, nominal_model, correction, duration)[channel])
 
 
 def spectral_radius(M: np.ndarray) -> float:
@@ -233,13 +307,72 @@ def mixer_matrix(vehicle: VehicleConfig) -> np.ndarray:
     return M
 
 
-def validate(config: Config) -> list[str]:
-    """Check what the schema alone cannot: mixer invertible, sampled loop stable.
+def flight_period_step_ms(physics_rate_hz: float) -> int:
+    """Smallest flyable control period, ms: whole milliseconds that are whole physics steps.
+
+    Parameters
+    ----------
+    physics_rate_hz : float
+        The simulator's physics rate (a whole number of Hz; the configuration enforces it).
+    """
+    return 1000 // math.gcd(1000, int(physics_rate_hz))
+
+
+def _typable(rate: float) -> bool:
+    """True when ``rate`` has a short exact decimal form (its period in µs then comes out whole)."""
+    return abs(float(f"{rate:.6g}") - rate) < 1e-9 * rate
+
+
+def flight_rate_problem(rate_hz: float, physics_rate_hz: float) -> str | None:
+    """Why a loop rate cannot be flown, in words, or None when it can.
+
+    A flyable rate has a period of a whole number of milliseconds (ATTITUDE's time_boot_ms counts
+    whole ms and the vehicle-clock loop takes dt from it; sim-bridge DENIES any other ATTITUDE
+    interval) that is also a whole number of physics steps, and at most 1 s (DESIGN §3).
+
+    Parameters
+    ----------
+    rate_hz : float
+        The loop rate asked for, Hz.
+    physics_rate_hz : float
+        The simulator's physics rate, Hz (``sim.physics_rate_hz``).
+    """
+    step_ms = flight_period_step_ms(physics_rate_hz)
+    period_us = 1e6 / rate_hz
+    whole_us = round(period_us)
+    quantum = step_ms * FLIGHT_PERIOD_QUANTUM_US
+    if abs(period_us - whole_us) <= 1e-6 and whole_us % quantum == 0 and 0 < whole_us <= MAX_FLIGHT_PERIOD_US:
+        return None
+    candidates = [1e6 / (k * quantum) for k in range(1, MAX_FLIGHT_PERIOD_US // quantum + 1)]
+    typable = [r for r in candidates if _typable(r)]
+    faster = [r for r in typable if r > rate_hz]
+    slower = [r for r in typable if r < rate_hz]
+    nearest = ([min(faster)] if faster else []) + ([max(slower)] if slower else [])
+    rule = ("a whole number of milliseconds" if step_ms == 1 else
+            f"a whole number of milliseconds and of physics steps ({1e3 / physics_rate_hz:g} ms): "
+            f"a multiple of {step_ms} ms")
+    if period_us > MAX_FLIGHT_PERIOD_US:
+        what = f"a period of {period_us / 1e6:g} s, longer than the longest (1 s)"
+    else:
+        what = (f"a period of {period_us:.6g} microseconds, not {rule}" if step_ms == 1
+                else f"a period of {period_us:.6g} microseconds; it must be {rule}")
+    return (f"{rate_hz:g} Hz is {what} (ATTITUDE time stamps count whole ms and sim-bridge refuses "
+            f"other intervals); possible: {1000 / step_ms:g}/n Hz for a whole n, e.g. "
+            + ", ".join(f"{r:g}" for r in typable[:8])
+            + (f"; nearest {' and '.join(f'{r:g}' for r in sorted(nearest))} Hz" if nearest else ""))
+
+
+def validate(config: Config, *, flight: bool = True) -> list[str]:
+    """Check what the schema alone cannot: loop rate in bounds, mixer invertible, sampled loop stable.
 
     Parameters
     ----------
     config : Config
-        The loaded configuration (its vehicle and controller sections are checked).
+        The loaded configuration (its vehicle and controller sections are checked, and the sim
+        section's physics rate for the loop rate).
+    flight : bool
+        True for a rate that is to be flown (``companion run``, ``companion demo``): a rate that
+        :func:`flight_rate_problem` refuses is an error. False for ``companion design``: a warning.
 
     Returns
     -------
@@ -249,9 +382,22 @@ def validate(config: Config) -> list[str]:
     Raises
     ------
     ConfigError
-        Singular rotor layout, or a loop rate at which the sampled closed loop is unstable.
+        A loop rate above :data:`MAX_DESIGN_RATE_HZ` (or not flyable, with ``flight``), a singular rotor
+        layout, or a loop rate at which the sampled closed loop is unstable.
     """
     vehicle, controller = config.vehicle, config.controller
+    source = config.source_of("controller.loop_rate_hz")
+    rate = controller.loop_rate_hz
+    if rate > MAX_DESIGN_RATE_HZ:
+        raise ConfigError(source, "controller.loop_rate_hz",
+                          f"must be at most {MAX_DESIGN_RATE_HZ:g} Hz, got {rate:g} (no loop flies faster "
+                          f"than 1000 Hz: ATTITUDE time stamps count whole milliseconds)")
+    warnings = []
+    problem = flight_rate_problem(rate, config.sim.physics_rate_hz)
+    if problem is not None:
+        if flight:
+            raise ConfigError(source, "controller.loop_rate_hz", problem)
+        warnings.append(f"{source}: controller.loop_rate_hz: cannot be flown: {problem}")
     M = mixer_matrix(vehicle)
     row_norms = np.linalg.norm(M, axis=1)
     # rows have very different scales (b vs l·b vs d): compare them after normalising each
@@ -259,10 +405,8 @@ def validate(config: Config) -> list[str]:
         raise ConfigError(config.source_of("vehicle.rotors"), "vehicle.rotors",
                           "the rotor layout gives a singular mixer: thrust, roll, pitch and yaw "
                           "cannot be set independently")
-    warnings = []
     design = build_design(vehicle, controller)
     rho = spectral_radius(sampled_loop_matrix(design, design.sample_period, controller.observer.nominal_model))
-    source = config.source_of("controller.loop_rate_hz")
     if not rho < 1.0:
         raise ConfigError(source, "controller.loop_rate_hz",
                           f"at {controller.loop_rate_hz:g} Hz the sampled closed loop (observer + law) is "
