@@ -62,12 +62,31 @@ def test_ramp_interpolates_from_the_value_at_its_start():
                                   {"at": 1, "channel": "roll", "kind": "step", "to": 2}]}, "segments[1].at"),
     ({"duration": 5, "segments": [{"at": float("nan"), "channel": "roll", "kind": "step", "to": 1}]},
      "segments[0].at"),
+    # a segment at or after the end would never be flown (issue 8: it was silently ignored)
+    ({"duration": 5, "segments": [{"at": 0, "channel": "altitude", "kind": "step", "to": 1},
+                                  {"at": 5, "channel": "roll", "kind": "step", "to": 2}]}, "segments[1].at"),
+    ({"duration": 5, "segments": [{"at": 7.5, "channel": "yaw", "kind": "ramp", "to": 2, "over": 1}]},
+     "segments[0].at"),
 ])
 def test_bad_scenarios_name_the_key(data, key):
     with pytest.raises(ConfigError) as info:
         parse_scenario(data, "sc.yaml")
     assert info.value.key == key
     assert str(info.value).startswith("sc.yaml: ")
+
+
+def test_a_segment_after_the_end_is_refused_in_words_and_a_ramp_past_it_is_allowed(tmp_path, capsys):
+    from companion.cli import main
+
+    late = tmp_path / "late.yaml"
+    late.write_text("duration: 10\nsegments:\n  - {at: 12, channel: roll, kind: step, to: 5}\n")
+    assert main(["run", "--scenario", str(late)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == (f"companion run: error: {late}: segments[0].at: 12 s is not before the end of the scenario "
+                   "(duration 10 s): it would never be flown")
+    sc = parse_scenario({"duration": 10, "segments": [{"at": 9, "channel": "yaw", "kind": "ramp", "to": 20,
+                                                       "over": 4}]})
+    assert sc.channel_value("yaw", 10.0) == pytest.approx(math.radians(5.0))
 
 
 def test_missing_file_and_bad_yaml(tmp_path):

@@ -14,7 +14,9 @@ altitude in metres up relative to the takeoff point. :meth:`Scenario.command_at`
 the controller command ``[roll, pitch, yaw, z]`` with z NED (down).
 
 Every channel starts at 0 (level, takeoff heading, takeoff altitude). A ramp runs from the value the
-channel has at its ``at`` to ``to`` over ``over`` seconds. Segments of one channel must not overlap.
+channel has at its ``at`` to ``to`` over ``over`` seconds. Segments of one channel must not overlap,
+and every segment starts before ``duration`` (a later one would never be flown; a ramp may run past
+it and is then cut short by the landing).
 """
 
 from __future__ import annotations
@@ -165,6 +167,11 @@ def parse_scenario(data: Any, source: str = "<memory>") -> Scenario:
         at = _number(raw["at"], source, f"{key}.at")
         if at < 0:
             raise ConfigError(source, f"{key}.at", f"must be at least 0, got {at:g}")
+        if at >= duration:
+            # refused rather than warned: a file that says one thing and flies another is a mistake,
+            # and the file is checked before anything flies (`--duration` may still cut a scenario short)
+            raise ConfigError(source, f"{key}.at", f"{at:g} s is not before the end of the scenario "
+                              f"(duration {duration:g} s): it would never be flown")
         channel = raw["channel"]
         if channel not in CHANNELS:
             raise ConfigError(source, f"{key}.channel", f"must be one of {', '.join(CHANNELS)}, got {channel!r}")
