@@ -157,14 +157,17 @@ def compute_metrics(flight: Mapping[str, Sequence[Any]], truth: Mapping[str, Seq
 
 
 def metrics_table(m: FlightMetrics) -> str:
-    """A short human table: angles in degrees, z in m (the summary keeps SI)."""
-    lines = [f"{'channel':8s} {'max |true-ref|':>15s} {'rms':>9s} {'rms rate-est err':>17s}"]
+    """A short human table, one unit per quantity: angles in deg and their rates in deg/s, z in m and m/s.
+
+    (The summary files keep SI: rad, rad/s, m, m/s.)
+    """
+    lines = [f"{'channel':8s} {'max |true-ref|':>15s} {'rms':>11s} {'rms rate-est err':>17s}"]
     for ch, v in m.channels.items():
         if ch == "z":
-            lines.append(f"{'z':8s} {v['max_ref_deviation']:12.4f} m  {v['rms_ref_deviation']:7.4f} m "
+            lines.append(f"{'z':8s} {v['max_ref_deviation']:12.4f} m  {v['rms_ref_deviation']:9.4f} m  "
                          f"{v['rms_rate_estimate_error']:11.4f} m/s")
         else:
             lines.append(f"{ch:8s} {math.degrees(v['max_ref_deviation']):11.3f} deg "
-                         f"{math.degrees(v['rms_ref_deviation']):7.3f} deg"
-                         f"{v['rms_rate_estimate_error']:11.4f} rad/s")
+                         f"{math.degrees(v['rms_ref_deviation']):9.3f} deg"
+                         f"{math.degrees(v['rms_rate_estimate_error']):11.3f} deg/s")
     return "\n".join(lines)

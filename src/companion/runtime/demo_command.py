@@ -1,18 +1,29 @@
-"""`companion demo`: start `sim-bridge --lockstep` on a free port and fly the bundled scenario with it.
+"""`companion demo`: start `sim-bridge --lockstep` on a free port and fly a scenario with it.
 
 For each output (motors, rates or both) it launches the simulator as a separate process, runs the
 companion in this process on the vehicle clock, then computes the truth-based figures of DESIGN §3a
 (:mod:`companion.metrics`) into ``OUT/summary.json``, prints a short table and, with matplotlib
-installed, saves plots like the paper's Figures 3–5 (estimates against truth, tracking against the
-reference model) and the altitude.
+installed, saves the figures of :mod:`companion.plots` (like the paper's Figures 3–5, and altitude).
+
+Before anything starts, the configuration is checked as both programs will read it (all four
+sections, the loop rate against the simulator's physics rate) and so is the scenario: a mistake is
+one line and exit 2, not a simulator that never answers. Should the simulator still exit during
+start-up, the flight is abandoned at once and the simulator's last line is shown.
+
+Ctrl-C (SIGINT) or SIGTERM stops the demo as `companion run` stops a flight: the flight in progress
+lands (a second signal holds and exits at once), the next output is not flown, and the demo exits
+130. The simulator runs in its own session, so the terminal's Ctrl-C reaches only the demo, which
+stops the simulator itself once the companion is done with it.
 
 Files in the output folder, per output X: ``flight_X.csv`` (+ ``.timing.csv``, ``.summary.json``),
-``truth_X.csv``, ``sim_X.log`` (the simulator's stderr), ``fig3_roll_X.png`` ... and ``summary.json``.
+``truth_X.csv``, ``sim_X.log`` (the simulator's output), ``fig3_roll_X.png`` ... and ``summary.json``.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import ctypes
 import json
 import math
 import os
@@ -21,13 +32,20 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
 
-from companion.config import ConfigError, load_config
-from companion.metrics import FlightMetrics, compute_metrics, metrics_table
+from companion.config import SECTIONS, Config, ConfigError, load_config
+from companion.core.design import validate
+from companion.metrics import compute_metrics, metrics_table
+from companion.runtime import EXIT_INTERRUPTED, EXIT_START, EXIT_USAGE
 from companion.runtime.flight_log import log_paths, read_csv, strict_json
+from companion.scenario import load_scenario
+
+SIM_STOP_TIMEOUT = 30.0   # s for the simulator to stop after SIGINT before it is killed
+_PR_SET_PDEATHSIG = 1     # Linux prctl: a signal for the child when its parent dies
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -40,6 +58,56 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, metavar="N", help="simulator noise seed")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
     parser.add_argument("--quiet", action="store_true", help="no progress lines from the companion")
+
+
+def check_inputs(args: argparse.Namespace) -> Config:
+    """Everything both programs will read, checked before anything is started.
+
+    Returns
+    -------
+    Config
+        All four sections, as the simulator (vehicle, autopilot, sim) and the companion (vehicle,
+        controller, autopilot) will load them.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file (or flag) and the key: any section, the loop rate (also against
+        ``sim.physics_rate_hz``), ``--seed``, the scenario.
+    """
+    overrides = {} if args.seed is None else {"sim.seed": args.seed}
+    cfg = load_config(args.config, sections=SECTIONS, overrides=overrides, override_labels={"sim.seed": "--seed"})
+    for warning in validate(cfg):   # a rate the simulator would refuse is an error here
+        print(f"companion demo: warning: {warning}", file=sys.stderr)
+    load_scenario(args.scenario)
+    return cfg
+
+
+class _Interrupts:
+    """SIGINT/SIGTERM while the demo runs: a flight in progress lands; elsewhere the demo stops.
+
+    During a flight the signal goes to the flight (land; a second one: hold and exit). Outside one it
+    raises KeyboardInterrupt, except while ``deferred`` (stopping the simulator, writing the summary),
+    when it is only counted.
+    """
+
+    def __init__(self) -> None:
+        self.count = 0
+        self.flight: Any = None
+        self.deferred = False
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        self.count += 1
+        if self.flight is not None:
+            self.flight.request_stop(signum, frame)
+        elif not self.deferred:
+            raise KeyboardInterrupt
+
+
+def _die_with_parent() -> None:
+    """In the simulator's process before exec: SIGTERM it if the demo dies (Linux; elsewhere nothing)."""
+    with contextlib.suppress(Exception):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def free_udp_port() -> int:
@@ -65,8 +133,34 @@ def _run_args(args: argparse.Namespace, port: int, output: str, log: Path) -> ar
     return parser.parse_args(argv)
 
 
-def fly_one(args: argparse.Namespace, output: str, out_dir: Path) -> dict[str, Any]:
-    """One lockstep flight; returns its part of the demo summary."""
+def _last_line(path: Path) -> str:
+    lines = [ln.strip() for ln in path.read_text(encoding="utf-8", errors="replace").splitlines() if ln.strip()]
+    return lines[-1] if lines else "(no output)"
+
+
+def _watch_start(sim: subprocess.Popen, flight: Any, died: threading.Event, done: threading.Event) -> None:
+    """Until the flight loop runs: if the simulator exits, say so and abandon the flight's start-up."""
+    while not done.is_set() and not flight.loop_started:
+        if sim.poll() is not None:
+            died.set()
+            flight.stop_requested = max(flight.stop_requested, 1)   # ends the start-up wait at once
+            return
+        done.wait(0.05)
+
+
+def _stop_simulator(sim: subprocess.Popen) -> None:
+    if sim.poll() is None:
+        sim.send_signal(signal.SIGINT)   # its normal stop: counters printed, truth log complete
+    try:
+        sim.wait(timeout=SIM_STOP_TIMEOUT)
+    except subprocess.TimeoutExpired:
+        sim.kill()
+        sim.wait()
+
+
+def fly_one(args: argparse.Namespace, output: str, out_dir: Path, cfg: Config, interrupts: _Interrupts,
+            parts: dict[str, Any]) -> dict[str, Any]:
+    """One lockstep flight; its part of the demo summary goes into ``parts[output]`` as soon as it is known."""
     from companion.runtime import run_command
 
     port = free_udp_port()
@@ -79,35 +173,53 @@ def fly_one(args: argparse.Namespace, output: str, out_dir: Path) -> dict[str, A
         cmd += ["--config", args.config]
     if args.seed is not None:
         cmd += ["--seed", str(args.seed)]
-    run_args = _run_args(args, port, output, log)
-    flight = run_command.build_flight(run_args)  # ConfigError before anything is started
+    died = threading.Event()
+
+    def printer(line: str) -> None:
+        if not died.is_set():   # the simulator's own line says why, below
+            print(line, file=sys.stderr, flush=True)
+
+    flight = run_command.build_flight(_run_args(args, port, output, log), printer=printer)
     print(f"demo: {output}: sim-bridge --lockstep on udp {port}, companion on the vehicle clock", flush=True)
-    env = dict(os.environ, MAVLINK20="1")
-    with open(sim_log, "w", encoding="utf-8") as err:
-        sim = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err)
+    env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
+    done = threading.Event()
+    with open(sim_log, "w", encoding="utf-8") as sim_out:
+        sim = subprocess.Popen(cmd, env=env, stdout=sim_out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                               start_new_session=True, preexec_fn=_die_with_parent)
+        watch = threading.Thread(target=_watch_start, args=(sim, flight, died, done), daemon=True)
+        watch.start()
         start = time.monotonic()
+        interrupts.flight = flight
         try:
             result = flight.run()
         finally:
+            interrupts.flight = None
+            interrupts.deferred = True
             wall = time.monotonic() - start
-            if sim.poll() is None:
-                sim.send_signal(signal.SIGINT)
-            try:
-                sim.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                sim.kill()
-                sim.wait()
-    sim_text = sim_log.read_text(encoding="utf-8", errors="replace")
-    fallbacks = re.search(r"lockstep fallbacks (\d+)", sim_text)
+            done.set()
+            watch.join()
+            _stop_simulator(sim)
+            interrupts.deferred = False
     part: dict[str, Any] = {"exit_code": result.code, "exit_reason": result.reason, "wall_s": wall,
                             "sim_exit_code": sim.returncode,
-                            "lockstep_fallbacks": int(fallbacks.group(1)) if fallbacks else None,
                             "files": {"flight": log.name, "truth": truth.name, "sim_log": sim_log.name}}
+    parts[output] = part   # kept should the metrics or plots be interrupted
+    if died.is_set():
+        last = _last_line(sim_log)
+        part["exit_code"] = EXIT_USAGE if sim.returncode == EXIT_USAGE else EXIT_START
+        part["exit_reason"] = f"sim-bridge exited during start-up (status {sim.returncode}): {last}"
+        part["simulator_failed"] = True
+        print(f"companion demo: {output}: sim-bridge exited during start-up (status {sim.returncode}): {last}",
+              file=sys.stderr, flush=True)
+        return part
+    fallbacks = re.search(r"lockstep fallbacks (\d+)", sim_log.read_text(encoding="utf-8", errors="replace"))
+    part["lockstep_fallbacks"] = int(fallbacks.group(1)) if fallbacks else None
+    if result.code == EXIT_INTERRUPTED:
+        part["interrupted"] = True
     if not truth.exists() or result.code != 0:
         print(f"demo: {output}: companion exit {result.code}: {result.reason}", file=sys.stderr)
         return part
     flight_cols, truth_cols = read_csv(log), read_csv(truth)
-    cfg = load_config(args.config, sections=("vehicle", "controller"))
     m = compute_metrics(flight_cols, truth_cols, cfg.controller)
     sim_t = float(truth_cols["t"][-1])
     part["sim_s"] = sim_t
@@ -120,64 +232,27 @@ def fly_one(args: argparse.Namespace, output: str, out_dir: Path) -> dict[str, A
           f"lockstep fallbacks {part['lockstep_fallbacks']}")
     print(metrics_table(m))
     if not args.no_plots:
-        part["plots"] = save_plots(m, output, out_dir)
+        part["plots"] = save_plots(flight_cols, truth_cols, cfg, output, out_dir)
     return part
 
 
-def save_plots(m: FlightMetrics, output: str, out_dir: Path) -> list[str]:
-    """Figures 3–5 of the paper (roll, pitch, yaw) and the altitude, as PNG; [] without matplotlib."""
-    try:
-        import matplotlib
+def save_plots(flight: dict[str, list[Any]], truth: dict[str, list[Any]], cfg: Config, output: str,
+               out_dir: Path) -> list[str]:
+    """The figures of :mod:`companion.plots` as PNG; [] (and a line saying why) without matplotlib."""
+    from companion import plots
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
+    try:
+        import matplotlib  # noqa: F401
     except ImportError:
         print("demo: matplotlib is not installed (pip install 'hgo-companion[plot]'): no plots")
         return []
-    s = m.series
-    t = s["t"] - s["t"][0]
-    names = []
-    for fig_no, ch in ((3, "roll"), (4, "pitch"), (5, "yaw"), (6, "z")):
-        angle = ch != "z"
-        k = (180.0 / math.pi) if angle else 1.0
-        sign = 1.0 if angle else -1.0  # altitude up for people
-        unit = "deg" if angle else "m"
-        rate_unit = "deg/s" if angle else "m/s"
-        label = ch if angle else "altitude"
-        fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
-        ax = axes[0]
-        ax.plot(t, sign * k * s[f"cmd_{ch}"], "k:", lw=1, label="command")
-        ax.plot(t, sign * k * s[f"ref_{ch}"], "C1--", lw=1.5, label="reference model")
-        ax.plot(t, sign * k * s[f"true_{ch}"], "C0", lw=1, label="true")
-        ax.set_ylabel(f"{label} ({unit})")
-        ax.legend(loc="best", fontsize=8)
-        ax.set_title(f"Fig. {fig_no}-like: {label}, output {output}")
-        ax = axes[1]
-        ax.plot(t, sign * k * s[f"est_{ch}_rate"], "C3", lw=0.6, alpha=0.6, label="HGO estimate")
-        ax.plot(t, sign * k * s[f"true_{ch}_rate"], "C0", lw=1.2, label="true rate")
-        ax.set_ylabel(f"{label} rate ({rate_unit})")
-        ax.legend(loc="best", fontsize=8)
-        ax = axes[2]
-        dev = s[f"true_{ch}"] - s[f"ref_{ch}"]
-        if ch == "yaw":
-            dev = (dev + math.pi) % (2 * math.pi) - math.pi
-        ax.plot(t, sign * k * (s[f"est_{ch}"] - s[f"true_{ch}"]), "C4", lw=0.5, alpha=0.5,
-                label="estimate − true")
-        ax.plot(t, sign * k * dev, "C2", lw=1.5, label="true − reference")
-        ax.set_ylabel(f"error ({unit})")
-        ax.set_xlabel("time since arming (s)")
-        ax.legend(loc="best", fontsize=8)
-        fig.tight_layout()
-        name = f"fig{fig_no}_{label}_{output}.png"
-        fig.savefig(out_dir / name, dpi=110)
-        plt.close(fig)
-        names.append(name)
-    return names
+    return plots.save_flight_figures(plots.flight_series(flight, truth, cfg.controller), out_dir, output)
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of `companion demo`; returns 0 when every flight ended well."""
+    """Entry point of `companion demo`: the first non-zero exit status of its flights, else 0."""
     out_dir = Path(args.out_dir)
+    cfg = check_inputs(args)   # ConfigError (exit 2) before anything is created or started
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -186,12 +261,30 @@ def run(args: argparse.Namespace) -> int:
     summary: dict[str, Any] = {"scenario": args.scenario or "bundled", "config": args.config or "bundled",
                                "outputs": {}}
     code = 0
-    for output in outputs:
-        part = fly_one(args, output, out_dir)
-        summary["outputs"][output] = part
-        if part["exit_code"] != 0:
-            code = part["exit_code"]
-    (out_dir / "summary.json").write_text(json.dumps(strict_json(summary), indent=2, sort_keys=True,
-                                                     default=float, allow_nan=False) + "\n", encoding="utf-8")
-    print(f"\ndemo: logs, summary.json and plots in {out_dir}/")
+    interrupts = _Interrupts()
+    previous = {sig: signal.signal(sig, interrupts) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for output in outputs:
+            part = fly_one(args, output, out_dir, cfg, interrupts, summary["outputs"])
+            if part["exit_code"] != 0 and code == 0:
+                code = part["exit_code"]
+            if interrupts.count or part.get("simulator_failed"):
+                break
+    except KeyboardInterrupt:
+        pass   # between flights, or in the metrics or plots: stop here
+    finally:
+        interrupts.deferred = True
+        if interrupts.count:
+            summary["interrupted"] = True
+            code = code or EXIT_INTERRUPTED
+        (out_dir / "summary.json").write_text(json.dumps(strict_json(summary), indent=2, sort_keys=True,
+                                                         default=float, allow_nan=False) + "\n", encoding="utf-8")
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    not_flown = [o for o in outputs if o not in summary["outputs"]]
+    if interrupts.count:
+        print("\ndemo: interrupted" + (f"; not flown: {', '.join(not_flown)}" if not_flown else ""),
+              file=sys.stderr)
+    plotted = any(part.get("plots") for part in summary["outputs"].values())
+    print(f"\ndemo: logs, summary.json{' and plots' if plotted else ''} in {out_dir}/")
     return code
