@@ -323,6 +323,18 @@ def _typable(rate: float) -> bool:
     return abs(float(f"{rate:.6g}") - rate) < 1e-9 * rate
 
 
+def flyable_rates(physics_rate_hz: float) -> list[float]:
+    """The flyable loop rates that are short decimals (so a user can type them), fastest first, Hz.
+
+    1000/n Hz for periods of n whole ms that are whole physics steps, up to 1 s, keeping those whose
+    period in µs comes out whole from the decimal (1000, 500, 250, 200, 125, 100, 62.5, 50, ...);
+    333.33… Hz flies too but cannot be typed exactly.
+    """
+    quantum = flight_period_step_ms(physics_rate_hz) * FLIGHT_PERIOD_QUANTUM_US
+    candidates = (1e6 / (k * quantum) for k in range(1, MAX_FLIGHT_PERIOD_US // quantum + 1))
+    return [r for r in candidates if _typable(r)]
+
+
 def flight_rate_problem(rate_hz: float, physics_rate_hz: float) -> str | None:
     """Why a loop rate cannot be flown, in words, or None when it can.
 
@@ -343,8 +355,7 @@ def flight_rate_problem(rate_hz: float, physics_rate_hz: float) -> str | None:
     quantum = step_ms * FLIGHT_PERIOD_QUANTUM_US
     if abs(period_us - whole_us) <= 1e-6 and whole_us % quantum == 0 and 0 < whole_us <= MAX_FLIGHT_PERIOD_US:
         return None
-    candidates = [1e6 / (k * quantum) for k in range(1, MAX_FLIGHT_PERIOD_US // quantum + 1)]
-    typable = [r for r in candidates if _typable(r)]
+    typable = flyable_rates(physics_rate_hz)
     faster = [r for r in typable if r > rate_hz]
     slower = [r for r in typable if r < rate_hz]
     nearest = ([min(faster)] if faster else []) + ([max(slower)] if slower else [])
