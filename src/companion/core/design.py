@@ -249,21 +249,46 @@ def sampled_step_deviations(design: Design, amplitudes: np.ndarray, period: floa
     M, N = sampled_loop(design, period, nominal_model, correction)
     samples = round(duration / period)
     stride = max(1, math.ceil(samples / MAX_STEP_EVALUATIONS))
-    M_k, S_k = power_and_sum(M, stride) if stride > 1 else (M, None)
+    M_k, S_k = power_and_sum(M, stride)
     ref = zoh(design.A_r, design.B_r, period * stride)
     R = np.diag(amplitudes)                      # one column per channel's step experiment
-    drive = N @ R if S_k is None else S_k @ (N @ R)
-    drive_ref = ref.Gamma @ R
-    Z = np.zeros((M.shape[0], 4))
-    X = np.zeros((design.A_r.shape[0], 4))
-    rows = np.array(POSITION_STATES)
-    cols = np.arange(4)
+    rows, cols = np.array(POSITION_STATES), np.arange(4)
+    loop = _BlockStepper(M_k, S_k @ (N @ R))
+    reference = _BlockStepper(ref.Phi, ref.Gamma @ R)
     worst = np.zeros(4)
-    for _ in range(samples // stride):
-        Z = M_k @ Z + drive
-        X = ref.Phi @ X + drive_ref
-        np.maximum(worst, np.abs(Z[rows, cols] - X[rows, cols]), out=worst)
+    left = samples // stride
+    while left > 0:
+        count = min(left, _BLOCK)
+        Z, X = loop.advance(count), reference.advance(count)   # (count, n, 4): the next `count` evaluations
+        worst = np.maximum(worst, np.max(np.abs(Z[:, rows, cols] - X[:, rows, cols]), axis=0))
+        left -= count
     return worst
+
+
+_BLOCK = 64   # evaluations per vectorized block
+
+
+class _BlockStepper:
+    """z⁺ = F·z + d (d constant, z from 0), ``count`` steps at a time: all of them in one product.
+
+    With F^j and Σ_{i<j} F^i precomputed for j = 1.._BLOCK, the states after the next j steps are
+    F^j·z + (Σ_{i<j} F^i)·d, which numpy evaluates for every j at once.
+    """
+
+    def __init__(self, F: np.ndarray, d: np.ndarray) -> None:
+        n = F.shape[0]
+        powers = np.empty((_BLOCK + 1, n, n))
+        powers[0] = np.eye(n)
+        for j in range(1, _BLOCK + 1):
+            powers[j] = F @ powers[j - 1]
+        self.powers = powers[1:]                           # F^j, j = 1.._BLOCK
+        self.drives = np.cumsum(powers[:-1], axis=0) @ d   # (Σ_{i<j} F^i)·d, j = 1.._BLOCK
+        self.z = np.zeros_like(d)
+
+    def advance(self, count: int) -> np.ndarray:
+        states = self.powers[:count] @ self.z + self.drives[:count]
+        self.z = states[-1]
+        return states
 
 
 def sampled_step_deviation(design: Design, channel: int, amplitude: float, period: float,
