@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -194,3 +195,20 @@ def test_metrics_table_uses_degrees_per_second_for_angle_rates(short_demo):
                         load_config().controller)
     lines = metrics_table(m).splitlines()
     assert lines[1].split()[0] == "roll" and lines[1].endswith("deg/s") and lines[4].endswith("m/s")
+
+
+def test_demo_help_says_it_takes_a_scenario(capsys):
+    from companion.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["demo", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "fly a scenario (the bundled one by default)" in text and "--scenario FILE" in text
+
+
+def test_the_demo_folder_is_not_committed_by_accident():
+    root = Path(__file__).resolve().parent.parent
+    if shutil.which("git") is None or not (root / ".git").exists():
+        pytest.skip("not a git checkout")
+    proc = subprocess.run(["git", "-C", str(root), "check-ignore", "-q", "demo_out/summary.json"], timeout=30)
+    assert proc.returncode == 0   # .gitignore has demo_out/
