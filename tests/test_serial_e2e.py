@@ -88,7 +88,17 @@ def test_serial_lockstep_flight_follows_the_reference_model(serial_flights, outp
         assert 0.85 * planned < relayed / flown.sim_time < 1.02 * planned
 
 
-@pytest.mark.xfail(strict=True, reason="needs branches simproto and runtime (the start-up bandwidth check)")
+def _runtime_checks_the_budget() -> bool:
+    """True once the runtime asks companion.runtime.bandwidth at start-up (branch runtime, issue 8)."""
+    try:
+        from companion.runtime.startup import serial_budget_warnings  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@pytest.mark.xfail(not _runtime_checks_the_budget(), strict=True,
+                   reason="needs branches simproto and runtime (the start-up bandwidth check)")
 def test_a_line_too_slow_for_the_streams_is_warned_about(tmp_path):
     flown, _ = fly_serial(tmp_path, "rates", 57_600, "--duration", "0.5")
     assert flown.code == 0, flown.stderr

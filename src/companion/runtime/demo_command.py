@@ -138,12 +138,25 @@ def _last_line(path: Path) -> str:
     return lines[-1] if lines else "(no output)"
 
 
-def _watch_start(sim: subprocess.Popen, flight: Any, died: threading.Event, done: threading.Event) -> None:
-    """Until the flight loop runs: if the simulator exits, say so and abandon the flight's start-up."""
-    while not done.is_set() and not flight.loop_started:
+def _has_rows(log: Path) -> bool:
+    """True once the flight log holds a row after its header (the control loop has run)."""
+    try:
+        with open(log, "rb") as f:
+            return f.read(65536).count(b"\n") >= 2
+    except OSError:
+        return False
+
+
+def _watch_start(sim: subprocess.Popen, flight: Any, log: Path, died: threading.Event, done: threading.Event) -> None:
+    """Until the flight loop runs: if the simulator exits, say so and abandon the flight's start-up.
+
+    Only the flight's public side is used (its log file, its signal handler): a stop request during
+    start-up ends the start-up wait at once, as a Ctrl-C there would.
+    """
+    while not done.is_set() and not _has_rows(log):
         if sim.poll() is not None:
             died.set()
-            flight.stop_requested = max(flight.stop_requested, 1)   # ends the start-up wait at once
+            flight.request_stop(signal.SIGTERM)
             return
         done.wait(0.05)
 
@@ -186,7 +199,7 @@ def fly_one(args: argparse.Namespace, output: str, out_dir: Path, cfg: Config, i
     with open(sim_log, "w", encoding="utf-8") as sim_out:
         sim = subprocess.Popen(cmd, env=env, stdout=sim_out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                start_new_session=True, preexec_fn=_die_with_parent)
-        watch = threading.Thread(target=_watch_start, args=(sim, flight, died, done), daemon=True)
+        watch = threading.Thread(target=_watch_start, args=(sim, flight, log, died, done), daemon=True)
         watch.start()
         start = time.monotonic()
         interrupts.flight = flight
