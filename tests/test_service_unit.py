@@ -89,6 +89,7 @@ def test_the_service_flies_when_a_person_arms_and_sigterm_lands_it(tmp_path):
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
     key = tmp_path / "vehicle.key"
     key.write_text("5e" * 32 + "\n")
+    key.chmod(0o600)   # a signing key readable by its owner only
     with NullModem() as cable:
         vehicle_end, companion_end = cable.ends
         env = service_env(tmp_path, f"{companion_end},921600", "--output rates")
