@@ -10,11 +10,20 @@ from hypothesis import strategies as st
 
 from companion.config import load_config
 from sim_bridge import autopilot as ap
-from sim_bridge.autopilot import Autopilot, Demand, Mode
+from sim_bridge.autopilot import Airframe, Demand
 from sim_bridge.clock import LockstepGate, RealTimePacer
+from sim_bridge.px4 import MODE_NAMES, Mode, Px4Autopilot
 from sim_bridge.simulator import Simulator
 
-CFG = load_config(None, sections=("autopilot",)).autopilot
+CONFIG = load_config(None, sections=("vehicle", "autopilot"))
+CFG = CONFIG.autopilot
+AIRFRAME = Airframe.of(CONFIG.vehicle)
+
+
+def Autopilot(cfg: object = CFG) -> Px4Autopilot:
+    """The PX4 personality on the bundled airframe."""
+    return Px4Autopilot(cfg, AIRFRAME)  # type: ignore[arg-type]
+
 LOSS = CFG.offboard_loss_timeout
 MOTOR_LOSS = CFG.motor_setpoint_timeout
 
@@ -227,7 +236,7 @@ def test_invariants_under_any_sequence(ops: list[tuple[str, float, bool]]) -> No
             assert a.mode is Mode.OFFBOARD and t - a.last_motor_t < MOTOR_LOSS
         if a.demand is Demand.RATES:
             assert a.mode is Mode.OFFBOARD and t - a.newest_setpoint_t() < LOSS
-        assert a.mode_name in ap.MODE_NAMES
+        assert a.mode_name in MODE_NAMES
 
 
 # ------------------------------------------------------------------ clocks

@@ -181,7 +181,9 @@ def test_heartbeat_commands_and_offboard_rule(client: Client, tmp_path: Path) ->
                                   "omega3", "omega4", "armed", "mode"]
     assert len(rows) > 10 and all(len(r.split(",")) == 22 for r in rows[1:])
     assert {r.split(",")[-1] for r in rows[1:]} <= {"AUTO.LOITER", "OFFBOARD"}
-    assert "sending to udpout:127.0.0.1" in sim.stdout and "real time" in sim.stdout
+    # Like a daemon: start and stop on stderr, nothing on stdout.
+    assert sim.stdout == ""
+    assert "serving udpout:127.0.0.1" in sim.stderr and "real time" in sim.stderr and "stopped at" in sim.stderr
 
 
 def test_malformed_bytes_and_unaddressed_frames_ignored(client: Client) -> None:
@@ -270,6 +272,7 @@ def test_signing_only_signed_frames_count(client: Client, tmp_path: Path) -> Non
     key_hex = hashlib.sha256(b"test passphrase").hexdigest()
     key_file = tmp_path / "key.hex"
     key_file.write_text(key_hex + "\n")
+    key_file.chmod(0o600)
     signed = Client(sysid=245, compid=190, signing_key=bytes.fromhex(key_hex))
     try:
         with SimBridge(client.port, "--signing-key", str(key_file), ports=[signed.port]) as sim:
@@ -504,6 +507,7 @@ def test_cli_usage_and_start_errors(tmp_path: Path) -> None:
         assert r.returncode == 2 and needle in r.stderr
         assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
     (tmp_path / "k.hex").write_text("abc")
+    (tmp_path / "k.hex").chmod(0o600)
     r = run("--signing-key", str(tmp_path / "k.hex"))
     assert r.returncode == 2 and "64 hexadecimal" in r.stderr
     bad = config_file(tmp_path, autopilot__stream_rates__attitude=300.0)   # 3.33 ms: not whole ms

@@ -291,6 +291,24 @@ class StreamDelivery:
 
 
 @dataclass(frozen=True)
+class ArduPilotConfig:
+    """What the ArduPilot Copter personality boots with (``autopilot.ardupilot``; DESIGN §5).
+
+    The parameters keep ArduPilot's names in lower case; GUID_TIMEOUT is ``offboard_loss_timeout``
+    and LAND_SPEED ``land_speed`` (shared with PX4).
+    """
+
+    gps: bool                                     # False: no position, altitude in GLOBAL_POSITION_INT only
+    guid_options: int = _num(ge=0)                # GUID_OPTIONS bitmask; bit 3 (8): thrust is thrust
+    atc_angle_boost: int = _num(ge=0, le=1)       # ATC_ANGLE_BOOST: thrust divided by cos(tilt)
+    mot_thst_hover: float | None = _num(gt=0.0, lt=1.0)  # MOT_THST_HOVER; null: the vehicle's own, as learned
+    arming_check: int = _num(ge=0)                # ARMING_CHECK bitmask; 1 (all) or 64 (RC) refuse without RC
+    disarm_delay: int = _num(ge=0, le=127)        # DISARM_DELAY, s armed on the ground before auto-disarm
+    climb_rate_up: float = _positive()            # WPNAV_SPEED_UP, m/s: thrust 1 as a climb rate
+    climb_rate_down: float = _positive()          # WPNAV_SPEED_DN, m/s: thrust 0 as a climb rate
+
+
+@dataclass(frozen=True)
 class AutopilotConfig:
     """The flight controller the simulator plays (PX4-like by default)."""
 
@@ -307,6 +325,10 @@ class AutopilotConfig:
     stabilizer: StabilizerConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     setpoint_source: SourceId | None = None
     stream_delivery: StreamDelivery | None = None
+    #: Sources whose commands, mode changes and parameter messages count (None: anyone's, as PX4).
+    command_sources: tuple[SourceId, ...] | None = None
+    #: The ArduPilot personality's boot parameters (required when personality is ardupilot).
+    ardupilot: ArduPilotConfig | None = None
 
 
 # --------------------------------------------------------------------------- controller
@@ -650,7 +672,21 @@ def _check_sim(s: SimConfig, source: str) -> None:
                           f"got {s.motor_update_interval:g} s")
 
 
-_SECTION_CHECKS = {"vehicle": _check_vehicle, "controller": _check_controller, "sim": _check_sim}
+def _check_autopilot(a: AutopilotConfig, source: str) -> None:
+    if a.personality == "ardupilot":
+        if a.ardupilot is None:
+            raise ConfigError(source, "autopilot.ardupilot", "missing key (the ardupilot personality needs "
+                              "its boot parameters; copy the section from the bundled profile ardupilot)")
+        if a.offboard_loss_action != "hold":
+            raise ConfigError(source, "autopilot.offboard_loss_action", "must be 'hold' for ardupilot (after "
+                              "GUID_TIMEOUT ArduPilot levels and holds altitude by itself)")
+    if a.command_sources is not None and not a.command_sources:
+        raise ConfigError(source, "autopilot.command_sources", "must list at least one source, or be null "
+                          "(commands from anyone)")
+
+
+_SECTION_CHECKS = {"vehicle": _check_vehicle, "autopilot": _check_autopilot, "controller": _check_controller,
+                   "sim": _check_sim}
 
 
 def bundled_config_path() -> Path:

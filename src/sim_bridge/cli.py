@@ -14,9 +14,9 @@ import os
 import signal
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
 from companion.config import ConfigError, autopilot_profiles, load_config
+from sim_bridge import __version__
 
 DEFAULT_URL = "udpout:127.0.0.1:14540"
 
@@ -26,31 +26,47 @@ EXIT_USAGE = 2
 EXIT_PHYSICS = 5
 
 _DESCRIPTION = """\
-A MAVLink 2 quadrotor simulator that stands in for a PX4 autopilot and its airframe (system 1,
-component 1). It streams ATTITUDE, LOCAL_POSITION_NED, ALTITUDE, GLOBAL_POSITION_INT, EXTENDED_SYS_STATE
-and a SYSTEM_TIME end-of-tick marker every control period (the ATTITUDE interval), HEARTBEAT and
-SYS_STATUS at 1 Hz, and takes COMMAND_LONG (arm 400, DO_SET_MODE 176, NAV_LAND 21,
-SET_MESSAGE_INTERVAL 511, REQUEST_MESSAGE 512), SET_ATTITUDE_TARGET (type_mask 128: body rates +
-thrust) and HIL_ACTUATOR_CONTROLS (motors 0..1). Modes: AUTO.LOITER (boot, hold), OFFBOARD,
-AUTO.LAND.
+A MAVLink 2 quadrotor simulator that stands in for an autopilot and its airframe (system 1,
+component 1): PX4 by default, ArduPilot Copter with --autopilot ardupilot. Every control period (the
+ATTITUDE interval) it sends a tick: ATTITUDE, the position messages that are due (LOCAL_POSITION_NED,
+ALTITUDE, GLOBAL_POSITION_INT: those the autopilot has; ArduPilot without GPS has only
+GLOBAL_POSITION_INT), EXTENDED_SYS_STATE, then SYSTEM_TIME as the end-of-tick marker; HEARTBEAT and
+SYS_STATUS at 1 Hz. It takes COMMAND_LONG/INT (arm 400, DO_SET_MODE 176, NAV_LAND 21,
+SET_MESSAGE_INTERVAL 511 per link, REQUEST_MESSAGE 512, PREFLIGHT_REBOOT_SHUTDOWN 246), SET_MODE,
+SET_ATTITUDE_TARGET (type_mask 128: body rates + thrust), HIL_ACTUATOR_CONTROLS (motors 0..1) and the
+parameter protocol. PX4 modes: AUTO.LOITER (boot, hold), OFFBOARD, AUTO.LAND. ArduPilot modes:
+STABILIZE (boot), ALT_HOLD, GUIDED_NOGPS, LAND (GUIDED, LOITER, RTL need a position).
+
+Links (--mavlink, repeatable): udpout:HOST:PORT (default), udpin:HOST:PORT, tcpin:HOST:PORT (a TCP
+server like ArduPilot SITL's 5760: one client at a time, a client that reconnects is served again),
+tcp:HOST:PORT, or a serial device: DEVICE,BAUD or serial:DEVICE:BAUD (e.g. /dev/ttyAMA0,921600).
+The first link is the control link until setpoints come on another; stream rates are per link.
 
 Clocks: real time by default (--speed scales it); --lockstep advances one control period per answer
 (a setpoint carrying the tick's time), resends an unanswered tick every 0.1 s and falls back to real
-time after 0.5 s without an answer while armed. All message times are simulation time.
+time after 0.5 s without an answer while armed. All message times are time since boot.
+
+Output: like a daemon, sim-bridge writes only to stderr: one line when it starts (links, autopilot,
+clock), notices (clients, restarts, clock fallbacks, refused frames), one line with its counters when it
+stops. stdout stays empty.
 """
 
 _EPILOG = """\
 examples:
-  sim-bridge                                   # real time, to a companion on udp 14540
+  sim-bridge                                   # PX4, real time, to a companion on udp 14540
   sim-bridge --lockstep --truth-log truth.csv  # lockstep, log the true state per tick
+  sim-bridge --autopilot ardupilot --mavlink tcpin:0.0.0.0:5760   # ArduPilot SITL's TCP port
+  sim-bridge --mavlink /dev/ttyUSB0,921600     # serve a serial line (a null-modem to the companion)
   sim-bridge --mavlink udpout:127.0.0.1:14540 --mavlink udpout:127.0.0.1:14550   # mirror to a GCS
   sim-bridge --speed 5 --duration 60 --seed 3
 
-signing key file: 64 hexadecimal characters (32 bytes), e.g. from a passphrase:
+signing key file: 64 hexadecimal characters (32 bytes), readable by its owner only, e.g. from a
+passphrase:
   python -c "import hashlib; print(hashlib.sha256(b'my passphrase').hexdigest())" > key.hex
+  chmod 600 key.hex
 
-exit status: 0 done or interrupted (logs complete), 1 could not start, 2 usage or configuration error,
-5 physics termination (NaN, over-speed, fly-away).
+exit status: 0 done or interrupted (logs complete), 1 could not start (port, device or connection),
+2 usage or configuration error, 5 physics termination (NaN, over-speed, fly-away).
 """
 
 
@@ -64,6 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     """The ``sim-bridge`` argument parser."""
     p = _Parser(prog="sim-bridge", description=_DESCRIPTION, epilog=_EPILOG,
                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     p.add_argument("--config", metavar="FILE",
                    help="YAML configuration (vehicle, autopilot, sim sections); default: the bundled "
                         "paper vehicle")
@@ -72,7 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
                         f"section: {', '.join(autopilot_profiles())} (default: the file's; the bundled "
                         "file says px4)")
     p.add_argument("--mavlink", metavar="URL", action="append",
-                   help=f"pymavlink connection string; repeat to mirror (e.g. a GCS on 14550); "
+                   help=f"link to serve: udpout:HOST:PORT, udpin:HOST:PORT, tcpin:HOST:PORT, tcp:HOST:PORT, "
+                        f"DEVICE,BAUD or serial:DEVICE:BAUD; repeat for more links (e.g. a GCS on 14550); "
                         f"default {DEFAULT_URL}")
     p.add_argument("--lockstep", action="store_true",
                    help="advance only when the current tick is answered (announced as HIL_ENABLED)")
@@ -85,28 +103,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, metavar="N", help="sensor noise seed (overrides sim.seed)")
     p.add_argument("--truth-log", metavar="FILE", help="write the true state per control period as CSV")
     p.add_argument("--signing-key", metavar="FILE",
-                   help="MAVLink 2 signing key file (64 hex chars); then only signed frames count")
+                   help="MAVLink 2 signing key file (64 hex chars, mode 600); then only signed frames count")
     return p
 
 
 def read_signing_key(path: str) -> bytes:
-    """The 32-byte key from a file of 64 hexadecimal characters.
+    """The 32-byte key from a file of 64 hexadecimal characters readable by its owner only.
 
     Raises
     ------
     ConfigError
-        If the file cannot be read or does not hold exactly 64 hex characters.
+        If the file cannot be read, others may read it, or it does not hold 64 hex characters.
     """
-    try:
-        text = Path(path).read_text(encoding="ascii", errors="replace").strip()
-    except OSError as exc:
-        raise ConfigError(path, "--signing-key", f"cannot read: {exc.strerror or exc}") from None
-    if len(text) != 64:
-        raise ConfigError(path, "--signing-key", f"must hold 64 hexadecimal characters, got {len(text)}")
-    try:
-        return bytes.fromhex(text)
-    except ValueError:
-        raise ConfigError(path, "--signing-key", "must hold 64 hexadecimal characters") from None
+    from sim_bridge.signing import read_key_file
+
+    return read_key_file(path)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -126,9 +137,12 @@ def _main(argv: Sequence[str] | None) -> int:
     if args.seed is not None and args.seed < 0:
         return _usage(f"--seed must be 0 or more, got {args.seed}")
     urls = args.mavlink or [DEFAULT_URL]
+    from sim_bridge.transport import parse_endpoint
     for url in urls:
-        if not url or url.startswith("-"):
-            return _usage(f"--mavlink: not a connection string: {url!r}")
+        try:
+            parse_endpoint(url)
+        except ValueError as exc:
+            return _usage(f"--mavlink: {exc}")
     overrides = {} if args.seed is None else {"sim.seed": args.seed}
     try:
         config = load_config(args.config, sections=("vehicle", "autopilot", "sim"), overrides=overrides,
@@ -154,10 +168,11 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         server = MavlinkServer(sim, urls, speed=args.speed, duration=args.duration, truth_log=truth,
                                signing_key=key)
-    except Exception as exc:   # socket, device or address problems from pymavlink
+    except Exception as exc:   # socket, device or address problems
         if truth is not None:
             truth.close()
-        print(f"sim-bridge: could not open {', '.join(urls)}: {exc}", file=sys.stderr)
+        why = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        print(f"sim-bridge: could not open {', '.join(urls)}: {why}", file=sys.stderr)
         return EXIT_START
 
     def _stop(signum: int, _frame: object) -> None:
@@ -167,9 +182,11 @@ def _main(argv: Sequence[str] | None) -> int:
     signal.signal(signal.SIGTERM, _stop)
     clock = ("lockstep (waits for answers, HIL_ENABLED)" if args.lockstep
              else f"real time x{args.speed:g}")
-    print(f"sim-bridge: sending to {', '.join(urls)}; clock {clock}; control period "
+    print(f"sim-bridge {__version__}: serving {', '.join(urls)}; autopilot {config.autopilot.personality} "
+          f"({'--autopilot ' + args.autopilot if args.autopilot else 'from the configuration'}); clock {clock}; "
+          f"control period "
           f"{sim.control_period * 1e3:g} ms, physics {1 / sim.physics_dt:g} Hz, seed {config.sim.seed}"
-          + (f"; truth log {args.truth_log}" if args.truth_log else ""), flush=True)
+          + (f"; truth log {args.truth_log}" if args.truth_log else ""), file=sys.stderr, flush=True)
     status = EXIT_OK
     try:
         server.run()
@@ -184,7 +201,9 @@ def _main(argv: Sequence[str] | None) -> int:
     print(f"sim-bridge: stopped at t={sim.t:.3f} s; ticks {c.ticks}, resends {c.tick_resends}, "
           f"lockstep fallbacks {c.lockstep_fallbacks}, malformed {c.malformed}, "
           f"unsigned {c.unsigned_rejected}, unaddressed {c.unaddressed}, "
-          f"rejected setpoints {sim.autopilot.counters.rejected_setpoints}", file=sys.stderr, flush=True)
+          f"rejected setpoints {sim.autopilot.counters.rejected_setpoints}, "
+          f"foreign setpoints {c.foreign_setpoints}, foreign commands {c.foreign_commands}, "
+          f"restarts {c.restarts}", file=sys.stderr, flush=True)
     return status
 
 

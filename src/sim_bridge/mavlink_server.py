@@ -1,20 +1,30 @@
 """MAVLink adapter of the simulator: links, encoding, decoding, and the clocked main loop.
 
-:class:`MavlinkServer` puts a :class:`~sim_bridge.simulator.Simulator` on the wire as a PX4-like
-vehicle (system 1, component 1) per DESIGN §3:
+:class:`MavlinkServer` puts a :class:`~sim_bridge.simulator.Simulator` on the wire as its autopilot
+personality (system 1, component 1) per DESIGN §3:
 
-- every control period a *tick*: ATTITUDE, the position messages that are due (LOCAL_POSITION_NED,
-  ALTITUDE, GLOBAL_POSITION_INT), EXTENDED_SYS_STATE, then SYSTEM_TIME last as the end marker, all
-  stamped with simulation time and sent as one datagram per link (as PX4 bundles its UDP output);
-- on the wall clock: HEARTBEAT and SYS_STATUS (1 Hz), COMMAND_ACKs addressed to the sender,
-  STATUSTEXT, PARAM_VALUE, AUTOPILOT_VERSION;
+- every control period a *tick*: ATTITUDE, the position messages that are due (those the personality
+  has: LOCAL_POSITION_NED, ALTITUDE, GLOBAL_POSITION_INT), EXTENDED_SYS_STATE, then SYSTEM_TIME last
+  as the end marker, all stamped with the time since boot and sent as one write per link (as PX4
+  bundles its UDP output);
+- on the wall clock: HEARTBEAT and SYS_STATUS (1 Hz per link), COMMAND_ACKs addressed to the sender,
+  STATUSTEXT, PARAM_VALUE, AUTOPILOT_VERSION, HOME_POSITION;
 - the clock: real-time pacing on absolute deadlines (with a speed factor), or lockstep (advance one
   period per answer, resend the tick every 0.1 s wall, fall back to real-time pacing after 0.5 s without
   an answer while armed, resume when answers return).
 
+Links (:mod:`sim_bridge.transport`): UDP, a TCP server (one client at a time, reconnects accepted), a
+TCP client, a serial device. Stream rates are per link, as PX4 and ArduPilot keep them: the *control
+link* is the one whose setpoints the vehicle flies (the first link until setpoints come on another);
+its ATTITUDE interval is the control period, and SET_MESSAGE_INTERVAL on another link (a ground
+station) changes only what that link receives, decimated from the ticks.
+
 Inputs are filtered as a vehicle does: frames from ourselves and frames addressed to another system or
-component are ignored (counted), malformed bytes are counted and skipped, and with a signing key only
-correctly signed frames count. Nothing a peer sends can raise out of :meth:`MavlinkServer.run`.
+component are ignored (counted), malformed bytes are counted and skipped, with a signing key only
+correctly signed frames count (the first refused frame of each kind is logged), and with
+``autopilot.setpoint_source`` / ``autopilot.command_sources`` only those sources' setpoints and
+commands (COMMAND_LONG/INT, SET_MODE, the parameter messages) count. Nothing a peer sends can raise out
+of :meth:`MavlinkServer.run`.
 """
 
 from __future__ import annotations
@@ -31,37 +41,39 @@ from typing import Any, TextIO
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
 from sim_bridge import autopilot as apmod
+from sim_bridge import signing
 from sim_bridge.clock import LockstepGate, RealTimePacer
 from sim_bridge.simulator import (
+    CMD_SET_MESSAGE_INTERVAL,
     MSG_ALTITUDE,
     MSG_ATTITUDE,
     MSG_AUTOPILOT_VERSION,
     MSG_EXTENDED_SYS_STATE,
     MSG_GLOBAL_POSITION_INT,
     MSG_HEARTBEAT,
+    MSG_HOME_POSITION,
     MSG_LOCAL_POSITION_NED,
     MSG_SYS_STATUS,
     MSG_SYSTEM_TIME,
+    STREAMS,
     Simulator,
     Tick,
 )
+from sim_bridge.transport import Endpoint, Transport, open_transport, parse_endpoint, serial_capacity
 from sim_bridge.truth_log import TruthLog
 
 SYSTEM_ID = 1
 COMPONENT_ID = 1
+MSG_SET_MODE = 11
 
 #: Home of the local frame for GLOBAL_POSITION_INT (PX4 SITL's default, Zürich), deg and m AMSL.
 HOME_LAT_DEG = 47.397742
 HOME_LON_DEG = 8.545594
 HOME_ALT_M = 488.0
 _EARTH_RADIUS = 6378137.0
-
-#: flight_sw_version as PX4 encodes it: major, minor, patch, type (255 = release): "1.14.0".
-FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255
 
 _CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
                  | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
@@ -75,6 +87,13 @@ _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSO
             | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
             | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
             | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
+
+#: Messages whose sources ``autopilot.command_sources`` restricts.
+_COMMAND_TYPES = frozenset({"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_SET", "PARAM_REQUEST_READ",
+                            "PARAM_REQUEST_LIST"})
+
+#: MAVLink 2 signing timestamps count 10 µs units from 2015-01-01.
+_SIGNING_EPOCH = 1420070400
 
 # Tick messages packed here rather than by pymavlink (the same bytes: MAVLink 2 header, payload with
 # the trailing zeros trimmed, CRC with crc_extra), for unsigned links: they have scalar fields only,
@@ -103,11 +122,6 @@ def _pack_fast(msg: Any, spec: tuple[int, Any, tuple[str, ...], bytes], seq: int
     return frame + _CRC.pack(_mcrf4xx(crc_extra, _mcrf4xx(frame[1:], 0xFFFF)))
 
 
-_TYPE_MASK_IGNORE_RATES = 0b0000_0111
-_TYPE_MASK_IGNORE_THRUST = 0b0100_0000
-_TYPE_MASK_IGNORE_ATTITUDE = 0b1000_0000
-
-
 @dataclass
 class ServerCounters:
     """What the server counted on its links."""
@@ -115,41 +129,96 @@ class ServerCounters:
     ticks: int = 0
     tick_resends: int = 0
     malformed: int = 0            # bytes or frames that did not parse (CRC, length, prefix)
-    unsigned_rejected: int = 0    # frames without a valid signature while signing is on
+    unsigned_rejected: int = 0    # frames refused by signing (unsigned, another key, old timestamp)
     unaddressed: int = 0          # frames addressed to another system or component
     foreign_setpoints: int = 0    # setpoints from a source other than autopilot.setpoint_source
-    unsupported_setpoints: int = 0  # SET_ATTITUDE_TARGET with a type_mask other than rates + thrust
+    foreign_commands: int = 0     # commands/parameter messages from outside autopilot.command_sources
+    unsupported_setpoints: int = 0  # SET_ATTITUDE_TARGET the personality does not fly (type_mask)
     commands: int = 0
     lockstep_fallbacks: int = 0
     lockstep_resumes: int = 0
+    control_link_changes: int = 0
+    restarts: int = 0
     extra: dict[str, int] = field(default_factory=dict)
 
 
-class Link:
-    """One pymavlink connection (``udpout:HOST:PORT``, ``udpin:…``, ``tcp:…``, serial …).
+class LinkStreams:
+    """A link's stream intervals (simulation s, None = off) and, off the control link, its schedule.
 
     Parameters
     ----------
-    url : str
-        pymavlink connection string.
-    signing_key : bytes, optional
-        32-byte MAVLink 2 signing key: outgoing frames are signed, unsigned incoming ones rejected.
+    defaults : dict of int to float or None
+        Interval per stream message id at boot.
     """
 
-    def __init__(self, url: str, signing_key: bytes | None = None) -> None:
-        self.url = url
-        self.conn = mavutil.mavlink_connection(url, source_system=SYSTEM_ID, source_component=COMPONENT_ID,
-                                               robust_parsing=True, dialect="common", autoreconnect=True)
-        self.mav = self.conn.mav
-        self.mav.robust_parsing = True
-        if signing_key is not None:
-            # No allow_unsigned_callback: only correctly signed frames count.
-            self.conn.setup_signing(signing_key, sign_outgoing=True)
-        self.fd: int | None = getattr(self.conn, "fd", None)
-        self.datagrams = isinstance(self.conn, mavutil.mavudp)
+    def __init__(self, defaults: dict[int, float | None]) -> None:
+        self.defaults = dict(defaults)
+        self.intervals = dict(defaults)
+        self.next_due = dict.fromkeys(defaults, 0.0)
 
-    def send_bundle(self, msgs: Sequence[Any]) -> None:
-        """Pack ``msgs`` with this link's sequence numbers (and signature) and write them at once."""
+    def reset(self) -> None:
+        """Back to the boot intervals (a restart)."""
+        self.intervals = dict(self.defaults)
+        self.next_due = dict.fromkeys(self.defaults, 0.0)
+
+    def set(self, msg_id: int, interval: float | None, t: float) -> None:
+        self.intervals[msg_id] = interval
+        self.next_due[msg_id] = t
+
+    def ready(self, msg_id: int, t: float, tol: float) -> bool:
+        """Whether stream ``msg_id`` is due at simulation time ``t`` (not consumed)."""
+        iv = self.intervals.get(msg_id)
+        return iv is not None and t >= self.next_due[msg_id] - tol
+
+    def consume(self, msg_id: int, t: float, tol: float) -> None:
+        """A message of stream ``msg_id`` went out at ``t``: schedule the next (no burst of catch-up)."""
+        iv = self.intervals[msg_id]
+        assert iv is not None
+        nxt = self.next_due[msg_id] + iv
+        self.next_due[msg_id] = nxt if nxt >= t - tol else t + iv
+
+
+class Link:
+    """One MAVLink link: a transport, its own encoder/decoder (sequence numbers, signing), its streams.
+
+    Parameters
+    ----------
+    endpoint : Endpoint
+        What to open (see :mod:`sim_bridge.transport`).
+    index : int
+        The link's number (its signing link id).
+    streams : LinkStreams
+        Its stream intervals.
+    signing_key : bytes, optional
+        32-byte MAVLink 2 signing key: outgoing frames are signed, only correctly signed frames count.
+    """
+
+    def __init__(self, endpoint: Endpoint, index: int, streams: LinkStreams,
+                 signing_key: bytes | None = None) -> None:
+        self.endpoint = endpoint
+        self.url = endpoint.text
+        self.index = index
+        self.transport: Transport = open_transport(endpoint)
+        self.mav = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+        self.mav.robust_parsing = True
+        self.signing_key = signing_key
+        if signing_key is not None:
+            stamp = int((max(time.time(), _SIGNING_EPOCH) - _SIGNING_EPOCH) * 100_000)
+            signing.install(self.mav, signing_key, index, stamp)
+        self.streams = streams
+        self.heartbeat_interval: float | None = None   # wall s; None: the simulator's default
+        self.next_heartbeat = 0.0
+        self._generation = self.transport.generation
+        self.datagrams = self.transport.datagrams
+        self.capacity = serial_capacity(endpoint.baud) if endpoint.is_serial else None
+        self.tx_window: list[float] = [0.0, 0.0]   # [simulation s at window start, bytes]
+        self.bandwidth_warned = False
+
+    def send_bundle(self, msgs: Sequence[Any]) -> int:
+        """Pack ``msgs`` with this link's sequence numbers (and signature) and write them at once;
+        returns the number of bytes."""
+        if not msgs:
+            return 0
         mav = self.mav
         parts = []
         fast = _FAST_PACK if _mcrf4xx is not None and not mav.signing.sign_outgoing else {}
@@ -158,23 +227,20 @@ class Link:
             parts.append(m.pack(mav) if spec is None else _pack_fast(m, spec, mav.seq, mav.srcSystem,
                                                                         mav.srcComponent))
             mav.seq = (mav.seq + 1) % 256
-        try:
-            self.conn.write(b"".join(parts))
-        except OSError:
-            pass   # a peer that went away is not the simulator's failure
+        data = b"".join(parts)
+        self.transport.write(data)
+        return len(data)
 
     def read(self) -> list[Any]:
         """Everything that arrived (non-blocking): parsed messages, bad-data markers included."""
         out: list[Any] = []
-        for _ in range(256):   # bounded: a flood cannot starve the clock
+        chunks = self.transport.read()
+        if self.transport.generation != self._generation:
+            self._generation = self.transport.generation   # a new client: no half frame carries over
+            self._reset_parser()
+        for data in chunks:
             try:
-                data = self.conn.recv()
-            except OSError:
-                break
-            if not data:
-                break
-            try:
-                msgs = self.mav.parse_buffer(bytearray(data) if isinstance(data, (bytes, bytearray)) else data)
+                msgs = self.mav.parse_buffer(bytearray(data))
             except Exception:   # robust parsing should not raise; belt and braces against odd bytes
                 self._reset_parser()
                 out.append(None)
@@ -196,7 +262,7 @@ class Link:
 
     def close(self) -> None:
         try:
-            self.conn.close()
+            self.transport.close()
         except OSError:
             pass
 
@@ -209,7 +275,8 @@ class MavlinkServer:
     sim : Simulator
         The in-process simulator (``sim.lockstep`` says which clock runs).
     urls : sequence of str
-        pymavlink connection strings; the first is the companion's link, others mirror it (GCS).
+        Connection strings (:mod:`sim_bridge.transport`); the first is the companion's link (the control
+        link until setpoints come on another), others mirror it (a ground station).
     speed : float
         Real-time speed factor (simulation s per wall s) when not in lockstep, and in fallback.
     duration : float, optional
@@ -219,9 +286,16 @@ class MavlinkServer:
     signing_key : bytes, optional
         MAVLink 2 signing key for every link.
     stderr : text stream
-        Where fallback and resume notices go.
+        Where connection, clock, restart and signing notices go.
     monotonic : callable
         Wall clock (s), ``time.monotonic`` by default.
+
+    Raises
+    ------
+    ValueError
+        A connection string that is not one (the message says what was expected).
+    OSError
+        A link that cannot be opened (address, connection refused, device).
     """
 
     def __init__(self, sim: Simulator, urls: Sequence[str], *, speed: float = 1.0,
@@ -229,7 +303,16 @@ class MavlinkServer:
                  signing_key: bytes | None = None, stderr: TextIO = sys.stderr,
                  monotonic: Callable[[], float] = time.monotonic) -> None:
         self.sim = sim
-        self.links = [Link(u, signing_key) for u in urls]
+        endpoints = [parse_endpoint(u) for u in urls]
+        self.links: list[Link] = []
+        try:
+            for i, ep in enumerate(endpoints):
+                self.links.append(Link(ep, i, LinkStreams(self._default_intervals()), signing_key))
+        except Exception:
+            self.close()
+            raise
+        self.control = self.links[0]
+        self.signing_key = signing_key
         self.signing = signing_key is not None
         self.lockstep = sim.lockstep
         self.duration = duration
@@ -241,17 +324,23 @@ class MavlinkServer:
         self.gate = LockstepGate(ap_cfg.lockstep_resend_interval, ap_cfg.lockstep_fallback_timeout)
         src = ap_cfg.setpoint_source
         self.setpoint_source = None if src is None else (src.system, src.component)
+        self.command_sources = (None if ap_cfg.command_sources is None
+                                else frozenset((s.system, s.component) for s in ap_cfg.command_sources))
         self.counters = ServerCounters()
         self._stop = False
         self._tick: Tick | None = None
-        self._tick_msgs: list[Any] = []
-        self._next_heartbeat = 0.0
+        self._bundles: list[list[Any]] = [[] for _ in self.links]
         self._was_armed = False
         self._hb_state = (sim.autopilot.armed, sim.autopilot.custom_mode)
-        self._params = self._param_table()
-        self._fds = [lk.fd for lk in self.links if lk.fd is not None]
+        self._boots = sim.boots
         self._boot_unix = time.time()
+        self._logged: set[str] = set()
         sim.on_period_change = self._period_changed
+
+    def _default_intervals(self) -> dict[int, float | None]:
+        rates = self.sim.config.autopilot.stream_rates
+        return {mid: (None if getattr(rates, name) <= 0 else 1.0 / getattr(rates, name))
+                for mid, name in STREAMS.items()}
 
     # ------------------------------------------------------------------ control
 
@@ -299,7 +388,7 @@ class MavlinkServer:
                                    f"Lockstep: no answer {gate.fallback_timeout:g} s, real time")
                     self.pacer.start(now)
                     continue
-                wake = min(gate.next_resend(), self._next_heartbeat)
+                wake = min(gate.next_resend(), self._next_heartbeat())
                 if armed:
                     wake = min(wake, gate.next_fallback())
             else:
@@ -308,7 +397,7 @@ class MavlinkServer:
                     if self._advance(now):
                         break
                     continue
-                wake = min(self.pacer.deadline(), self._next_heartbeat)
+                wake = min(self.pacer.deadline(), self._next_heartbeat())
             self._poll(max(0.0, wake - self.now()))
 
     # ------------------------------------------------------------------ ticks
@@ -324,7 +413,7 @@ class MavlinkServer:
     def _new_tick(self, now: float) -> None:
         tick = self.sim.sample_tick()
         self._tick = tick
-        self._tick_msgs = self._encode_tick(tick)
+        self._bundles = self._encode_tick(tick)
         self.counters.ticks += 1
         self._send_tick()
         self.gate.tick_sent(tick.time_boot_ms, now)
@@ -333,63 +422,132 @@ class MavlinkServer:
             self.truth_log.write(tick.truth)
 
     def _send_tick(self) -> None:
-        for lk in self.links:
-            lk.send_bundle(self._tick_msgs)
+        t = self.sim.t
+        for lk, msgs in zip(self.links, self._bundles, strict=True):
+            n = lk.send_bundle(msgs)
+            if lk.capacity is not None:
+                self._account(lk, t, n)
 
-    def _encode_tick(self, tick: Tick) -> list[Any]:
+    def _encode_tick(self, tick: Tick) -> list[list[Any]]:
+        """Each link's bundle for this tick: the whole tick on the control link, the streams that are
+        due on the others (ending with EXTENDED_SYS_STATE and SYSTEM_TIME when anything is)."""
+        ap = self.sim.autopilot
+        have = ap.position_messages()
         ms = tick.time_boot_ms
-        msgs: list[Any] = []
-        for e in tick.earlier_attitudes:
-            msgs.append(mavlink.MAVLink_attitude_message(round(e.t * 1000.0), e.roll, e.pitch, e.yaw,
-                                                         e.p, e.q, e.r))
+        boot = self.sim.boot_t
+
+        def ms_of(sample: Any) -> int:
+            # A sample carries the time it was taken, since boot (an autopilot publishing on a grid
+            # may send an older one than the tick's).
+            return round((sample.t - boot) * 1000.0)
+
+        earlier = [mavlink.MAVLink_attitude_message(ms_of(e), e.roll, e.pitch, e.yaw, e.p, e.q, e.r)
+                   for e in getattr(tick, "earlier_attitudes", ())]
+        att = None
         a = tick.attitude
         if a is not None:
-            # a sample carries the time it was taken (an autopilot publishing on a grid may send an
-            # older one than the tick's)
-            msgs.append(mavlink.MAVLink_attitude_message(round(a.t * 1000.0), a.roll, a.pitch, a.yaw,
-                                                         a.p, a.q, a.r))
+            att = mavlink.MAVLink_attitude_message(ms_of(a), a.roll, a.pitch, a.yaw, a.p, a.q, a.r)
         pos = tick.position
+        position: dict[int, Any] = {}
         if pos is not None:
-            pms = round(pos.t * 1000.0)
-            if tick.send_local_position:
-                msgs.append(mavlink.MAVLink_local_position_ned_message(
-                    pms, pos.x, pos.y, pos.z, pos.vx, pos.vy, pos.vz))
-            if tick.send_altitude:
+            pms = ms_of(pos)
+            if MSG_LOCAL_POSITION_NED in have:
+                position[MSG_LOCAL_POSITION_NED] = mavlink.MAVLink_local_position_ned_message(
+                    pms, pos.x, pos.y, pos.z, pos.vx, pos.vy, pos.vz)
+            if MSG_ALTITUDE in have:
                 h = pos.altitude
-                msgs.append(mavlink.MAVLink_altitude_message(
-                    pms * 1000, HOME_ALT_M + h, HOME_ALT_M + h, h, h, h, h))
-            if tick.send_global_position:
-                msgs.append(self._global_position(pms, pos, a))
-        msgs.append(mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED,
-                                                               tick.landed_state))
-        msgs.append(mavlink.MAVLink_system_time_message(int(self._boot_unix * 1e6) + ms * 1000, ms))
-        return msgs
+                position[MSG_ALTITUDE] = mavlink.MAVLink_altitude_message(
+                    pms * 1000, HOME_ALT_M + h, HOME_ALT_M + h, h, h, h, h)
+            if MSG_GLOBAL_POSITION_INT in have:
+                position[MSG_GLOBAL_POSITION_INT] = self._global_position(pms, pos, a)
+        tail = [mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, tick.landed_state),
+                mavlink.MAVLink_system_time_message(int(self._boot_unix * 1e6) + ms * 1000, ms)]
+        due = {MSG_LOCAL_POSITION_NED: tick.send_local_position, MSG_ALTITUDE: tick.send_altitude,
+               MSG_GLOBAL_POSITION_INT: tick.send_global_position}
+        control = (earlier + ([att] if att is not None else []) + [m for mid, m in position.items() if due[mid]]
+                   + tail)
+        t, tol = tick.t, 0.25 * self.sim.physics_dt
+        bundles = []
+        for lk in self.links:
+            if lk is self.control:
+                bundles.append(control)
+                continue
+            own: list[Any] = []
+            st = lk.streams
+            if att is not None and st.ready(MSG_ATTITUDE, t, tol):
+                st.consume(MSG_ATTITUDE, t, tol)
+                own.append(att)
+            for mid, m in position.items():
+                if st.ready(mid, t, tol):
+                    st.consume(mid, t, tol)
+                    own.append(m)
+            bundles.append(own + tail if own else [])
+        return bundles
 
-    @staticmethod
-    def _global_position(ms: int, pos: Any, att: Any) -> Any:
-        lat0 = math.radians(HOME_LAT_DEG)
-        lat = HOME_LAT_DEG + math.degrees(pos.x / _EARTH_RADIUS)
-        lon = HOME_LON_DEG + math.degrees(pos.y / (_EARTH_RADIUS * math.cos(lat0)))
+    def _global_position(self, ms: int, pos: Any, att: Any) -> Any:
+        ap = self.sim.autopilot
         h = pos.altitude
+        alt_q, climb_q = ap.altitude_resolution()
+        rel_mm = round(h / alt_q) * round(alt_q * 1000) if alt_q > 0 else round(h * 1000)
 
         def cm(v: float) -> int:
-            return max(-32768, min(32767, round(v * 100)))
+            c = round(v * 100) if climb_q <= 0 else round(v / climb_q) * round(climb_q * 100)
+            return max(-32768, min(32767, c))
 
         hdg = 65535 if att is None else round(math.degrees(att.yaw) % 360.0 * 100) % 36000
-        return mavlink.MAVLink_global_position_int_message(
-            ms, round(lat * 1e7), round(lon * 1e7), round((HOME_ALT_M + h) * 1000), round(h * 1000),
-            cm(pos.vx), cm(pos.vy), cm(pos.vz), hdg)
+        if ap.has_position_fix():
+            lat0 = math.radians(HOME_LAT_DEG)
+            lat = HOME_LAT_DEG + math.degrees(pos.x / _EARTH_RADIUS)
+            lon = HOME_LON_DEG + math.degrees(pos.y / (_EARTH_RADIUS * math.cos(lat0)))
+            return mavlink.MAVLink_global_position_int_message(
+                ms, round(lat * 1e7), round(lon * 1e7), round((HOME_ALT_M + h) * 1000), rel_mm,
+                cm(pos.vx), cm(pos.vy), cm(pos.vz), hdg)
+        # No position (ArduPilot without GPS): lat/lon unknown (0), altitude from the barometer only.
+        return mavlink.MAVLink_global_position_int_message(ms, 0, 0, rel_mm, rel_mm, 0, 0, cm(pos.vz), hdg)
 
     def _period_changed(self, period: float) -> None:
         self.pacer.set_period(period, self.now())
 
+    def _account(self, lk: Link, t: float, nbytes: int) -> None:
+        """Bytes a serial link carries per simulation second, against what its baud rate carries."""
+        window = lk.tx_window
+        window[1] += nbytes
+        span = t - window[0]
+        if span < 1.0 - 1e-9:
+            return
+        rate = window[1] / span
+        lk.tx_window = [t, 0.0]
+        assert lk.capacity is not None
+        if rate > lk.capacity and not lk.bandwidth_warned:
+            lk.bandwidth_warned = True
+            self._note(f"{lk.url}: the streams asked for need about {rate:,.0f} B/s, more than "
+                       f"{lk.endpoint.baud} baud carries ({lk.capacity:,.0f} B/s): on a real line frames "
+                       "would come late or be lost; lower the stream rates or raise the baud rate")
+        elif rate <= lk.capacity and lk.bandwidth_warned:
+            lk.bandwidth_warned = False
+            self._note(f"{lk.url}: the streams fit in {lk.endpoint.baud} baud again ({rate:,.0f} B/s)")
+
     # ------------------------------------------------------------------ wall-clock traffic
 
+    def _heartbeat_interval(self, lk: Link) -> float:
+        return lk.heartbeat_interval if lk.heartbeat_interval is not None else self.sim.heartbeat_interval
+
+    def _next_heartbeat(self) -> float:
+        return min(lk.next_heartbeat for lk in self.links)
+
     def _wall_tasks(self, now: float) -> None:
-        if now >= self._next_heartbeat:
-            nxt = self._next_heartbeat + self.sim.heartbeat_interval
-            self._next_heartbeat = nxt if nxt > now else now + self.sim.heartbeat_interval
-            self._broadcast([self._heartbeat(), self._sys_status()])
+        for lk in self.links:
+            tr = lk.transport
+            tr.maintain(now)
+            if tr.events:
+                for line in tr.events:
+                    self._note(line)
+                tr.events.clear()
+            if now >= lk.next_heartbeat:
+                iv = self._heartbeat_interval(lk)
+                nxt = lk.next_heartbeat + iv
+                lk.next_heartbeat = nxt if nxt > now else now + iv
+                lk.send_bundle([self._heartbeat(), self._sys_status()])
         self._flush_statustext()
 
     def _heartbeat_on_change(self) -> None:
@@ -404,9 +562,8 @@ class MavlinkServer:
 
     def _heartbeat(self) -> Any:
         ap = self.sim.autopilot
-        state = mavlink.MAV_STATE_ACTIVE if ap.armed else mavlink.MAV_STATE_STANDBY
-        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
-                                                 self.sim.base_mode(), ap.custom_mode, state, 3)
+        return mavlink.MAVLink_heartbeat_message(ap.mav_type, ap.mav_autopilot, self.sim.base_mode(),
+                                                 ap.custom_mode, ap.system_status(), 3)
 
     def _sys_status(self) -> Any:
         c = self.counters
@@ -418,11 +575,26 @@ class MavlinkServer:
 
     def _autopilot_version(self) -> Any:
         return mavlink.MAVLink_autopilot_version_message(
-            _CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1, [0] * 18)
+            _CAPABILITIES, self.sim.autopilot.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1,
+            [0] * 18)
+
+    def _home_position(self) -> Any:
+        return mavlink.MAVLink_home_position_message(
+            round(HOME_LAT_DEG * 1e7), round(HOME_LON_DEG * 1e7), round(HOME_ALT_M * 1000), 0.0, 0.0, 0.0,
+            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, self.sim.time_boot_ms * 1000)
+
+    def _note(self, text: str) -> None:
+        """One line on stderr (connections, signing, command sources, bandwidth)."""
+        print(f"sim-bridge: {text}", file=self.stderr, flush=True)
+
+    def _note_once(self, kind: str, text: str) -> None:
+        if kind not in self._logged:
+            self._logged.add(kind)
+            self._note(text)
 
     def _announce(self, severity: int, text: str) -> None:
-        """STATUSTEXT to every link and the same line on stderr (clock changes)."""
-        print(f"sim-bridge: t={self.sim.t:.3f} s: {text}", file=self.stderr, flush=True)
+        """STATUSTEXT to every link and the same line on stderr (clock changes, restarts)."""
+        self._note(f"t={self.sim.t:.3f} s: {text}")
         self._broadcast([self._statustext(severity, text)])
 
     def _flush_statustext(self) -> None:
@@ -440,33 +612,37 @@ class MavlinkServer:
         for lk in self.links:
             lk.send_bundle(msgs)
 
-    def _param_table(self) -> list[tuple[str, float]]:
-        ap = self.sim.config.autopilot
-        return [("MPC_THR_HOVER", self.sim.hover_thrust), ("COM_OF_LOSS_T", ap.offboard_loss_timeout),
-                ("COM_DISARM_LAND", ap.land_disarm_delay), ("MPC_LAND_SPEED", ap.land_speed),
-                ("SIM_MOTOR_SP", 1.0)]  # 1: takes HIL_ACTUATOR_CONTROLS (a real PX4 has no such parameter)
-
     def _param_value(self, index: int) -> Any:
-        name, value = self._params[index]
-        return mavlink.MAVLink_param_value_message(name.encode("ascii"), float(value),
-                                                   mavlink.MAV_PARAM_TYPE_REAL32, len(self._params), index)
+        params = self.sim.autopilot.params
+        p = params.at(index)
+        return mavlink.MAVLink_param_value_message(p.name.encode("ascii"), float(p.value), p.kind, len(params),
+                                                   index)
 
     # ------------------------------------------------------------------ input
 
     def _poll(self, timeout: float) -> None:
-        if self._fds:
+        rfds: list[int] = []
+        wfds: list[int] = []
+        for lk in self.links:
+            rfds += lk.transport.read_fds()
+            wfds += lk.transport.write_fds()
+        if rfds or wfds:
             try:
-                readable, _, _ = select.select(self._fds, [], [], timeout)
+                readable, writable, _ = select.select(rfds, wfds, [], timeout)
             except (OSError, ValueError):
-                readable = self._fds
+                readable, writable = rfds, wfds
                 time.sleep(min(timeout, 0.01))
+            for lk in self.links:
+                if any(fd in writable for fd in lk.transport.write_fds()):
+                    lk.transport.flush()
             if not readable:
                 return
-        elif timeout > 0:
-            time.sleep(min(timeout, 0.001))
+        else:
+            time.sleep(min(timeout, 0.01))
+            readable = []
         now = self.now()
         for lk in self.links:
-            if lk.fd is None or lk.fd in readable:
+            if any(fd in readable for fd in lk.transport.read_fds()) or not lk.transport.read_fds():
                 for msg in lk.read():
                     self._handle(lk, msg, now)
         self._flush_statustext()
@@ -491,46 +667,47 @@ class MavlinkServer:
         if mtype == "BAD_DATA":
             if "signature" in str(getattr(msg, "reason", "")).lower():
                 c.unsigned_rejected += 1
+                self._signing_rejected(link, msg)
             else:
                 c.malformed += 1
             return
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if src == (SYSTEM_ID, COMPONENT_ID):
             return   # our own echo
+        if mtype in _COMMAND_TYPES and not self._command_allowed(link, mtype, src):
+            return
         if mtype == "SET_ATTITUDE_TARGET":
-            self._on_attitude_target(msg, src)
+            self._on_attitude_target(link, msg, src)
         elif mtype == "HIL_ACTUATOR_CONTROLS":
-            self._on_actuator_controls(msg, src)
+            self._on_actuator_controls(link, msg, src)
         elif mtype in ("COMMAND_LONG", "COMMAND_INT"):
             self._on_command(link, msg, src, now)
-        elif mtype == "PARAM_REQUEST_READ":
-            if not self._addressed(msg.target_system, msg.target_component):
-                c.unaddressed += 1
-                return
-            index = msg.param_index
-            if index < 0:
-                name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "ignore")
-                name = name.rstrip("\x00")
-                names = [n for n, _ in self._params]
-                if name not in names:
-                    return   # PX4 stays silent on unknown names
-                index = names.index(name)
-            if 0 <= index < len(self._params):
-                link.send_bundle([self._param_value(index)])
-        elif mtype == "PARAM_REQUEST_LIST":
-            if not self._addressed(msg.target_system, msg.target_component):
-                c.unaddressed += 1
-                return
-            link.send_bundle([self._param_value(i) for i in range(len(self._params))])
-        elif mtype == "PARAM_SET":
-            if not self._addressed(msg.target_system, msg.target_component):
-                c.unaddressed += 1
-                return
-            # Read-only parameters: answer with the value in force, as PX4 does on a rejected set.
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "ignore")
-            names = [n for n, _ in self._params]
-            if name.rstrip("\x00") in names:
-                link.send_bundle([self._param_value(names.index(name.rstrip("\x00")))])
+        elif mtype == "SET_MODE":
+            self._on_set_mode(link, msg, src, now)
+        elif mtype in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"):
+            self._on_param(link, msg)
+
+    def _signing_rejected(self, link: Link, msg: Any) -> None:
+        data = bytes(getattr(msg, "data", b""))
+        assert self.signing_key is not None
+        kind = signing.rejection_kind(data, self.signing_key)
+        key = f"signing_{kind.split()[0]}"
+        self.counters.extra[key] = self.counters.extra.get(key, 0) + 1
+        ident = signing.frame_identity(data)
+        what = "frame"
+        if ident is not None:
+            cls = mavlink.mavlink_map.get(ident[0])
+            what = f"{cls.msgname if cls is not None else f'message {ident[0]}'} from {ident[1]}/{ident[2]}"
+        self._note_once(key, f"signing: refused an {kind} {what} on {link.url}: only frames signed with "
+                             "the key count (the first of its kind; later ones are only counted)")
+
+    def _command_allowed(self, link: Link, mtype: str, src: tuple[int, int]) -> bool:
+        if self.command_sources is None or src in self.command_sources:
+            return True
+        self.counters.foreign_commands += 1
+        self._note_once(f"foreign_{mtype}", f"refused a {mtype} from {src[0]}/{src[1]} on {link.url}: not one "
+                        "of autopilot.command_sources (the first of its kind; later ones are only counted)")
+        return False
 
     def _setpoint_allowed(self, src: tuple[int, int]) -> bool:
         if self.setpoint_source is not None and src != self.setpoint_source:
@@ -538,28 +715,49 @@ class MavlinkServer:
             return False
         return True
 
-    def _on_attitude_target(self, msg: Any, src: tuple[int, int]) -> None:
+    def _take_control(self, link: Link) -> None:
+        """Setpoints came on ``link``: it becomes the control link, its stream intervals the simulator's."""
+        old = self.control
+        if link is old:
+            return
+        sim = self.sim
+        t = sim.t
+        # The old control link keeps what it had, now from its own schedule.
+        for mid in STREAMS:
+            old.streams.set(mid, old.streams.intervals[mid], t)
+        self.control = link
+        for mid in STREAMS:
+            iv = link.streams.intervals[mid]
+            us = -1.0 if iv is None else iv * 1e6
+            if sim.set_message_interval(mid, us) != apmod.MAV_RESULT_ACCEPTED:
+                sim.set_message_interval(mid, 0)   # ATTITUDE cannot be off on the control link
+                link.streams.intervals[mid] = link.streams.defaults[mid]
+        self.counters.control_link_changes += 1
+        self._note(f"t={t:.3f} s: setpoints now come on {link.url}: it is the control link (its "
+                   f"ATTITUDE interval, {sim.control_period * 1e3:g} ms, is the control period)")
+
+    def _on_attitude_target(self, link: Link, msg: Any, src: tuple[int, int]) -> None:
         if not self._addressed(msg.target_system, msg.target_component):
             self.counters.unaddressed += 1
             return
         if not self._setpoint_allowed(src):
             return
-        mask = msg.type_mask
-        if not (mask & _TYPE_MASK_IGNORE_ATTITUDE) or mask & (_TYPE_MASK_IGNORE_RATES | _TYPE_MASK_IGNORE_THRUST):
-            # Attitude setpoints are not flown (rates + thrust only); rejected and counted.
+        self._take_control(link)
+        rejected = self.sim.autopilot.counters.rejected_setpoints
+        self.sim.attitude_target(msg.type_mask, (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
+                                 msg.thrust)
+        if self.sim.autopilot.counters.rejected_setpoints > rejected and msg.type_mask != 128:
             self.counters.unsupported_setpoints += 1
-            self.sim.autopilot.counters.rejected_setpoints += 1
-        else:
-            self.sim.rate_setpoint((msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), msg.thrust)
         if self.lockstep:
             # Even a rejected setpoint answers the tick it names: the controller is alive, and the
             # vehicle's own failsafes deal with what it sends.
             self._answer(msg.time_boot_ms)
 
-    def _on_actuator_controls(self, msg: Any, src: tuple[int, int]) -> None:
+    def _on_actuator_controls(self, link: Link, msg: Any, src: tuple[int, int]) -> None:
         # No target fields: filtered by source only.
         if not self._setpoint_allowed(src):
             return
+        self._take_control(link)
         self.sim.motor_setpoint(msg.controls[:4])
         if self.lockstep and msg.flags & 1 and msg.time_usec % 1000 == 0:
             self._answer(msg.time_usec // 1000)
@@ -586,7 +784,14 @@ class MavlinkServer:
         else:
             params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z)
         try:
-            result, replies = self.sim.command(msg.command, params)
+            if msg.command == CMD_SET_MESSAGE_INTERVAL and link is not self.control:
+                result, replies = self._link_message_interval(link, params[0], params[1]), []
+            elif msg.command == CMD_SET_MESSAGE_INTERVAL and params[0] == MSG_HEARTBEAT:
+                result, replies = self._link_message_interval(link, params[0], params[1]), []
+            else:
+                result, replies = self.sim.command(msg.command, params)
+                if msg.command == CMD_SET_MESSAGE_INTERVAL and result == apmod.MAV_RESULT_ACCEPTED:
+                    self._record_interval(link, params[0], params[1])
         except Exception as exc:   # PhysicsTermination is not raised here; anything else is a bug
             key = f"command_error_{type(exc).__name__}"
             self.counters.extra[key] = self.counters.extra.get(key, 0) + 1
@@ -600,11 +805,104 @@ class MavlinkServer:
                 out.append(self._heartbeat())
             elif mid == MSG_SYS_STATUS:
                 out.append(self._sys_status())
+            elif mid == MSG_HOME_POSITION:
+                out.append(self._home_position())
             elif mid == MSG_EXTENDED_SYS_STATE:
                 out.append(mavlink.MAVLink_extended_sys_state_message(
                     mavlink.MAV_VTOL_STATE_UNDEFINED, self.sim.autopilot.landed_state(self.sim.landed)))
         # The ACK goes back on the link it came from; mode changes show on every link's heartbeat.
         link.send_bundle(out)
+        self._after_command(now, src)
+
+    def _after_command(self, now: float, src: tuple[int, int]) -> None:
+        if self.sim.boots != self._boots:
+            self._boots = self.sim.boots
+            self._restarted(src)
         self._flush_statustext()
         self.gate.activity(now)
         self._heartbeat_on_change()
+
+    def _restarted(self, src: tuple[int, int]) -> None:
+        """The vehicle restarted: every link's streams back to their defaults, a heartbeat at once."""
+        self.counters.restarts += 1
+        for lk in self.links:
+            lk.streams.reset()
+            lk.heartbeat_interval = None
+        self._announce(apmod.SEVERITY_NOTICE,
+                       f"Restarted by {src[0]}/{src[1]}: disarmed, {self.sim.autopilot.mode_name}")
+        self._hb_state = (None, None)   # type: ignore[assignment]   # force the heartbeat out
+
+    def _link_message_interval(self, link: Link, msg_id: float, interval_us: float) -> int:
+        """SET_MESSAGE_INTERVAL on a link that is not the control link (or HEARTBEAT on any): only that
+        link's streams change. ATTITUDE intervals are held to the control-period rule, so that the link
+        can become the control link."""
+        if not (math.isfinite(msg_id) and math.isfinite(interval_us)):
+            return apmod.MAV_RESULT_DENIED
+        mid = int(msg_id)
+        if mid == MSG_HEARTBEAT:
+            if interval_us == 0:
+                link.heartbeat_interval = None
+            elif interval_us > 0:
+                link.heartbeat_interval = interval_us * 1e-6
+            else:
+                return apmod.MAV_RESULT_DENIED
+            return apmod.MAV_RESULT_ACCEPTED
+        if mid not in STREAMS:
+            return apmod.MAV_RESULT_DENIED
+        if mid == MSG_ATTITUDE and interval_us > 0 and not self.sim.valid_control_interval(interval_us):
+            return apmod.MAV_RESULT_DENIED
+        self._record_interval(link, msg_id, interval_us)
+        return apmod.MAV_RESULT_ACCEPTED
+
+    def _record_interval(self, link: Link, msg_id: float, interval_us: float) -> None:
+        mid = int(msg_id)
+        if mid not in STREAMS:
+            return
+        st = link.streams
+        if interval_us == 0:
+            interval = st.defaults[mid]
+        elif interval_us < 0:
+            interval = None
+        else:
+            interval = interval_us * 1e-6
+        st.set(mid, interval, self.sim.t)
+
+    def _on_set_mode(self, link: Link, msg: Any, src: tuple[int, int], now: float) -> None:
+        if msg.target_system not in (0, SYSTEM_ID):
+            self.counters.unaddressed += 1
+            return
+        self.counters.commands += 1
+        result = self.sim.set_mode_message(msg.base_mode, msg.custom_mode)
+        if self.sim.autopilot.acknowledges_set_mode:
+            # ArduPilot answers SET_MODE with a COMMAND_ACK whose command is the message id (11).
+            link.send_bundle([mavlink.MAVLink_command_ack_message(MSG_SET_MODE, result, 0, 0, src[0], src[1])])
+        self._after_command(now, src)
+
+    def _on_param(self, link: Link, msg: Any) -> None:
+        if not self._addressed(msg.target_system, msg.target_component):
+            self.counters.unaddressed += 1
+            return
+        params = self.sim.autopilot.params
+        mtype = msg.get_type()
+        if mtype == "PARAM_REQUEST_LIST":
+            link.send_bundle([self._param_value(i) for i in range(len(params))])
+            return
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "ignore")
+        name = name.rstrip("\x00")
+        if mtype == "PARAM_REQUEST_READ":
+            index = msg.param_index
+            if index < 0:
+                found = params.index(name)
+                if found is None:
+                    return   # PX4 and ArduPilot stay silent on unknown names
+                index = found
+            if 0 <= index < len(params):
+                link.send_bundle([self._param_value(index)])
+            return
+        found = params.index(name)
+        if found is None:
+            return
+        # Stored if writable and sane; the answer is the value in force either way (as PX4 and
+        # ArduPilot answer a set), to every link, so that a ground station sees the change too.
+        params.set(name, float(msg.param_value))
+        self._broadcast([self._param_value(found)])

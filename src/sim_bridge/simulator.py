@@ -28,12 +28,14 @@ import numpy as np
 
 from companion.config import Config, ConfigError
 from sim_bridge.autopilot import (
-    FORCE_DISARM_MAGIC,
+    FORCE_REBOOT_MAGIC,
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
     MAV_RESULT_UNSUPPORTED,
+    TYPE_MASK_IGNORE_ATTITUDE,
     Autopilot,
     Demand,
+    create_autopilot,
 )
 from sim_bridge.stream_delivery import StreamScheduler
 
@@ -46,11 +48,13 @@ MSG_LOCAL_POSITION_NED = 32
 MSG_GLOBAL_POSITION_INT = 33
 MSG_ALTITUDE = 141
 MSG_AUTOPILOT_VERSION = 148
+MSG_HOME_POSITION = 242
 MSG_EXTENDED_SYS_STATE = 245
 
 # Command ids (MAV_CMD).
 CMD_NAV_LAND = 21
 CMD_DO_SET_MODE = 176
+CMD_PREFLIGHT_REBOOT_SHUTDOWN = 246
 CMD_COMPONENT_ARM_DISARM = 400
 CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
@@ -75,9 +79,11 @@ STREAM_TOPICS: dict[int, str] = {
 }
 
 #: Messages MAV_CMD_REQUEST_MESSAGE can ask for (sent once, on the wall clock). SYSTEM_TIME is not
-#: among them: it marks the end of a tick and must not appear out of turn.
+#: among them: it marks the end of a tick and must not appear out of turn. HOME_POSITION is sent only
+#: when the vehicle has a position (an ArduPilot without GPS has no home: ACCEPTED, nothing sent, as
+#: ArduPilot answers).
 REQUESTABLE: frozenset[int] = frozenset(
-    {MSG_HEARTBEAT, MSG_SYS_STATUS, MSG_AUTOPILOT_VERSION, MSG_EXTENDED_SYS_STATE})
+    {MSG_HEARTBEAT, MSG_SYS_STATUS, MSG_AUTOPILOT_VERSION, MSG_EXTENDED_SYS_STATE, MSG_HOME_POSITION})
 
 TRUTH_STATE_COLUMNS: tuple[str, ...] = (
     "t", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch", "yaw", "p", "q", "r",
@@ -170,15 +176,21 @@ class Simulator:
     def __init__(self, config: Config, seed: int | None = None, vehicle: Any = None,
                  lockstep: bool = False) -> None:
         ap = config.autopilot
-        if ap.personality != "px4":
-            raise ConfigError(config.source, "autopilot.personality",
-                              f"the simulator plays only px4 so far, got {ap.personality!r}")
+        try:
+            autopilot = create_autopilot(ap, config.vehicle)
+        except (KeyError, ValueError) as exc:
+            raise ConfigError(config.source_of("autopilot"), "autopilot.personality",
+                              f"the simulator cannot play {ap.personality!r}: {exc}") from None
         if vehicle is None:
             from sim_bridge.vehicle import SimulatedVehicle  # the physics core; imported lazily
             vehicle = SimulatedVehicle(config, seed=seed)
         self.config = config
         self.vehicle = vehicle
-        self.autopilot = Autopilot(ap)
+        self.autopilot: Autopilot = autopilot
+        #: Simulation time (s) of the last (re)boot: time_boot_ms counts from here.
+        self.boot_t = 0.0
+        #: Restarts so far (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN).
+        self.boots = 0
         self.lockstep = lockstep
         self.physics_dt = float(vehicle.physics_dt)
         self._physics_rate = round(1.0 / self.physics_dt)
@@ -227,8 +239,8 @@ class Simulator:
 
     @property
     def time_boot_ms(self) -> int:
-        """Simulation time in whole milliseconds (exact at tick times)."""
-        return round(self.vehicle.t * 1000.0)
+        """Milliseconds since the vehicle (re)booted, in simulation time (exact at tick times)."""
+        return round((self.vehicle.t - self.boot_t) * 1000.0)
 
     @property
     def control_period(self) -> float:
@@ -249,6 +261,11 @@ class Simulator:
         keep = getattr(getattr(self.vehicle, "sensors", None), "keep_history", None)
         if sched is not None and keep is not None:
             keep(self.period_steps + 2 * sched.step + max(sched.publish.values()))
+
+    def valid_control_interval(self, interval_us: float) -> bool:
+        """Whether an ATTITUDE interval (µs) could be the control period: whole ms, whole physics
+        steps, at most 1 s."""
+        return self._period_steps(interval_us) is not None
 
     def _period_steps(self, interval_us: float) -> int | None:
         """Physics steps in an ATTITUDE interval (µs), or None unless whole ms and whole steps."""
@@ -332,8 +349,14 @@ class Simulator:
     # ------------------------------------------------------------------ inputs
 
     def rate_setpoint(self, rates: Sequence[float], thrust: float) -> bool:
-        """Body rates p, q, r (rad/s, FRD) and collective thrust 0..1; False if rejected."""
-        ok = self.autopilot.on_rate_setpoint(self.t, rates, thrust)
+        """Body rates p, q, r (rad/s, FRD) and thrust 0..1 (SET_ATTITUDE_TARGET with type_mask 128:
+        collective thrust on PX4, a climb rate or thrust on ArduPilot); False if not flown."""
+        return self.attitude_target(TYPE_MASK_IGNORE_ATTITUDE, rates, thrust)
+
+    def attitude_target(self, type_mask: int, rates: Sequence[float], thrust: float) -> bool:
+        """SET_ATTITUDE_TARGET's type_mask, body rates (rad/s, FRD) and thrust, by the personality's
+        rules; False if not flown (rejected and counted, or dropped outside the control mode)."""
+        ok = self.autopilot.on_attitude_target(self.t, int(type_mask), rates, thrust)
         self._apply()
         return ok
 
@@ -362,35 +385,64 @@ class Simulator:
         """
         p = [float(x) for x in params] + [0.0] * (7 - len(params))
         ap = self.autopilot
-        t = self.t
-        result = MAV_RESULT_UNSUPPORTED
+        result: int | None = MAV_RESULT_UNSUPPORTED
         replies: list[int] = []
-        if command_id == CMD_COMPONENT_ARM_DISARM:
-            if p[0] in (0.0, 1.0):
-                result = ap.arm_disarm(t, p[0] == 1.0, force=round(p[1]) == FORCE_DISARM_MAGIC
-                                       if math.isfinite(p[1]) else False, landed=self.landed)
-            else:
-                result = MAV_RESULT_DENIED
-        elif command_id == CMD_DO_SET_MODE:
-            if all(math.isfinite(x) for x in p[:3]):
-                result = ap.set_mode(t, int(p[0]), int(p[1]), int(p[2]))
-            else:
-                result = MAV_RESULT_DENIED
-        elif command_id == CMD_NAV_LAND:
-            result = ap.land(t)
-        elif command_id == CMD_SET_MESSAGE_INTERVAL:
+        if command_id == CMD_SET_MESSAGE_INTERVAL:
             result = self.set_message_interval(p[0], p[1])
         elif command_id == CMD_REQUEST_MESSAGE:
             if math.isfinite(p[0]) and int(p[0]) in REQUESTABLE:
                 result = MAV_RESULT_ACCEPTED
-                replies.append(int(p[0]))
+                if int(p[0]) != MSG_HOME_POSITION or ap.has_position_fix():
+                    replies.append(int(p[0]))
             else:
                 result = MAV_RESULT_DENIED
         elif command_id == CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             result = MAV_RESULT_ACCEPTED
             replies.append(MSG_AUTOPILOT_VERSION)
+        elif command_id == CMD_PREFLIGHT_REBOOT_SHUTDOWN:
+            result = self._reboot_command(p)
+        else:
+            result = ap.command(self.t, command_id, p, self.landed)
+            if result is None:
+                result = MAV_RESULT_UNSUPPORTED
         self._apply()
         return result, replies
+
+    def set_mode_message(self, base_mode: int, custom_mode: int) -> int:
+        """The SET_MODE message (#11); a MAV_RESULT (ArduPilot acknowledges it, PX4 does not)."""
+        result = self.autopilot.set_mode_message(self.t, int(base_mode), int(custom_mode))
+        self._apply()
+        return result
+
+    def _reboot_command(self, p: Sequence[float]) -> int:
+        """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN as PX4 does it: param1 1 restarts the autopilot (DENIED
+        while armed unless param6 is 20190226, REBOOT_SHUTDOWN_CONDITIONS_FORCE), 0 does nothing;
+        shutting down or the bootloader are not simulated (UNSUPPORTED)."""
+        if not math.isfinite(p[0]):
+            return MAV_RESULT_DENIED
+        action = int(p[0])
+        if action == 0:
+            return MAV_RESULT_ACCEPTED
+        if action != 1:
+            return MAV_RESULT_UNSUPPORTED
+        forced = math.isfinite(p[5]) and round(p[5]) == FORCE_REBOOT_MAGIC
+        if self.autopilot.armed and not forced:
+            self.autopilot.messages.append((4, "Reboot denied: armed"))
+            return MAV_RESULT_DENIED
+        self.reboot()
+        return MAV_RESULT_ACCEPTED
+
+    def reboot(self) -> None:
+        """Restart the autopilot now: time_boot_ms from 0, disarmed, the boot mode, stream rates and the
+        heartbeat interval at their defaults; parameters kept. The airframe flies on (a forced restart
+        in the air stops the motors: it falls)."""
+        self.boots += 1
+        self.boot_t = self.t
+        self.autopilot.reboot(self.t)
+        for msg_id in STREAMS:
+            self.set_message_interval(msg_id, 0)
+        self.set_message_interval(MSG_HEARTBEAT, 0)
+        self._apply()
 
     def set_message_interval(self, msg_id: float, interval_us: float) -> int:
         """MAV_CMD_SET_MESSAGE_INTERVAL: interval in µs, −1 off, 0 default; returns a MAV_RESULT.
@@ -448,7 +500,11 @@ class Simulator:
         if d is Demand.IDLE:
             v.command_idle()
         elif d is Demand.RATES:
-            v.command_rates(ap.rate_setpoint, ap.thrust_setpoint)
+            law = ap.thrust_law()
+            if law is None:
+                v.command_rates(ap.rate_setpoint, ap.thrust_setpoint)
+            else:
+                v.command_rates(ap.rate_setpoint, ap.thrust_setpoint, law)
         elif d is Demand.MOTORS:
             v.command_motors(ap.motor_setpoint)
         elif d is Demand.HOLD:

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 
 from companion.config import Config
 
+from .autopilot import ThrustLaw
 from .flight_control import FlightController
 from .physics import PhysicsTermination, QuadrotorPhysics, euler_rates
 from .sensors import AttitudeSample, PositionSample, SensorSuite
@@ -63,6 +64,7 @@ class SimulatedVehicle:
         self.control = FlightController(config, self.physics_dt)
         self.sensors = SensorSuite(config, self.physics, self.seed)
         self._attach_gyro()
+        self.thrust_law: ThrustLaw | None = None
         v = config.vehicle
         self.hover_thrust = v.mass * v.gravity / (4.0 * v.thrust_coefficient * v.omega_max ** 2)
         init = config.sim.initial
@@ -118,19 +120,26 @@ class SimulatedVehicle:
         """
         self.control.set_motors(self.physics, u)
 
-    def command_rates(self, rates: Sequence[float], thrust: float) -> None:
+    def command_rates(self, rates: Sequence[float], thrust: float, thrust_law: ThrustLaw | None = None) -> None:
         """Body-rate setpoint p, q, r (rad/s, FRD) and collective thrust fraction 0..1.
 
         Flown by the autopilot's rate loop (``autopilot.rate_loop``); thrust t (clipped to 0..1)
-        means collective thrust t·4·b·Ω_max². Rates beyond ``autopilot.rate_loop.max_rate`` are
-        clipped there. Calling it again keeps the rate loop's state (a setpoint stream).
+        means collective thrust t·4·b·Ω_max², unless a ``thrust_law`` computes the thrust every
+        physics step instead (ArduPilot's climb-rate thrust and angle boost,
+        :class:`sim_bridge.autopilot.ThrustLaw`). Rates beyond ``autopilot.rate_loop.max_rate`` are
+        clipped there. Calling it again keeps the rate loop's state (a setpoint stream), and the same
+        law object keeps its state too (a new one is started from the vehicle's state).
 
         Raises
         ------
         ValueError
             Not 3 rates, or a value that is not finite.
         """
+        was_rates = self.control.mode == "rates"
         self.control.set_rates(self.physics, rates, thrust)
+        if thrust_law is not None and (thrust_law is not self.thrust_law or not was_rates):
+            thrust_law.start(self.physics)
+        self.thrust_law = thrust_law
 
     def command_hold(self) -> None:
         """Stabilizer: level, hold the altitude and heading of the moment of the call."""
@@ -152,8 +161,11 @@ class SimulatedVehicle:
         ctl = self.control
         record = self.sensors.record
         fast = ctl.mode in ("idle", "motors")
+        law = self.thrust_law if ctl.mode == "rates" else None
         for _ in range(int(n_steps)):
             if not fast:
+                if law is not None:
+                    ctl.thrust_sp = law.thrust(ph)   # N, this step's thrust by the autopilot's law
                 ctl.control(ph)
             ph.step()
             record()

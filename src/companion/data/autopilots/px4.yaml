@@ -31,6 +31,7 @@ autopilot:
     skip_probability: 0.1        # the MAVLink loop does not run in a step
     late_probability: 0.1        # it runs before that step's publications
     main_loop_delay: 0.0015      # s, MAVLink main loop delay (a stream is due 0.3 of it early)
+  command_sources: null          # [{system: N, component: M}, ...] restricts commands and parameters
   rate_loop:
     type: px4
     max_rate: {roll: 3.84, pitch: 3.84, yaw: 3.49}   # rad/s: 220, 220, 200 °/s as PX4

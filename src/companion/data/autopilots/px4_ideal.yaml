@@ -19,6 +19,7 @@ autopilot:
   lockstep_resend_interval: 0.1  # s of wall time between resends of an unanswered tick
   lockstep_fallback_timeout: 0.5 # s of wall time without an answer, while armed, before real-time pacing
   setpoint_source: null          # {system: N, component: M} restricts setpoints to one source
+  command_sources: null          # [{system: N, component: M}, ...] restricts commands and parameters
   rate_loop:
     type: pid
     max_rate: {roll: 3.84, pitch: 3.84, yaw: 3.49}   # rad/s: 220, 220, 200 °/s as PX4
