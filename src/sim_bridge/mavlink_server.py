@@ -32,7 +32,6 @@ from __future__ import annotations
 import math
 import os
 import select
-import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -46,6 +45,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from sim_bridge import autopilot as apmod
 from sim_bridge import signing
 from sim_bridge.clock import LockstepGate, RealTimePacer
+from sim_bridge.link import COMPONENT_ID, SYSTEM_ID, Link, LinkStreams
 from sim_bridge.simulator import (
     CMD_SET_MESSAGE_INTERVAL,
     MSG_ALTITUDE,
@@ -57,16 +57,13 @@ from sim_bridge.simulator import (
     MSG_HOME_POSITION,
     MSG_LOCAL_POSITION_NED,
     MSG_SYS_STATUS,
-    MSG_SYSTEM_TIME,
     STREAMS,
     Simulator,
     Tick,
 )
-from sim_bridge.transport import Endpoint, Transport, open_transport, parse_endpoint, serial_capacity
+from sim_bridge.transport import parse_endpoint
 from sim_bridge.truth_log import TruthLog
 
-SYSTEM_ID = 1
-COMPONENT_ID = 1
 MSG_SET_MODE = 11
 
 #: Home of the local frame for GLOBAL_POSITION_INT (PX4 SITL's default, Zürich), deg and m AMSL.
@@ -92,36 +89,6 @@ _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSO
 _COMMAND_TYPES = frozenset({"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_SET", "PARAM_REQUEST_READ",
                             "PARAM_REQUEST_LIST"})
 
-#: MAVLink 2 signing timestamps count 10 µs units from 2015-01-01.
-_SIGNING_EPOCH = 1420070400
-
-# Tick messages packed here rather than by pymavlink (the same bytes: MAVLink 2 header, payload with
-# the trailing zeros trimmed, CRC with crc_extra), for unsigned links: they have scalar fields only,
-# so the wire order is the whole recipe. Signed links and other messages go through pymavlink.
-_FAST_PACK: dict[type, tuple[int, Any, tuple[str, ...], bytes]] = {}
-for _mid in (MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_ALTITUDE, MSG_GLOBAL_POSITION_INT,
-             MSG_EXTENDED_SYS_STATE, MSG_SYSTEM_TIME):
-    _cls = mavlink.mavlink_map[_mid]
-    if sum(_cls.lengths) == len(_cls.lengths):
-        _FAST_PACK[_cls] = (_mid, _cls.unpacker, tuple(_cls.ordered_fieldnames), bytes((_cls.crc_extra,)))
-_mcrf4xx = getattr(mavlink, "mcrf4xx", None)   # fastcrc's CRC-16/MCRF4XX, as pymavlink uses it
-_HEADER = struct.Struct("<BBBBBBBHB")
-_CRC = struct.Struct("<H")
-
-
-def _pack_fast(msg: Any, spec: tuple[int, Any, tuple[str, ...], bytes], seq: int, src_system: int,
-               src_component: int) -> bytes:
-    """``msg.pack(mav)`` for an unsigned MAVLink 2 link, without pymavlink's per-frame objects."""
-    msg_id, unpacker, names, crc_extra = spec
-    payload = unpacker.pack(*[getattr(msg, n) for n in names])
-    plen = len(payload)
-    while plen > 1 and payload[plen - 1] == 0:
-        plen -= 1
-    frame = _HEADER.pack(253, plen, 0, 0, seq, src_system, src_component, msg_id & 0xFFFF, msg_id >> 16) \
-        + payload[:plen]
-    return frame + _CRC.pack(_mcrf4xx(crc_extra, _mcrf4xx(frame[1:], 0xFFFF)))
-
-
 @dataclass
 class ServerCounters:
     """What the server counted on its links."""
@@ -140,131 +107,6 @@ class ServerCounters:
     control_link_changes: int = 0
     restarts: int = 0
     extra: dict[str, int] = field(default_factory=dict)
-
-
-class LinkStreams:
-    """A link's stream intervals (simulation s, None = off) and, off the control link, its schedule.
-
-    Parameters
-    ----------
-    defaults : dict of int to float or None
-        Interval per stream message id at boot.
-    """
-
-    def __init__(self, defaults: dict[int, float | None]) -> None:
-        self.defaults = dict(defaults)
-        self.intervals = dict(defaults)
-        self.next_due = dict.fromkeys(defaults, 0.0)
-
-    def reset(self) -> None:
-        """Back to the boot intervals (a restart)."""
-        self.intervals = dict(self.defaults)
-        self.next_due = dict.fromkeys(self.defaults, 0.0)
-
-    def set(self, msg_id: int, interval: float | None, t: float) -> None:
-        self.intervals[msg_id] = interval
-        self.next_due[msg_id] = t
-
-    def ready(self, msg_id: int, t: float, tol: float) -> bool:
-        """Whether stream ``msg_id`` is due at simulation time ``t`` (not consumed)."""
-        iv = self.intervals.get(msg_id)
-        return iv is not None and t >= self.next_due[msg_id] - tol
-
-    def consume(self, msg_id: int, t: float, tol: float) -> None:
-        """A message of stream ``msg_id`` went out at ``t``: schedule the next (no burst of catch-up)."""
-        iv = self.intervals[msg_id]
-        assert iv is not None
-        nxt = self.next_due[msg_id] + iv
-        self.next_due[msg_id] = nxt if nxt >= t - tol else t + iv
-
-
-class Link:
-    """One MAVLink link: a transport, its own encoder/decoder (sequence numbers, signing), its streams.
-
-    Parameters
-    ----------
-    endpoint : Endpoint
-        What to open (see :mod:`sim_bridge.transport`).
-    index : int
-        The link's number (its signing link id).
-    streams : LinkStreams
-        Its stream intervals.
-    signing_key : bytes, optional
-        32-byte MAVLink 2 signing key: outgoing frames are signed, only correctly signed frames count.
-    """
-
-    def __init__(self, endpoint: Endpoint, index: int, streams: LinkStreams,
-                 signing_key: bytes | None = None) -> None:
-        self.endpoint = endpoint
-        self.url = endpoint.text
-        self.index = index
-        self.transport: Transport = open_transport(endpoint)
-        self.mav = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
-        self.mav.robust_parsing = True
-        self.signing_key = signing_key
-        if signing_key is not None:
-            stamp = int((max(time.time(), _SIGNING_EPOCH) - _SIGNING_EPOCH) * 100_000)
-            signing.install(self.mav, signing_key, index, stamp)
-        self.streams = streams
-        self.heartbeat_interval: float | None = None   # wall s; None: the simulator's default
-        self.next_heartbeat = 0.0
-        self._generation = self.transport.generation
-        self.datagrams = self.transport.datagrams
-        self.capacity = serial_capacity(endpoint.baud) if endpoint.is_serial else None
-        self.tx_window: list[float] = [0.0, 0.0]   # [simulation s at window start, bytes]
-        self.bandwidth_warned = False
-
-    def send_bundle(self, msgs: Sequence[Any]) -> int:
-        """Pack ``msgs`` with this link's sequence numbers (and signature) and write them at once;
-        returns the number of bytes."""
-        if not msgs:
-            return 0
-        mav = self.mav
-        parts = []
-        fast = _FAST_PACK if _mcrf4xx is not None and not mav.signing.sign_outgoing else {}
-        for m in msgs:
-            spec = fast.get(m.__class__)
-            parts.append(m.pack(mav) if spec is None else _pack_fast(m, spec, mav.seq, mav.srcSystem,
-                                                                        mav.srcComponent))
-            mav.seq = (mav.seq + 1) % 256
-        data = b"".join(parts)
-        self.transport.write(data)
-        return len(data)
-
-    def read(self) -> list[Any]:
-        """Everything that arrived (non-blocking): parsed messages, bad-data markers included."""
-        out: list[Any] = []
-        chunks = self.transport.read()
-        if self.transport.generation != self._generation:
-            self._generation = self.transport.generation   # a new client: no half frame carries over
-            self._reset_parser()
-        for data in chunks:
-            try:
-                msgs = self.mav.parse_buffer(bytearray(data))
-            except Exception:   # robust parsing should not raise; belt and braces against odd bytes
-                self._reset_parser()
-                out.append(None)
-                continue
-            if msgs:
-                out.extend(msgs)
-            if self.datagrams and self.mav.buf_len() > 0:
-                # A datagram holds whole frames: a partial one left over is junk, and must not
-                # swallow the frames of the next datagram.
-                self._reset_parser()
-                out.append(None)
-        return out
-
-    def _reset_parser(self) -> None:
-        mav = self.mav
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-
-    def close(self) -> None:
-        try:
-            self.transport.close()
-        except OSError:
-            pass
 
 
 class MavlinkServer:
