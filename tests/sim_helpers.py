@@ -31,10 +31,15 @@ GUARD = 30.0   # s of wall time before a wait gives up (a guard, not a measureme
 class SimBridge:
     """``python -m sim_bridge.cli`` as a separate OS process, sending to ``port``."""
 
-    def __init__(self, port: int, *args: str, ports: Sequence[int] = ()) -> None:
-        cmd = [sys.executable, "-m", "sim_bridge.cli", "--mavlink", f"udpout:127.0.0.1:{port}"]
+    def __init__(self, port: int | None, *args: str, ports: Sequence[int] = (),
+                 links: Sequence[str] = ()) -> None:
+        cmd = [sys.executable, "-m", "sim_bridge.cli"]
+        if port is not None:
+            cmd += ["--mavlink", f"udpout:127.0.0.1:{port}"]
         for p in ports:
             cmd += ["--mavlink", f"udpout:127.0.0.1:{p}"]
+        for url in links:   # any other link (tcpin:..., a serial device)
+            cmd += ["--mavlink", url]
         cmd += list(args)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
@@ -79,9 +84,10 @@ class Tick:
 class Client:
     """A pymavlink client in the test process (default ids 1/191, the companion's)."""
 
-    def __init__(self, sysid: int = 1, compid: int = 191, signing_key: bytes | None = None) -> None:
-        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=sysid,
-                                               source_component=compid, dialect="common")
+    def __init__(self, sysid: int = 1, compid: int = 191, signing_key: bytes | None = None,
+                 url: str = "udpin:127.0.0.1:0") -> None:
+        self.conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=compid,
+                                               dialect="common")
         if signing_key is not None:
             self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.port: int = self.conn.port.getsockname()[1]
@@ -218,12 +224,24 @@ def read_truth(path: str | Path) -> list[dict[str, Any]]:
     return out
 
 
+def get_param(client: Client, name: str) -> Any:
+    """The PARAM_VALUE answering a PARAM_REQUEST_READ of ``name``."""
+    client.mav.param_request_read_send(1, 1, name.encode("ascii"), -1)
+    return client.wait("PARAM_VALUE", lambda m: m.param_id == name, timeout=10)
+
+
 def get_hover_thrust(client: Client) -> float:
     """MPC_THR_HOVER read from the vehicle."""
-    client.mav.param_request_read_send(1, 1, b"MPC_THR_HOVER", -1)
-    m = client.wait("PARAM_VALUE", lambda m: m.param_id == "MPC_THR_HOVER", timeout=10)
-    return float(m.param_value)
+    return float(get_param(client, "MPC_THR_HOVER").param_value)
 
 
-__all__ = ["GUARD", "Client", "SimBridge", "Tick", "altitude_of", "get_hover_thrust",
-           "hover_thrust_law", "mavlink", "read_truth"]
+def free_tcp_port() -> int:
+    """A TCP port free now on 127.0.0.1 (the OS's choice)."""
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+__all__ = ["GUARD", "Client", "SimBridge", "Tick", "altitude_of", "free_tcp_port", "get_hover_thrust",
+           "get_param", "hover_thrust_law", "mavlink", "read_truth"]

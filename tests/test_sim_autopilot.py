@@ -363,3 +363,33 @@ def test_simulator_started_in_the_air_holds() -> None:
         sim.sample_tick()
         sim.advance_period()
     assert -sim.vehicle.truth()["z"] == pytest.approx(5.0, abs=0.2)
+
+
+def test_restart_as_px4_does_it() -> None:
+    """MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: denied while armed unless forced; time_boot_ms from 0,
+    disarmed, the boot mode, default stream rates; the airframe (and simulation time) goes on."""
+    sim = make_sim()
+    assert sim.set_message_interval(30, 4000) == ap.MAV_RESULT_ACCEPTED
+    sim.command(400, [1])
+    for _ in range(30):
+        sim.sample_tick()
+        sim.advance_period()
+    assert sim.command(246, [1])[0] == ap.MAV_RESULT_DENIED and sim.autopilot.armed
+    assert sim.command(246, [2])[0] == ap.MAV_RESULT_UNSUPPORTED       # shutdown: not simulated
+    assert sim.command(246, [0])[0] == ap.MAV_RESULT_ACCEPTED          # nothing for the autopilot
+    t = sim.t
+    assert sim.command(246, [1, 0, 0, 0, 0, 20190226])[0] == ap.MAV_RESULT_ACCEPTED
+    assert sim.boots == 1 and not sim.autopilot.armed and sim.autopilot.mode is Mode.LOITER
+    assert sim.autopilot.demand is Demand.IDLE and sim.control_period == pytest.approx(0.01)
+    tick = sim.sample_tick()
+    assert tick.time_boot_ms == 0 and tick.truth["t"] == pytest.approx(t)   # truth keeps simulation time
+    sim.advance_period()
+    assert sim.sample_tick().time_boot_ms == 10
+    assert any("Rebooted" in text for _, text in sim.autopilot.messages)
+
+
+def test_home_position_on_request() -> None:
+    assert make_sim().command(512, [242]) == (ap.MAV_RESULT_ACCEPTED, [242])
+    cfg = load_config(None, sections=("vehicle", "autopilot", "sim"), autopilot_profile="ardupilot")
+    # An ArduPilot without GPS has no home: accepted, nothing sent (as ArduPilot answers).
+    assert Simulator(cfg, seed=1).command(512, [242]) == (ap.MAV_RESULT_ACCEPTED, [])

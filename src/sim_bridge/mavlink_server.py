@@ -540,8 +540,8 @@ class MavlinkServer:
         if ident is not None:
             cls = mavlink.mavlink_map.get(ident[0])
             what = f"{cls.msgname if cls is not None else f'message {ident[0]}'} from {ident[1]}/{ident[2]}"
-        self._note_once(key, f"signing: refused an {kind} {what} on {link.url}: only frames signed with "
-                             "the key count (the first of its kind; later ones are only counted)")
+        self._note_once(key, f"signing: refused {what} on {link.url}: {kind}; only frames signed with the "
+                             "key count (the first of its kind; later ones are only counted)")
 
     def _command_allowed(self, link: Link, mtype: str, src: tuple[int, int]) -> bool:
         if self.command_sources is None or src in self.command_sources:

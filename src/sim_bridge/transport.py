@@ -472,11 +472,16 @@ class SerialTransport(_StreamTransport):
     def _recv(self, n: int) -> bytes:
         assert self._fd is not None
         try:
-            return os.read(self._fd, n)
+            data = os.read(self._fd, n)
         except OSError as exc:
             if exc.errno == errno.EAGAIN:
                 raise BlockingIOError from None
             raise
+        if not data:
+            # A raw tty (VMIN 0) reads nothing when nothing is there; a device that went away raises
+            # (EIO from a pty whose other side closed), so an empty read is not an end of file here.
+            raise BlockingIOError
+        return data
 
     def _drop_connection(self) -> None:
         if self.port is not None:
