@@ -31,6 +31,7 @@ Shared rules (DESIGN §3):
 from __future__ import annotations
 
 import abc
+import dataclasses
 import enum
 import math
 from collections.abc import Callable, Sequence
@@ -596,6 +597,14 @@ def autopilot_class(personality: str) -> type[Autopilot]:
     return cls
 
 
-def create_autopilot(config: AutopilotConfig, vehicle: VehicleConfig) -> Autopilot:
-    """The autopilot ``config.personality`` names, flying ``vehicle``."""
-    return autopilot_class(config.personality)(config, Airframe.of(vehicle))
+def create_autopilot(config: AutopilotConfig, vehicle: VehicleConfig,
+                     hover_thrust: float | None = None) -> Autopilot:
+    """The autopilot ``config.personality`` names, flying ``vehicle``.
+
+    ``hover_thrust`` (fraction of full thrust) is what the autopilot believes hovers, if not the
+    vehicle's exact m·g / (4·b·Ω_max²).
+    """
+    airframe = Airframe.of(vehicle)
+    if hover_thrust is not None:
+        airframe = dataclasses.replace(airframe, hover_thrust=float(hover_thrust))
+    return autopilot_class(config.personality)(config, airframe)

@@ -176,21 +176,11 @@ class Simulator:
     def __init__(self, config: Config, seed: int | None = None, vehicle: Any = None,
                  lockstep: bool = False) -> None:
         ap = config.autopilot
-        try:
-            autopilot = create_autopilot(ap, config.vehicle)
-        except (KeyError, ValueError) as exc:
-            raise ConfigError(config.source_of("autopilot"), "autopilot.personality",
-                              f"the simulator cannot play {ap.personality!r}: {exc}") from None
         if vehicle is None:
             from sim_bridge.vehicle import SimulatedVehicle  # the physics core; imported lazily
             vehicle = SimulatedVehicle(config, seed=seed)
         self.config = config
         self.vehicle = vehicle
-        self.autopilot: Autopilot = autopilot
-        #: Simulation time (s) of the last (re)boot: time_boot_ms counts from here.
-        self.boot_t = 0.0
-        #: Restarts so far (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN).
-        self.boots = 0
         self.lockstep = lockstep
         self.physics_dt = float(vehicle.physics_dt)
         self._physics_rate = round(1.0 / self.physics_dt)
@@ -199,6 +189,16 @@ class Simulator:
         # physics' exact hover thrust.
         param = config.sim.hover_thrust_param
         self.hover_thrust = float(vehicle.hover_thrust) if param is None else float(param)
+        try:
+            # The autopilot reports this hover thrust (MPC_THR_HOVER, MOT_THST_HOVER once learned).
+            self.autopilot: Autopilot = create_autopilot(ap, config.vehicle, hover_thrust=self.hover_thrust)
+        except (KeyError, ValueError) as exc:
+            raise ConfigError(config.source_of("autopilot"), "autopilot.personality",
+                              f"the simulator cannot play {ap.personality!r}: {exc}") from None
+        #: Simulation time (s) of the last (re)boot: time_boot_ms counts from here.
+        self.boot_t = 0.0
+        #: Restarts so far (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN).
+        self.boots = 0
         self.streams: dict[int, _Stream] = {}
         for msg_id, name in STREAMS.items():
             self.streams[msg_id] = _Stream(_rate_to_interval(getattr(ap.stream_rates, name)))
