@@ -216,7 +216,8 @@ def test_serial_pty_lockstep_and_bandwidth_warning() -> None:
 def test_message_intervals_per_link_and_home_position() -> None:
     control, gcs = Client(), Client(sysid=255, compid=190)
     try:
-        with SimBridge(control.port, "--lockstep", ports=[gcs.port]) as sim:
+        # px4_ideal: ATTITUDE in every tick (the calibrated px4 profile drops some, as PX4 does).
+        with SimBridge(control.port, "--lockstep", "--autopilot", "px4_ideal", ports=[gcs.port]) as sim:
             tick = control.next_tick()
             vehicle_heartbeat(gcs)
             # A ground station asks for 10 Hz attitude and no GLOBAL_POSITION_INT on its own link.
