@@ -228,3 +228,18 @@ def test_profile_validation() -> None:
         make_sim(offboard_loss_action="land")
     with pytest.raises(ConfigError, match="command_sources"):
         make_sim(command_sources=[])
+
+
+def test_motor_setpoints_only_in_guided_and_never_held_open_loop() -> None:
+    sim = make_sim()
+    sim.command(400, [1])
+    u = math.sqrt(sim.hover_thrust)
+    assert not sim.motor_setpoint([u] * 4) and sim.autopilot.demand is Demand.HOLD   # STABILIZE: dropped
+    sim.command(176, [1, 20])
+    assert sim.motor_setpoint([u] * 4) and sim.autopilot.demand is Demand.MOTORS
+    last = sim.t
+    assert sim.autopilot.next_deadline() == pytest.approx(last + 0.05)
+    fly(sim, 0.1, None)
+    assert sim.autopilot.demand is Demand.HOLD and sim.autopilot.mode is CopterMode.GUIDED_NOGPS
+    assert any("No motor setpoint" in text for _, text in sim.autopilot.messages)
+    assert sim.autopilot.params["SIM_MOTOR_SP"] == 1

@@ -242,7 +242,16 @@ def test_message_intervals_per_link_and_home_position() -> None:
             assert gcs.command(512, 242).result == ACCEPTED
             home = gcs.wait("HOME_POSITION")
             assert (home.latitude, home.longitude) == (473977420, 85455940)
+            # Setpoints from the ground station's link make it the control link: its 10 Hz ATTITUDE is
+            # now the control period.
+            gcs.rates((0, 0, 0), 0.0, time_boot_ms=tick.time_boot_ms)
+            gcs.last_tick_ms = tick.time_boot_ms
+            nxt = gcs.next_tick()
+            assert nxt.time_boot_ms == tick.time_boot_ms + 100
+            gcs.rates((0, 0, 0), 0.0, time_boot_ms=nxt.time_boot_ms)
+            assert gcs.next_tick().time_boot_ms == nxt.time_boot_ms + 100
             assert sim.stop() == 0
+        assert "setpoints now come on udpout:127.0.0.1:" in sim.stderr and "100 ms, is the control period" in sim.stderr
     finally:
         control.close()
         gcs.close()
