@@ -212,3 +212,13 @@ def test_a_bad_file_value_beside_a_good_set_is_still_the_files(write_config, cap
     path = write_config(_set("controller.observer.epsilon", -1.0))
     assert main(["run", "--config", str(path), "--set", "controller.observer.alpha1=9"]) == 2
     assert f"{path}: controller.observer.epsilon: must be positive" in capsys.readouterr().err
+
+
+def test_sim_bridge_set_overrides_are_validated_and_named_by_the_flag():
+    for item, words in (("autopilot.land_speed=-1", "autopilot.land_speed"), ("bogus", "expected KEY=VALUE"),
+                        ("sim.seedd=1", "unknown key")):
+        proc = subprocess.run([sys.executable, "-m", "sim_bridge.cli", "--set", item, "--duration", "0.1"],
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2, proc.stderr
+        line = proc.stderr.strip()
+        assert line.startswith("sim-bridge: error: --set:") and words in line and "Traceback" not in line

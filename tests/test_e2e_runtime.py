@@ -96,6 +96,13 @@ class Flown:
         return int(m.group(1)) if m else -1
 
 
+#: Flights whose subject is not a timeout run with patient wall-clock guards: a lockstep run does not
+#: depend on wall time, but a machine starved for 0.5 s (load average 10 on 2 cores) would otherwise end
+#: it through the simulator's real-time fallback or the companion's link-loss timeout. The tests of
+#: those timeouts set their own.
+PATIENT_SIM = ("--set", "autopilot.lockstep_fallback_timeout=10")
+PATIENT_COMPANION = ("--set", "controller.link.link_loss_timeout=10")
+
 #: The rates-output figures of these tests are judged on the idealized PX4 (issues 7 and 11: "today
 #: 0.41°"); the calibrated PX4 (the default) is judged against the real one in tests/test_real_px4_flight.py.
 IDEAL_PX4 = ("--autopilot", "px4_ideal")
@@ -106,11 +113,11 @@ def fly(directory: Path, name: str, output: str, *extra: str) -> Flown:
     port = free_udp_port()
     truth = directory / f"{name}.truth.csv"
     log = directory / f"{name}.csv"
-    sim = spawn(sim_cmd(port, truth, *(IDEAL_PX4 if output == "rates" else ())))
+    sim = spawn(sim_cmd(port, truth, *PATIENT_SIM, *(IDEAL_PX4 if output == "rates" else ())))
     try:
         start = time.monotonic()
-        comp = subprocess.run(companion_cmd(port, output, log, *extra), env=ENV, capture_output=True,
-                              text=True, timeout=GUARD)
+        comp = subprocess.run(companion_cmd(port, output, log, *PATIENT_COMPANION, *extra), env=ENV,
+                              capture_output=True, text=True, timeout=GUARD)
         wall = time.monotonic() - start
     finally:
         _, _, sim_err = stop(sim)

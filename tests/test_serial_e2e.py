@@ -23,7 +23,18 @@ from companion.metrics import compute_metrics
 from companion.runtime.bandwidth import companion_link_budget
 from companion.runtime.flight_log import log_paths, read_csv
 from null_modem import NullModem
-from test_e2e_runtime import ENV, GUARD, Flown, check_bounds, report, spawn, stop
+from test_e2e_runtime import (
+    ENV,
+    GUARD,
+    IDEAL_PX4,
+    PATIENT_COMPANION,
+    PATIENT_SIM,
+    Flown,
+    check_bounds,
+    report,
+    spawn,
+    stop,
+)
 
 pytestmark = pytest.mark.e2e
 
@@ -35,12 +46,15 @@ def fly_serial(directory: Path, output: str, baud: int = BAUD, *extra: str) -> t
     truth, log = directory / f"serial_{output}.truth.csv", directory / f"serial_{output}.csv"
     with NullModem() as cable:
         vehicle_end, companion_end = cable.ends
+        # the idealized PX4 delivers every stream at the asked rate, so the relayed bytes can be held to
+        # the budget computed from those rates (the calibrated one leaves ATTITUDE out of ~17 % of ticks)
         sim = spawn([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--mavlink", f"{vehicle_end},{baud}",
-                     "--truth-log", str(truth)])
+                     "--truth-log", str(truth), *IDEAL_PX4, *PATIENT_SIM])
         try:
             start = time.monotonic()
             comp = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--connect", f"{companion_end},{baud}",
-                                   "--arm", "--output", output, "--log", str(log), "--quiet", *extra],
+                                   "--arm", "--output", output, "--log", str(log), "--quiet",
+                                   *PATIENT_COMPANION, *extra],
                                   env=ENV, capture_output=True, text=True, timeout=GUARD)
             wall = time.monotonic() - start
         finally:

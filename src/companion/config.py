@@ -779,6 +779,26 @@ def _read_yaml(path: Path, label: str) -> dict[str, Any]:
     return data
 
 
+def parse_override_items(items: typing.Iterable[str], flag: str = "--set") -> dict[str, Any]:
+    """``KEY=VALUE`` strings (a repeatable ``--set`` flag) to dotted keys and YAML-parsed values.
+
+    Raises
+    ------
+    ConfigError
+        An item without ``=`` or a key, or a value that is not valid YAML; names ``flag``.
+    """
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(flag, item, "expected KEY=VALUE")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise ConfigError(flag, key, f"value {value!r} is not valid YAML") from None
+    return out
+
+
 def _set_dotted(tree: dict[str, Any], dotted: str, value: Any) -> None:
     node = tree
     parts = dotted.split(".")

@@ -15,7 +15,7 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from companion.config import ConfigError, autopilot_profiles, load_config
+from companion.config import ConfigError, autopilot_profiles, load_config, parse_override_items
 from sim_bridge import __version__
 
 DEFAULT_URL = "udpout:127.0.0.1:14540"
@@ -101,6 +101,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop after S seconds of simulation time (default: run until interrupted); in "
                         "lockstep, time waits for answers, so a run without a controller never ends")
     p.add_argument("--seed", type=int, metavar="N", help="sensor noise seed (overrides sim.seed)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one configuration key of the vehicle, autopilot or sim section (repeatable; "
+                        "VALUE is YAML), after --autopilot: e.g. --set autopilot.land_speed=0.7")
     p.add_argument("--truth-log", metavar="FILE", help="write the true state per control period as CSV")
     p.add_argument("--signing-key", metavar="FILE",
                    help="MAVLink 2 signing key file (64 hex chars, mode 600); then only signed frames count")
@@ -143,10 +146,13 @@ def _main(argv: Sequence[str] | None) -> int:
             parse_endpoint(url)
         except ValueError as exc:
             return _usage(f"--mavlink: {exc}")
-    overrides = {} if args.seed is None else {"sim.seed": args.seed}
     try:
+        overrides = parse_override_items(args.set)
+        labels = dict.fromkeys(overrides, "--set")
+        if args.seed is not None:
+            overrides["sim.seed"], labels["sim.seed"] = args.seed, "--seed"
         config = load_config(args.config, sections=("vehicle", "autopilot", "sim"), overrides=overrides,
-                             override_labels={"sim.seed": "--seed"}, autopilot_profile=args.autopilot)
+                             override_labels=labels, autopilot_profile=args.autopilot)
         key = read_signing_key(args.signing_key) if args.signing_key else None
         from sim_bridge.simulator import Simulator
         sim = Simulator(config, seed=config.sim.seed, lockstep=args.lockstep)
