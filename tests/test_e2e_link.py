@@ -12,7 +12,18 @@ import sys
 import pytest
 
 from companion.runtime.flight_log import log_paths, read_csv
-from test_e2e_runtime import ENV, GUARD, companion_cmd, free_udp_port, reap, sim_cmd, spawn, stop
+from test_e2e_runtime import (
+    ENV,
+    GUARD,
+    PATIENT_COMPANION,
+    PATIENT_SIM,
+    companion_cmd,
+    free_udp_port,
+    reap,
+    sim_cmd,
+    spawn,
+    stop,
+)
 
 pytestmark = pytest.mark.e2e
 
@@ -20,8 +31,8 @@ pytestmark = pytest.mark.e2e
 def test_a_second_simulator_on_the_port_is_foreign_and_said_once(tmp_path):
     port = free_udp_port()
     truth_a, truth_b, log = tmp_path / "a.csv", tmp_path / "b.csv", tmp_path / "f.csv"
-    sim_a = spawn(sim_cmd(port, truth_a))
-    cmd = companion_cmd(port, "motors", log, "--duration", "2")
+    sim_a = spawn(sim_cmd(port, truth_a, *PATIENT_SIM))
+    cmd = companion_cmd(port, "motors", log, "--duration", "2", *PATIENT_COMPANION)
     cmd.remove("--quiet")
     comp = spawn(cmd)
     sim_b = None
