@@ -300,6 +300,13 @@ class RateLoopModel:
 
 
 @dataclass(frozen=True)
+class FiniteDifferenceConfig:
+    """The ``finite_difference`` law: backward difference, then a first-order low-pass at ``corner`` (rad/s)."""
+
+    corner: float = _positive(default=30.0)
+
+
+@dataclass(frozen=True)
 class LinkConfig:
     """MAVLink ids and timeouts of the companion's link."""
 
@@ -325,15 +332,17 @@ class ControllerConfig:
     estimate_bounds: EstimateBounds = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     envelope: Envelope = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     output: Literal["rates", "motors"] = field(default=dataclasses.MISSING)  # type: ignore[assignment]
-    # DESIGN §3a also names true_rates, finite_difference and cascade for a comparison study; they
-    # are not built yet, so the schema admits only the paper's law.
-    law: Literal["hgo"] = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    # the paper's law, or one of the comparison laws of DESIGN §6 (companion.core.laws)
+    law: Literal["hgo", "true_rates", "finite_difference", "cascade"] = field(
+        default=dataclasses.MISSING)  # type: ignore[assignment]
     rate_loop_model: RateLoopModel = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     hover_thrust: float = _num(gt=0.0, lt=1.0)
     tilt_compensation: bool = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     # motors output: count the rotors' acceleration reaction (J_z·Ω̇) in the yaw allocation
     rotor_reaction_compensation: bool = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     link: LinkConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    # parameters of the finite_difference law (optional: the default when the key is left out)
+    finite_difference: FiniteDifferenceConfig = FiniteDifferenceConfig()  # the loader fills in a missing key
 
 
 # --------------------------------------------------------------------------- sim

@@ -48,7 +48,11 @@ controller:
     max_thrust: 1.0              # fraction of 4·b·Ω_max²
     max_meas_tilt: 0.7854        # rad (45°): beyond it the companion aborts to hold
   output: rates                  # rates (any PX4/ArduPilot) or motors (our simulator)
-  law: hgo                       # the paper's HGO law (comparison laws are not built yet)
+  # hgo: the paper's law. Comparison laws (DESIGN §6, `companion compare`): true_rates (in process
+  # only), finite_difference, cascade (PX4's structure; flies on ATTITUDE's body rates).
+  law: hgo
+  finite_difference:
+    corner: 30.0                 # rad/s, first-order low-pass on the differenced angles (HGO poles' order)
   # The controller's model of the autopilot's rate loop, ω̇ = k·(ω_sp(t − delay) − ω):
   # first-order gain and delay fitted to a step test of the simulator's default PID.
   # Measured by benchmarks/identify_rate_loop.py (0.5 rad/s steps): fit rms 3.8 % of the step on
