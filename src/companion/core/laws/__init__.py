@@ -1,0 +1,116 @@
+"""Control laws: the paper's HGO and the laws it is compared with (DESIGN §6, ``controller.law``).
+
+Every law has the HGO's interface, so the runtime, the in-process driver and the tests drive them
+alike::
+
+    law = build_law(vehicle, controller)            # controller.law picks it
+    out = law.step(Measurement(att, z, body_rates), command, dt, active)
+
+========================  =======================================================================
+``hgo``                   the paper's HGO + K_x (angles and altitude only), :mod:`companion.core.controller`
+``true_rates``            K_x fed with the simulator's true rates (in process only), :mod:`.true_rates`
+``finite_difference``     K_x fed with low-passed backward differences, :mod:`.finite_difference`
+``cascade``               PX4's attitude P → rate PID and altitude P → climb-rate PI, :mod:`.cascade`
+========================  =======================================================================
+
+``true_rates`` and ``cascade`` see rates on purpose: they are DESIGN §3's named exception to "the rates
+ATTITUDE carries must not feed the controller".
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Protocol
+
+from companion.config import ControllerConfig, VehicleConfig
+from companion.core.controller import AttitudeController, Measurement
+from companion.core.laws.cascade import CascadeLaw
+from companion.core.laws.finite_difference import FiniteDifferenceLaw
+from companion.core.laws.true_rates import TrueRates, TrueRatesLaw
+from companion.core.output_stage import ControlOutput
+
+LAW_NAMES: tuple[str, ...] = ("hgo", "true_rates", "finite_difference", "cascade")
+#: Laws that fly on ATTITUDE's body rates (``Measurement.body_rates``).
+NEEDS_BODY_RATES: frozenset[str] = frozenset({"cascade"})
+#: Laws that need the simulator's true state, so only fly in process.
+IN_PROCESS_ONLY: frozenset[str] = frozenset({"true_rates"})
+
+
+class ControlLaw(Protocol):
+    """What the runtime and the in-process driver need of a law."""
+
+    saturation_names: tuple[str, str, str, str]
+    hover_thrust: float
+
+    def step(self, meas: Measurement, command: Sequence[float], dt: float, active: bool) -> ControlOutput:
+        """One control period: fresh samples, command [φ θ ψ z], period (s), active → the output."""
+        ...
+
+    def reset(self) -> None:
+        """Forget all state."""
+        ...
+
+    def prepare(self, dt: float) -> None:
+        """Discretize for period ``dt`` (s) ahead of flying."""
+        ...
+
+
+class LawUnavailable(ValueError):
+    """The configured law cannot fly here (``true_rates`` without the simulator's state)."""
+
+
+def build_law(vehicle: VehicleConfig, controller: ControllerConfig, *,
+              true_rates: TrueRates | None = None) -> ControlLaw:
+    """The law ``controller.law`` names.
+
+    Parameters
+    ----------
+    vehicle : VehicleConfig
+        The controller's model of the airframe.
+    controller : ControllerConfig
+    true_rates : callable, optional
+        For ``true_rates`` only: returns the true [φ̇, θ̇, ψ̇, ż] now (rad/s, m/s NED).
+
+    Raises
+    ------
+    LawUnavailable
+        ``true_rates`` without ``true_rates``: it reads the simulator's true state and flies only in
+        process (``companion compare``, ``companion campaign``).
+    """
+    name = controller.law
+    if name == "hgo":
+        return AttitudeController(vehicle, controller)
+    if name == "true_rates":
+        if true_rates is None:
+            raise LawUnavailable("controller.law: true_rates reads the simulator's true state and flies only in "
+                                 "process (companion compare, companion campaign); use hgo, finite_difference "
+                                 "or cascade over MAVLink")
+        return TrueRatesLaw(vehicle, controller, true_rates)
+    if name == "finite_difference":
+        return FiniteDifferenceLaw(vehicle, controller)
+    if name == "cascade":
+        return CascadeLaw(vehicle, controller)
+    raise LawUnavailable(f"controller.law: unknown law {name!r} (expected one of {', '.join(LAW_NAMES)})")
+
+
+def law_estimates(law: object) -> tuple[bool, bool, bool, bool]:
+    """Per channel (roll, pitch, yaw, altitude): does the law estimate that rate? (HGO: all four.)"""
+    return getattr(law, "estimates", (True, True, True, True))
+
+
+def describe_law(law: object, controller: ControllerConfig) -> list[str]:
+    """Lines saying what the law is and, for the cascade, the scaling rule and the gains."""
+    name = controller.law
+    if isinstance(law, CascadeLaw):
+        return law.describe()
+    if name == "finite_difference":
+        return [f"finite_difference: K_x fed with backward differences of the sampled angles and altitude, "
+                f"low-passed at {controller.finite_difference.corner:g} rad/s (first order)"]
+    if name == "true_rates":
+        return ["true_rates: K_x fed with the measured angles and altitude and the simulator's true rates"]
+    o = controller.observer
+    return [f"hgo: the paper's high-gain observer (ε {o.epsilon:g}, α1 {o.alpha1:g}, α2 {o.alpha2:g}) + K_x"]
+
+
+__all__ = ["IN_PROCESS_ONLY", "LAW_NAMES", "NEEDS_BODY_RATES", "CascadeLaw", "ControlLaw", "FiniteDifferenceLaw",
+           "LawUnavailable", "TrueRatesLaw", "build_law", "describe_law", "law_estimates"]
