@@ -20,6 +20,11 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("companion.runtime.run_command", "fly the vehicle over MAVLink with the HGO controller"),
     "demo": ("companion.runtime.demo_command",
              "launch the simulator and fly the bundled scenario in lockstep, with metrics and plots"),
+    "compare": ("companion.evaluation.compare_command",
+                "fly every control law under every condition of DESIGN §6 in process and tabulate them"),
+    "campaign": ("companion.evaluation.campaign_command",
+                 "Monte Carlo robustness campaign of seeded in-process flights on Dask, with a report"),
+    "plot": ("companion.evaluation.plot_command", "the demo's figures from any flight log (and its truth log)"),
 }
 
 EXIT_USAGE = 2

@@ -31,7 +31,8 @@ UPRIGHT_TILT = math.radians(30.0)
 _TRUE = {"roll": "roll", "pitch": "pitch", "yaw": "yaw", "z": "z"}
 
 
-def flight_metrics(record: FlightRecord, controller: ControllerConfig) -> dict[str, Any]:
+def flight_metrics(record: FlightRecord, controller: ControllerConfig,
+                   series_out: dict[str, Any] | None = None) -> dict[str, Any]:
     """The figures above for one flight (floats; ``upright``, ``completed``, ``failsafe`` as bool).
 
     Parameters
@@ -39,6 +40,8 @@ def flight_metrics(record: FlightRecord, controller: ControllerConfig) -> dict[s
     record : FlightRecord
     controller : ControllerConfig
         The companion's, for the reference model (ξ, ωn per channel).
+    series_out : dict, optional
+        Filled with the scenario-row series of :class:`companion.metrics.FlightMetrics` (for plots).
     """
     out: dict[str, Any] = {}
     truth = record.truth
@@ -52,6 +55,8 @@ def flight_metrics(record: FlightRecord, controller: ControllerConfig) -> dict[s
     out["scenario_steps"] = int(scen.sum())
     m = compute_metrics(record.flight_table(), truth, controller)
     s = m.series
+    if series_out is not None:
+        series_out.update(s)
     for i, ch in enumerate(CHANNELS):
         v = m.channels.get(ch)
         if v is None:

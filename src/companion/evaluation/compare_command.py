@@ -1,0 +1,113 @@
+"""`companion compare`: every law under every condition of DESIGN §6, in process, with the same seeds.
+
+Writes into ``--out`` (default ``compare_out/``): ``compare_flights.csv`` (one row per flight),
+``compare_table.csv`` (per law, output and condition: mean and spread of every figure),
+``compare_table.md`` (the human table with mean ± spread), ``compare_roll_overlay.png`` (the laws'
+roll doublets per condition, seed 0) and prints the table (means).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from companion.config import ConfigError, load_config
+from companion.core.laws import CascadeLaw
+from companion.evaluation.compare import (
+    LAW_OUTPUTS,
+    aggregate,
+    default_jobs,
+    format_markdown,
+    format_text,
+    plan,
+    run_all,
+    write_csv,
+)
+from companion.evaluation.conditions import CONDITIONS
+from companion.scenario import load_scenario
+
+
+def configure_parser(parser: argparse.ArgumentParser) -> None:
+    """Register the flags of `companion compare`."""
+    laws = sorted({law for law, _ in LAW_OUTPUTS})
+    parser.description = (
+        "Fly the bundled scenario in process with every law (hgo, true_rates, finite_difference, cascade; "
+        "hgo and cascade also on the rates output) under every condition of DESIGN §6, with the same "
+        "simulator seeds for every law, and write the table (CSV, Markdown) and the roll-doublet overlay.")
+    parser.add_argument("--out", metavar="DIR", default="compare_out", help="output folder (default ./compare_out)")
+    parser.add_argument("--conditions", metavar="NAME", nargs="+", default=list(CONDITIONS),
+                        help="conditions to fly (default all): " + ", ".join(
+                            f"{c.name} ({c.title})" for c in CONDITIONS.values()))
+    parser.add_argument("--laws", metavar="LAW", nargs="+", default=None,
+                        help="laws to fly (default all): " + ", ".join(laws))
+    parser.add_argument("--seeds", type=int, metavar="N", default=3,
+                        help="simulator seeds 0..N-1, the same for every law (default 3)")
+    parser.add_argument("--config", metavar="FILE", help="the companion's configuration; the simulator starts "
+                        "from the same file before each condition's change (default: bundled)")
+    parser.add_argument("--scenario", metavar="FILE", help="scenario YAML (default: the bundled one)")
+    parser.add_argument("--jobs", type=int, metavar="N", default=None,
+                        help="worker processes (default: the cores available)")
+    parser.add_argument("--no-plots", action="store_true", help="skip the overlay figure")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of `companion compare`."""
+    for name in args.conditions:
+        if name not in CONDITIONS:
+            raise ConfigError("--conditions", name, "unknown condition (expected one of "
+                              + ", ".join(CONDITIONS) + ")")
+    known_laws = {law for law, _ in LAW_OUTPUTS}
+    for name in args.laws or ():
+        if name not in known_laws:
+            raise ConfigError("--laws", name, "unknown law (expected one of " + ", ".join(sorted(known_laws)) + ")")
+    if args.seeds < 1:
+        raise ConfigError("--seeds", "N", f"must be at least 1, got {args.seeds}")
+    jobs = default_jobs() if args.jobs is None else args.jobs
+    if jobs < 1:
+        raise ConfigError("--jobs", "N", f"must be at least 1, got {jobs}")
+    cfg = load_config(args.config)  # configuration errors before anything flies
+    load_scenario(args.scenario)
+    out = Path(args.out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(str(out), "--out", f"cannot create: {exc.strerror or exc}") from None
+    print("\n".join(CascadeLaw(cfg.vehicle, cfg.controller).describe()))
+    print(f"finite_difference: backward difference, first-order low-pass at "
+          f"{cfg.controller.finite_difference.corner:g} rad/s")
+    tasks = plan(args.conditions, args.seeds, args.laws, args.config, args.scenario)
+    print(f"compare: {len(tasks)} flights ({len(args.conditions)} conditions, seeds 0..{args.seeds - 1}) "
+          f"on {jobs} worker process{'es' if jobs > 1 else ''}", flush=True)
+    start = time.monotonic()
+
+    def progress(done: int, total: int) -> None:
+        rate = done / max(time.monotonic() - start, 1e-9)
+        sys.stderr.write(f"\rcompare: {done}/{total} flights, {rate * 60:.1f} flights/min")
+        sys.stderr.flush()
+
+    rows = run_all(tasks, jobs, progress)
+    sys.stderr.write("\n")
+    aggs = aggregate(rows)
+    write_csv(out / "compare_flights.csv", rows)
+    write_csv(out / "compare_table.csv", aggs)
+    header = (f"Comparison: {len(rows)} flights, seeds 0..{args.seeds - 1}; mean ± spread (std) over the seeds. "
+              "Angles: the largest over roll, pitch, yaw (max) or their RMS; deviations from the reference "
+              "model (ref) and from the command (cmd); motor variation: RMS change per control period of the "
+              "applied motor commands (Ω/Ω_max); — where the law does not estimate that rate.\n\n")
+    (out / "compare_table.md").write_text(header + format_markdown(aggs), encoding="utf-8")
+    print(format_text(aggs))
+    files = ["compare_flights.csv", "compare_table.csv", "compare_table.md"]
+    if not args.no_plots:
+        from companion.evaluation.plots import PlotsUnavailable, roll_overlay
+        try:
+            files += roll_overlay(rows, args.conditions, {k: c.title for k, c in CONDITIONS.items()},
+                                  out / "compare_roll_overlay.png")
+        except PlotsUnavailable as exc:
+            print(f"compare: {exc}")
+    bad = [r for r in rows if not r["completed"]]
+    for r in bad:
+        print(f"compare: {r['law']} {r['output']} {r['condition']} seed {r['seed']}: {r['outcome']}")
+    print(f"compare: {len(rows)} flights in {time.monotonic() - start:.0f} s; wrote {', '.join(files)} in {out}/")
+    return 0
