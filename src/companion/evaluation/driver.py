@@ -259,7 +259,8 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
                 break
             assert t_land is not None
             if t - t_land > LAND_TIMEOUT:
-                outcome, reason = "land_timeout", f"vehicle did not disarm within {LAND_TIMEOUT:g} s of the land request"
+                outcome = "land_timeout"
+                reason = f"vehicle did not disarm within {LAND_TIMEOUT:g} s of the land request"
                 break
         # -- command
         if t0 is None:
@@ -274,8 +275,8 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
                 outcome, reason = "envelope", f"commanded tilt beyond the envelope at t={t:.3f} s"
                 break
             if last_att is not None and max(abs(last_att[0]), abs(last_att[1])) > env.max_meas_tilt:
-                outcome, reason = "envelope", (f"measured tilt {math.degrees(max(abs(last_att[0]), abs(last_att[1]))):.1f}"
-                                               f" deg beyond the envelope at t={t:.3f} s")
+                tilt = math.degrees(max(abs(last_att[0]), abs(last_att[1])))
+                outcome, reason = "envelope", f"measured tilt {tilt:.1f} deg beyond the envelope at t={t:.3f} s"
                 sim.command(CMD_DO_SET_MODE, (1, 4, 3))  # hold, as the runtime asks
                 break
         out = law.step(Measurement(att, z, body_rates), cmd, dt, active)

@@ -19,7 +19,7 @@ from companion.metrics import FlightMetrics
 DEG = 180.0 / math.pi
 
 
-class PlotsUnavailable(RuntimeError):
+class PlotsUnavailable(RuntimeError):  # noqa: N818 - reads as the condition it reports
     """matplotlib is not installed."""
 
 

@@ -55,7 +55,7 @@ class ControlLaw(Protocol):
         ...
 
 
-class LawUnavailable(ValueError):
+class LawUnavailable(ValueError):  # noqa: N818 - reads as the condition it reports
     """The configured law cannot fly here (``true_rates`` without the simulator's state)."""
 
 
