@@ -36,8 +36,8 @@ EXIT_INTERRUPTED = 130
 #: A flight over MAVLink matches its in-process replay when every compared figure is within
 #: max(REL_TOL × the in-process value, the absolute tolerance of its unit): values cross the wire
 #: as float32, and the deviations are maxima of small differences.
-REL_TOL = 0.10
-ABS_TOL = {"angle": math.radians(0.02), "z": 0.002, "rate": 0.005}
+REL_TOL = 0.05
+ABS_TOL = {"angle": math.radians(0.01), "z": 0.001, "rate": 0.002}
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
@@ -296,7 +296,7 @@ def _compare_mavlink(row: dict[str, Any], logs: list[str], base: Config, spec: C
         print(f"{name:22s} {a * scale:12.5f} {b * scale:13.5f} {abs(a - b) * scale:10.5f} {tol * scale:10.5f}"
               + ("" if ok else "  beyond"))
     print("replay: over MAVLink " + ("the same within the tolerance" if worst_ok else "DIFFERS beyond the tolerance")
-          + f" (max(±{REL_TOL:.0%}, 0.02°, 2 mm, 0.005 rad/s); angles in degrees)")
+          + f" (max(±{REL_TOL:.0%}, 0.01°, 1 mm, 0.002 rad/s or m/s); angles in degrees)")
     return 0 if worst_ok else EXIT_DIFFERS
 
 

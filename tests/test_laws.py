@@ -1,0 +1,186 @@
+"""Each control law's step() in isolation: sign, DC gain, saturation; the factory; the filters."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from companion.core.controller import AttitudeController, Measurement
+from companion.core.laws import (
+    CascadeLaw,
+    FiniteDifferenceLaw,
+    LawUnavailable,
+    TrueRatesLaw,
+    build_law,
+    describe_law,
+)
+from companion.core.laws.cascade import attitude_error, cascade_gains, torque_authority
+from companion.core.laws.finite_difference import DifferenceFilter
+
+DT = 0.004
+HOVER_Z = -2.0
+LAWS = ("hgo", "true_rates", "finite_difference", "cascade")
+
+
+def make(config, name: str, output: str = "motors", rates=(0.0, 0.0, 0.0, 0.0)):
+    c = dataclasses.replace(config.controller, law=name, output=output)
+    return build_law(config.vehicle, c, true_rates=lambda: rates)
+
+
+def hover(law, attitude=(0.0, 0.0, 0.0), z=HOVER_Z, steps=5, command=None):
+    """Step the law at rest at the given measurement; returns the last output."""
+    cmd = command if command is not None else (attitude[0], attitude[1], attitude[2], z)
+    out = None
+    for _ in range(steps):
+        out = law.step(Measurement(attitude, z, (0.0, 0.0, 0.0)), cmd, DT, True)
+    return out
+
+
+@pytest.mark.parametrize("name", LAWS)
+def test_factory_builds_the_configured_law(paper_config, name):
+    law = make(paper_config, name)
+    expected = {"hgo": AttitudeController, "true_rates": TrueRatesLaw, "finite_difference": FiniteDifferenceLaw,
+                "cascade": CascadeLaw}[name]
+    assert type(law) is expected
+    assert describe_law(law, dataclasses.replace(paper_config.controller, law=name))[0].startswith(name)
+
+
+def test_true_rates_is_refused_without_the_simulator(paper_config):
+    c = dataclasses.replace(paper_config.controller, law="true_rates")
+    with pytest.raises(LawUnavailable, match="only in process"):
+        build_law(paper_config.vehicle, c)
+
+
+@pytest.mark.parametrize("output", ["motors", "rates"])
+@pytest.mark.parametrize("name", LAWS)
+def test_dc_gain_at_the_command_the_law_holds_hover(paper_config, name, output):
+    """At rest on the command: zero torques and the weight (motors), zero rates and hover thrust (rates)."""
+    if output == "rates" and name in ("true_rates", "finite_difference"):
+        pytest.skip("flies the motors output only in the comparison (it works on rates too)")
+    law = make(paper_config, name, output)
+    out = hover(law, attitude=(0.05, -0.03, 0.4), steps=20)
+    weight = paper_config.vehicle.mass * paper_config.vehicle.gravity
+    tilt_cos = math.cos(0.05) * math.cos(-0.03)
+    if output == "motors":
+        assert np.allclose(out.u[1:], 0.0, atol=1e-9)
+        assert out.u[0] == pytest.approx(weight / tilt_cos, rel=1e-6)
+        assert not any(out.saturated)
+    else:
+        assert np.allclose(out.rates, 0.0, atol=1e-9)
+        assert out.thrust == pytest.approx(paper_config.controller.hover_thrust / tilt_cos, rel=1e-6)
+
+
+@pytest.mark.parametrize("name", LAWS)
+@pytest.mark.parametrize(("channel", "index"), [(0, 1), (1, 2), (2, 3)], ids=["roll", "pitch", "yaw"])
+def test_sign_a_positive_attitude_command_gives_a_positive_torque(paper_config, name, channel, index):
+    law = make(paper_config, name)
+    hover(law, steps=3)
+    cmd = [0.0, 0.0, 0.0, HOVER_Z]
+    cmd[channel] = math.radians(5.0)
+    for _ in range(3):  # the cascade's reference model answers one period later
+        out = law.step(Measurement((0.0, 0.0, 0.0), HOVER_Z, (0.0, 0.0, 0.0)), cmd, DT, True)
+    assert out.demand[index] > 0.0
+    others = [i for i in (1, 2, 3) if i != index]
+    assert np.allclose(out.demand[others], 0.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", LAWS)
+def test_sign_a_climb_command_raises_the_thrust(paper_config, name):
+    law = make(paper_config, name)
+    hover(law, steps=3)
+    out = law.step(Measurement((0.0, 0.0, 0.0), HOVER_Z, (0.0, 0.0, 0.0)), (0.0, 0.0, 0.0, HOVER_Z - 1.0), DT, True)
+    assert out.demand[0] > paper_config.vehicle.mass * paper_config.vehicle.gravity
+
+
+@pytest.mark.parametrize("name", LAWS)
+def test_saturation_motor_commands_stay_within_0_1_and_are_flagged(paper_config, name):
+    law = make(paper_config, name, rates=(-6.0, 0.0, 0.0, 0.0))
+    hover(law, steps=3)
+    # 30° roll error (and, for true_rates, a fast roll rate the wrong way): more torque than the rotors give
+    out = None
+    for _ in range(30):
+        out = law.step(Measurement((-0.5, 0.0, 0.0), HOVER_Z, (-6.0, 0.0, 0.0)), (0.5, 0.0, 0.0, HOVER_Z - 10.0),
+                       DT, True)
+    assert np.all(out.motors >= 0.0) and np.all(out.motors <= 1.0)
+    assert any(out.saturated)
+
+
+@pytest.mark.parametrize("name", ["hgo", "cascade"])
+def test_saturation_rate_setpoint_is_clipped_to_the_envelope(paper_config, name):
+    law = make(paper_config, name, "rates")
+    hover(law, attitude=(-0.5, 0.0, 0.0), steps=3)
+    limit = paper_config.controller.envelope.max_cmd_rate
+    clipped = 0
+    # rolling right at 8 rad/s towards a 0.6 rad command: the rate setpoint wants more than the envelope
+    for k in range(1, 60):
+        roll = -0.5 + 8.0 * k * DT
+        out = law.step(Measurement((roll, 0.0, 0.0), HOVER_Z, (8.0, 0.0, 0.0)), (0.6, 0.0, 0.0, HOVER_Z), DT, True)
+        assert abs(out.rates[0]) <= limit + 1e-12
+        if out.saturated[0]:
+            assert abs(out.rates[0]) == pytest.approx(limit)
+            clipped += 1
+    assert clipped > 0
+
+
+@pytest.mark.parametrize("name", LAWS)
+def test_inactive_law_is_neutral(paper_config, name):
+    law = make(paper_config, name)
+    out = law.step(Measurement((0.2, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0)), (0.3, 0.0, 0.0, -2.0), DT, False)
+    assert np.all(out.motors == 0.0)
+
+
+def test_true_rates_feeds_the_true_rates_to_k_x(paper_config):
+    law = make(paper_config, "true_rates", rates=(1.0, 0.0, 0.0, 0.0))
+    out = hover(law, steps=1)
+    k = law.design.K_x
+    assert out.demand[1] == pytest.approx(-k[1, 1] * 1.0)
+    assert out.estimate[1] == 1.0
+
+
+def test_cascade_flies_only_with_body_rates(paper_config):
+    law = make(paper_config, "cascade")
+    for _ in range(3):
+        out = law.step(Measurement((0.0, 0.0, 0.0), HOVER_Z, None), (0.1, 0.0, 0.0, HOVER_Z), DT, True)
+    assert np.all(out.motors == 0.0)
+
+
+def test_difference_filter_dc_gain_and_corner():
+    f = DifferenceFilter(corner=30.0)
+    slope = 0.7
+    rates = [f.update(slope * k * DT, DT) for k in range(400)]
+    assert rates[-1] == pytest.approx(slope, rel=1e-9)   # DC gain 1 on a ramp
+    # a rate step reaches 1 − 1/e of its value one time constant (1/30 s) after it starts
+    f.reset()
+    vals = [f.update(slope * k * DT, DT) for k in range(60)]
+    for k in range(1, 60):  # exactly the first-order step response at the samples
+        assert vals[k] == pytest.approx(slope * (1 - math.exp(-30.0 * k * DT)), rel=1e-9)
+
+
+def test_difference_filter_wraps_yaw_and_spans_missing_samples():
+    f = DifferenceFilter(corner=1e9, wrap=True)  # no filtering: the raw difference
+    f.update(math.pi - 0.01, DT)
+    assert f.update(None, DT) == 0.0
+    assert f.update(-math.pi + 0.01, DT) == pytest.approx(0.02 / (2 * DT))
+
+
+def test_cascade_gains_are_px4_defaults_times_the_authority(paper_config):
+    v = paper_config.vehicle
+    a = torque_authority(v)
+    assert a[0] == pytest.approx(v.arm_length * v.thrust_coefficient * v.omega_max ** 2)
+    assert a[2] == pytest.approx(2 * v.torque_coefficient * v.omega_max ** 2)
+    g = cascade_gains(v)
+    assert g.rate_p == pytest.approx((0.15 * a[0], 0.15 * a[1], 0.2 * a[2]))
+    assert g.rate_i == pytest.approx((0.2 * a[0], 0.2 * a[1], 0.1 * a[2]))
+    assert g.rate_d == pytest.approx((0.003 * a[0], 0.003 * a[1], 0.0))
+    assert g.attitude == (6.5, 6.5, 2.8)
+
+
+def test_attitude_error_is_the_small_rotation_to_the_setpoint():
+    e = attitude_error((0.0, 0.0, 0.0), (0.01, -0.02, 0.03))
+    assert e == pytest.approx((0.01, -0.02, 0.03), abs=1e-3)
+    # the short way round across ±π
+    e = attitude_error((0.0, 0.0, math.pi - 0.01), (0.0, 0.0, -math.pi + 0.01))
+    assert e[2] == pytest.approx(2 * math.sin(0.01), abs=1e-12)  # PX4's 2·vec(q_e)
