@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from companion.config import ConfigError, load_config
 from companion.core.controller import AttitudeController, Measurement
 from companion.core.laws import (
     CascadeLaw,
@@ -15,6 +16,7 @@ from companion.core.laws import (
     LawUnavailable,
     TrueRatesLaw,
     build_law,
+    build_runtime_law,
     describe_law,
 )
 from companion.core.laws.cascade import attitude_error, cascade_gains, torque_authority
@@ -52,6 +54,14 @@ def test_true_rates_is_refused_without_the_simulator(paper_config):
     c = dataclasses.replace(paper_config.controller, law="true_rates")
     with pytest.raises(LawUnavailable, match="only in process"):
         build_law(paper_config.vehicle, c)
+
+
+def test_companion_run_refuses_true_rates_naming_the_flag():
+    cfg = load_config(None, overrides={"controller.law": "true_rates"}, override_labels={"controller.law": "--set"})
+    with pytest.raises(ConfigError) as err:
+        build_runtime_law(cfg)
+    assert str(err.value).startswith("--set: controller.law: true_rates reads the simulator's true state")
+    assert isinstance(build_runtime_law(load_config(None, overrides={"controller.law": "cascade"})), CascadeLaw)
 
 
 @pytest.mark.parametrize("output", ["motors", "rates"])

@@ -22,7 +22,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
-from companion.config import ControllerConfig, VehicleConfig
+from companion.config import Config, ConfigError, ControllerConfig, VehicleConfig
 from companion.core.controller import AttitudeController, Measurement
 from companion.core.laws.cascade import CascadeLaw
 from companion.core.laws.finite_difference import FiniteDifferenceLaw
@@ -82,15 +82,30 @@ def build_law(vehicle: VehicleConfig, controller: ControllerConfig, *,
         return AttitudeController(vehicle, controller)
     if name == "true_rates":
         if true_rates is None:
-            raise LawUnavailable("controller.law: true_rates reads the simulator's true state and flies only in "
-                                 "process (companion compare, companion campaign); use hgo, finite_difference "
-                                 "or cascade over MAVLink")
+            raise LawUnavailable("true_rates reads the simulator's true state and flies only in process "
+                                 "(companion compare, companion campaign); over MAVLink use hgo, finite_difference "
+                                 "or cascade")
         return TrueRatesLaw(vehicle, controller, true_rates)
     if name == "finite_difference":
         return FiniteDifferenceLaw(vehicle, controller)
     if name == "cascade":
         return CascadeLaw(vehicle, controller)
-    raise LawUnavailable(f"controller.law: unknown law {name!r} (expected one of {', '.join(LAW_NAMES)})")
+    raise LawUnavailable(f"unknown law {name!r} (expected one of {', '.join(LAW_NAMES)})")
+
+
+def build_runtime_law(config: Config) -> ControlLaw:
+    """The configured law for ``companion run`` (over MAVLink), or a ConfigError naming where it was set.
+
+    Raises
+    ------
+    ConfigError
+        ``controller.law: true_rates`` (it needs the simulator's true state), naming the file or the
+        ``--set`` flag that chose it, so that the command exits 2 with one line.
+    """
+    try:
+        return build_law(config.vehicle, config.controller)
+    except LawUnavailable as exc:
+        raise ConfigError(config.source_of("controller.law"), "controller.law", str(exc)) from None
 
 
 def law_estimates(law: object) -> tuple[bool, bool, bool, bool]:
@@ -113,4 +128,4 @@ def describe_law(law: object, controller: ControllerConfig) -> list[str]:
 
 
 __all__ = ["IN_PROCESS_ONLY", "LAW_NAMES", "NEEDS_BODY_RATES", "CascadeLaw", "ControlLaw", "FiniteDifferenceLaw",
-           "LawUnavailable", "TrueRatesLaw", "build_law", "describe_law", "law_estimates"]
+           "LawUnavailable", "TrueRatesLaw", "build_law", "build_runtime_law", "describe_law", "law_estimates"]

@@ -1,0 +1,58 @@
+"""Campaign throughput: flights per second against the number of Dask workers (LocalCluster).
+
+Flies the same flights of the bundled default spec (DESIGN §6, rates output, the bundled 44 s
+scenario) on a LocalCluster of 1, 2, ... single-threaded worker processes, each into a fresh
+temporary folder, and prints a table. The cluster is started before the clock starts; the time
+covers submitting, flying and writing the Parquet part files. The machine's load average is printed
+beside each row: on a shared machine it decides the figures as much as the program does.
+
+    python benchmarks/bench_campaign.py [--flights N] [--workers 1,2] [--batch B]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import tempfile
+import time
+from pathlib import Path
+
+from companion.config import load_config
+from companion.evaluation.campaign_run import open_client, run_batches
+from companion.evaluation.campaign_spec import load_spec
+from companion.scenario import load_scenario
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--flights", type=int, default=20, help="flights per row (default 20)")
+    parser.add_argument("--workers", default="1,2", help="worker counts, comma-separated (default 1,2)")
+    parser.add_argument("--batch", type=int, default=2, help="flights per task (default 2)")
+    args = parser.parse_args()
+    spec = dataclasses.replace(load_spec(None), batch_size=args.batch)
+    base = load_config(None)
+    scenario = load_scenario(spec.scenario)
+    print(f"{args.flights} flights of the default spec per row, batches of {args.batch}, bundled scenario "
+          f"({scenario.duration:g} s + landing); {os.cpu_count()} cores")
+    print(f"{'workers':>7s} {'flights':>7s} {'wall s':>8s} {'flights/s':>10s} {'flights/min':>12s} "
+          f"{'per worker/min':>15s} {'load avg (1 min) before/after':>30s}")
+    for n in (int(w) for w in args.workers.split(",")):
+        client, cluster = open_client(None, n)
+        try:
+            with tempfile.TemporaryDirectory() as tmp:
+                before = os.getloadavg()[0]
+                start = time.monotonic()
+                run_batches(client, spec, base, scenario, args.flights, Path(tmp))
+                wall = time.monotonic() - start
+                after = os.getloadavg()[0]
+        finally:
+            client.close()
+            cluster.close()
+        rate = args.flights / wall
+        print(f"{n:7d} {args.flights:7d} {wall:8.1f} {rate:10.3f} {rate * 60:12.1f} {rate * 60 / n:15.1f} "
+              f"{before:14.2f} / {after:.2f}")
+
+
+if __name__ == "__main__":
+    main()
