@@ -9,14 +9,13 @@ import signal
 import socket
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 
 pytest.importorskip("dask.distributed", reason="the campaign extra (the test extra carries it)")
 
-from companion.evaluation.campaign_spec import default_spec_path, draw, load_spec  # noqa: E402
-from companion.evaluation.campaign_store import finished_batches, read_rows  # noqa: E402
+from companion.evaluation.campaign_spec import default_spec_path, draw, load_spec
+from companion.evaluation.campaign_store import finished_batches, read_rows
 
 SHORT_YAML = """duration: 6.0
 segments:
