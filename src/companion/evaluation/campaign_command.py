@@ -18,6 +18,7 @@ error (also: the campaign extra is missing); 130 interrupted (the finished batch
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import hashlib
 import json
 import math
@@ -54,9 +55,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. "
                         "tcp://10.0.0.5:8786 (default: a LocalCluster on this machine)")
     parser.add_argument("--workers", type=int, metavar="N", help="LocalCluster worker processes (default: the cores)")
+    parser.add_argument("--output", choices=("rates", "motors"), help="the companion's output (default: the spec's)")
     parser.add_argument("--out", metavar="DIR", default="campaign_out", help="output folder (default ./campaign_out)")
     parser.add_argument("--resume", action="store_true", help="continue the campaign in --out: fly only the "
                         "batches that have no part file")
+    parser.add_argument("--report", action="store_true", help="write the report of the flights in --out as they "
+                        "are (a partial campaign too) without flying any")
     parser.add_argument("--replay", type=int, metavar="ID", help="fly flight ID of the campaign in --out again in "
                         "process, compare with its row, and write the files that fly it over MAVLink")
     parser.add_argument("--mavlink-logs", nargs=2, metavar=("FLIGHT", "TRUTH"),
@@ -99,6 +103,9 @@ def _load(args: argparse.Namespace, manifest: dict[str, Any] | None) -> tuple[Ca
         if args.config is None:
             config_path = manifest["config"]
     spec = load_spec(spec_path)
+    output = args.output if args.output is not None else (manifest or {}).get("output")
+    if output is not None and output != spec.output:
+        spec = dataclasses.replace(spec, output=output)
     base = load_config(config_path)
     scenario = load_scenario(spec.scenario)
     if manifest is not None:
@@ -119,7 +126,27 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--mavlink-logs", "--replay", "compares a replayed flight: give --replay ID too")
     if args.replay is not None:
         return _run_replay(args)
+    if args.report:
+        return _run_report(args)
     return _run_campaign(args)
+
+
+def _run_report(args: argparse.Namespace) -> int:
+    from companion.evaluation import campaign_store as store
+
+    out = Path(args.out)
+    manifest = store.read_manifest(out)
+    if manifest is None:
+        raise ConfigError(str(out), "--out", "holds no campaign (no campaign.json) to report on")
+    spec, base, _, scenario_path = _load(args, manifest)
+    _need_extra()
+    rows = store.read_rows(out)
+    if not rows:
+        raise ConfigError(str(out), "--report", "no flight has finished yet (no part file)")
+    print(f"campaign: report of {len(rows)} of {manifest['flights']} flights"
+          + ("" if len(rows) == manifest["flights"] else " (partial: --resume flies the rest)"))
+    _report(out, rows, spec, base, scenario_path, None, None, args.no_plots)
+    return 0
 
 
 # ------------------------------------------------------------------------------------ campaign
@@ -316,9 +343,10 @@ def _run_sweep(args: argparse.Namespace) -> int:
     _need_extra()
     from companion.evaluation.campaign_run import Progress, open_client
 
-    cells = grid()
+    outputs = (args.output,) if args.output is not None else OUTPUTS
+    cells = [c for c in grid() if c[2] in outputs]
     print(f"sweep: ε {', '.join(f'{e:g}' for e in EPSILONS)} × loop rate {', '.join(f'{r:g}' for r in LOOP_RATES)} Hz "
-          f"× outputs {', '.join(OUTPUTS)}: {len(cells)} flights, seed {spec.seed}", flush=True)
+          f"× outputs {', '.join(outputs)}: {len(cells)} flights, seed {spec.seed}", flush=True)
     client, cluster = open_client(args.scheduler, args.workers)
     rows: list[dict[str, Any]] = []
     try:
@@ -345,7 +373,7 @@ def _run_sweep(args: argparse.Namespace) -> int:
     from companion.evaluation.compare import write_csv
     write_csv(out / "sweep.csv", rows)
     lines = [f"sweep: {len(rows)} flights in {wall:.0f} s"]
-    for output in OUTPUTS:
+    for output in outputs:
         best = best_epsilon(rows, output)
         lines.append(f"{output}: ε with the smallest RMS deviation from the reference model, per loop rate "
                      "(below it ε stops helping):")
@@ -372,21 +400,24 @@ def _run_sweep(args: argparse.Namespace) -> int:
             shape = (len(LOOP_RATES), len(EPSILONS))
             panels = {}
             unstable = np.zeros(shape, dtype=bool)
-            failed = np.zeros(shape, dtype=bool)
-            for output in OUTPUTS:
+            failed: dict[str, Any] = {}
+            for output in outputs:
                 track = np.full(shape, np.nan)
                 rate_err = np.full(shape, np.nan)
+                fail = np.zeros(shape, dtype=bool)
                 for r in rows:
                     if r["output"] != output:
                         continue
                     i, j = LOOP_RATES.index(r["loop_rate_hz"]), EPSILONS.index(r["epsilon"])
                     unstable[i, j] = r["design_unstable"]
-                    failed[i, j] |= not r["flew"]
+                    fail[i, j] = not r["flew"]
                     if r["flew"]:
                         track[i, j] = math.degrees(r["att_rms_ref"])
                         rate_err[i, j] = r["rate_err"]
-                panels[f"{output}: RMS deviation from reference (°)"] = track
-                panels[f"{output}: rate-estimate RMS error (rad/s)"] = rate_err
+                for title, values in ((f"{output}: RMS deviation from reference (°)", track),
+                                      (f"{output}: rate-estimate RMS error (rad/s)", rate_err)):
+                    panels[title] = values
+                    failed[title] = fail
             sweep_heatmap(EPSILONS, LOOP_RATES, panels, unstable, failed, out / "sweep_heatmap.png")
             print(f"sweep: wrote sweep.csv, sweep.md, sweep_heatmap.png in {out}/")
         except PlotsUnavailable as exc:

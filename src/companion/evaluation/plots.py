@@ -197,7 +197,7 @@ def scatter(x: Mapping[str, np.ndarray], y: np.ndarray, ylabel: str, ok: np.ndar
 
 
 def sweep_heatmap(epsilons: Sequence[float], rates: Sequence[float], panels: Mapping[str, np.ndarray],
-                  unstable: np.ndarray, failed: np.ndarray, path: Path) -> list[str]:
+                  unstable: np.ndarray, failed: Mapping[str, np.ndarray], path: Path) -> list[str]:
     """Heat maps over ε (columns) × loop rate (rows), one panel per metric.
 
     Parameters
@@ -208,8 +208,8 @@ def sweep_heatmap(epsilons: Sequence[float], rates: Sequence[float], panels: Map
         The values (log colour scale); NaN cells are left blank.
     unstable : ndarray of bool, same shape
         Where ``companion design``'s sampled-loop check says unstable: marked ×.
-    failed : ndarray of bool, same shape
-        Where the flight did not complete upright: marked ○.
+    failed : mapping of title to ndarray of bool, same shape
+        Per panel, where the flight did not complete upright: marked ○.
     """
     plt = _pyplot()
     from matplotlib.colors import LogNorm
@@ -229,7 +229,7 @@ def sweep_heatmap(epsilons: Sequence[float], rates: Sequence[float], panels: Map
             for j in range(len(epsilons)):
                 if unstable[i, j]:
                     ax.text(j, i, "×", ha="center", va="center", color="red", fontsize=12, fontweight="bold")
-                elif failed[i, j]:
+                elif failed[title][i, j]:
                     ax.text(j, i, "○", ha="center", va="center", color="orange", fontsize=11)
         fig.colorbar(im, ax=ax)
     fig.suptitle("ε × loop rate: × unstable by the sampled-loop check, ○ flew but failed")
