@@ -194,3 +194,31 @@ def test_attitude_error_is_the_small_rotation_to_the_setpoint():
     # the short way round across ±π
     e = attitude_error((0.0, 0.0, math.pi - 0.01), (0.0, 0.0, -math.pi + 0.01))
     assert e[2] == pytest.approx(2 * math.sin(0.01), abs=1e-12)  # PX4's 2·vec(q_e)
+
+
+@pytest.mark.parametrize("output", ["motors", "rates"])
+def test_output_stage_is_the_hgos_own_output_stage(paper_config, output):
+    """The laws' OutputStage gives what the HGO's inline output stage gives, for the HGO's own U."""
+    from companion.core.observer import bound_estimate
+    from companion.core.output_stage import OutputStage
+
+    c = dataclasses.replace(paper_config.controller, output=output, rotor_reaction_compensation=False)
+    ctrl = AttitudeController(paper_config.vehicle, c)
+    rng = np.random.default_rng(2)
+    cmd = (0.15, -0.1, 0.3, -2.5)
+    for k in range(40):
+        att = tuple(float(v) for v in rng.normal(0.0, 0.05, 3))
+        out = ctrl.step(Measurement(att, float(-2.0 + rng.normal(0.0, 0.01))), cmd, DT, True)
+        if k < 2:
+            continue
+        xb = bound_estimate(ctrl.observer.x, ctrl._latest_yaw, ctrl._latest_z, c.estimate_bounds)
+        du1, u2, u3, u4 = ctrl.law(xb, cmd)
+        stage = OutputStage(paper_config.vehicle, c)
+        u1, _ = stage.collective(du1, xb[0], xb[2])
+        again = stage.apply((u1, u2, u3, u4), xb[0], xb[2], (xb[1], xb[3], xb[5]), DT, ctrl.observer.x)
+        assert np.array_equal(again.u, out.u) and np.array_equal(again.demand, out.demand)
+        assert again.saturated == out.saturated
+        if output == "motors":
+            assert np.array_equal(again.motors, out.motors)
+        else:
+            assert np.array_equal(again.rates, out.rates) and again.thrust == out.thrust

@@ -9,59 +9,25 @@ into the configured output, clipped to what the vehicle can do:
 It also owns the hover trim (m·g) and the optional tilt compensation of U1, so that every law flies
 the same collective. What it actually applied comes back with the output, for a nominal-model
 observer.
+
+It is the HGO's output stage (:class:`companion.core.controller.AttitudeController`, steps 4–5) as a
+class of its own, for the comparison laws; the HGO keeps its inline copy for now, so that the HGO's
+own changes (rate-loop model with delay) merge without touching this module. The same arithmetic in
+the same order: a test checks that both give the same output.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
 from companion.config import ControllerConfig, VehicleConfig
+from companion.core.controller import MIN_TILT_COSINE, MOTOR_SATURATION_NAMES, RATE_SATURATION_NAMES, ControlOutput
 from companion.core.mixer import Mixer
 from companion.core.rate_output import RateOutput
 from companion.core.yaw_reaction import RotorReactionCompensation
-
-MOTOR_SATURATION_NAMES = ("sat1", "sat2", "sat3", "sat4")
-RATE_SATURATION_NAMES = ("sat_p", "sat_q", "sat_r", "sat_thrust")
-# tilt compensation never divides by less than this (cos 60°): beyond, more thrust would not help
-MIN_TILT_COSINE = 0.5
-
-
-@dataclass(frozen=True)
-class ControlOutput:
-    """One step's result.
-
-    Attributes
-    ----------
-    u : ndarray, shape (4,)
-        Applied [U1 (N), U2, U3, U4 (N·m)] after output saturation.
-    motors : ndarray, shape (4,), or None
-        Motor commands Ω/Ω_max ∈ [0, 1] in rotor order (motors output).
-    rates : ndarray, shape (3,), or None
-        Body-rate setpoint [p q r] (rad/s, FRD) (rates output).
-    thrust : float or None
-        Collective thrust fraction ∈ [0, 1] (rates output).
-    saturated : tuple of 4 bool
-        Saturation flags, named by ``saturation_names``.
-    saturation_names : tuple of 4 str
-    estimate : ndarray, shape (8,)
-        The state the law used, x̂ = [φ φ̇ θ θ̇ ψ ψ̇ z ż] (for the HGO: the observer's estimate before
-        the anti-peaking bounds).
-    demand : ndarray, shape (4,)
-        What the law asked for, [U1 (N), U2, U3, U4 (N·m)], before output saturation.
-    """
-
-    u: np.ndarray
-    motors: np.ndarray | None
-    rates: np.ndarray | None
-    thrust: float | None
-    saturated: tuple[bool, bool, bool, bool]
-    saturation_names: tuple[str, str, str, str]
-    estimate: np.ndarray
-    demand: np.ndarray
 
 
 class OutputStage:

@@ -28,7 +28,7 @@ import numpy as np
 from companion.config import Config, ConfigError
 from companion.core.angles import wrap_pi
 from companion.core.controller import Measurement
-from companion.core.laws import build_law, law_estimates
+from companion.core.laws import build_law, law_estimates, prepare_law
 from companion.scenario import Scenario
 
 PREFLIGHT_TIME = 0.5         # s of neutral setpoints before OFFBOARD, as RunSettings.preflight_time
@@ -180,7 +180,7 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
         return (truth_now["roll_rate"], truth_now["pitch_rate"], truth_now["yaw_rate"], truth_now["vz"])
 
     law = build_law(model.vehicle, c, true_rates=true_rates)
-    law.prepare(dt_nominal)
+    prepare_law(law, dt_nominal)
     output = c.output
     if output == "rates":
         law.hover_thrust = float32(sim.hover_thrust)  # MPC_THR_HOVER, as PARAM_VALUE carries it

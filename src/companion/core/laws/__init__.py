@@ -50,10 +50,6 @@ class ControlLaw(Protocol):
         """Forget all state."""
         ...
 
-    def prepare(self, dt: float) -> None:
-        """Discretize for period ``dt`` (s) ahead of flying."""
-        ...
-
 
 class LawUnavailable(ValueError):  # noqa: N818 - reads as the condition it reports
     """The configured law cannot fly here (``true_rates`` without the simulator's state)."""
@@ -108,6 +104,15 @@ def build_runtime_law(config: Config) -> ControlLaw:
         raise ConfigError(config.source_of("controller.law"), "controller.law", str(exc)) from None
 
 
+def prepare_law(law: object, dt: float) -> None:
+    """Discretize for period ``dt`` (s) ahead of flying (the HGO: its observer; the others: ``prepare``)."""
+    prepare = getattr(law, "prepare", None)
+    if prepare is not None:
+        prepare(dt)
+    elif hasattr(law, "observer"):
+        law.observer.prepare(dt)  # type: ignore[attr-defined]
+
+
 def law_estimates(law: object) -> tuple[bool, bool, bool, bool]:
     """Per channel (roll, pitch, yaw, altitude): does the law estimate that rate? (HGO: all four.)"""
     return getattr(law, "estimates", (True, True, True, True))
@@ -128,4 +133,5 @@ def describe_law(law: object, controller: ControllerConfig) -> list[str]:
 
 
 __all__ = ["IN_PROCESS_ONLY", "LAW_NAMES", "NEEDS_BODY_RATES", "CascadeLaw", "ControlLaw", "FiniteDifferenceLaw",
-           "LawUnavailable", "TrueRatesLaw", "build_law", "build_runtime_law", "describe_law", "law_estimates"]
+           "LawUnavailable", "TrueRatesLaw", "build_law", "build_runtime_law", "describe_law", "law_estimates",
+           "prepare_law"]
