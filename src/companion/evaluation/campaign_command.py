@@ -330,12 +330,13 @@ def _compare_mavlink(row: dict[str, Any], logs: list[str], base: Config, spec: C
 # ------------------------------------------------------------------------------------ sweep
 
 def _run_sweep(args: argparse.Namespace) -> int:
-    from companion.evaluation.sweep import EPSILONS, LOOP_RATES, OUTPUTS, SWEEP_AXES, best_epsilon, fly_cells, grid
+    from companion.evaluation.sweep import EPSILONS, LOOP_RATES, OUTPUTS, SWEEP_AXES, fly_cells, grid
 
     if args.sweep.replace(" ", "") != SWEEP_AXES:
         raise ConfigError("--sweep", "AXES", f"the sweep is over {SWEEP_AXES}, got {args.sweep!r}")
     if args.replay is not None or args.resume:
-        raise ConfigError("--sweep", "--replay/--resume", "a sweep is flown whole; leave --replay and --resume out")
+        raise ConfigError("--sweep", "--replay/--resume", "a sweep is flown whole; leave --replay and --resume out "
+                          "(--report redraws it from its sweep.csv)")
     out = _out_dir(args.out)
     spec = load_spec(args.spec)
     base = load_config(args.config)
@@ -344,6 +345,11 @@ def _run_sweep(args: argparse.Namespace) -> int:
     from companion.evaluation.campaign_run import Progress, open_client
 
     outputs = (args.output,) if args.output is not None else OUTPUTS
+    if args.report:
+        from companion.evaluation.sweep import read_sweep_csv
+        rows = read_sweep_csv(out / "sweep.csv")
+        present = tuple(o for o in OUTPUTS if any(r["output"] == o for r in rows))
+        return _sweep_summary(args, out, rows, present, f"sweep: {len(rows)} flights from {out / 'sweep.csv'}")
     cells = [c for c in grid() if c[2] in outputs]
     print(f"sweep: ε {', '.join(f'{e:g}' for e in EPSILONS)} × loop rate {', '.join(f'{r:g}' for r in LOOP_RATES)} Hz "
           f"× outputs {', '.join(outputs)}: {len(cells)} flights, seed {spec.seed}", flush=True)
@@ -372,53 +378,42 @@ def _run_sweep(args: argparse.Namespace) -> int:
     rows.sort(key=lambda r: (r["output"], r["loop_rate_hz"], r["epsilon"]))
     from companion.evaluation.compare import write_csv
     write_csv(out / "sweep.csv", rows)
-    lines = [f"sweep: {len(rows)} flights in {wall:.0f} s"]
+    return _sweep_summary(args, out, rows, outputs, f"sweep: {len(rows)} flights in {wall:.0f} s")
+
+
+def _sweep_summary(args: argparse.Namespace, out: Path, rows: list[dict[str, Any]], outputs: tuple[str, ...],
+                   head: str) -> int:
+    from companion.evaluation.sweep import LOOP_RATES, best_epsilon
+
+    lines = [head]
     for output in outputs:
-        best = best_epsilon(rows, output)
-        lines.append(f"{output}: ε with the smallest RMS deviation from the reference model, per loop rate "
-                     "(below it ε stops helping):")
+        best_max = best_epsilon(rows, output, "att_max_ref")
+        best_rms = best_epsilon(rows, output, "att_rms_ref")
+        lines.append(f"{output}: per loop rate, the ε with the smallest max (and RMS) deviation from the reference "
+                     "model; below it a smaller ε stops helping")
         for rate in LOOP_RATES:
             cells_r = [r for r in rows if r["output"] == output and r["loop_rate_hz"] == rate]
             unstable = [r["epsilon"] for r in cells_r if r["design_unstable"]]
             failed = [r["epsilon"] for r in cells_r if not r["flew"]]
-            b = best.get(rate)
-            bt = next((r for r in cells_r if r["epsilon"] == b), None)
-            lines.append(f"  {rate:6g} Hz: best ε {b if b is not None else '—'}"
-                         + (f" ({math.degrees(bt['att_rms_ref']):.3f}° rms, rate err {bt['rate_err']:.4f} rad/s)"
-                            if bt else "")
-                         + (f"; design check unstable at ε {', '.join(f'{e:g}' for e in unstable)}" if unstable else "")
+            bm, br = best_max.get(rate), best_rms.get(rate)
+            cm = next((r for r in cells_r if r["epsilon"] == bm), None)
+            cr = next((r for r in cells_r if r["epsilon"] == br), None)
+            lines.append(f"  {rate:6g} Hz: ε {bm if bm is not None else '—'}"
+                         + (f" ({math.degrees(cm['att_max_ref']):.3f}° max)" if cm else "")
+                         + f"; by RMS ε {br if br is not None else '—'}"
+                         + (f" ({math.degrees(cr['att_rms_ref']):.3f}° rms)" if cr else "")
+                         + (f"; design check unstable at ε {', '.join(f'{e:g}' for e in unstable)}"
+                            if unstable else "; design check stable at every ε")
                          + (f"; did not fly upright to the end at ε {', '.join(f'{e:g}' for e in failed)}"
                             if failed else ""))
     text = "\n".join(lines)
     print(text)
     (out / "sweep.md").write_text("```\n" + text + "\n```\n", encoding="utf-8")
     if not args.no_plots:
-        import numpy as np
-
-        from companion.evaluation.plots import PlotsUnavailable, sweep_heatmap
+        from companion.evaluation.plots import PlotsUnavailable
+        from companion.evaluation.sweep import sweep_figure
         try:
-            shape = (len(LOOP_RATES), len(EPSILONS))
-            panels = {}
-            unstable = np.zeros(shape, dtype=bool)
-            failed: dict[str, Any] = {}
-            for output in outputs:
-                track = np.full(shape, np.nan)
-                rate_err = np.full(shape, np.nan)
-                fail = np.zeros(shape, dtype=bool)
-                for r in rows:
-                    if r["output"] != output:
-                        continue
-                    i, j = LOOP_RATES.index(r["loop_rate_hz"]), EPSILONS.index(r["epsilon"])
-                    unstable[i, j] = r["design_unstable"]
-                    fail[i, j] = not r["flew"]
-                    if r["flew"]:
-                        track[i, j] = math.degrees(r["att_rms_ref"])
-                        rate_err[i, j] = r["rate_err"]
-                for title, values in ((f"{output}: RMS deviation from reference (°)", track),
-                                      (f"{output}: rate-estimate RMS error (rad/s)", rate_err)):
-                    panels[title] = values
-                    failed[title] = fail
-            sweep_heatmap(EPSILONS, LOOP_RATES, panels, unstable, failed, out / "sweep_heatmap.png")
+            sweep_figure(rows, outputs, out / "sweep_heatmap.png")
             print(f"sweep: wrote sweep.csv, sweep.md, sweep_heatmap.png in {out}/")
         except PlotsUnavailable as exc:
             print(f"sweep: {exc}")

@@ -13,11 +13,15 @@ sampled observer's fast poles (α/ε) outrun the loop rate and noise and samplin
 
 from __future__ import annotations
 
+import csv
 import math
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
-from companion.config import Config
+import numpy as np
+
+from companion.config import Config, ConfigError
 from companion.core.design import build_design, sampled_loop_matrix, spectral_radius
 from companion.evaluation.compare import summarize
 from companion.evaluation.config_edit import with_values
@@ -84,3 +88,50 @@ def best_epsilon(rows: Sequence[dict[str, Any]], output: str, metric: str = "att
         if rate not in best or r[metric] < best[rate][1]:
             best[rate] = (r["epsilon"], r[metric])
     return {rate: e for rate, (e, _) in sorted(best.items())}
+
+
+_TEXT = {"output", "outcome"}
+_FLAGS = {"flew", "design_unstable", "upright", "completed", "failsafe"}
+
+
+def read_sweep_csv(path: Path) -> list[dict[str, Any]]:
+    """The rows of a sweep's ``sweep.csv`` (numbers as floats, flags as bool)."""
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            raw = list(csv.DictReader(f))
+    except FileNotFoundError:
+        raise ConfigError(str(path), "--report", "no sweep.csv: fly the sweep first") from None
+    rows = []
+    for r in raw:
+        rows.append({k: (v if k in _TEXT else v == "True" if k in _FLAGS else float(v)) for k, v in r.items()})
+    return rows
+
+
+def sweep_figure(rows: Sequence[dict[str, Any]], outputs: Sequence[str], path: Path) -> list[str]:
+    """The heat maps: per output, the max and the RMS deviation from the reference model (°) and the
+    rate-estimate error (rad/s), × where the design check says unstable, ○ where the flight failed."""
+    from companion.evaluation.plots import sweep_heatmap
+
+    shape = (len(LOOP_RATES), len(EPSILONS))
+    panels: dict[str, np.ndarray] = {}
+    failed: dict[str, np.ndarray] = {}
+    unstable = np.zeros(shape, dtype=bool)
+    for output in outputs:
+        values = {k: np.full(shape, np.nan) for k in ("att_max_ref", "att_rms_ref", "rate_err")}
+        fail = np.zeros(shape, dtype=bool)
+        for r in rows:
+            if r["output"] != output:
+                continue
+            i, j = LOOP_RATES.index(r["loop_rate_hz"]), EPSILONS.index(r["epsilon"])
+            unstable[i, j] |= bool(r["design_unstable"])
+            fail[i, j] = not r["flew"]
+            if r["flew"]:
+                values["att_max_ref"][i, j] = math.degrees(r["att_max_ref"])
+                values["att_rms_ref"][i, j] = math.degrees(r["att_rms_ref"])
+                values["rate_err"][i, j] = r["rate_err"]
+        for title, v in ((f"{output}: max deviation from reference (°)", values["att_max_ref"]),
+                         (f"{output}: RMS deviation from reference (°)", values["att_rms_ref"]),
+                         (f"{output}: rate-estimate RMS error (rad/s)", values["rate_err"])):
+            panels[title] = v
+            failed[title] = fail
+    return sweep_heatmap(EPSILONS, LOOP_RATES, panels, unstable, failed, path)
