@@ -11,8 +11,9 @@ single-threaded worker process per core) or on the cluster whose scheduler ``--s
 each finished batch becomes a Parquet part file in ``OUT/flights/``. ``--resume`` flies only the
 batches without one. The report (printed, and ``OUT/report.md``) and its figures follow the flights.
 
-Exit status: 0 done; 1 a replay over MAVLink differed beyond the tolerance; 2 usage or configuration
-error (also: the campaign extra is missing); 130 interrupted (the finished batches are kept).
+Exit status: 0 done; 1 a replay over MAVLink differed beyond the tolerance, or a task failed on the
+cluster; 2 usage or configuration error (also: the campaign extra is missing, the scheduler cannot be
+reached); 130 interrupted (the finished batches are kept).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from companion.evaluation.config_edit import config_tree
 from companion.scenario import load_scenario
 
 EXIT_DIFFERS = 1
+EXIT_TASK_FAILED = 1
 EXIT_INTERRUPTED = 130
 #: A flight over MAVLink matches its in-process replay when every compared figure is within
 #: max(REL_TOL × the in-process value, the absolute tolerance of its unit): values cross the wire
@@ -157,10 +159,12 @@ def _run_campaign(args: argparse.Namespace) -> int:
     out = _out_dir(args.out)
     manifest = store.read_manifest(out)
     done = store.finished_batches(out)
-    if (manifest is not None or done) and not args.resume:
+    if done and not args.resume:
         raise ConfigError(str(out), "--out", "already holds a campaign: --resume to finish it, or another --out")
     if args.resume and manifest is None:
         raise ConfigError(str(out), "--resume", "holds no campaign to resume (no campaign.json)")
+    if not args.resume:
+        manifest = None  # a campaign that never finished a batch starts afresh
     spec, base, scenario, scenario_path = _load(args, manifest)
     flights = args.flights if args.flights is not None else (manifest["flights"] if manifest else spec.flights)
     if flights < 1:
@@ -203,6 +207,12 @@ def _run_campaign(args: argparse.Namespace) -> int:
                 print(f"campaign: interrupted; {kept} of {flights} flights kept in {out}/flights; "
                       f"--resume flies the rest", file=sys.stderr)
                 return EXIT_INTERRUPTED
+            except Exception as exc:  # a task failed on a worker (e.g. companion not installed there)
+                progress.close()
+                kept = sum(len(all_batches[k]) for k in store.finished_batches(out) if k < len(all_batches))
+                print(f"companion campaign: a task failed on the cluster: {type(exc).__name__}: {exc}; "
+                      f"{kept} of {flights} flights kept in {out}/flights (--resume flies the rest)", file=sys.stderr)
+                return EXIT_TASK_FAILED
             wall = time.monotonic() - start
             progress.close()
         finally:
