@@ -62,8 +62,9 @@ def drawn_parameters(rows: Sequence[dict[str, Any]]) -> list[str]:
     return [p for p in PARAMETERS if rows and p in rows[0]]
 
 
-def sensitivity(rows: Sequence[dict[str, Any]]) -> list[tuple[str, dict[str, float]]]:
-    """Spearman ρ of each parameter with each key metric and with success, ranked by max |ρ|."""
+def sensitivity(rows: Sequence[dict[str, Any]], rank_by: str = "att_max_ref") -> list[tuple[str, dict[str, float]]]:
+    """Spearman ρ of each parameter with each key metric and with success, ranked by |ρ| with ``rank_by``
+    (default the largest deviation from the reference model, which decides success)."""
     from scipy.stats import spearmanr
 
     metrics = [m for m, _, _ in KEY_METRICS] + ["success"]
@@ -79,7 +80,7 @@ def sensitivity(rows: Sequence[dict[str, Any]]) -> list[tuple[str, dict[str, flo
             else:
                 rhos[m] = float(spearmanr(x[ok], y[ok]).statistic)
         out.append((p, rhos))
-    out.sort(key=lambda item: -max((abs(v) for v in item[1].values() if math.isfinite(v)), default=0.0))
+    out.sort(key=lambda item: -(abs(item[1][rank_by]) if math.isfinite(item[1][rank_by]) else 0.0))
     return out
 
 
@@ -172,7 +173,7 @@ def report_markdown(rows: Sequence[dict[str, Any]], spec: CampaignSpec, worst: S
             continue
         ps = np.percentile(v, PERCENTILES)
         lines.append(f"| {label} | " + " | ".join(_fmt(p, scale) for p in ps) + " |")
-    lines += ["", "## Sensitivity (Spearman ρ, ranked by the largest |ρ|)", ""]
+    lines += ["", "## Sensitivity (Spearman ρ, ranked by |ρ| with att_max_ref, the largest deviation)", ""]
     sens = sensitivity(rows)
     metrics = [m for m, _, _ in KEY_METRICS] + ["success"]
     lines.append("| parameter | " + " | ".join(metrics) + " |")
@@ -199,7 +200,8 @@ def report_markdown(rows: Sequence[dict[str, Any]], spec: CampaignSpec, worst: S
         lines.append("```")
         lines.append("")
     lines += ["## Figures", "", "- `campaign_histograms.png`: the key metrics over the flights.",
-              "- `campaign_sensitivity.png`: the largest deviation against the three most sensitive parameters.", ""]
+              "- `campaign_sensitivity.png`: the largest deviation against the three parameters it depends on most.",
+              ""]
     return "\n".join(lines)
 
 
@@ -216,9 +218,13 @@ def report_text(rows: Sequence[dict[str, Any]], spec: CampaignSpec) -> str:
         v = v[np.isfinite(v)]
         if v.size:
             out.append(f"{label:44s} " + " ".join(f"{_fmt(p, scale):>9s}" for p in np.percentile(v, PERCENTILES)))
-    out.append("most sensitive (Spearman ρ with the largest deviation att_max_ref / success):")
-    for p, rhos in sensitivity(rows)[:5]:
-        out.append(f"  {p:26s} ρ {_fmt(rhos['att_max_ref']):>7s} / {_fmt(rhos['success']):>7s}")
+    out.append("most sensitive, by Spearman ρ with the largest deviation (att_max_ref); ρ with success; and the "
+               "metric each moves most:")
+    for p, rhos in sensitivity(rows)[:6]:
+        top = max((m for m in rhos if m != "success" and math.isfinite(rhos[m])), key=lambda m: abs(rhos[m]),
+                  default="att_max_ref")
+        out.append(f"  {p:26s} ρ {_fmt(rhos['att_max_ref']):>7s}, success {_fmt(rhos['success']):>7s}; "
+                   f"most: {top} {_fmt(rhos[top])}")
     return "\n".join(out)
 
 
