@@ -23,6 +23,7 @@ import dataclasses
 import hashlib
 import json
 import math
+import signal
 import sys
 import time
 from pathlib import Path
@@ -120,8 +121,13 @@ def _load(args: argparse.Namespace, manifest: dict[str, Any] | None) -> tuple[Ca
     return spec, base, scenario, spec.scenario
 
 
+def _interrupt(signum: int, _frame: Any) -> None:
+    raise KeyboardInterrupt  # SIGTERM (a service manager, a cluster's job scheduler) stops like Ctrl-C
+
+
 def run(args: argparse.Namespace) -> int:
     """Entry point of `companion campaign`."""
+    signal.signal(signal.SIGTERM, _interrupt)
     if args.sweep is not None:
         return _run_sweep(args)
     if args.mavlink_logs and args.replay is None:
