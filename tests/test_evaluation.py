@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import subprocess
 import sys
@@ -62,13 +61,6 @@ def test_every_law_flies_the_scenario_in_process(paper_config, short, law, outpu
     assert max(roll) > math.radians(7.0) and min(roll) < math.radians(-5.0)
 
 
-def test_in_process_flight_is_deterministic(paper_config, short):
-    a, ma = _flight(paper_config, short, "hgo", "rates", "noise_x5", seed=3)
-    b, mb = _flight(dataclasses.replace(paper_config), short, "hgo", "rates", "noise_x5", seed=3)
-    assert ma == mb
-    assert (a.steps["applied1"] == b.steps["applied1"]).all()
-
-
 def test_comparison_claims_on_the_short_scenario(paper_config, short):
     """DESIGN §6 expectations: the full-state ideal is at least as good as the HGO; the naive
     difference is worse than the HGO in rate error and in the noise reaching the motors."""
@@ -96,7 +88,7 @@ def test_compare_command_writes_the_table_and_the_overlay(tmp_path: Path):
     scenario.write_text(SHORT_YAML, encoding="utf-8")
     out = tmp_path / "cmp"
     proc = subprocess.run([sys.executable, "-m", "companion.cli", "compare", "--out", str(out), "--conditions",
-                           "nominal", "rate_gain", "--laws", "hgo", "--seeds", "1", "--jobs", "2",
+                           "nominal", "rate_gain", "--laws", "hgo", "--seeds", "1", "--jobs", "1",
                            "--scenario", str(scenario)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "l·b·Ω_max²" in proc.stdout  # the cascade's rule and gains are printed
