@@ -538,3 +538,32 @@ def test_without_arm_the_companion_waits_for_the_pilot_to_arm(tmp_path):
     assert comp.returncode == 0, err
     assert "waiting for the vehicle to be armed" in err
     assert "scenario" in read_csv(log)["phase"]
+
+
+@pytest.mark.parametrize("law", ["cascade", "finite_difference"])
+def test_comparison_laws_fly_over_mavlink(tmp_path, law):
+    """`companion run --set controller.law=...`: the cascade on ATTITUDE's body rates, the naive law on angles."""
+    port = free_udp_port()
+    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
+    sim = spawn(sim_cmd(port, truth, *PATIENT_SIM, *IDEAL_PX4))
+    try:
+        comp = subprocess.run(companion_cmd(port, "rates", log, "--duration", "14", "--set", f"controller.law={law}",
+                                            *PATIENT_COMPANION), env=ENV, capture_output=True, text=True,
+                              timeout=GUARD)
+    finally:
+        stop(sim)
+    assert comp.returncode == 0, comp.stderr
+    flight, truth_cols = read_csv(log), read_csv(truth)
+    m = compute_metrics(flight, truth_cols, load_config().controller)
+    # the takeoff and the roll doublet are flown: within a few degrees of the reference, 0.2 m of it
+    assert m.channels["roll"]["max_ref_deviation"] < math.radians(3.0)
+    assert m.channels["z"]["max_ref_deviation"] < 0.2
+
+
+def test_true_rates_law_is_refused_over_mavlink_before_anything_starts(tmp_path):
+    log = tmp_path / "f.csv"
+    comp = subprocess.run(companion_cmd(free_udp_port(), "rates", log, "--set", "controller.law=true_rates"),
+                          env=ENV, capture_output=True, text=True, timeout=GUARD)
+    assert comp.returncode == 2
+    assert "--set" in comp.stderr and "controller.law" in comp.stderr and "in process" in comp.stderr
+    assert not log.exists() and "Traceback" not in comp.stderr

@@ -6,7 +6,7 @@ The pieces, each in its own module: :mod:`~companion.runtime.startup` (the check
 :mod:`~companion.runtime.wall_clock` (the two loop drivers), :mod:`~companion.runtime.measurements`
 (samples to the controller's Measurement), :mod:`~companion.runtime.safety` (the checks that end a
 flight) and :mod:`~companion.runtime.summary`. This module holds what they share: the control step
-(the core's ``AttitudeController.step()``, the only control step), the setpoint sent, the log row.
+(the configured law's ``step()``, the only control step: the HGO's by default), the setpoint sent, the log row.
 
 Safety (issue 4): samples older than their maximum age are not used (the observer predicts); the
 rates output holds its last setpoint without fresh attitude, the motors output stops sending after
@@ -28,7 +28,7 @@ import numpy as np
 
 from companion.config import Config
 from companion.core.angles import wrap_pi
-from companion.core.controller import AttitudeController
+from companion.core.laws import ControlLaw, build_runtime_law, prepare_law
 from companion.core.reference import ReferenceModel
 from companion.runtime import EXIT_INTERRUPTED, EXIT_LINK, EXIT_LOG, EXIT_OK
 from companion.runtime.autopilots import AutopilotDialect
@@ -98,12 +98,14 @@ class Flight:
         Monotonic wall clock, s.
     before_scenario : list of FlightPhase
         Airborne phases flown after arming and before the scenario (none by default).
+    law : ControlLaw, optional
+        The control law (``controller.law``); built from ``cfg`` when not given.
     """
 
     def __init__(self, settings: RunSettings, cfg: Config, scenario: Scenario, link: MavLink,
                  log: FlightLog, printer: Callable[[str], None] = print,
                  clock: Callable[[], float] = time.monotonic,
-                 before_scenario: list[FlightPhase] | None = None) -> None:
+                 before_scenario: list[FlightPhase] | None = None, law: ControlLaw | None = None) -> None:
         self.s = settings
         self.cfg = cfg
         self.scenario = scenario
@@ -111,7 +113,7 @@ class Flight:
         self.printer = printer
         self.say = (lambda _msg: None) if settings.quiet else printer
         self.clock = clock
-        self.ctrl = AttitudeController(cfg.vehicle, cfg.controller)
+        self.ctrl = law if law is not None else build_runtime_law(cfg)
         self.ref = ReferenceModel(cfg.controller)
         self.envelope = cfg.controller.envelope
         self.period = 1.0 / settings.rate_hz
@@ -201,7 +203,7 @@ class Flight:
         very overruns it is meant to absorb.
         """
         for k in range(1, MAX_SKIP + 1):
-            self.ctrl.observer.prepare(k * self.period)
+            prepare_law(self.ctrl, k * self.period)
             self.ref.prepare(k * self.period)
 
     def _startup(self) -> None:

@@ -16,6 +16,7 @@ import yaml
 
 from companion.config import ConfigError, load_config
 from companion.core.design import validate
+from companion.core.laws import build_runtime_law
 from companion.runtime.flight import Flight, FlightResult, RunSettings
 from companion.runtime.flight_log import FlightLog
 from companion.runtime.link import LinkIds, MavLink, read_signing_key
@@ -115,13 +116,13 @@ def build_flight(args: argparse.Namespace, printer: Any = None) -> Flight:
     ids = LinkIds(c.link.system_id, c.link.component_id, c.link.vehicle_system_id, c.link.vehicle_component_id)
     link = MavLink(args.connect, ids, signing_key=key, tlog=args.tlog,
                    command_timeout=c.link.command_timeout, command_retries=c.link.command_retries)
-    names = ("sat1", "sat2", "sat3", "sat4") if c.output == "motors" else ("sat_p", "sat_q", "sat_r", "sat_thrust")
+    law = build_runtime_law(cfg)  # refuses true_rates (in process only) before any file is written
     try:
-        log = FlightLog(args.log, c.output, names)
+        log = FlightLog(args.log, c.output, law.saturation_names)
     except OSError as exc:
         raise ConfigError(str(args.log), "--log", f"cannot write: {exc.strerror or exc}") from None
     return Flight(settings, cfg, scenario, link, log,
-                  printer=printer or (lambda line: print(line, file=sys.stderr, flush=True)))
+                  printer=printer or (lambda line: print(line, file=sys.stderr, flush=True)), law=law)
 
 
 def format_summary(result: FlightResult) -> str:
