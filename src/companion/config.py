@@ -373,12 +373,83 @@ class Envelope:
     max_meas_tilt: float = _num(gt=0.0, lt=math.pi / 2)
 
 
+#: How the rates output accounts for the rate loop's delay (DESIGN §3a, docs/design.md).
+RATE_LOOP_COMPENSATIONS: tuple[str, ...] = ("effective_gain", "smith")
+RateLoopCompensation = Literal["effective_gain", "smith"]
+
+
+@dataclass(frozen=True)
+class CompensationAxes:
+    """One delay-compensation form per body axis; a plain name in the file sets all three."""
+
+    roll: RateLoopCompensation
+    pitch: RateLoopCompensation
+    yaw: RateLoopCompensation
+
+    def as_tuple(self) -> tuple[str, str, str]:
+        return (self.roll, self.pitch, self.yaw)
+
+
 @dataclass(frozen=True)
 class RateLoopModel:
-    """The controller's model of the autopilot's rate loop, per axis: gain k (1/s), delay (s)."""
+    """The controller's model of the autopilot's rate loop, per axis: ω̇ = k·(ω_sp(t − τ) − ω).
+
+    ``compensation`` per axis: ``effective_gain`` (the setpoint through one gain 1/(1/k + τ)) or
+    ``smith`` (the law on the state predicted τ ahead from the setpoints already sent). ``preview``:
+    the law takes each axis's command τ ahead where the runtime knows it (a scenario).
+    """
 
     gain: PositiveAxes
     delay: NonnegativeAxes
+    compensation: CompensationAxes
+    preview: bool = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+
+
+#: Disturbance rejection in the law, beyond the paper (``controller.disturbance``).
+DISTURBANCE_METHODS: tuple[str, ...] = ("none", "extended_observer", "integral")
+DisturbanceMethod = Literal["none", "extended_observer", "integral"]
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    """Disturbance rejection per output: ``none`` (the paper's law), ``extended_observer`` or ``integral``.
+
+    ``extended_observer``: the HGO gets a disturbance state per channel (Freidovich and Khalil's
+    extended HGO) with its own pole ``observer_pole`` (rad/s) beside the paper's two, and the law
+    cancels the estimate. ``integral``: the law adds −``integral_gain``·∫(x̂ − x_ref) dt (1/s³), the
+    error from a reference model the controller runs from the commands. Either correction is
+    saturated to ``bound`` (rad/s² for roll, pitch, yaw; m/s² for altitude) before the law: the
+    anti-peaking bounds cover the new state.
+    """
+
+    rates: DisturbanceMethod
+    motors: DisturbanceMethod
+    observer_pole: Channels
+    integral_gain: Channels
+    bound: Channels
+
+
+@dataclass(frozen=True)
+class IdentificationConfig:
+    """Rate doublets in the hover and the fit of the rate-loop model to them (``companion identify``).
+
+    Per axis a train of ``cycles`` doublets (+``amplitude`` rad/s for ``length`` s, then −amplitude
+    for ``length``), back to back, then ``settle`` s of closed-loop hover before the next axis; the
+    fit window runs from ``lead`` s before a train to ``settle`` s after it. A fit is refused when the
+    angle residual beyond the sensor noise exceeds ``max_residual`` of the response (RMS), when the
+    response is too small to tell, or on the edge of [``min_gain``, ``max_gain``] (1/s) or of
+    [0, ``max_delay``] (s).
+    """
+
+    amplitude: PositiveAxes
+    length: PositiveAxes
+    cycles: PositiveAxes
+    settle: float = _positive()
+    lead: float = _nonnegative()
+    max_residual: float = _num(gt=0.0, le=1.0)
+    min_gain: float = _positive()
+    max_gain: float = _positive()
+    max_delay: float = _num(gt=0.0, le=1.0)
 
 
 @dataclass(frozen=True)
@@ -421,6 +492,8 @@ class ControllerConfig:
     law: Literal["hgo", "true_rates", "finite_difference", "cascade"] = field(
         default=dataclasses.MISSING)  # type: ignore[assignment]
     rate_loop_model: RateLoopModel = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    identification: IdentificationConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    disturbance: DisturbanceConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     hover_thrust: float = _num(gt=0.0, lt=1.0)
     tilt_compensation: bool = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     # motors output: count the rotors' acceleration reaction (J_z·Ω̇) in the yaw allocation
@@ -560,6 +633,8 @@ _SECTION_TYPES: dict[str, type] = {
 
 # --------------------------------------------------------------------------- loader
 
+_BROADCAST_NAME_TYPES: tuple[type, ...] = (CompensationAxes,)
+
 
 def _type_name(tp: Any) -> str:
     if tp is float:
@@ -630,6 +705,8 @@ def _build(tp: Any, raw: Any, source: str, key: str, meta: typing.Mapping[str, A
     if dataclasses.is_dataclass(tp):
         if issubclass(tp, _BROADCAST_TYPES) and isinstance(raw, (int, float)) and not isinstance(raw, bool):
             raw = {f.name: raw for f in dataclasses.fields(tp)}
+        if issubclass(tp, _BROADCAST_NAME_TYPES) and isinstance(raw, str):
+            raw = {f.name: raw for f in dataclasses.fields(tp)}
         if not isinstance(raw, dict):
             raise ConfigError(source, key, f"must be a mapping, got {raw!r}")
         hints = typing.get_type_hints(tp)
@@ -668,6 +745,33 @@ def _check_controller(c: ControllerConfig, source: str) -> None:
     if not (o.alpha1 > 0 and o.alpha2 > 0):
         raise ConfigError(source, "controller.observer.alpha1",
                           "s² + alpha1·s + alpha2 must have its roots in the left half plane")
+    rc = c.reference
+    for ch in ("roll", "pitch", "yaw", "altitude"):
+        xi, wn = getattr(rc.damping, ch), getattr(rc.natural_frequency, ch)
+        ki = getattr(c.disturbance.integral_gain, ch)
+        # s³ + 2ξωn·s² + ωn²·s + K_i (the model-following error with integral action) is Hurwitz iff
+        # K_i < 2ξωn·ωn² (Routh)
+        if ki >= 2.0 * xi * wn**3:
+            raise ConfigError(source, f"controller.disturbance.integral_gain.{ch}",
+                              f"must be below 2·ξ·ωn³ = {2.0 * xi * wn**3:.3g} for a stable error loop, got {ki:g}")
+    ident, env = c.identification, c.envelope
+    if ident.min_gain >= ident.max_gain:
+        raise ConfigError(source, "controller.identification.min_gain",
+                          f"must be below max_gain ({ident.max_gain:g}), got {ident.min_gain:g}")
+    for axis in ("roll", "pitch", "yaw"):
+        amp, length = getattr(ident.amplitude, axis), getattr(ident.length, axis)
+        cycles = getattr(ident.cycles, axis)
+        if cycles != round(cycles):
+            raise ConfigError(source, f"controller.identification.cycles.{axis}",
+                              f"must be a whole number of doublets, got {cycles:g}")
+        if amp > env.max_cmd_rate:
+            raise ConfigError(source, f"controller.identification.amplitude.{axis}",
+                              f"{amp:g} rad/s is beyond the envelope's max_cmd_rate ({env.max_cmd_rate:g} rad/s)")
+        # a doublet tilts the vehicle by at most amplitude·length (the rate loop only lags it)
+        if axis != "yaw" and amp * length > env.max_cmd_tilt:
+            raise ConfigError(source, f"controller.identification.length.{axis}",
+                              f"a doublet of {amp:g} rad/s for {length:g} s tilts up to {amp * length:.3g} rad, "
+                              f"beyond the envelope's max_cmd_tilt ({env.max_cmd_tilt:g} rad)")
 
 
 def _check_sim(s: SimConfig, source: str) -> None:

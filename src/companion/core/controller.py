@@ -13,17 +13,26 @@ The same object runs in unit tests, in lockstep over a socket and on a real vehi
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from companion.config import ControllerConfig, VehicleConfig
+from companion.config import ControllerConfig, RateLoopModel, VehicleConfig
 from companion.core.angles import wrap_pi
 from companion.core.design import build_design
+from companion.core.disturbance import ModelFollowingIntegral, saturate
 from companion.core.mixer import Mixer
-from companion.core.observer import HighGainObserver, bound_estimate
+from companion.core.model import POSITION_STATES
+from companion.core.observer import (
+    ChannelObserver,
+    HighGainObserver,
+    bound_estimate,
+    double_integrator_channel,
+    rate_loop_channel,
+)
 from companion.core.rate_output import RateOutput
 from companion.core.yaw_reaction import RotorReactionCompensation
 
@@ -74,6 +83,9 @@ class ControlOutput:
         The observer's estimate x̂ = [φ φ̇ θ θ̇ ψ ψ̇ z ż] (before the anti-peaking bounds).
     demand : ndarray, shape (4,)
         What the law asked for, [U1 (N), U2, U3, U4 (N·m)], before output saturation.
+    correction : ndarray, shape (4,), or None
+        The disturbance-rejection accelerations the law added (rad/s²; m/s² along z down), or None
+        without disturbance rejection (``controller.disturbance``).
     """
 
     u: np.ndarray
@@ -84,6 +96,7 @@ class ControlOutput:
     saturation_names: tuple[str, str, str, str]
     estimate: np.ndarray
     demand: np.ndarray
+    correction: np.ndarray | None = None
 
 
 class AttitudeController:
@@ -96,6 +109,8 @@ class AttitudeController:
     """
 
     def __init__(self, vehicle: VehicleConfig, controller: ControllerConfig) -> None:
+        self.vehicle = vehicle
+        self.controller = controller
         self.design = build_design(vehicle, controller)
         self.output = controller.output
         self.bounds = controller.estimate_bounds
@@ -106,19 +121,78 @@ class AttitudeController:
                          if controller.rotor_reaction_compensation and controller.output == "motors" else None)
         self.rate_output = RateOutput(vehicle, controller)
         self.hover_thrust = controller.hover_thrust
-        self.observer = HighGainObserver(self.design, controller.observer.nominal_model)
+        dist = controller.disturbance
+        #: disturbance rejection of this output: none, extended_observer or integral
+        self.disturbance = dist.rates if self.output == "rates" else dist.motors
+        self._extended = self.disturbance == "extended_observer"
+        self.integral = ModelFollowingIntegral(controller) if self.disturbance == "integral" else None
+        self._correction_bound = dist.bound.as_tuple()
+        # each channel's B entry (acceleration per unit of its model input): 1/Ixx, 1/Iyy, 1/Izz, −1/m
+        B = self.design.model.B
+        self._b = [(float(B[i + 1, j]), j) for i in POSITION_STATES for j in range(B.shape[1]) if B[i + 1, j] != 0.0]
+        self.observer = self._build_observer()
         # K_x and K_r are sparse (each input sees its own channel): keep (gain, index) pairs only
         self._K = [[(float(k), j) for j, k in enumerate(row) if k != 0.0] for row in self.design.K_x]
         self._Kr = [[(float(k), j) for j, k in enumerate(row) if k != 0.0] for row in self.design.K_r]
         self.saturation_names = MOTOR_SATURATION_NAMES if self.output == "motors" else RATE_SATURATION_NAMES
         self.reset()
 
+    @property
+    def preview_horizons(self) -> tuple[float, float, float, float]:
+        """How far ahead (s) each channel's command is wanted in ``command_ahead`` (roll, pitch, yaw, z)."""
+        return self.rate_output.horizons  # type: ignore[return-value]
+
+    def _build_observer(self) -> HighGainObserver | ChannelObserver:
+        """The paper's HGO, or per-channel models: rate-loop channels for the ``smith`` axes of the
+        rates output (the setpoints through the modelled loop, exactly), extended channels with
+        disturbance rejection by the extended observer."""
+        o = self.controller.observer
+        smith = self.rate_output.smith if self.output == "rates" and o.nominal_model else (False,) * 3
+        if not self._extended and not any(smith):
+            return HighGainObserver(self.design, o.nominal_model)
+        poles = self.controller.disturbance.observer_pole.as_tuple()
+        channels = []
+        for ch, (b, _) in enumerate(self._b):
+            pole = poles[ch] if self._extended else None
+            if ch < 3 and smith[ch]:
+                axis = self.rate_output.axes[ch]
+                channels.append(rate_loop_channel(axis.gain, axis.f * axis.period, o.epsilon, o.alpha1, o.alpha2,
+                                                  pole))
+            else:
+                channels.append(double_integrator_channel(b if o.nominal_model else 0.0, o.epsilon, o.alpha1,
+                                                          o.alpha2, pole))
+        return ChannelObserver(channels)
+
+    def set_rate_loop_model(self, model: RateLoopModel) -> None:
+        """Fly on with another model of the autopilot's rate loop (e.g. identified in the hover).
+
+        The estimate is kept; the delay model starts from the last setpoint held (a steady hover).
+        """
+        self.controller = dataclasses.replace(self.controller, rate_loop_model=model)
+        new = RateOutput(self.vehicle, self.controller)
+        new.carry_over(self.rate_output)
+        self.rate_output = new
+        old = self.observer
+        self.observer = self._build_observer()
+        self.observer.x = list(old.x)
+        self.observer.initialized = list(old.initialized)
+        if isinstance(self.observer, ChannelObserver) and isinstance(old, ChannelObserver):
+            self.observer.sigma = list(old.sigma)
+        for ch in range(3):
+            if self.rate_output.smith[ch]:
+                u = self.rate_output.last_sent[ch]
+                self._inputs[ch] = (u, u)
+
     def reset(self) -> None:
         """Forget the estimate and the last applied input."""
         self.observer.reset()
+        self.rate_output.reset()
+        if self.integral is not None:
+            self.integral.reset()
         if self.reaction is not None:
             self.reaction.reset()
         self._phi0 = [0.0, 0.0, 0.0, 0.0]
+        self._inputs = [(0.0, 0.0)] * 4  # per-channel observer inputs (ChannelObserver)
         self._latest_yaw: float | None = None
         self._latest_z: float | None = None
 
@@ -149,7 +223,9 @@ class AttitudeController:
             u.append(acc)
         return u
 
-    def step(self, meas: Measurement, command: Sequence[float], dt: float, active: bool) -> ControlOutput:
+    def step(self, meas: Measurement, command: Sequence[float], dt: float, active: bool,
+             command_ahead: Sequence[float] | None = None,
+             rate_override: Sequence[float | None] | None = None) -> ControlOutput:
         """Advance one control period.
 
         Parameters
@@ -163,6 +239,12 @@ class AttitudeController:
         active : bool
             False while disarmed or landed: the observer is held at the measurement and the output is
             neutral (zero motors, or zero rates and thrust).
+        command_ahead : sequence of 4 float, optional
+            Each channel's command at t + :attr:`preview_horizons` (a known scenario), for the rates
+            output's preview; None uses ``command``.
+        rate_override : sequence of 3 (float or None), optional
+            Rates output: body rates (rad/s) sent instead of the law's on the axes given (identification
+            doublets, :mod:`companion.core.identification`); the observer and the delay model see them.
         """
         att = meas.attitude
         y = (att[0], att[1], att[2], meas.z) if att is not None else (None, None, None, meas.z)
@@ -174,17 +256,44 @@ class AttitudeController:
         if not active:
             obs.hold(y)
             self._phi0 = [0.0, 0.0, 0.0, 0.0]
+            self._inputs = [(0.0, 0.0)] * 4
+            self.rate_output.reset()  # on the ground the rate loop holds nothing we sent
+            if self.integral is not None:
+                self.integral.reset()
             return self._neutral(dt)
-        obs.step(y, self._phi0, dt)
+        if isinstance(obs, ChannelObserver):
+            obs.step(y, self._inputs, dt)
+        else:
+            obs.step(y, self._phi0, dt)
         if not all(obs.initialized):
             return self._neutral(dt)
         xb = bound_estimate(obs.x, self._latest_yaw, self._latest_z, self.bounds)
-        du1, u2, u3, u4 = self.law(xb, command)
+        rates_out = self.output == "rates"
+        sigma = saturate(obs.sigma, self._correction_bound) if self._extended else None  # type: ignore[union-attr]
+        if rates_out:
+            self.rate_output.advance(dt)
+            x_law = bound_estimate(self.rate_output.predict(xb, sigma), self._latest_yaw, self._latest_z,
+                                   self.bounds)
+        else:
+            x_law = xb
+        r_law = command_ahead if rates_out and command_ahead is not None else command
+        u = self.law(x_law, r_law)
+        correction = None
+        if sigma is not None:
+            correction = [-v for v in sigma]
+        elif self.integral is not None:
+            correction = self.integral.correction()
+            self.integral.step(x_law, (r_law[0], r_law[1], x_law[4] + wrap_pi(r_law[2] - x_law[4]), r_law[3]), dt)
+        if correction is not None:
+            for (b, j), a in zip(self._b, correction, strict=True):
+                u[j] += a / b
+        du1, u2, u3, u4 = u
         tilt_cos = max(math.cos(xb[0]) * math.cos(xb[2]), MIN_TILT_COSINE)
         u1 = self.weight + du1
         if self.tilt_compensation:
             u1 /= tilt_cos
         demand = np.array((u1, u2, u3, u4))
+        delayed = None
         if self.output == "motors":
             if self.reaction is not None:
                 mix, speeds, yaw_total = self.reaction.allocate((u1, u2, u3, u4), dt)
@@ -197,14 +306,25 @@ class AttitudeController:
                 applied = mix.applied
                 motors = np.array(self.mixer.motor_commands(mix.omega_squared))
             out = ControlOutput(u=np.array(applied), motors=motors, rates=None, thrust=None, saturated=mix.saturated,
-                                saturation_names=self.saturation_names, estimate=np.array(obs.x), demand=demand)
+                                saturation_names=self.saturation_names, estimate=np.array(obs.x), demand=demand,
+                                correction=None if correction is None else np.array(correction))
         else:
             sp = self.rate_output.setpoint((u1, u2, u3, u4), xb[0], xb[2], (xb[1], xb[3], xb[5]),
-                                           self.hover_thrust)
+                                           self.hover_thrust, (x_law[1], x_law[3], x_law[5]), rate_override)
             applied = sp.implied
+            delayed = sp.delayed
             out = ControlOutput(u=np.array(applied), motors=None, rates=np.array(sp.rates), thrust=sp.thrust,
                                 saturated=sp.saturated, saturation_names=self.saturation_names,
-                                estimate=np.array(obs.x), demand=demand)
+                                estimate=np.array(obs.x), demand=demand,
+                                correction=None if correction is None else np.array(correction))
         # the vertical acceleration the applied thrust gives is g − U1·cos φ·cos θ / m
-        self._phi0 = [applied[0] * tilt_cos - self.weight, applied[1], applied[2], applied[3]]
+        phi0 = [applied[0] * tilt_cos - self.weight, applied[1], applied[2], applied[3]]
+        self._phi0 = phi0
+        if isinstance(obs, ChannelObserver):
+            inputs = [(phi0[j], phi0[j]) for _, j in self._b]
+            if delayed is not None:
+                for ch in range(3):
+                    if delayed[ch] is not None and self.rate_output.smith[ch]:
+                        inputs[ch] = delayed[ch]  # type: ignore[assignment]
+            self._inputs = inputs
         return out

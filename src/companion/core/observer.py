@@ -15,12 +15,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from companion.config import EstimateBounds
 from companion.core.angles import wrap_pi
-from companion.core.design import Design, observer_discretization
+from companion.core.design import Design, observer_discretization, zoh
 from companion.core.model import N_OUTPUTS, POSITION_STATES, YAW_STATE
 
 # (Φ 2×2 row-major, Γ_u 2, Γ_y 2) for a corrected step and (Φ, Γ_u) for a predicted one, per channel
@@ -183,3 +184,212 @@ def bound_estimate(x: Sequence[float], latest_yaw: float | None, latest_z: float
         w = bounds.altitude_window
         out[6] = min(max(x[6], latest_z - w), latest_z + w)
     return out
+
+
+# --------------------------------------------------------------------------- per-channel models
+
+
+@dataclass(frozen=True)
+class ObserverChannel:
+    """One channel's observer model: ẋ = F·x + G·v, y = x[0], innovation gain H.
+
+    States [position, rate] or, extended, [position, rate, disturbance]. The input v is held over a
+    period in two pieces: v_a for the first ``split`` seconds, v_b for the rest (``split`` = 0: v_b
+    only). A delayed setpoint switches inside the period, which is what the split is for.
+
+    Attributes
+    ----------
+    F : ndarray, shape (n, n)
+    G : ndarray, shape (n,)
+    H : ndarray, shape (n,)
+    split : float
+        s.
+    """
+
+    F: np.ndarray
+    G: np.ndarray
+    H: np.ndarray
+    split: float = 0.0
+
+    @property
+    def extended(self) -> bool:
+        return self.F.shape[0] == 3
+
+
+def observer_poles_polynomial(epsilon: float, alpha1: float, alpha2: float, pole: float | None) -> np.ndarray:
+    """Coefficients (highest first) of the error dynamics' characteristic polynomial.
+
+    s² + (α1/ε)·s + α2/ε², the paper's (poles −60 and −100 rad/s by default), times (s + λ) for the
+    extended observer's disturbance pole −λ (rad/s).
+    """
+    poly = np.array([1.0, alpha1 / epsilon, alpha2 / epsilon**2])
+    return np.polymul(poly, [1.0, pole]) if pole is not None else poly
+
+
+def place_observer_gain(F: np.ndarray, poly: np.ndarray) -> np.ndarray:
+    """H with det(sI − (F − H·C)) = poly, C = [1, 0, …] (Ackermann's formula), shape (n,)."""
+    n = F.shape[0]
+    C = np.zeros(n)
+    C[0] = 1.0
+    O = np.vstack([C @ np.linalg.matrix_power(F, i) for i in range(n)])
+    pF = sum(c * np.linalg.matrix_power(F, n - i) for i, c in enumerate(poly))
+    e = np.zeros(n)
+    e[-1] = 1.0
+    return pF @ np.linalg.solve(O, e)
+
+
+def double_integrator_channel(b: float, epsilon: float, alpha1: float, alpha2: float,
+                              pole: float | None = None) -> ObserverChannel:
+    """The paper's channel, p̈ = b·φ0 (+ σ, extended): H = [α1/ε, α2/ε²] (and the extended gains)."""
+    n = 2 if pole is None else 3
+    F = np.diag(np.ones(n - 1), 1)
+    G = np.zeros(n)
+    G[1] = b
+    return ObserverChannel(F=F, G=G, H=place_observer_gain(F, observer_poles_polynomial(epsilon, alpha1, alpha2, pole)))
+
+
+def rate_loop_channel(gain: float, split: float, epsilon: float, alpha1: float, alpha2: float,
+                      pole: float | None = None) -> ObserverChannel:
+    """An attitude channel flown through the autopilot's rate loop: θ̇ = ω, ω̇ = k·(v − ω) (+ σ).
+
+    v is the (delayed) rate setpoint; the gains keep the paper's observer poles (and λ).
+    """
+    n = 2 if pole is None else 3
+    F = np.diag(np.ones(n - 1), 1)
+    F[1, 1] = -gain
+    G = np.zeros(n)
+    G[1] = gain
+    return ObserverChannel(F=F, G=G, H=place_observer_gain(F, observer_poles_polynomial(epsilon, alpha1, alpha2, pole)),
+                           split=split)
+
+
+def _split_discretization(F: np.ndarray, G: np.ndarray, Hy: np.ndarray | None, period: float, split: float
+                          ) -> list[list[float]]:
+    """Rows [Φ | Γ_a | Γ_b | Γ_y] of x⁺ = Φ·x + Γ_a·v_a + Γ_b·v_b + Γ_y·y over ``period``.
+
+    v_a acts for the first ``split`` s (at most the period), v_b for the rest, y (if Hy is given,
+    F already holding −Hy·C) over the whole period; all exact (matrix exponentials).
+    """
+    n = F.shape[0]
+    Hy = np.zeros(n) if Hy is None else Hy
+    inputs = np.column_stack((G, Hy))
+    h_a = min(split, period)
+    first = zoh(F, inputs, h_a) if h_a > 0.0 else None
+    rest = zoh(F, inputs, period - h_a)
+    Phi = rest.Phi if first is None else rest.Phi @ first.Phi
+    g_a = np.zeros(n) if first is None else rest.Phi @ first.Gamma[:, 0]
+    g_y = rest.Gamma[:, 1] + (0.0 if first is None else rest.Phi @ first.Gamma[:, 1])
+    return np.column_stack((Phi, g_a, rest.Gamma[:, 0], g_y)).tolist()
+
+
+class ChannelObserver:
+    """The HGO with a model per channel: the paper's channels, rate-loop channels, extended channels.
+
+    Same interface as :class:`HighGainObserver` (``x``, ``initialized``, ``prepare``, ``reset``,
+    ``hold``), plus ``sigma`` (the disturbance estimate per channel, 0 where not extended), with
+    inputs per channel: ``step(y, inputs, dt)`` takes (v_a, v_b) per channel, see
+    :class:`ObserverChannel`. Exactly discretized per period; a channel is corrected only with a
+    fresh sample, the yaw innovation wrapped. On a step longer than a period the split input is
+    taken as held (an approximation only late wall-clock steps see).
+
+    Parameters
+    ----------
+    channels : sequence of 4 ObserverChannel
+        Roll, pitch, yaw, altitude.
+    """
+
+    def __init__(self, channels: Sequence[ObserverChannel]) -> None:
+        self.channels = tuple(channels)
+        self._cache: dict[int, list[tuple[list[list[float]], list[list[float]]]]] = {}
+        self.x: list[float] = [0.0] * 8
+        self.sigma: list[float] = [0.0] * N_OUTPUTS
+        self.initialized: list[bool] = [False] * N_OUTPUTS
+
+    def prepare(self, dt: float) -> None:
+        """Discretize for period ``dt`` (s) now."""
+        self._coefficients(dt)
+
+    def _coefficients(self, dt: float) -> list[tuple[list[list[float]], list[list[float]]]]:
+        key = round(dt * 1e7)
+        found = self._cache.get(key)
+        if found is not None:
+            return found
+        out = []
+        for c in self.channels:
+            C = np.zeros(c.F.shape[0])
+            C[0] = 1.0
+            corrected = _split_discretization(c.F - np.outer(c.H, C), c.G, c.H, dt, c.split)
+            predicted = _split_discretization(c.F, c.G, None, dt, c.split)
+            out.append((corrected, predicted))
+        if len(self._cache) > 64:
+            self._cache.clear()
+        self._cache[key] = out
+        return out
+
+    def reset(self) -> None:
+        """Forget the estimate; the next sample of each channel starts it again."""
+        self.x = [0.0] * 8
+        self.sigma = [0.0] * N_OUTPUTS
+        self.initialized = [False] * N_OUTPUTS
+
+    def hold(self, y: Sequence[float | None]) -> None:
+        """Hold each channel with a sample at it: position = measurement, rate and disturbance 0."""
+        for ch, value in enumerate(y):
+            if value is not None:
+                i = POSITION_STATES[ch]
+                self.x[i] = float(value)
+                self.x[i + 1] = 0.0
+                self.sigma[ch] = 0.0
+                self.initialized[ch] = True
+
+    def step(self, y: Sequence[float | None], inputs: Sequence[tuple[float, float]], dt: float) -> None:
+        """Advance by ``dt`` s.
+
+        Parameters
+        ----------
+        y : sequence of 4 float or None
+            Fresh samples [φ, θ, ψ, z]; None where none arrived.
+        inputs : sequence of 4 (float, float)
+            (v_a, v_b) per channel over the period just flown: the model input φ0 twice for the
+            paper's channels, the delayed rate setpoints for rate-loop channels.
+        dt : float
+            s since the previous step.
+        """
+        coefs = self._coefficients(dt)
+        x, s = self.x, self.sigma
+        for ch in range(N_OUTPUTS):
+            i = POSITION_STATES[ch]
+            value = y[ch]
+            if not self.initialized[ch]:
+                if value is not None:
+                    x[i], x[i + 1], s[ch] = float(value), 0.0, 0.0
+                    self.initialized[ch] = True
+                continue
+            va, vb = inputs[ch]
+            corrected, predicted = coefs[ch]
+            if len(corrected) == 3:
+                z0, z1, z2 = x[i], x[i + 1], s[ch]
+                if value is None:
+                    r0, r1, r2 = predicted
+                    x[i] = r0[0] * z0 + r0[1] * z1 + r0[2] * z2 + r0[3] * va + r0[4] * vb
+                    x[i + 1] = r1[0] * z0 + r1[1] * z1 + r1[2] * z2 + r1[3] * va + r1[4] * vb
+                    s[ch] = r2[0] * z0 + r2[1] * z1 + r2[2] * z2 + r2[3] * va + r2[4] * vb
+                else:
+                    if i == YAW_STATE:
+                        value = z0 + wrap_pi(value - z0)
+                    r0, r1, r2 = corrected
+                    x[i] = r0[0] * z0 + r0[1] * z1 + r0[2] * z2 + r0[3] * va + r0[4] * vb + r0[5] * value
+                    x[i + 1] = r1[0] * z0 + r1[1] * z1 + r1[2] * z2 + r1[3] * va + r1[4] * vb + r1[5] * value
+                    s[ch] = r2[0] * z0 + r2[1] * z1 + r2[2] * z2 + r2[3] * va + r2[4] * vb + r2[5] * value
+            else:
+                z0, z1 = x[i], x[i + 1]
+                if value is None:
+                    r0, r1 = predicted
+                    x[i] = r0[0] * z0 + r0[1] * z1 + r0[2] * va + r0[3] * vb
+                    x[i + 1] = r1[0] * z0 + r1[1] * z1 + r1[2] * va + r1[3] * vb
+                else:
+                    if i == YAW_STATE:
+                        value = z0 + wrap_pi(value - z0)
+                    r0, r1 = corrected
+                    x[i] = r0[0] * z0 + r0[1] * z1 + r0[2] * va + r0[3] * vb + r0[4] * value
+                    x[i + 1] = r1[0] * z0 + r1[1] * z1 + r1[2] * va + r1[3] * vb + r1[4] * value

@@ -2,13 +2,19 @@
 
 A real PX4 or ArduPilot takes body rates and a collective thrust (SET_ATTITUDE_TARGET), not torques.
 The controller's commanded angular accelerations η̈ = [U2/Ixx, U3/Iyy, U4/Izz] go through its model of
-the autopilot's rate loop, ω̇ = k·(ω_sp(t − τ) − ω) per axis. For frequencies well below k that is
-a first-order lag of time constant 1/k + τ, so the setpoint that yields η̈ now is
+the autopilot's rate loop, ω̇ = k·(ω_sp(t − τ) − ω) per axis (:mod:`companion.core.rate_loop`), in one
+of two forms per axis (``controller.rate_loop_model.compensation``):
 
-    η̇_sp = η̇̂ + η̈ · (1/k + τ),
+- ``effective_gain``: for frequencies well below k the loop is a first-order lag of time constant
+  1/k + τ, so the setpoint that yields η̈ now is η̇_sp = η̇̂ + η̈·(1/k + τ); the observer's nominal
+  model sees the acceleration I⁻¹·U = (η̇_sp − η̇̂)/(1/k + τ) at once;
+- ``smith``: the law runs on the state predicted τ ahead from the setpoints already sent
+  (:meth:`RateOutput.predict`), and the setpoint makes the rate gain η̈·T over the period in which it
+  acts: η̇_sp = η̇_pred + η̈·T/(1 − e^{−kT}); the observer's nominal model sees the mean acceleration
+  the delayed setpoints imply from the estimated rate over the next period.
 
-converted from Euler-angle rates to body rates with the Euler kinematics (ZYX). Thrust is the
-fraction of full thrust: t = t_hover · U1 / (m·g). What the clipped setpoints imply through the same
+The Euler-rate setpoint is converted to body rates with the ZYX kinematics and clipped. Thrust is
+the fraction of full thrust: t = t_hover · U1 / (m·g). What the clipped setpoints imply through the
 model is what the observer's nominal model sees (DESIGN §3a).
 """
 
@@ -19,6 +25,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from companion.config import ControllerConfig, VehicleConfig
+from companion.core.rate_loop import RateLoopAxis
 
 
 def euler_rates_to_body(roll: float, pitch: float, rates: Sequence[float]) -> tuple[float, float, float]:
@@ -51,28 +58,90 @@ class RateSetpoint:
         [U1 (N), U2, U3, U4 (N·m)] that the clipped setpoint implies through the rate-loop model.
     saturated : tuple of 4 bool
         sat_p, sat_q, sat_r, sat_thrust.
+    delayed : tuple of 3 (tuple of 2 float, or None)
+        For each ``smith`` axis the Euler-rate setpoints (rad/s) acting over the next period through
+        the delay, (for its first f·T, for the rest): the input of a rate-loop observer channel.
     """
 
     rates: tuple[float, float, float]
     thrust: float
     implied: tuple[float, float, float, float]
     saturated: tuple[bool, bool, bool, bool]
+    delayed: tuple[tuple[float, float] | None, ...] = (None, None, None)
 
 
 class RateOutput:
-    """Turns commanded thrust and torques into a rate setpoint, and back into what it implies."""
+    """Turns commanded thrust and torques into a rate setpoint, and back into what it implies.
+
+    Parameters
+    ----------
+    vehicle : VehicleConfig
+        Inertia (kg·m²), mass and gravity.
+    controller : ControllerConfig
+        ``rate_loop_model`` (k, τ, compensation per axis), envelope, loop rate (the period T of
+        the Smith model: one setpoint per period).
+    """
 
     def __init__(self, vehicle: VehicleConfig, controller: ControllerConfig) -> None:
         model = controller.rate_loop_model
-        self.effective_gain = tuple(1.0 / (1.0 / k + tau) for k, tau in
-                                    zip(model.gain.as_tuple(), model.delay.as_tuple(), strict=True))
+        gains, delays = model.gain.as_tuple(), model.delay.as_tuple()
+        self.effective_gain = tuple(1.0 / (1.0 / k + tau) for k, tau in zip(gains, delays, strict=True))
+        self.compensation = model.compensation.as_tuple()
+        self.smith = tuple(c == "smith" for c in self.compensation)
+        self.period = 1.0 / controller.loop_rate_hz
+        self.axes = tuple(RateLoopAxis(k, tau, self.period) for k, tau in zip(gains, delays, strict=True))
+        #: s ahead at which each channel's command is wanted with preview (roll, pitch, yaw, altitude)
+        self.horizons = (*delays, 0.0)
         self.inertia = (vehicle.inertia.xx, vehicle.inertia.yy, vehicle.inertia.zz)
         self.max_rate = controller.envelope.max_cmd_rate
         self.max_thrust = controller.envelope.max_thrust
         self.weight = vehicle.mass * vehicle.gravity
 
+    def reset(self) -> None:
+        """Forget the setpoints sent (zero before arming)."""
+        for axis in self.axes:
+            axis.reset()
+        self.last_sent = (0.0, 0.0, 0.0)
+
+    def carry_over(self, previous: RateOutput) -> None:
+        """Continue from ``previous`` (another model, mid-flight): its last setpoint held for the delay.
+
+        Exact in a steady hover, where a new model is taken after identification.
+        """
+        self.last_sent = previous.last_sent
+        for axis, u in zip(self.axes, self.last_sent, strict=True):
+            axis.reset()
+            for _ in range(axis.n + 1):
+                axis.push(u)
+
+    def advance(self, dt: float) -> None:
+        """Account for a step ``dt`` s after the previous one: a late step held the last setpoint longer."""
+        extra = round(dt / self.period) - 1
+        if extra > 0:
+            for axis, on in zip(self.axes, self.smith, strict=True):
+                if on:
+                    axis.hold(extra)
+
+    def predict(self, x: Sequence[float], sigma: Sequence[float] | None = None) -> list[float]:
+        """The state the law uses: [φ φ̇ θ θ̇ ψ ψ̇ z ż] with each ``smith`` axis predicted τ ahead.
+
+        Parameters
+        ----------
+        x : sequence of 8 float
+            The (bounded) estimate now.
+        sigma : sequence of 4 float, optional
+            Estimated disturbance accelerations (rad/s²), held over the delay.
+        """
+        out = list(x)
+        for i, (axis, on) in enumerate(zip(self.axes, self.smith, strict=True)):
+            if on:
+                s = 0.0 if sigma is None else sigma[i]
+                out[2 * i], out[2 * i + 1] = axis.predict(x[2 * i], x[2 * i + 1], s)
+        return out
+
     def setpoint(self, U: Sequence[float], roll: float, pitch: float, euler_rates: Sequence[float],
-                 hover_thrust: float) -> RateSetpoint:
+                 hover_thrust: float, rates_ahead: Sequence[float] | None = None,
+                 override: Sequence[float | None] | None = None) -> RateSetpoint:
         """Rate setpoint for U = [U1 (N), U2, U3, U4 (N·m)].
 
         Parameters
@@ -82,22 +151,44 @@ class RateOutput:
         roll, pitch : float
             Estimated attitude (rad), for the Euler kinematics.
         euler_rates : sequence of 3 float
-            Estimated [φ̇ θ̇ ψ̇] (rad/s).
+            Estimated [φ̇ θ̇ ψ̇] now (rad/s).
         hover_thrust : float
             Thrust fraction that holds m·g.
+        rates_ahead : sequence of 3 float, optional
+            [φ̇ θ̇ ψ̇] predicted τ ahead (:meth:`predict`); used by the ``smith`` axes (default: now).
+        override : sequence of 3 (float or None), optional
+            Body rates (rad/s) to send instead of the law's on some axes (identification doublets);
+            what they imply is what the observer sees, as for any setpoint.
         """
-        k = self.effective_gain
+        k_eff = self.effective_gain
         inertia = self.inertia
-        wanted = [euler_rates[i] + U[i + 1] / (inertia[i] * k[i]) for i in range(3)]
+        ahead = euler_rates if rates_ahead is None else rates_ahead
+        wanted = [0.0, 0.0, 0.0]
+        for i in range(3):
+            acc = U[i + 1] / inertia[i]
+            if self.smith[i]:
+                wanted[i] = self.axes[i].setpoint_for(ahead[i], acc)
+            else:
+                wanted[i] = euler_rates[i] + acc / k_eff[i]
         body = euler_rates_to_body(roll, pitch, wanted)
+        replaced = override is not None and any(o is not None for o in override)
+        if replaced:
+            body = tuple(b if o is None else float(o) for b, o in zip(body, override, strict=True))  # type: ignore[arg-type]
         limit = self.max_rate
         clipped = tuple(min(max(w, -limit), limit) for w in body)
         rate_sat = tuple(abs(w) > limit for w in body)
-        if any(rate_sat):
-            achieved = body_to_euler_rates(roll, pitch, clipped)
-        else:
-            achieved = wanted
-        torques = tuple(inertia[i] * k[i] * (achieved[i] - euler_rates[i]) for i in range(3))
+        achieved = body_to_euler_rates(roll, pitch, clipped) if any(rate_sat) or replaced else wanted
+        self.last_sent = (achieved[0], achieved[1], achieved[2])
+        torques = [0.0, 0.0, 0.0]
+        delayed: list[tuple[float, float] | None] = [None, None, None]
+        for i in range(3):
+            if self.smith[i]:
+                axis = self.axes[i]
+                axis.push(achieved[i])
+                torques[i] = inertia[i] * axis.implied_acceleration(euler_rates[i])
+                delayed[i] = axis.delayed_inputs()
+            else:
+                torques[i] = inertia[i] * k_eff[i] * (achieved[i] - euler_rates[i])
         thrust_wanted = hover_thrust * U[0] / self.weight
         thrust = min(max(thrust_wanted, 0.0), self.max_thrust)
         implied_u1 = thrust * self.weight / hover_thrust
@@ -106,4 +197,5 @@ class RateOutput:
             thrust=thrust,
             implied=(implied_u1, torques[0], torques[1], torques[2]),
             saturated=(rate_sat[0], rate_sat[1], rate_sat[2], thrust != thrust_wanted),
+            delayed=(delayed[0], delayed[1], delayed[2]),
         )

@@ -60,6 +60,35 @@ controller:
   rate_loop_model:
     gain: {roll: 30.3, pitch: 30.3, yaw: 21.4}        # 1/s
     delay: {roll: 0.0195, pitch: 0.0195, yaw: 0.0013} # s
+    # effective_gain: setpoint = rate + acceleration·(1/k + delay) (the delay counted as lag);
+    # smith: the law on the state predicted one delay ahead from the setpoints already sent.
+    # A mapping {roll, pitch, yaw} sets axes apart.
+    compensation: effective_gain
+    preview: false               # the law takes each axis's command one delay ahead (a known scenario)
+  # `companion identify` / `run --identify`: per axis a train of rate doublets in the hover, then a
+  # least-squares fit of k and delay to the angles (the measured rates stay unused). Short doublets
+  # carry most information about a fast loop; small amplitudes keep the rotors out of saturation
+  # (a reversal asks 2·amplitude·k of angular acceleration). A doublet tilts by at most
+  # amplitude·length (0.018 rad roll/pitch here), well inside max_cmd_tilt.
+  identification:
+    amplitude: {roll: 0.3, pitch: 0.3, yaw: 0.2}      # rad/s
+    length: {roll: 0.06, pitch: 0.06, yaw: 0.4}       # s, each half of a doublet
+    cycles: {roll: 8, pitch: 8, yaw: 4}               # doublets back to back per axis
+    settle: 1.5                  # s of hover after each axis's train (the end of its fit window)
+    lead: 0.2                    # s of the fit window before each train
+    max_residual: 0.1            # refuse a fit whose residual beyond the sensor noise exceeds this share of the response
+    min_gain: 1.0                # 1/s: sane bounds; a fit on their edge is refused
+    max_gain: 500.0              # 1/s
+    max_delay: 0.3               # s
+  # Disturbance rejection beyond the paper, per output: none (the paper's law), extended_observer (a
+  # disturbance state per channel in the HGO, cancelled by the law) or integral (integral action on
+  # the error from a reference model run from the commands).
+  disturbance:
+    rates: none
+    motors: none
+    observer_pole: 10.0          # rad/s: the disturbance estimate's pole, beside the HGO's 60 and 100
+    integral_gain: 4.0           # 1/s³ (below 2·ξ·ωn³ = 38.7)
+    bound: {roll: 20.0, pitch: 20.0, yaw: 10.0, altitude: 5.0}   # rad/s², m/s²: the correction's saturation
   hover_thrust: 0.372            # m·g / (4·b·Ω_max²) for the paper's vehicle
   tilt_compensation: true        # U1 / (cos φ cos θ): keeps altitude while tilted (not in the paper)
   # Motors output: the rotors' acceleration reaction J_z·Ω̇ is ~17× the drag-torque change of the

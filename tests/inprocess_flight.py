@@ -1,0 +1,248 @@
+"""The companion's core flying the in-process simulator, tick by tick, as `companion run` does in lockstep.
+
+No sockets: :class:`sim_bridge.simulator.Simulator` takes the setpoints directly. The sequence follows
+the runtime's (DESIGN §3, runtime/flight.py): neutral setpoints for 0.5 s of preflight, OFFBOARD,
+arm, the scenario from the arming tick, the rate setpoint held on a tick without a fresh attitude;
+values cross "the wire" as float32. The hover thrust is the vehicle's (MPC_THR_HOVER). Flights end
+with the scenario (no landing): the figures use scenario rows only.
+
+Two judges:
+
+- :func:`truth_figures`: :func:`companion.metrics.compute_metrics` (truth against the reference
+  model started at the true state, DESIGN §3a), in degrees and metres;
+- :func:`log_figures`: from the flight log alone, as issue 11 judges a real PX4: the measured angle
+  against the reference model restarted at the measured angle, zero rate, at each command change of
+  that channel; plus how far yaw strays from its command while roll and pitch fly their doublets,
+  and the takeoff step's deviation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from companion.config import Config
+from companion.core.controller import AttitudeController, Measurement
+from companion.core.design import zoh
+from companion.core.model import reference_model
+from companion.metrics import compute_metrics
+from companion.scenario import Scenario, load_scenario
+from sim_bridge.simulator import MSG_ALTITUDE, MSG_ATTITUDE, MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED, Simulator
+
+PREFLIGHT = 0.5  # s of neutral setpoints before OFFBOARD, as the runtime
+ANGLES = ("roll", "pitch", "yaw")
+
+
+def f32(v: float) -> float:
+    """A value as it crosses MAVLink (float32)."""
+    return float(np.float32(v))
+
+
+@dataclass
+class Flight:
+    """Flight log columns (the runtime's names), truth columns, and the controller that flew."""
+
+    flight: dict[str, list[Any]]
+    truth: dict[str, list[Any]]
+    controller: AttitudeController
+    scenario: Scenario
+    extra: dict[str, list[float]] = field(default_factory=dict)
+
+
+def fly(sim_config: Config, companion_config: Config | None = None, *, scenario: Scenario | None = None,
+        preview: bool | None = None, seed: int | None = None, rate_hz: float | None = None,
+        on_step: Callable[[float, AttitudeController, Any], None] | None = None,
+        rate_override: Callable[[float], Sequence[float | None]] | None = None) -> Flight:
+    """Fly ``scenario`` (the bundled one by default) in process.
+
+    Parameters
+    ----------
+    sim_config : Config
+        The simulator's view (vehicle, autopilot, sim).
+    companion_config : Config, optional
+        The companion's view (vehicle, controller); ``sim_config`` by default.
+    preview : bool, optional
+        Pass the scenario's command ahead (the runtime's preview); default
+        ``controller.rate_loop_model.preview``.
+    rate_override : callable, optional
+        Scenario time → per axis the body rate (rad/s) to send instead of the law's, or None
+        (identification doublets; the controller is told, as the runtime would tell it).
+    """
+    comp = companion_config or sim_config
+    scenario = scenario or load_scenario(None)
+    rate = rate_hz or comp.controller.loop_rate_hz
+    sim = Simulator(sim_config, seed=seed, lockstep=True)
+    interval = round(1e6 / rate)
+    sim.set_message_interval(MSG_ATTITUDE, interval)
+    sim.set_message_interval(MSG_LOCAL_POSITION_NED, interval)
+    sim.set_message_interval(MSG_ALTITUDE, -1)
+    sim.set_message_interval(MSG_GLOBAL_POSITION_INT, -1)
+    ctrl = AttitudeController(comp.vehicle, comp.controller)
+    ctrl.hover_thrust = sim.hover_thrust
+    use_preview = comp.controller.rate_loop_model.preview if preview is None else preview
+    horizons = ctrl.preview_horizons
+    names = ("t", "phase", "cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_z", "meas_roll", "meas_pitch", "meas_yaw",
+             "meas_z", "est_roll", "est_roll_rate", "est_pitch", "est_pitch_rate", "est_yaw", "est_yaw_rate",
+             "est_z", "est_z_rate", "rate_p", "rate_q", "rate_r", "thrust", "att_fresh")
+    flight: dict[str, list[Any]] = {k: [] for k in names}
+    truth: dict[str, list[Any]] = {}
+    t_first: float | None = None
+    t0: float | None = None
+    yaw0 = z0 = 0.0
+    yaw_cont: float | None = None
+    last_att: tuple[float, float, float] | None = None
+    last_z: float | None = None
+    last_sent = (0.0, 0.0, 0.0, 0.0)
+    t_prev: float | None = None
+    state = "preflight"
+    while True:
+        tick = sim.sample_tick()
+        t = tick.time_boot_ms / 1000.0
+        if t_first is None:
+            t_first = t
+        dt = 1.0 / rate if t_prev is None else t - t_prev
+        t_prev = t
+        att = tick.attitude
+        att_fresh = att is not None
+        if att is not None:
+            yaw = f32(att.yaw)
+            yaw_cont = yaw if yaw_cont is None else yaw_cont + _wrap(yaw - _wrap(yaw_cont))
+            last_att = (f32(att.roll), f32(att.pitch), yaw_cont)
+        z = None
+        if tick.position is not None and tick.send_local_position:
+            z = last_z = f32(tick.position.z)
+        # sequence (commands are applied while the tick's time is frozen, as in lockstep)
+        if state == "preflight" and t - t_first >= PREFLIGHT:
+            sim.command(176, [1, 6, 0, 0, 0, 0, 0])
+            sim.command(400, [1, 0, 0, 0, 0, 0, 0])
+            state = "scenario"
+            t0 = t
+            yaw0 = last_att[2] if last_att else 0.0
+            z0 = last_z if last_z is not None else 0.0
+        if state == "scenario" and t0 is not None and t - t0 >= scenario.duration - 1e-9:
+            break
+        active = state == "scenario"
+        if t0 is None:
+            cmd = (0.0, 0.0, yaw_cont or 0.0, last_z or 0.0)
+            ahead = None
+        else:
+            ts = t - t0
+            cmd = scenario.command_at(ts, yaw0, z0)
+            ahead = None
+            if use_preview:
+                ahead = tuple(scenario.command_at(ts + h, yaw0, z0)[i] for i, h in enumerate(horizons))
+        meas = Measurement(attitude=last_att if att_fresh else None, z=z)
+        override = rate_override(t - t0) if rate_override is not None and t0 is not None else None
+        out = ctrl.step(meas, cmd, dt, active, command_ahead=ahead, rate_override=override)
+        if on_step is not None:
+            on_step(t, ctrl, out)
+        if active:
+            rates = out.rates.tolist()
+            values = (rates[0], rates[1], rates[2], float(out.thrust))
+            if not att_fresh:
+                values = last_sent
+            last_sent = values
+        else:
+            values = (0.0, 0.0, 0.0, 0.0)
+        sim.rate_setpoint(tuple(f32(v) for v in values[:3]), f32(values[3]))
+        if active:
+            row = (t, "scenario", *cmd, *(last_att or (math.nan,) * 3), last_z if last_z is not None else math.nan,
+                   *out.estimate.tolist(), *values, int(att_fresh))
+            for k, v in zip(names, row, strict=True):
+                flight[k].append(v)
+            for k, v in tick.truth.items():
+                truth.setdefault(k, []).append(v)
+        sim.advance_period()
+    return Flight(flight=flight, truth=truth, controller=ctrl, scenario=scenario)
+
+
+def identification_flight(sim_config: Config, companion_config: Config, *, seed: int | None = None,
+                          hover_until: float = 4.0) -> tuple[Flight, Any, Any]:
+    """Take off to 2 m, hover, fly the configured doublets, and fit the rate-loop model to them.
+
+    Returns the flight, the schedule and the :class:`companion.core.identification.RateLoopFit`.
+    """
+    from companion.core.identification import doublet_rates, doublet_schedule, fit_rate_loop, schedule_end
+    from companion.scenario import parse_scenario
+
+    c = companion_config.controller
+    schedule = doublet_schedule(c.identification, hover_until)
+    end = schedule_end(schedule, c.identification)
+    hover = parse_scenario({"duration": end, "segments": [{"at": 0.0, "channel": "altitude", "kind": "step",
+                                                            "to": 2.0}]})
+    f = fly(sim_config, companion_config, scenario=hover, seed=seed, preview=False,
+            rate_override=lambda ts: doublet_rates(schedule, ts))
+    t = np.asarray(f.flight["t"], dtype=float)
+    t = t - t[0]
+    fresh = np.asarray(f.flight["att_fresh"], dtype=bool)
+    angles = np.column_stack([np.where(fresh, np.asarray(f.flight[f"meas_{a}"], dtype=float), np.nan)
+                              for a in ANGLES])
+    sent = np.column_stack([np.asarray(f.flight[k], dtype=float) for k in ("rate_p", "rate_q", "rate_r")])
+    return f, schedule, fit_rate_loop(t, angles, sent, schedule, c)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def truth_figures(f: Flight, companion_config: Config) -> dict[str, float]:
+    """Max |true − reference| per channel (deg; z in m), DESIGN §3a's definition."""
+    m = compute_metrics(f.flight, f.truth, companion_config.controller)
+    out = {ch: math.degrees(m.channels[ch]["max_ref_deviation"]) for ch in ANGLES}
+    out["z"] = m.channels["z"]["max_ref_deviation"]
+    return out
+
+
+def log_figures(flight: dict[str, Sequence[Any]], controller_config: Any, scenario: Scenario) -> dict[str, float]:
+    """Issue 11's judge, from the flight log alone (there is no truth on a real autopilot).
+
+    Per channel: the measured angle (``meas_*``) against the reference model restarted at the
+    measured value with zero rate at each change of that channel's command; the max |difference|
+    over the scenario rows (deg; ``z`` in m). ``yaw_hold``: max |measured yaw − yaw command| while
+    the roll and pitch doublets fly (from the first roll change to the yaw channel's first change).
+    """
+    t = np.asarray(flight["t"], dtype=float)
+    A_r, B_r = reference_model(controller_config.reference.damping, controller_config.reference.natural_frequency)
+    out: dict[str, float] = {}
+    for ch, name in enumerate(("roll", "pitch", "yaw", "z")):
+        meas = np.asarray(flight[f"meas_{name}"], dtype=float)
+        cmd = np.asarray(flight[f"cmd_{name}"], dtype=float)
+        i = 2 * ch
+        A = A_r[i:i + 2, i:i + 2]
+        B = B_r[i:i + 2, ch:ch + 1]
+        x = np.array([meas[0], 0.0])
+        worst = 0.0
+        cache: dict[int, Any] = {}
+        for k in range(len(t)):
+            if k > 0 and cmd[k] != cmd[k - 1]:
+                x = np.array([meas[k], 0.0])
+            d = meas[k] - x[0]
+            if name == "yaw":
+                d = _wrap(d)
+            worst = max(worst, abs(d))
+            if k + 1 < len(t):
+                key = round((t[k + 1] - t[k]) * 1e7)
+                if key not in cache:
+                    cache[key] = zoh(A, B, t[k + 1] - t[k])
+                z = cache[key]
+                x = z.Phi @ x + z.Gamma[:, 0] * cmd[k]
+        out[name] = worst if name == "z" else math.degrees(worst)
+    roll_starts = [s.at for s in scenario.segments if s.channel == "roll"]
+    yaw_starts = [s.at for s in scenario.segments if s.channel == "yaw"]
+    if roll_starts:
+        t_rel = t - t[0]
+        lo, hi = min(roll_starts), min(yaw_starts) if yaw_starts else math.inf
+        sel = (t_rel >= lo) & (t_rel < hi)
+        d = np.asarray(flight["meas_yaw"], dtype=float)[sel] - np.asarray(flight["cmd_yaw"], dtype=float)[sel]
+        out["yaw_hold"] = math.degrees(float(np.max(np.abs([_wrap(v) for v in d])))) if d.size else math.nan
+    return out
+
+
+def with_changes(config: Config, section: str, **changes: Any) -> Config:
+    """A copy of ``config`` with fields of one section replaced (dataclasses.replace)."""
+    return dataclasses.replace(config, **{section: dataclasses.replace(getattr(config, section), **changes)})
