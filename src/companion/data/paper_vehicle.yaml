@@ -60,11 +60,12 @@ controller:
   rate_loop_model:
     gain: {roll: 30.3, pitch: 30.3, yaw: 21.4}        # 1/s
     delay: {roll: 0.0195, pitch: 0.0195, yaw: 0.0013} # s
-    # effective_gain: setpoint = rate + acceleration·(1/k + delay) (the delay counted as lag);
-    # smith: the law on the state predicted one delay ahead from the setpoints already sent.
-    # A mapping {roll, pitch, yaw} sets axes apart.
-    compensation: effective_gain
-    preview: false               # the law takes each axis's command one delay ahead (a known scenario)
+    # effective_gain: setpoint = rate + acceleration·(1/k + delay), the delay counted as lag (the
+    # formula flown before, and on the real PX4 of issue 11); smith: the law on the state predicted one
+    # delay ahead from the setpoints already sent (docs/design.md). A mapping {roll, pitch, yaw} sets
+    # axes apart. Measured in docs/design.md ("Rates output: measurements").
+    compensation: smith
+    preview: true                # the law takes each axis's command one delay ahead where it is known (a scenario)
   # `companion identify` / `run --identify`: per axis a train of rate doublets in the hover, then a
   # least-squares fit of k and delay to the angles (the measured rates stay unused). Short doublets
   # carry most information about a fast loop; small amplitudes keep the rotors out of saturation
@@ -83,11 +84,15 @@ controller:
   # Disturbance rejection beyond the paper, per output: none (the paper's law), extended_observer (a
   # disturbance state per channel in the HGO, cancelled by the law) or integral (integral action on
   # the error from a reference model run from the commands).
+  # The rates output cancels what its model of the autopilot's rate loop gets wrong (measured in
+  # docs/design.md); the motors output flies the paper's law.
   disturbance:
-    rates: none
+    rates: extended_observer
     motors: none
-    observer_pole: 10.0          # rad/s: the disturbance estimate's pole, beside the HGO's 60 and 100
-    integral_gain: 4.0           # 1/s³ (below 2·ξ·ωn³ = 38.7)
+    # rad/s, the disturbance estimate's pole beside the HGO's 60 and 100: slow enough to cancel through
+    # the rate loop's delay; lower on altitude, where the HGO's climb-rate estimate is noisier
+    observer_pole: {roll: 10.0, pitch: 10.0, yaw: 10.0, altitude: 4.0}
+    integral_gain: {roll: 4.0, pitch: 4.0, yaw: 4.0, altitude: 4.0}   # 1/s³ (below 2·ξ·ωn³ = 38.7)
     bound: {roll: 20.0, pitch: 20.0, yaw: 10.0, altitude: 5.0}   # rad/s², m/s²: the correction's saturation
   hover_thrust: 0.372            # m·g / (4·b·Ω_max²) for the paper's vehicle
   tilt_compensation: true        # U1 / (cos φ cos θ): keeps altitude while tilted (not in the paper)

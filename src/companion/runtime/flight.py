@@ -114,6 +114,10 @@ class Flight:
         self.say = (lambda _msg: None) if settings.quiet else printer
         self.clock = clock
         self.ctrl = law if law is not None else build_runtime_law(cfg)
+        # the scenario is known ahead: the rates output's HGO law may take each axis's command one delay
+        # ahead (the comparison laws take the command as it is)
+        self.preview = (cfg.controller.rate_loop_model.preview and cfg.controller.output == "rates"
+                        and hasattr(self.ctrl, "preview_horizons"))
         self.ref = ReferenceModel(cfg.controller)
         self.envelope = cfg.controller.envelope
         self.period = 1.0 / settings.rate_hz
@@ -323,7 +327,11 @@ class Flight:
         cmd = seq.command(t, (0.0, 0.0, meas.yaw_cont or 0.0, meas.last_z or 0.0))
         if flying:
             check_envelope(cmd, meas.last_att, self.envelope)
-        out = self.ctrl.step(measurement, cmd, dt, active)
+        ahead = None
+        if self.preview and seq.state == AIRBORNE:
+            # the phase's command is known ahead: each channel's one delay ahead (rates output)
+            ahead = tuple(seq.command(t + h, cmd)[i] for i, h in enumerate(self.ctrl.preview_horizons))
+        out = self.ctrl.step(measurement, cmd, dt, active, command_ahead=ahead)
         est = out.estimate
         # reference model (companion's view): started from the estimate at the first airborne row
         if flying and not self.ref_started:
