@@ -293,8 +293,9 @@ def fit_axis(axis: str, windows: Sequence[FitWindow], period: float, config: Ide
         return AxisFit(axis, math.nan, math.nan, math.nan, noise, math.nan, samples, False,
                        f"no response to fit: {samples} samples, excursion {scale:.2g} rad against "
                        f"sensor noise {noise:.2g} rad")
-    gains = np.geomspace(k_lo, k_hi, 25)
-    delays = np.arange(0.0, tau_hi + 1e-12, max(period, tau_hi / 60.0))
+    # a coarse grid finds the basin (the cost is smooth in both), the local refinement the minimum
+    gains = np.geomspace(k_lo, k_hi, 16)
+    delays = np.arange(0.0, tau_hi + 1e-12, max(period, tau_hi / 40.0))
     grid = np.array([[cost(k, d) for d in delays] for k in gains])
     ik, idl = np.unravel_index(int(np.argmin(grid)), grid.shape)
 
@@ -308,13 +309,13 @@ def fit_axis(axis: str, windows: Sequence[FitWindow], period: float, config: Ide
     residual = math.sqrt(cost(k, tau))
     relative = math.sqrt(max(residual * residual - noise * noise, 0.0)) / scale
     reason = ""
-    if relative > config.max_residual:
-        reason = (f"poor fit: {relative:.1%} of the response unexplained beyond the sensor noise "
-                  f"(limit {config.max_residual:.0%}); the loop is not first order with a delay")
-    elif k <= k_lo * 1.02 or k >= k_hi / 1.02:
+    if k <= k_lo * 1.02 or k >= k_hi / 1.02:
         reason = f"gain {k:.3g} 1/s at the edge of the sane range [{k_lo:g}, {k_hi:g}]"
     elif tau >= tau_hi * 0.98:
         reason = f"delay {tau * 1e3:.0f} ms at the edge of the sane range (max {tau_hi * 1e3:.0f} ms)"
+    elif relative > config.max_residual:
+        reason = (f"poor fit: {relative:.1%} of the response unexplained beyond the sensor noise "
+                  f"(limit {config.max_residual:.0%}); the loop is not first order with a delay")
     return AxisFit(axis, k, tau, residual, noise, relative, samples, reason == "", reason)
 
 
