@@ -57,7 +57,8 @@ class Flight:
 def fly(sim_config: Config, companion_config: Config | None = None, *, scenario: Scenario | None = None,
         preview: bool | None = None, seed: int | None = None, rate_hz: float | None = None,
         on_step: Callable[[float, AttitudeController, Any], None] | None = None,
-        rate_override: Callable[[float], Sequence[float | None]] | None = None) -> Flight:
+        rate_override: Callable[[float], Sequence[float | None]] | None = None,
+        hover_thrust: float | None = None) -> Flight:
     """Fly ``scenario`` (the bundled one by default) in process.
 
     Parameters
@@ -72,6 +73,8 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
     rate_override : callable, optional
         Scenario time → per axis the body rate (rad/s) to send instead of the law's, or None
         (identification doublets; the controller is told, as the runtime would tell it).
+    hover_thrust : float, optional
+        The companion's hover thrust instead of the vehicle's MPC_THR_HOVER.
     """
     comp = companion_config or sim_config
     scenario = scenario or load_scenario(None)
@@ -83,7 +86,7 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
     sim.set_message_interval(MSG_ALTITUDE, -1)
     sim.set_message_interval(MSG_GLOBAL_POSITION_INT, -1)
     ctrl = AttitudeController(comp.vehicle, comp.controller)
-    ctrl.hover_thrust = sim.hover_thrust
+    ctrl.hover_thrust = sim.hover_thrust if hover_thrust is None else hover_thrust
     use_preview = comp.controller.rate_loop_model.preview if preview is None else preview
     horizons = ctrl.preview_horizons
     names = ("t", "phase", "cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_z", "meas_roll", "meas_pitch", "meas_yaw",
@@ -175,7 +178,11 @@ def identification_flight(sim_config: Config, companion_config: Config, *, seed:
     end = schedule_end(schedule, c.identification)
     hover = parse_scenario({"duration": end, "segments": [{"at": 0.0, "channel": "altitude", "kind": "step",
                                                             "to": 2.0}]})
-    f = fly(sim_config, companion_config, scenario=hover, seed=seed, preview=False,
+    # the doublets are flown with the paper's law alone: the extended observer's cancellation needs a
+    # model of the loop that is not badly wrong, which is what is being identified
+    safe = dataclasses.replace(companion_config, controller=dataclasses.replace(
+        c, disturbance=dataclasses.replace(c.disturbance, rates="none")))
+    f = fly(sim_config, safe, scenario=hover, seed=seed, preview=False,
             rate_override=lambda ts: doublet_rates(schedule, ts))
     t = np.asarray(f.flight["t"], dtype=float)
     t = t - t[0]

@@ -93,7 +93,10 @@ controller:
     # the rate loop's delay; lower on altitude, where the HGO's climb-rate estimate is noisier
     observer_pole: {roll: 10.0, pitch: 10.0, yaw: 10.0, altitude: 4.0}
     integral_gain: {roll: 4.0, pitch: 4.0, yaw: 4.0, altitude: 4.0}   # 1/s³ (below 2·ξ·ωn³ = 38.7)
-    bound: {roll: 20.0, pitch: 20.0, yaw: 10.0, altitude: 5.0}   # rad/s², m/s²: the correction's saturation
+    # rad/s², m/s²: the correction's saturation (the anti-peaking bound of the new state). Measured
+    # corrections stay under 1 rad/s² at the default noise; a tight bound limits what a badly wrong
+    # rate-loop model (gain and delay both too low) can make the cancellation do.
+    bound: {roll: 3.0, pitch: 3.0, yaw: 1.5, altitude: 5.0}
   hover_thrust: 0.372            # m·g / (4·b·Ω_max²) for the paper's vehicle
   tilt_compensation: true        # U1 / (cos φ cos θ): keeps altitude while tilted (not in the paper)
   # Motors output: the rotors' acceleration reaction J_z·Ω̇ is ~17× the drag-torque change of the
