@@ -33,8 +33,10 @@ pytestmark = pytest.mark.e2e
 ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
 GUARD = 300.0  # s: a hung process fails the test instead of the CI job
 
-# Issue 4 bounds: (roll/pitch deg, yaw deg, z m, angle-rate RMS rad/s, climb-rate RMS m/s)
-BOUNDS = {"motors": (0.5, 1.0, 0.1, 0.05, 0.15), "rates": (1.0, 1.5, 0.1, 0.05, 0.15)}
+# Bounds: (roll/pitch deg, yaw deg, z m, angle-rate RMS rad/s, climb-rate RMS m/s); motors issue 4's,
+# rates issue 7's (against the idealized PX4, `sim-bridge --autopilot px4_ideal`, which the rates
+# flights name: the calibrated PX4 has its own figures)
+BOUNDS = {"motors": (0.5, 1.0, 0.1, 0.05, 0.15), "rates": (0.25, 0.2, 0.1, 0.05, 0.15)}
 
 
 def free_udp_port() -> int:
@@ -144,17 +146,20 @@ def flights(tmp_path_factory):
     """Lazily flown, cached flights: name -> Flown."""
     directory = tmp_path_factory.mktemp("e2e")
     cache: dict[str, Flown] = {}
-    scale = {"rates_k07": 0.7, "rates_k13": 1.3}
-    base_gain = load_config(None).controller.rate_loop_model.gain
+    # the companion's model of the rate loop wrong by these factors (issue 7): gain ×0.7, ×1.3, delay ×0, ×2
+    scale = {"rates_k07": ("gain", 0.7), "rates_k13": ("gain", 1.3), "rates_d0": ("delay", 0.0),
+             "rates_d2": ("delay", 2.0)}
+    model = load_config(None).controller.rate_loop_model
 
     def get(name: str) -> Flown:
         if name not in cache:
             output = "motors" if name.startswith("motors") else "rates"
             extra: list[str] = []
             if name in scale:
+                key, factor = scale[name]
                 for axis in ("roll", "pitch", "yaw"):
-                    extra += ["--set", f"controller.rate_loop_model.gain.{axis}="
-                                       f"{getattr(base_gain, axis) * scale[name]!r}"]
+                    extra += ["--set", f"controller.rate_loop_model.{key}.{axis}="
+                                       f"{getattr(getattr(model, key), axis) * factor!r}"]
             cache[name] = fly(directory, name, output, *extra)
         return cache[name]
 
@@ -196,8 +201,8 @@ def test_lockstep_flight_follows_the_reference_model(flights, cfg, output):
     assert min(flown.truth["roll"]) < math.radians(-9.0)
 
 
-@pytest.mark.parametrize("name", ["rates_k07", "rates_k13"])
-def test_rates_output_tolerates_a_wrong_rate_loop_gain(flights, cfg, name):
+@pytest.mark.parametrize("name", ["rates_k07", "rates_k13", "rates_d0", "rates_d2"])
+def test_rates_output_tolerates_a_wrong_rate_loop_model(flights, cfg, name):
     flown = flights(name)
     m = compute_metrics(flown.flight, flown.truth, cfg.controller)
     report(name, flown, m)
