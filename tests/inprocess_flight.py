@@ -1,5 +1,7 @@
 """The companion's core flying the in-process simulator, tick by tick, as `companion run` does in lockstep.
 
+Either output: rate setpoints (the setpoint columns logged) or motor commands.
+
 No sockets: :class:`sim_bridge.simulator.Simulator` takes the setpoints directly. The sequence follows
 the runtime's (DESIGN §3, runtime/flight.py): neutral setpoints for 0.5 s of preflight, OFFBOARD,
 arm, the scenario from the arming tick, the rate setpoint held on a tick without a fresh attitude;
@@ -144,7 +146,12 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
         out = ctrl.step(meas, cmd, dt, active, command_ahead=ahead, rate_override=override)
         if on_step is not None:
             on_step(t, ctrl, out)
-        if active:
+        motors = out.motors is not None
+        if motors:  # the motors output: HIL_ACTUATOR_CONTROLS, never held open-loop
+            values = tuple(out.motors.tolist()) if active else (0.0, 0.0, 0.0, 0.0)
+            sim.motor_setpoint(tuple(f32(v) for v in values))
+            values = (math.nan,) * 4
+        elif active:
             rates = out.rates.tolist()
             values = (rates[0], rates[1], rates[2], float(out.thrust))
             if not att_fresh:
@@ -152,7 +159,8 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
             last_sent = values
         else:
             values = (0.0, 0.0, 0.0, 0.0)
-        sim.rate_setpoint(tuple(f32(v) for v in values[:3]), f32(values[3]))
+        if not motors:
+            sim.rate_setpoint(tuple(f32(v) for v in values[:3]), f32(values[3]))
         if active:
             row = (t, "scenario", *cmd, *(last_att or (math.nan,) * 3), last_z if last_z is not None else math.nan,
                    *out.estimate.tolist(), *values, int(att_fresh))

@@ -108,8 +108,18 @@ def test_nominal_model_sees_the_applied_input_after_saturation(paper_config):
     assert a == pytest.approx(expected, rel=1e-9)
 
 
+def _effective_gain_rates(config):
+    """The rates output as flown before the delay model: one effective gain per axis, the paper's law."""
+    c = config.controller
+    comp = dataclasses.replace(c.rate_loop_model.compensation, roll="effective_gain", pitch="effective_gain",
+                               yaw="effective_gain")
+    return dataclasses.replace(c, output="rates", rate_loop_model=dataclasses.replace(c.rate_loop_model,
+                                                                                      compensation=comp),
+                               disturbance=dataclasses.replace(c.disturbance, rates="none"))
+
+
 def test_rates_output_setpoint_and_implied_acceleration(paper_config):
-    c = dataclasses.replace(paper_config.controller, output="rates")
+    c = _effective_gain_rates(paper_config)
     ctrl = AttitudeController(paper_config.vehicle, c)
     m = Measurement((0.0, 0.0, 0.0), -2.0)
     ctrl.step(m, [0, 0, 0, -2.0], DT, active=True)
@@ -128,7 +138,7 @@ def test_rates_output_setpoint_and_implied_acceleration(paper_config):
 
 
 def test_rates_output_clips_to_the_envelope(paper_config):
-    c = dataclasses.replace(paper_config.controller, output="rates")
+    c = _effective_gain_rates(paper_config)
     ctrl = AttitudeController(paper_config.vehicle, c)
     weight = paper_config.vehicle.mass * paper_config.vehicle.gravity
     # 5 N·m of roll torque asks for 83 rad/s², i.e. ~5.8 rad/s of setpoint: beyond the 3.84 rad/s limit

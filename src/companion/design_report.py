@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from companion.config import ControllerConfig, VehicleConfig, load_config
+from companion.core.controller import rates_output_design
 from companion.core.design import (
     Design,
     build_design,
@@ -98,6 +99,7 @@ def design_summary(vehicle: VehicleConfig, controller: ControllerConfig, design:
         "hover_rotor_speed": hover_speed,
         "hover_thrust_fraction": weight / (4 * vehicle.thrust_coefficient * vehicle.omega_max**2),
         "authority": authority(vehicle),
+        "rates_output": rates_output_design(vehicle, controller),
     }
 
 
@@ -147,7 +149,30 @@ def format_report(summary: dict[str, Any], source: str) -> str:
                     for k in ("roll", "pitch", "yaw")),
         f"max tilt holding altitude at full thrust: {auth['max_tilt_deg']:.1f}°",
     ]
+    lines += _rates_output_lines(summary["rates_output"])
     return "\n".join(lines)
+
+
+def _rates_output_lines(r: dict[str, Any]) -> list[str]:
+    """The rates output's rate-loop model, delay forms, observer channels and disturbance rejection."""
+    lines = ["", "rates output: the autopilot's rate loop modelled per axis as ω̇ = k·(ω_sp(t − τ) − ω)"]
+    for name, a in r["axes"].items():
+        form = (f"smith, setpoint = predicted rate + {a['setpoint_per_acceleration']:.4f} s × acceleration"
+                if a["compensation"] == "smith"
+                else f"effective_gain, setpoint = rate + {a['setpoint_per_acceleration']:.4f} s × acceleration")
+        preview = f", command {a['preview_horizon'] * 1e3:.1f} ms ahead" if a["preview_horizon"] > 0 else ""
+        lines.append(f"  {name:<8} k {a['gain']:g} 1/s, τ {a['delay'] * 1e3:g} ms: {form}{preview}")
+    d = r["disturbance"]
+    lines.append(f"  disturbance rejection: rates output {d['rates']}, motors output {d['motors']}")
+    for name, o in r["observer"].items():
+        poles = ", ".join(f"{re:.4g}" + (f"{im:+.3g}j" if abs(im) > 1e-9 else "") for re, im in o["poles"])
+        h = ", ".join(f"{v:.6g}" for v in o["H"])
+        unit = "m/s²" if name == "altitude" else "rad/s²"
+        extra = (f"; disturbance pole −{d['observer_pole'][name]:g} rad/s, correction within ±{d['bound'][name]:g} "
+                 f"{unit}" if o["extended"] else "")
+        lines.append(f"  observer {name:<8} {o['model']}{' + disturbance' if o['extended'] else ''}: "
+                     f"H = [{h}], poles {poles} rad/s{extra}")
+    return lines
 
 
 def run(args: argparse.Namespace) -> int:

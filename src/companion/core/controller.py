@@ -328,3 +328,53 @@ class AttitudeController:
                         inputs[ch] = delayed[ch]  # type: ignore[assignment]
             self._inputs = inputs
         return out
+
+
+def rates_output_design(vehicle: VehicleConfig, controller: ControllerConfig) -> dict:
+    """The rates output's model, delay forms, observer channels and disturbance rejection, for reports.
+
+    Returns
+    -------
+    dict
+        ``axes``: per axis k (1/s), τ (s), compensation, preview horizon (s), the effective gain
+        1/(1/k + τ) or the Smith form's T/(1 − e^{−kT}) (s); ``observer``: per channel its model
+        (``double_integrator`` or ``rate_loop``, ``extended`` or not), gains H and poles (rad/s);
+        ``disturbance``: the method of each output, and the correction bounds.
+    """
+    ctrl = AttitudeController(vehicle, dataclasses.replace(controller, output="rates"))
+    ro = ctrl.rate_output
+    model = controller.rate_loop_model
+    axes = {}
+    for i, name in enumerate(("roll", "pitch", "yaw")):
+        axis = ro.axes[i]
+        entry = {"gain": axis.gain, "delay": axis.delay, "compensation": ro.compensation[i],
+                 "preview_horizon": ro.horizons[i] if model.preview else 0.0}
+        if ro.smith[i]:
+            entry["setpoint_per_acceleration"] = axis.period / (1.0 - math.exp(-axis.gain * axis.period))
+        else:
+            entry["setpoint_per_acceleration"] = 1.0 / ro.effective_gain[i]
+        axes[name] = entry
+    observer = {}
+    obs = ctrl.observer
+    for ch, name in enumerate(("roll", "pitch", "yaw", "altitude")):
+        if isinstance(obs, ChannelObserver):
+            c = obs.channels[ch]
+            kind = "rate_loop" if c.F.shape[0] >= 2 and c.F[1, 1] != 0.0 else "double_integrator"
+            F, H = c.F, c.H
+        else:
+            kind = "double_integrator"
+            i = POSITION_STATES[ch]
+            F = np.array([[0.0, 1.0], [0.0, 0.0]])
+            H = ctrl.design.H[i:i + 2, ch]
+        C = np.zeros(F.shape[0])
+        C[0] = 1.0
+        poles = np.sort_complex(np.linalg.eigvals(F - np.outer(H, C)))
+        observer[name] = {"model": kind, "extended": F.shape[0] == 3, "H": [float(v) for v in H],
+                          "poles": [[float(p.real), float(p.imag)] for p in poles]}
+    dist = controller.disturbance
+    return {"axes": axes, "observer": observer,
+            "disturbance": {"rates": dist.rates, "motors": dist.motors,
+                            "observer_pole": dict(zip(("roll", "pitch", "yaw", "altitude"),
+                                                      dist.observer_pole.as_tuple(), strict=True)),
+                            "bound": dict(zip(("roll", "pitch", "yaw", "altitude"), dist.bound.as_tuple(),
+                                              strict=True))}}
