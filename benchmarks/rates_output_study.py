@@ -1,0 +1,174 @@
+"""The rates output's delay forms and disturbance rejection, measured in process against a personality.
+
+Flies the bundled scenario with the core against the in-process simulator (tests/inprocess_flight.py:
+the runtime's sequence in lockstep, float32 on the wire) and prints a Markdown table per study:
+
+- ``forms``: each delay compensation (effective_gain, smith) with and without the command preview,
+  the paper's law (no disturbance rejection);
+- ``disturbance``: the paper's law, the extended HGO and the integral action, each delay form;
+- ``mismatch``: DESIGN §6's conditions (noise ×5, mass and inertia +20 %, 20 ms latency, rate-loop
+  gain −30 %) for the formula flown before, the paper's law with the Smith form, and the default;
+- ``model``: the companion's rate-loop model wrong (gain ×0.7, ×1.3, delay ×0, ×2).
+
+Columns: max |true − reference| (truth, DESIGN §3a) and the flight-log judge of issue 11 (measured
+angle against the reference restarted at the measured angle at each command change; takeoff; yaw held
+while roll and pitch fly). Personalities: ``px4_ideal`` (the bundled PID loop), ``ardupilot`` and
+``px4_first_order`` (the simulator's first-order loop at DESIGN §5's and §5b's values, motor lag
+cancelled by setting it to zero), or ``--sim-config FILE`` (e.g. the calibrated PX4's
+sih_vehicle.yaml where it exists). ``--model`` sets the companion's model: ``bundled``, ``personality``
+(the loop's own values) or ``identify`` (an identification flight first).
+
+Run: ``python benchmarks/rates_output_study.py --personality px4_ideal --study disturbance``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
+
+from companion.config import ConfigError, load_config
+from inprocess_flight import fly, identification_flight, log_figures, truth_figures
+
+AXES = ("roll", "pitch", "yaw")
+M = "controller.rate_loop_model."
+D = "controller.disturbance."
+LOOPS = {"ardupilot": ((150.0, 150.0, 14.0), (0.018, 0.018, 0.12)),
+         "px4_first_order": ((21.0, 21.0, 3.2), (0.04, 0.04, 0.12))}
+
+
+def first_order_loop(gain, delay) -> dict[str, Any]:
+    o: dict[str, Any] = {"autopilot.rate_loop.type": "first_order", "vehicle.motor_time_constant": 0.0}
+    for axis, k, tau in zip(AXES, gain, delay, strict=True):
+        o[f"autopilot.rate_loop.first_order.gain.{axis}"] = k
+        o[f"autopilot.rate_loop.first_order.delay.{axis}"] = tau
+    return o
+
+
+def companion_model(gain, delay) -> dict[str, Any]:
+    o: dict[str, Any] = {}
+    for axis, k, tau in zip(AXES, gain, delay, strict=True):
+        o[M + f"gain.{axis}"] = k
+        o[M + f"delay.{axis}"] = tau
+    return o
+
+
+def conditions(sim_file: str | None, sim_o: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """DESIGN §6's mismatch conditions as simulator overrides on top of ``sim_o``."""
+    b = load_config(sim_file, overrides=sim_o)
+    s, v, rl = b.sim.sensors, b.vehicle, b.autopilot.rate_loop
+    gain: dict[str, Any] = {}
+    for a in AXES:
+        if rl.type == "pid":
+            p = getattr(rl.pid, a)
+            gain.update({f"autopilot.rate_loop.pid.{a}.p": 0.7 * p.p, f"autopilot.rate_loop.pid.{a}.i": 0.7 * p.i,
+                         f"autopilot.rate_loop.pid.{a}.d": 0.7 * p.d})
+        elif rl.type == "first_order":
+            gain[f"autopilot.rate_loop.first_order.gain.{a}"] = 0.7 * getattr(rl.first_order.gain, a)
+        else:  # PX4's rate controller: MC_*RATE_K scales its whole PID
+            gain[f"autopilot.rate_loop.{rl.type}.{a}.k"] = 0.7 * getattr(getattr(rl, rl.type), a).k
+    return {
+        "nominal": {},
+        "noise ×5": {"sim.sensors.attitude.noise_std": 5 * s.attitude.noise_std,
+                     "sim.sensors.rates.noise_std": 5 * s.rates.noise_std,
+                     "sim.sensors.altitude.noise_std": 5 * s.altitude.noise_std},
+        "mass, inertia +20 %": {"vehicle.mass": 1.2 * v.mass, "vehicle.inertia.xx": 1.2 * v.inertia.xx,
+                                "vehicle.inertia.yy": 1.2 * v.inertia.yy, "vehicle.inertia.zz": 1.2 * v.inertia.zz},
+        "latency +20 ms": {"sim.sensors.attitude.latency": s.attitude.latency + 0.02,
+                           "sim.sensors.altitude.latency": s.altitude.latency + 0.02},
+        "rate-loop gain ×0.7": gain,
+    }
+
+
+OPTIONS = {
+    "before": {M + "compensation": "effective_gain", M + "preview": False, D + "rates": "none"},
+    "smith": {M + "compensation": "smith", M + "preview": False, D + "rates": "none"},
+    "smith+preview": {M + "compensation": "smith", M + "preview": True, D + "rates": "none"},
+    "default": {},
+}
+
+
+def row(label: str, sim_file: str | None, sim_o: dict[str, Any], comp_o: dict[str, Any]) -> str:
+    sim = load_config(sim_file, overrides=sim_o)
+    comp = load_config(None, overrides=comp_o)
+    try:
+        f = fly(sim, comp)
+    except Exception as exc:  # a physics termination is a result too
+        return f"| {label} | {type(exc).__name__}: {exc} |"
+    t = truth_figures(f, comp)
+    lg = log_figures(f.flight, comp.controller, f.scenario)
+    return (f"| {label} | {t['roll']:.3f} | {t['pitch']:.3f} | {t['yaw']:.3f} | {t['z']:.3f} | "
+            f"{lg['roll']:.3f} | {lg['pitch']:.3f} | {lg['yaw']:.3f} | {lg['z']:.3f} | {lg['yaw_hold']:.3f} |")
+
+
+HEADER = ("| flight | roll ° | pitch ° | yaw ° | z m | log roll ° | log pitch ° | log yaw ° | log takeoff m | "
+          "log yaw hold ° |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--personality", default="px4_ideal", choices=["px4_ideal", *LOOPS])
+    ap.add_argument("--sim-config", default=None, help="simulator configuration file instead of a personality")
+    ap.add_argument("--model", default="personality", choices=["bundled", "personality", "identify"],
+                    help="the companion's rate-loop model (default: the personality's own loop values)")
+    ap.add_argument("--gain", type=float, nargs=3, metavar="K", help="companion model gains roll pitch yaw, 1/s")
+    ap.add_argument("--delay", type=float, nargs=3, metavar="S", help="companion model delays roll pitch yaw, s")
+    ap.add_argument("--study", default="disturbance", choices=["forms", "disturbance", "mismatch", "model"])
+    args = ap.parse_args(argv)
+    sim_file = args.sim_config
+    if sim_file is not None:
+        sim_o: dict[str, Any] = {}
+    elif args.personality == "px4_ideal":
+        sim_o = {"autopilot": "px4_ideal"}
+    else:
+        sim_o = first_order_loop(*LOOPS[args.personality])
+    try:
+        load_config(sim_file, overrides=sim_o)
+    except ConfigError as exc:
+        print(f"rates_output_study: {exc}", file=sys.stderr)
+        return 2
+    model: dict[str, Any] = {}
+    if args.model == "personality" and sim_file is None and args.personality in LOOPS:
+        model = companion_model(*LOOPS[args.personality])
+    elif args.model == "identify":
+        _, _, fit = identification_flight(load_config(sim_file, overrides=sim_o), load_config(None))
+        model = companion_model(fit.gain, fit.delay)
+        print("identified: " + "; ".join(f"{a.axis} k {a.gain:.3g} 1/s τ {a.delay * 1e3:.1f} ms "
+                                         f"({'used' if a.accepted else 'refused: ' + a.reason})" for a in fit.axes))
+    if args.gain or args.delay:
+        base = load_config(None).controller.rate_loop_model
+        model = companion_model(args.gain or base.gain.as_tuple(), args.delay or base.delay.as_tuple())
+        args.model = f"gain {args.gain or 'bundled'}, delay {args.delay or 'bundled'}"
+    where = sim_file or args.personality
+    print(f"{args.study} against {where}, companion model {args.model}; deg, m\n")
+    print(HEADER)
+    if args.study == "forms":
+        for comp in ("effective_gain", "smith"):
+            for pv in (False, True):
+                print(row(f"{comp}{' + preview' if pv else ''}", sim_file, sim_o,
+                          {**model, M + "compensation": comp, M + "preview": pv, D + "rates": "none"}), flush=True)
+    elif args.study == "disturbance":
+        for comp, pv in (("effective_gain", False), ("smith", False), ("smith", True)):
+            for dist in ("none", "extended_observer", "integral"):
+                print(row(f"{comp}{' + preview' if pv else ''}, {dist}", sim_file, sim_o,
+                          {**model, M + "compensation": comp, M + "preview": pv, D + "rates": dist}), flush=True)
+    elif args.study == "mismatch":
+        for cname, co in conditions(sim_file, sim_o).items():
+            for oname in ("before", "smith+preview", "default"):
+                print(row(f"{cname}, {oname}", sim_file, {**sim_o, **co}, {**model, **OPTIONS[oname]}), flush=True)
+    else:
+        base = load_config(None, overrides=model).controller.rate_loop_model
+        g0, d0 = base.gain.as_tuple(), base.delay.as_tuple()
+        for cname, (gs, ds) in {"model right": (1, 1), "gain ×0.7": (0.7, 1), "gain ×1.3": (1.3, 1),
+                                "delay ×0": (1, 0), "delay ×2": (1, 2)}.items():
+            wrong = companion_model([g * gs for g in g0], [d * ds for d in d0])
+            for oname in ("before", "smith+preview", "default"):
+                print(row(f"{cname}, {oname}", sim_file, sim_o, {**wrong, **OPTIONS[oname]}), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
