@@ -56,9 +56,16 @@ def companion_model(gain, delay) -> dict[str, Any]:
     return o
 
 
+def sim_config(sim_file: str | None, sim_o: dict[str, Any]):
+    """The simulator's configuration: a file, a bundled autopilot profile (``sim_o["autopilot"]``), overrides."""
+    o = dict(sim_o)
+    profile = o.pop("autopilot", None)
+    return load_config(sim_file, overrides=o, autopilot_profile=profile)
+
+
 def conditions(sim_file: str | None, sim_o: dict[str, Any]) -> dict[str, dict[str, Any]]:
     """DESIGN §6's mismatch conditions as simulator overrides on top of ``sim_o``."""
-    b = load_config(sim_file, overrides=sim_o)
+    b = sim_config(sim_file, sim_o)
     s, v, rl = b.sim.sensors, b.vehicle, b.autopilot.rate_loop
     gain: dict[str, Any] = {}
     for a in AXES:
@@ -92,7 +99,7 @@ OPTIONS = {
 
 
 def row(label: str, sim_file: str | None, sim_o: dict[str, Any], comp_o: dict[str, Any]) -> str:
-    sim = load_config(sim_file, overrides=sim_o)
+    sim = sim_config(sim_file, sim_o)
     comp = load_config(None, overrides=comp_o)
     try:
         f = fly(sim, comp)
@@ -126,7 +133,7 @@ def main(argv: list[str] | None = None) -> int:
     else:
         sim_o = first_order_loop(*LOOPS[args.personality])
     try:
-        load_config(sim_file, overrides=sim_o)
+        sim_config(sim_file, sim_o)
     except ConfigError as exc:
         print(f"rates_output_study: {exc}", file=sys.stderr)
         return 2
@@ -134,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.model == "personality" and sim_file is None and args.personality in LOOPS:
         model = companion_model(*LOOPS[args.personality])
     elif args.model == "identify":
-        _, _, fit = identification_flight(load_config(sim_file, overrides=sim_o), load_config(None))
+        _, _, fit = identification_flight(sim_config(sim_file, sim_o), load_config(None))
         model = companion_model(fit.gain, fit.delay)
         print("identified: " + "; ".join(f"{a.axis} k {a.gain:.3g} 1/s τ {a.delay * 1e3:.1f} ms "
                                          f"({'used' if a.accepted else 'refused: ' + a.reason})" for a in fit.axes))

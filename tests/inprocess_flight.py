@@ -60,7 +60,7 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
         preview: bool | None = None, seed: int | None = None, rate_hz: float | None = None,
         on_step: Callable[[float, AttitudeController, Any], None] | None = None,
         rate_override: Callable[[float], Sequence[float | None]] | None = None,
-        hover_thrust: float | None = None) -> Flight:
+        hover_thrust: float | None = None, hold_without_attitude: bool = True) -> Flight:
     """Fly ``scenario`` (the bundled one by default) in process.
 
     Parameters
@@ -77,6 +77,9 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
         (identification doublets; the controller is told, as the runtime would tell it).
     hover_thrust : float, optional
         The companion's hover thrust instead of the vehicle's MPC_THR_HOVER.
+    hold_without_attitude : bool
+        Resend the last rate setpoint on a tick without a fresh attitude, as the runtime does (True),
+        or send what the core computed from its prediction (False).
     """
     comp = companion_config or sim_config
     scenario = scenario or load_scenario(None)
@@ -154,7 +157,7 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
         elif active:
             rates = out.rates.tolist()
             values = (rates[0], rates[1], rates[2], float(out.thrust))
-            if not att_fresh:
+            if not att_fresh and hold_without_attitude:
                 values = last_sent
             last_sent = values
         else:
