@@ -3,9 +3,13 @@
 The same object runs in unit tests, in lockstep over a socket and on a real vehicle. Per step:
 
 1. the observer advances with the model input applied over the last period and corrects each channel
-   that has a fresh sample (DESIGN §1);
-2. the estimate is saturated to the configured compact set (the paper's anti-peaking remedy);
-3. the law u = −K_x·sat(x̂) + K_r·r gives δU1, U2, U3, U4 (the yaw error is wrapped);
+   that has a fresh sample (DESIGN §1); in the rates output a ``smith`` axis's channel is the modelled
+   rate loop itself, driven by the delayed setpoints (:mod:`companion.core.rate_output`);
+2. the estimate is saturated to the configured compact set (the paper's anti-peaking remedy); in the
+   rates output each ``smith`` axis is predicted one delay ahead (and saturated again);
+3. the law u = −K_x·sat(x̂) + K_r·r gives δU1, U2, U3, U4 (the yaw error is wrapped), r the command or,
+   with preview, each channel's command one delay ahead; disturbance rejection, where configured,
+   adds its bounded correction (:mod:`companion.core.disturbance`);
 4. hover trim m·g (and optionally tilt compensation) gives U1;
 5. the output stage (mixer, or rate setpoint) clips to what the vehicle can do, and what it actually
    applies is kept as the observer's next nominal-model input.
