@@ -129,7 +129,7 @@ def test_samples_missing_are_skipped(paper_config):
 def test_schedule_stays_inside_the_envelope(paper_config):
     ident = paper_config.controller.identification
     schedule = doublet_schedule(ident, 5.0)
-    assert [d.axis for d in schedule] == [0] * 8 + [1] * 8 + [2] * 4
+    assert [d.axis for d in schedule] == [0] * 16 + [1] * 16 + [2] * 4
     env = paper_config.controller.envelope
     for d in schedule:
         assert d.amplitude <= env.max_cmd_rate
@@ -182,7 +182,7 @@ def test_window_pads_the_setpoint_history_before_the_first_step():
 
 def test_fit_axis_reports_the_noise_it_sees(paper_config):
     t, angles, sent, schedule = _doublet_data(paper_config, 30.0, 0.02, seed=5)
-    start, end = schedule[0].start - 0.2, schedule[7].end + 1.5
+    start, end = schedule[0].start - 0.2, schedule[15].end + 1.5
     w = window_from_log(t, angles[:, 0], sent[:, 0], start, end, PERIOD, 0.3)
     fit = fit_axis("roll", [w], PERIOD, paper_config.controller.identification)
     assert fit.noise == pytest.approx(NOISE, rel=0.15)

@@ -43,6 +43,12 @@ PAIRS = {
 
 @pytest.mark.parametrize("name", list(PAIRS))
 def test_identification_in_flight_recovers_the_loop(name):
+    """Within 15 % and 3 ms; ArduPilot's 150 1/s roll and pitch loop is the exception, 25 %.
+
+    At 250 Hz with 0.001 rad of angle noise a loop that fast is nearly a pure delay of τ + 1/k: its
+    overall lag is found within 1 ms, the split between τ and 1/k (6.7 ms) only to about ±10 % in k
+    (one standard deviation over seeds with the bundled doublets, docs/design.md).
+    """
     gain, delay = PAIRS[name]
     sim = load_config(None, overrides=first_order_loop(gain, delay))
     _, _, fit = identification_flight(sim, load_config(None))
@@ -50,8 +56,9 @@ def test_identification_in_flight_recovers_the_loop(name):
         print(f"{name} {f.axis}: configured {k:g} 1/s, {tau * 1e3:.0f} ms; identified {f.gain:.1f} 1/s, "
               f"{f.delay * 1e3:.1f} ms, residual {f.residual:.2e} rad ({f.relative_residual:.1%} unexplained)")
         assert f.accepted, f.reason
-        assert f.gain == pytest.approx(k, rel=0.15)
+        assert f.gain == pytest.approx(k, rel=0.25 if k > 100.0 else 0.15)
         assert f.delay == pytest.approx(tau, abs=0.003)
+        assert f.delay + 1.0 / f.gain == pytest.approx(tau + 1.0 / k, abs=0.001)
 
 
 def test_the_identified_model_flies_better_than_a_wrong_configured_one():

@@ -74,7 +74,7 @@ controller:
   identification:
     amplitude: {roll: 0.3, pitch: 0.3, yaw: 0.2}      # rad/s
     length: {roll: 0.06, pitch: 0.06, yaw: 0.4}       # s, each half of a doublet
-    cycles: {roll: 8, pitch: 8, yaw: 4}               # doublets back to back per axis
+    cycles: {roll: 16, pitch: 16, yaw: 4}             # doublets back to back per axis (2 s roll, pitch)
     settle: 1.5                  # s of hover after each axis's train (the end of its fit window)
     lead: 0.2                    # s of the fit window before each train
     max_residual: 0.1            # refuse a fit whose residual beyond the sensor noise exceeds this share of the response
