@@ -106,7 +106,7 @@ def row(label: str, sim_file: str | None, sim_o: dict[str, Any], comp_o: dict[st
     except Exception as exc:  # a physics termination is a result too
         return f"| {label} | {type(exc).__name__}: {exc} |"
     t = truth_figures(f, comp)
-    lg = log_figures(f.flight, comp.controller, f.scenario)
+    lg = log_figures(f.flight, comp.controller)
     return (f"| {label} | {t['roll']:.3f} | {t['pitch']:.3f} | {t['yaw']:.3f} | {t['z']:.3f} | "
             f"{lg['roll']:.3f} | {lg['pitch']:.3f} | {lg['yaw']:.3f} | {lg['z']:.3f} | {lg['yaw_hold']:.3f} |")
 

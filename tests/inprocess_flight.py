@@ -12,10 +12,8 @@ Two judges:
 
 - :func:`truth_figures`: :func:`companion.metrics.compute_metrics` (truth against the reference
   model started at the true state, DESIGN §3a), in degrees and metres;
-- :func:`log_figures`: from the flight log alone, as issue 11 judges a real PX4: the measured angle
-  against the reference model restarted at the measured angle, zero rate, at each command change of
-  that channel; plus how far yaw strays from its command while roll and pitch fly their doublets,
-  and the takeoff step's deviation.
+- :func:`log_figures`: from the flight log alone, as issue 11 judges a real PX4
+  (:func:`companion.log_metrics.judge_flight`).
 """
 
 from __future__ import annotations
@@ -30,8 +28,6 @@ import numpy as np
 
 from companion.config import Config
 from companion.core.controller import AttitudeController, Measurement
-from companion.core.design import zoh
-from companion.core.model import reference_model
 from companion.metrics import compute_metrics
 from companion.scenario import Scenario, load_scenario
 from sim_bridge.simulator import MSG_ALTITUDE, MSG_ATTITUDE, MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED, Simulator
@@ -96,7 +92,7 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
     horizons = ctrl.preview_horizons
     names = ("t", "phase", "cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_z", "meas_roll", "meas_pitch", "meas_yaw",
              "meas_z", "est_roll", "est_roll_rate", "est_pitch", "est_pitch_rate", "est_yaw", "est_yaw_rate",
-             "est_z", "est_z_rate", "rate_p", "rate_q", "rate_r", "thrust", "att_fresh")
+             "est_z", "est_z_rate", "rate_p", "rate_q", "rate_r", "thrust", "att_fresh", "z_fresh")
     flight: dict[str, list[Any]] = {k: [] for k in names}
     truth: dict[str, list[Any]] = {}
     t_first: float | None = None
@@ -166,7 +162,7 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
             sim.rate_setpoint(tuple(f32(v) for v in values[:3]), f32(values[3]))
         if active:
             row = (t, "scenario", *cmd, *(last_att or (math.nan,) * 3), last_z if last_z is not None else math.nan,
-                   *out.estimate.tolist(), *values, int(att_fresh))
+                   *out.estimate.tolist(), *values, int(att_fresh), int(z is not None))
             for k, v in zip(names, row, strict=True):
                 flight[k].append(v)
             for k, v in tick.truth.items():
@@ -216,48 +212,19 @@ def truth_figures(f: Flight, companion_config: Config) -> dict[str, float]:
     return out
 
 
-def log_figures(flight: dict[str, Sequence[Any]], controller_config: Any, scenario: Scenario) -> dict[str, float]:
-    """Issue 11's judge, from the flight log alone (there is no truth on a real autopilot).
+def log_figures(flight: dict[str, Sequence[Any]], controller_config: Any) -> dict[str, float]:
+    """Issue 11's judge from the flight log alone (:func:`companion.log_metrics.judge_flight`), in deg and m.
 
-    Per channel: the measured angle (``meas_*``) against the reference model restarted at the
-    measured value with zero rate at each change of that channel's command; the max |difference|
-    over the scenario rows (deg; ``z`` in m). ``yaw_hold``: max |measured yaw − yaw command| while
-    the roll and pitch doublets fly (from the first roll change to the yaw channel's first change).
+    ``roll``, ``pitch``, ``yaw``: the measured angle against the reference restarted at the measured
+    values with zero rates at each command change; ``z``: the takeoff step's error; ``yaw_hold``: the
+    largest |measured yaw − command| while roll and pitch fly their doublets.
     """
-    t = np.asarray(flight["t"], dtype=float)
-    A_r, B_r = reference_model(controller_config.reference.damping, controller_config.reference.natural_frequency)
-    out: dict[str, float] = {}
-    for ch, name in enumerate(("roll", "pitch", "yaw", "z")):
-        meas = np.asarray(flight[f"meas_{name}"], dtype=float)
-        cmd = np.asarray(flight[f"cmd_{name}"], dtype=float)
-        i = 2 * ch
-        A = A_r[i:i + 2, i:i + 2]
-        B = B_r[i:i + 2, ch:ch + 1]
-        x = np.array([meas[0], 0.0])
-        worst = 0.0
-        cache: dict[int, Any] = {}
-        for k in range(len(t)):
-            if k > 0 and cmd[k] != cmd[k - 1]:
-                x = np.array([meas[k], 0.0])
-            d = meas[k] - x[0]
-            if name == "yaw":
-                d = _wrap(d)
-            worst = max(worst, abs(d))
-            if k + 1 < len(t):
-                key = round((t[k + 1] - t[k]) * 1e7)
-                if key not in cache:
-                    cache[key] = zoh(A, B, t[k + 1] - t[k])
-                z = cache[key]
-                x = z.Phi @ x + z.Gamma[:, 0] * cmd[k]
-        out[name] = worst if name == "z" else math.degrees(worst)
-    roll_starts = [s.at for s in scenario.segments if s.channel == "roll"]
-    yaw_starts = [s.at for s in scenario.segments if s.channel == "yaw"]
-    if roll_starts:
-        t_rel = t - t[0]
-        lo, hi = min(roll_starts), min(yaw_starts) if yaw_starts else math.inf
-        sel = (t_rel >= lo) & (t_rel < hi)
-        d = np.asarray(flight["meas_yaw"], dtype=float)[sel] - np.asarray(flight["cmd_yaw"], dtype=float)[sel]
-        out["yaw_hold"] = math.degrees(float(np.max(np.abs([_wrap(v) for v in d])))) if d.size else math.nan
+    from companion.log_metrics import judge_flight
+
+    f = judge_flight(flight, controller_config)
+    out = {ch: math.degrees(f.max_deviation[ch]) for ch in ANGLES}
+    out["z"] = f.max_deviation["z"]
+    out["yaw_hold"] = math.degrees(f.yaw_wander)
     return out
 
 
