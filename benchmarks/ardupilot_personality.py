@@ -71,7 +71,11 @@ def fly(directory: Path, name: str, sim_config: Path, model: dict[str, Any], rat
     sim = subprocess.Popen([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--config", str(sim_config),
                             "--mavlink", f"udpout:127.0.0.1:{port}", "--truth-log", str(truth)],
                            env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    sets = [f"controller.rate_loop_model={json.dumps(model)}"]
+    if "compensation" not in model:  # DESIGN §5's flights: one effective gain, no preview, the paper's law
+        model = {**model, "compensation": "effective_gain", "preview": False}
+        sets = [f"controller.rate_loop_model={json.dumps(model)}", "controller.disturbance.rates=none"]
+    else:
+        sets = [f"controller.rate_loop_model={json.dumps(model)}"]
     start = time.monotonic()
     try:
         comp = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
@@ -125,6 +129,11 @@ def main() -> int:
         model = {"gain": {"roll": loop.gain.roll, "pitch": loop.gain.pitch, "yaw": loop.gain.yaw},
                  "delay": {"roll": loop.delay.roll, "pitch": loop.delay.pitch, "yaw": loop.delay.yaw}}
         rows.append(("per axis = configured loop", _fly_clean(d, "per_axis", sim_config, model, args.rate)))
+        _print(rows[-1], None)
+        # the same model with the companion's defaults (Smith predictor, preview, extended HGO)
+        bundled = load_config(None, sections=("controller",)).controller.rate_loop_model
+        model = {**model, "compensation": bundled.compensation.roll, "preview": bundled.preview}
+        rows.append(("per axis, defaults", _fly_clean(d, "per_axis_defaults", sim_config, model, args.rate)))
         _print(rows[-1], None)
     return 0
 
