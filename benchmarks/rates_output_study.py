@@ -8,7 +8,9 @@ the runtime's sequence in lockstep, float32 on the wire) and prints a Markdown t
 - ``disturbance``: the paper's law, the extended HGO and the integral action, each delay form;
 - ``mismatch``: DESIGN §6's conditions (noise ×5, mass and inertia +20 %, 20 ms latency, rate-loop
   gain −30 %) for the formula flown before, the paper's law with the Smith form, and the default;
-- ``model``: the companion's rate-loop model wrong (gain ×0.7, ×1.3, delay ×0, ×2).
+- ``model``: the companion's rate-loop model wrong (gain ×0.7, ×1.3, delay ×0, ×2);
+- ``takeoff-floor``: how far behind the reference the 2 m takeoff step falls with full thrust from the
+  arming instant, the least deviation any controller can have there.
 
 Columns: max |true − reference| (truth, DESIGN §3a) and the flight-log judge of issue 11 (measured
 angle against the reference restarted at the measured angle at each command change; takeoff; yaw held
@@ -111,6 +113,29 @@ def row(label: str, sim_file: str | None, sim_o: dict[str, Any], comp_o: dict[st
             f"{lg['roll']:.3f} | {lg['pitch']:.3f} | {lg['yaw']:.3f} | {lg['z']:.3f} | {lg['yaw_hold']:.3f} |")
 
 
+def takeoff_floor(sim) -> float:
+    """Largest (reference − altitude) over the first 0.8 s of the takeoff step with full thrust from arming, m."""
+    import numpy as np
+
+    from companion.core.reference import ReferenceModel
+    from sim_bridge.simulator import MSG_ATTITUDE, Simulator
+
+    s = Simulator(sim, lockstep=True)
+    s.set_message_interval(MSG_ATTITUDE, 4000)
+    s.rate_setpoint((0.0, 0.0, 0.0), 0.0)
+    s.command(176, [1, 6, 0, 0, 0, 0, 0])
+    s.command(400, [1, 0, 0, 0, 0, 0, 0])
+    ref = ReferenceModel(load_config(None).controller)
+    ref.reset(np.zeros(8))
+    worst = 0.0
+    for _ in range(200):
+        worst = max(worst, -ref.x[6] - (-s.sample_tick().truth["z"]))
+        s.rate_setpoint((0.0, 0.0, 0.0), 1.0)
+        s.advance_period()
+        ref.step([0.0, 0.0, 0.0, -2.0], 0.004)
+    return worst
+
+
 HEADER = ("| flight | roll ° | pitch ° | yaw ° | z m | log roll ° | log pitch ° | log yaw ° | log takeoff m | "
           "log yaw hold ° |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
 
@@ -123,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="the companion's rate-loop model (default: the personality's own loop values)")
     ap.add_argument("--gain", type=float, nargs=3, metavar="K", help="companion model gains roll pitch yaw, 1/s")
     ap.add_argument("--delay", type=float, nargs=3, metavar="S", help="companion model delays roll pitch yaw, s")
-    ap.add_argument("--study", default="disturbance", choices=["forms", "disturbance", "mismatch", "model"])
+    ap.add_argument("--study", default="disturbance",
+                    choices=["forms", "disturbance", "mismatch", "model", "takeoff-floor"])
     args = ap.parse_args(argv)
     sim_file = args.sim_config
     if sim_file is not None:
@@ -150,6 +176,9 @@ def main(argv: list[str] | None = None) -> int:
         model = companion_model(args.gain or base.gain.as_tuple(), args.delay or base.delay.as_tuple())
         args.model = f"gain {args.gain or 'bundled'}, delay {args.delay or 'bundled'}"
     where = sim_file or args.personality
+    if args.study == "takeoff-floor":
+        print(f"takeoff floor against {where}: {takeoff_floor(sim_config(sim_file, sim_o)):.4f} m")
+        return 0
     print(f"{args.study} against {where}, companion model {args.model}; deg, m\n")
     print(HEADER)
     if args.study == "forms":
