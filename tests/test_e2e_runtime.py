@@ -33,10 +33,10 @@ pytestmark = pytest.mark.e2e
 ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
 GUARD = 300.0  # s: a hung process fails the test instead of the CI job
 
-# Bounds: (roll/pitch deg, yaw deg, z m, angle-rate RMS rad/s, climb-rate RMS m/s); motors issue 4's,
-# rates issue 7's (against the idealized PX4, `sim-bridge --autopilot px4_ideal`, which the rates
-# flights name: the calibrated PX4 has its own figures)
-BOUNDS = {"motors": (0.5, 1.0, 0.1, 0.05, 0.15), "rates": (0.25, 0.2, 0.1, 0.05, 0.15)}
+# Issue 4 bounds: (roll/pitch deg, yaw deg, z m, angle-rate RMS rad/s, climb-rate RMS m/s)
+BOUNDS = {"motors": (0.5, 1.0, 0.1, 0.05, 0.15), "rates": (1.0, 1.5, 0.1, 0.05, 0.15)}
+# Issue 7's for the rates output against the idealized PX4 (these tests' rates flights fly it)
+IDEAL_RATES_BOUNDS = (0.25, 0.2, 0.1, 0.05, 0.15)
 
 
 def free_udp_port() -> int:
@@ -166,8 +166,9 @@ def flights(tmp_path_factory):
     return get
 
 
-def check_bounds(flown: Flown, m: Any, output: str, factor: float = 1.0) -> None:
-    tilt, yaw, z, rate, climb = (b * factor for b in BOUNDS[output])
+def check_bounds(flown: Flown, m: Any, output: str, factor: float = 1.0,
+                 bounds: tuple[float, ...] | None = None) -> None:
+    tilt, yaw, z, rate, climb = (b * factor for b in (bounds or BOUNDS[output]))
     ch = m.channels
     assert flown.code == 0, flown.stderr
     assert m.rows > 40 * 250 * 0.95  # the whole 44 s scenario was flown
@@ -185,7 +186,7 @@ def test_lockstep_flight_follows_the_reference_model(flights, cfg, output):
     flown = flights(output)
     m = compute_metrics(flown.flight, flown.truth, cfg.controller)
     report(output, flown, m)
-    check_bounds(flown, m, output)
+    check_bounds(flown, m, output, bounds=IDEAL_RATES_BOUNDS if output == "rates" else None)
     # the companion's own view agrees that it flew: offboard the whole scenario, no overrun counted
     assert flown.summary["exit_code"] == 0
     assert flown.summary["clock"] == "vehicle"  # --clock auto saw the vehicle announce lockstep
@@ -206,7 +207,7 @@ def test_rates_output_tolerates_a_wrong_rate_loop_model(flights, cfg, name):
     flown = flights(name)
     m = compute_metrics(flown.flight, flown.truth, cfg.controller)
     report(name, flown, m)
-    check_bounds(flown, m, "rates", factor=2.0)
+    check_bounds(flown, m, "rates", factor=2.0, bounds=IDEAL_RATES_BOUNDS)
 
 
 def first_difference(a: list[Any], b: list[Any]) -> str | None:
