@@ -27,8 +27,17 @@ HOVER_Z = -2.0
 LAWS = ("hgo", "true_rates", "finite_difference", "cascade")
 
 
+def lag_only(controller):
+    """The rates output with one effective gain per axis and the paper's law: the output stage every
+    comparison law uses (the HGO's default Smith form and extended observer are its own)."""
+    m = controller.rate_loop_model
+    comp = dataclasses.replace(m.compensation, roll="effective_gain", pitch="effective_gain", yaw="effective_gain")
+    return dataclasses.replace(controller, rate_loop_model=dataclasses.replace(m, compensation=comp),
+                               disturbance=dataclasses.replace(controller.disturbance, rates="none"))
+
+
 def make(config, name: str, output: str = "motors", rates=(0.0, 0.0, 0.0, 0.0)):
-    c = dataclasses.replace(config.controller, law=name, output=output)
+    c = dataclasses.replace(lag_only(config.controller), law=name, output=output)
     return build_law(config.vehicle, c, true_rates=lambda: rates)
 
 
@@ -202,7 +211,7 @@ def test_output_stage_is_the_hgos_own_output_stage(paper_config, output):
     from companion.core.observer import bound_estimate
     from companion.core.output_stage import OutputStage
 
-    c = dataclasses.replace(paper_config.controller, output=output, rotor_reaction_compensation=False)
+    c = dataclasses.replace(lag_only(paper_config.controller), output=output, rotor_reaction_compensation=False)
     ctrl = AttitudeController(paper_config.vehicle, c)
     rng = np.random.default_rng(2)
     cmd = (0.15, -0.1, 0.3, -2.5)

@@ -18,6 +18,7 @@ the same order: a test checks that both give the same output.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
@@ -54,7 +55,12 @@ class OutputStage:
         self.mixer = Mixer(vehicle)
         self.reaction = (RotorReactionCompensation(vehicle, self.mixer)
                          if controller.rotor_reaction_compensation and controller.output == "motors" else None)
-        self.rate_output = RateOutput(vehicle, controller)
+        # the comparison laws have no delay model: their torque goes through one effective gain per axis
+        # (the Smith form needs the law run on the predicted state, which only the HGO law does)
+        model = controller.rate_loop_model
+        lag_only = dataclasses.replace(model, compensation=dataclasses.replace(
+            model.compensation, roll="effective_gain", pitch="effective_gain", yaw="effective_gain"))
+        self.rate_output = RateOutput(vehicle, dataclasses.replace(controller, rate_loop_model=lag_only))
         self.hover_thrust = controller.hover_thrust
         self.saturation_names = MOTOR_SATURATION_NAMES if self.output == "motors" else RATE_SATURATION_NAMES
 

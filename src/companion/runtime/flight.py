@@ -331,7 +331,8 @@ class Flight:
         if self.preview and seq.state == AIRBORNE:
             # the phase's command is known ahead: each channel's one delay ahead (rates output)
             ahead = tuple(seq.command(t + h, cmd)[i] for i, h in enumerate(self.ctrl.preview_horizons))
-        out = self.ctrl.step(measurement, cmd, dt, active, command_ahead=ahead)
+        out = (self.ctrl.step(measurement, cmd, dt, active) if ahead is None
+               else self.ctrl.step(measurement, cmd, dt, active, command_ahead=ahead))
         est = out.estimate
         # reference model (companion's view): started from the estimate at the first airborne row
         if flying and not self.ref_started:
