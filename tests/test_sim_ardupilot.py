@@ -243,3 +243,30 @@ def test_motor_setpoints_only_in_guided_and_never_held_open_loop() -> None:
     assert sim.autopilot.demand is Demand.HOLD and sim.autopilot.mode is CopterMode.GUIDED_NOGPS
     assert any("No motor setpoint" in text for _, text in sim.autopilot.messages)
     assert sim.autopilot.params["SIM_MOTOR_SP"] == 1
+
+
+def _benchmark():
+    """benchmarks/ardupilot_personality.py as a module: the §5 flight is flown exactly as it flies it."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "ardupilot_personality.py"
+    spec = importlib.util.spec_from_file_location("ardupilot_personality", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.e2e
+def test_design5_flight_at_k15_is_within_the_sitl_figures(tmp_path) -> None:
+    """DESIGN §5's independent SITL flight (100 Hz, rates, own tilt compensation, GUID_OPTIONS 8,
+    ATC_ANGLE_BOOST 0, one gain k = 15 without delay, separate 10° steps) over UDP in lockstep: within
+    0.15° of §5's roll/pitch (0.37-0.43°) and 0.3° of its yaw (1.27°)."""
+    bench = _benchmark()
+    sim_path = bench.sim_config(tmp_path, [], seed=0)
+    r = bench.fly_clean(tmp_path, "k15", sim_path, bench.one_gain_model(15.0), 100.0, bench.STEPS_SCENARIO)
+    assert r["code"] == 0, r["stderr"]
+    assert r["fallbacks"] == "0", "lockstep fell back to real time in every try"
+    assert bench.within_design(15.0, r), f"roll {r['roll']:.3f}°, pitch {r['pitch']:.3f}°, yaw {r['yaw']:.3f}°"
+    assert r["z"] < 0.1
