@@ -20,7 +20,7 @@ Modes:
   (DESIGN §5's ArduPilot values and others): does a step test measure what is configured?
 
 Run: ``python benchmarks/identify_rate_loop.py [--config FILE] [--autopilot NAME] [--type pid|first_order|px4]
-[--step RAD_S ...] [--window S] [--repeats N] [--noise-free] [--realise]``.
+[--step RAD_S ...] [--window S] [--repeats N] [--noise-free] [--set KEY=VALUE ...] [--realise]``.
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import yaml
 from scipy.optimize import least_squares
 
 from companion.config import ConfigError, load_config
@@ -225,6 +226,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="steps averaged per fit, different noise each (default 8 for px4, 1 otherwise)")
     ap.add_argument("--noise-free", action="store_true",
                     help="gyro noise off: the loop's own response (noise only scatters single steps)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a configuration key (VALUE is YAML), e.g. "
+                         "autopilot.rate_loop.first_order.gain.roll=150")
     ap.add_argument("--realise", action="store_true",
                     help="configure type first_order with several (gain, delay) pairs and measure them")
     args = ap.parse_args(argv)
@@ -238,6 +242,12 @@ def main(argv: list[str] | None = None) -> int:
         overrides: dict[str, Any] = {"autopilot.rate_loop.type": args.type} if args.type else {}
         if args.noise_free:
             overrides.update(NOISE_FREE)
+        for item in args.set:
+            key, sep, value = item.partition("=")
+            if not sep or not key:
+                print(f"identify_rate_loop: --set expects KEY=VALUE, got {item!r}", file=sys.stderr)
+                return 2
+            overrides[key] = yaml.safe_load(value)
         cfg = load_config(args.config, sections=("vehicle", "autopilot", "sim"), autopilot_profile=args.autopilot,
                           overrides=overrides or None)
     except ConfigError as exc:

@@ -291,6 +291,27 @@ class StreamDelivery:
 
 
 @dataclass(frozen=True)
+class ArduCopterAttitudeControl:
+    """ArduCopter's body-rate input path in front of ``autopilot.rate_loop`` (``autopilot.ardupilot.attitude_control``).
+
+    ArduPilot's parameter names in lower case and ArduPilot's units (sim_bridge.ardupilot_attitude):
+    the input slewed at ATC_ACCEL_*_MAX (cdeg/s², 0 = none) with ACRO_RP_RATE_TC / PILOT_Y_RATE_TC
+    (s), integrated into an attitude target that the angle P gains ATC_ANG_*_P (1/s) hold, plus the
+    input as feed-forward when ATC_RATE_FF_ENAB is 1.
+    """
+
+    atc_rate_ff_enab: int = _num(ge=0, le=1)
+    atc_accel_r_max: float = _nonnegative()
+    atc_accel_p_max: float = _nonnegative()
+    atc_accel_y_max: float = _nonnegative()
+    atc_ang_rll_p: float = _positive()
+    atc_ang_pit_p: float = _positive()
+    atc_ang_yaw_p: float = _positive()
+    acro_rp_rate_tc: float = _nonnegative()
+    pilot_y_rate_tc: float = _nonnegative()
+
+
+@dataclass(frozen=True)
 class ArduPilotConfig:
     """What the ArduPilot Copter personality boots with (``autopilot.ardupilot``; DESIGN §5).
 
@@ -306,6 +327,10 @@ class ArduPilotConfig:
     disarm_delay: int = _num(ge=0, le=127)        # DISARM_DELAY, s armed on the ground before auto-disarm
     climb_rate_up: float = _positive()            # WPNAV_SPEED_UP, m/s: thrust 1 as a climb rate
     climb_rate_down: float = _positive()          # WPNAV_SPEED_DN, m/s: thrust 0 as a climb rate
+    # null: rate_loop is the whole path from SET_ATTITUDE_TARGET to the body rate (DESIGN §5's figures);
+    # a mapping: ArduCopter's attitude-target path modelled in front of a rate_loop that is the rate
+    # controller alone
+    attitude_control: ArduCopterAttitudeControl | None = None
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,7 @@ import numpy as np
 
 from companion.config import Config, VehicleConfig
 
+from .ardupilot_attitude import make_rate_input
 from .physics import QuadrotorPhysics
 from .px4_rate_control import Px4RateControl
 from .rate_loops import FirstOrderRateLoop, PidRateLoop
@@ -371,6 +372,9 @@ class FlightController:
         self.allocator = Allocator(v)
         self.rate_loop = make_rate_loop(config, dt)
         self.every = int(getattr(self.rate_loop, "every", 1))
+        # ArduCopter's attitude-target path in front of the rate loop, for rates setpoints only
+        # (autopilot.ardupilot.attitude_control; None: the rate loop is the whole path)
+        self.rate_input = make_rate_input(config, dt * self.every)
         self.stabilizer = Stabilizer(config, dt)
         self.mode: Mode = "idle"
         self.rate_sp: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -404,6 +408,8 @@ class FlightController:
         entering = self.mode != "rates"
         if self.mode not in ("rates", "hold", "land"):
             self.rate_loop.reset((physics.p, physics.q, physics.r))
+        if entering and self.rate_input is not None:
+            self.rate_input.reset((physics.qw, physics.qx, physics.qy, physics.qz), (physics.p, physics.q, physics.r))
         self.mode = "rates"
         if entering or not self.rate_loop.runs_on_grid:
             self._pending.clear()
@@ -461,6 +467,12 @@ class FlightController:
         rates = (physics.p, physics.q, physics.r)
         resting = physics.resting
         loop = self.rate_loop
+        if mode == "rates" and self.rate_input is not None:
+            attitude = (physics.qw, physics.qx, physics.qy, physics.qz)
+            if resting:
+                self.rate_input.reset(attitude, rates)   # ArduCopter relaxes its targets on the ground
+            else:
+                rate_sp = self.rate_input.update(rate_sp, attitude, rates)
         if resting:
             # On the ground the rate loop would only wind up (PX4 resets it when landed).
             loop.reset(rates)

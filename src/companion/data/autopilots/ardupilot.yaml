@@ -23,7 +23,9 @@ autopilot:
   command_sources: null          # [{system: N, component: M}, ...] restricts commands and parameters
   rate_loop:
     # ArduPilot's inner loops (DESIGN §5): roll and pitch respond after about 18 ms with a first-order
-    # gain of 120-200 1/s, yaw after about 120-125 ms with about 13-16 1/s.
+    # gain of 120-200 1/s, yaw after about 120-125 ms with about 13-16 1/s. §5 measured them from
+    # SET_ATTITUDE_TARGET to the body rate, so they are the whole path: ArduCopter's attitude target,
+    # angle P and acceleration limits (ardupilot.attitude_control below) are inside these figures.
     type: first_order
     # ATC_RATE_*_MAX are 0 (unlimited) on ArduPilot; bounded here so that garbage is still rejected.
     max_rate: {roll: 6.28, pitch: 6.28, yaw: 3.14}   # rad/s: 360, 360, 180 °/s
@@ -53,3 +55,11 @@ autopilot:
     disarm_delay: 10             # DISARM_DELAY, s armed on the ground before it disarms itself
     climb_rate_up: 2.5           # m/s, WPNAV_SPEED_UP 250 cm/s: thrust 1 as a climb rate
     climb_rate_down: 1.5         # m/s, WPNAV_SPEED_DN 150 cm/s: thrust 0 as a climb rate
+    # ArduCopter's body-rate input path (input_rate_bf_roll_pitch_yaw_rads: the rates slewed and
+    # integrated into an attitude target held by the angle P, plus feed-forward) modelled in front of
+    # rate_loop. null here: rate_loop above already is the whole path as §5 measured it, and stacking
+    # the path on top would count it twice (docs/simulator.md). For a rate_loop that is ArduPilot's rate
+    # controller alone, ArduPilot's defaults are:
+    #   {atc_rate_ff_enab: 1, atc_accel_r_max: 110000, atc_accel_p_max: 110000, atc_accel_y_max: 27000,
+    #    atc_ang_rll_p: 4.5, atc_ang_pit_p: 4.5, atc_ang_yaw_p: 4.5, acro_rp_rate_tc: 0.0, pilot_y_rate_tc: 0.0}
+    attitude_control: null
