@@ -18,8 +18,8 @@ commands, as ``companion demo`` computes them); "ok" marks a row within 0.15° (
 (yaw) of §5's.
 
 Usage: python benchmarks/ardupilot_personality.py [--gains 10,15,30] [--scenario steps|bundled|both]
-       [--rate HZ] [--seed N] [--no-per-axis] [--set KEY=VALUE ...] (simulator-side overrides of the
-       ardupilot profile, e.g. --set autopilot.rate_loop.first_order.gain.roll=150)
+       [--rate HZ] [--seed N] [--no-per-axis] [--keep DIR] [--set KEY=VALUE ...] (simulator-side
+       overrides of the ardupilot profile, e.g. --set autopilot.rate_loop.first_order.gain.roll=150)
 """
 
 from __future__ import annotations
@@ -166,11 +166,14 @@ def main() -> int:
     ap.add_argument("--no-per-axis", action="store_true", help="leave out the per-axis row")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a key of the simulator's configuration (the ardupilot profile)")
+    ap.add_argument("--keep", metavar="DIR", default=None,
+                    help="keep the flight and truth logs in DIR (default: a temporary directory)")
     args = ap.parse_args()
     gains = [float(g) for g in args.gains.split(",") if g]
     scenarios = ("steps", "bundled") if args.scenario == "both" else (args.scenario,)
     with tempfile.TemporaryDirectory(prefix="ardupilot_personality_") as tmp:
-        d = Path(tmp)
+        d = Path(args.keep or tmp)
+        d.mkdir(parents=True, exist_ok=True)
         sim_path = sim_config(d, args.set, args.seed)
         loop = load_config(sim_path, sections=("vehicle", "autopilot", "sim")).autopilot.rate_loop.first_order
         print(f"sim-bridge --autopilot ardupilot, lockstep, {args.rate:g} Hz, rates output, --set-params "

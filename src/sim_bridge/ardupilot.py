@@ -27,6 +27,10 @@
   takes HIL_ACTUATOR_CONTROLS, which a real ArduPilot does not); they keep their values over a restart.
 - Without GPS the altitude is only in GLOBAL_POSITION_INT: relative_alt in mm quantized to 1 cm, vz in
   cm/s; lat/lon are 0 and there is no LOCAL_POSITION_NED, ALTITUDE or HOME_POSITION.
+- Body rates fly through ``autopilot.rate_loop``, per axis DESIGN §5's step-test figures, which were
+  measured from SET_ATTITUDE_TARGET to the body rate and so contain ArduCopter's attitude-target path;
+  ``autopilot.ardupilot.attitude_control`` models that path explicitly in front of a rate loop that is
+  the rate controller alone (:mod:`sim_bridge.ardupilot_attitude`).
 
 Simplifications, stated: no position loop anywhere (LOITER and the hold level and hold altitude and
 heading but drift), RTL with GPS lands where it is, throttle is linear in thrust (no MOT_THST_EXPO),

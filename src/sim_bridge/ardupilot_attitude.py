@@ -1,9 +1,10 @@
 """ArduCopter's path from a SET_ATTITUDE_TARGET body-rate input to its rate controller's target.
 
 In GUIDED_NOGPS a body-rate setpoint (type_mask 128, attitude ignored) is not handed to the rate
-controller as it is. ``ModeGuided::angle_control_run`` calls
-``AC_AttitudeControl::input_rate_bf_roll_pitch_yaw_rads`` every loop (ArduCopter/mode_guided.cpp), which,
-with ATC_RATE_FF_ENAB 1 (the default):
+controller as it is. GCS_Mavlink.cpp zeroes the attitude quaternion of such a SET_ATTITUDE_TARGET, and
+``ModeGuided::angle_control_run`` (ArduCopter/mode_guided.cpp) then calls
+``AC_AttitudeControl::input_rate_bf_roll_pitch_yaw_rads`` every loop
+(libraries/AC_AttitudeControl/AC_AttitudeControl.cpp), which, with ATC_RATE_FF_ENAB 1 (the default):
 
 1. rotates the *attitude target* by the target's own angular velocity over the loop
    (``update_attitude_target``);
@@ -19,6 +20,13 @@ The sum is the rate controller's target. The body rate then follows the integral
 the angle loop taking back whatever the rate loop lost, instead of lagging it for good as a bare rate
 loop would. Without feed-forward (ATC_RATE_FF_ENAB 0) the input rotates the attitude target directly
 and only the angle P acts.
+
+The simulator uses it only where ``autopilot.ardupilot.attitude_control`` is given, in front of a
+``rate_loop`` that stands for ArduPilot's rate controller alone (``AC_AttitudeControl_Multi::
+rate_controller_run``, with the airframe). The bundled ``ardupilot`` profile leaves it out: its
+``rate_loop`` carries DESIGN §5's step-test figures, which were measured from SET_ATTITUDE_TARGET to
+the body rate and so already contain this path (docs/simulator.md measures what stacking it on top
+does).
 
 Simplifications, stated: the heading-error limit of ``thrust_heading_rotation_angles`` (45° at the
 default gains) and ATC_RATE_*_MAX (0, unlimited, by default) are not applied; the attitude is the

@@ -10,7 +10,9 @@ control law; it derives its allocation from the rotor geometry in the ``vehicle`
   the drag-torque change and would otherwise make yaw jump and then crawl.
 * the rate loop turns a body-rate setpoint into body torques (``autopilot.rate_loop``):
   :class:`PidRateLoop` and :class:`FirstOrderRateLoop` (:mod:`sim_bridge.rate_loops`), or PX4 v1.16's
-  rate controller :class:`Px4RateControl` (:mod:`sim_bridge.px4_rate_control`).
+  rate controller :class:`Px4RateControl` (:mod:`sim_bridge.px4_rate_control`). On the ArduPilot
+  personality with ``autopilot.ardupilot.attitude_control``, rates setpoints first pass ArduCopter's
+  attitude-target path (:mod:`sim_bridge.ardupilot_attitude`).
 * :class:`Stabilizer` flies AUTO.LOITER (level, hold altitude and heading) and AUTO.LAND (level,
   descend at ``autopilot.land_speed``), PX4-like cascades on top of the rate loop.
 * :class:`FlightController` ties them together and produces rotor-speed commands each physics step.
@@ -470,7 +472,9 @@ class FlightController:
         if mode == "rates" and self.rate_input is not None:
             attitude = (physics.qw, physics.qx, physics.qy, physics.qz)
             if resting:
-                self.rate_input.reset(attitude, rates)   # ArduCopter relaxes its targets on the ground
+                # on the ground ArduCopter relaxes its targets (mode_guided.cpp angle_control_run:
+                # make_safe_ground_handling, zero_throttle_and_relax_ac)
+                self.rate_input.reset(attitude, rates)
             else:
                 rate_sp = self.rate_input.update(rate_sp, attitude, rates)
         if resting:
