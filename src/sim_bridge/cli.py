@@ -9,6 +9,8 @@ termination (NaN, over-speed, fly-away), with the reason on stderr.
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import json
 import math
 import os
 import signal
@@ -210,6 +212,9 @@ def _main(argv: Sequence[str] | None) -> int:
           f"rejected setpoints {sim.autopilot.counters.rejected_setpoints}, "
           f"foreign setpoints {c.foreign_setpoints}, foreign commands {c.foreign_commands}, "
           f"restarts {c.restarts}", file=sys.stderr, flush=True)
+    # every counter on one machine-readable line (the fuzzer's accounting reads it)
+    counters = {**dataclasses.asdict(c), "autopilot": dataclasses.asdict(sim.autopilot.counters)}
+    print(f"sim-bridge: counters {json.dumps(counters, sort_keys=True)}", file=sys.stderr, flush=True)
     return status
 
 

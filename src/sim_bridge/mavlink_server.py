@@ -102,6 +102,8 @@ class ServerCounters:
     foreign_commands: int = 0     # commands/parameter messages from outside autopilot.command_sources
     unsupported_setpoints: int = 0  # SET_ATTITUDE_TARGET the personality does not fly (type_mask)
     commands: int = 0
+    param_requests: int = 0       # PARAM_REQUEST_READ, PARAM_REQUEST_LIST, PARAM_SET addressed to us
+    ignored: int = 0              # frames of messages the vehicle does not read, and its own echoes
     lockstep_fallbacks: int = 0
     lockstep_resumes: int = 0
     control_link_changes: int = 0
@@ -515,7 +517,8 @@ class MavlinkServer:
             return
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if src == (SYSTEM_ID, COMPONENT_ID):
-            return   # our own echo
+            c.ignored += 1   # our own echo
+            return
         if mtype in _COMMAND_TYPES and not self._command_allowed(link, mtype, src):
             return
         if mtype == "SET_ATTITUDE_TARGET":
@@ -528,6 +531,8 @@ class MavlinkServer:
             self._on_set_mode(link, msg, src, now)
         elif mtype in ("PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"):
             self._on_param(link, msg)
+        else:
+            c.ignored += 1
 
     def _signing_rejected(self, link: Link, msg: Any) -> None:
         data = bytes(getattr(msg, "data", b""))
@@ -724,6 +729,7 @@ class MavlinkServer:
         if not self._addressed(msg.target_system, msg.target_component):
             self.counters.unaddressed += 1
             return
+        self.counters.param_requests += 1
         params = self.sim.autopilot.params
         mtype = msg.get_type()
         if mtype == "PARAM_REQUEST_LIST":
