@@ -306,8 +306,10 @@ class FrameFactory:
         if kind == "unsigned":
             return Frame(kind, self.pack(self.plausible_message(), self.peer))
         if kind == "wrong_key":
-            return Frame(kind, self.pack_signed(self.plausible_message(), self.peer, self.wrong_key, 0,
-                                                signing_now()))
+            # the peer's ids on a stream of its own (link id 1..254): the peer's stream is left alone
+            # (see "future_forgery" for a wrong key on the peer's own stream)
+            return Frame(kind, self.pack_signed(self.plausible_message(), self.peer, self.wrong_key,
+                                                rng.randrange(1, 255), signing_now()))
         if kind == "replayed":
             # an eavesdropper's copy of a signed frame, sent twice: once new, then again
             if self._replay is None:
@@ -633,17 +635,19 @@ def wait_drained(inode: int, timeout: float = 30.0) -> bool:
 
 # ----------------------------------------------------------------------------------- accounting
 
-#: Buckets and the target counters that hold them. A list sums counters: a counter added later
-#: under a name starting with one of these (e.g. ``rx_foreign_address``) is summed in as well.
-COUNTER_NAMES: dict[str, dict[str, tuple[str, ...]]] = {
-    "companion": {"bad": ("rx_bad",), "bad_signature": ("rx_bad_signature",), "echo": ("rx_echo",),
-                  "foreign": ("rx_foreign",), "vehicle": ("rx_messages",)},
-    "sim": {"bad": ("malformed",), "bad_signature": ("unsigned_rejected",), "unaddressed": ("unaddressed",),
-            "foreign_setpoint": ("foreign_setpoints",), "foreign_command": ("foreign_command",),
-            "setpoint": ("autopilot.rate_setpoints", "autopilot.motor_setpoints",
-                         "autopilot.rejected_setpoints"),
-            "command": ("commands",), "param": ("param_requests",), "ignored": ("ignored",),
-            "handler_error": ("handler_error", "command_error")},
+#: Buckets and the target counters that hold them: exact counter names, and name prefixes for
+#: families a process may grow (a counter ``rx_foreign_address`` added later counts as foreign).
+COUNTER_NAMES: dict[str, dict[str, tuple[tuple[str, ...], tuple[str, ...]]]] = {
+    "companion": {"bad": (("rx_bad",), ()), "bad_signature": (("rx_bad_signature",), ()),
+                  "echo": (("rx_echo",), ()), "foreign": (("rx_foreign",), ("rx_foreign_",)),
+                  "vehicle": (("rx_messages",), ())},
+    "sim": {"bad": (("malformed",), ()), "bad_signature": (("unsigned_rejected",), ()),
+            "unaddressed": (("unaddressed",), ()), "foreign_setpoint": (("foreign_setpoints",), ()),
+            "foreign_command": ((), ("foreign_command",)),
+            "setpoint": (("autopilot.rate_setpoints", "autopilot.motor_setpoints",
+                          "autopilot.rejected_setpoints"), ()),
+            "command": (("commands",), ()), "param": (("param_requests",), ()), "ignored": (("ignored",), ()),
+            "handler_error": ((), ("handler_error_", "command_error_"))},
 }
 
 
@@ -659,12 +663,11 @@ def flatten(counters: dict[str, Any], prefix: str = "") -> dict[str, int]:
 
 
 def observed(target: str, before: dict[str, int], after: dict[str, int]) -> Counter[str]:
-    """Bucket counts from the change of the target's counters (prefix match, see COUNTER_NAMES)."""
+    """Bucket counts from the change of the target's counters (see :data:`COUNTER_NAMES`)."""
     out: Counter[str] = Counter()
-    for bucket, names in COUNTER_NAMES[target].items():
+    for bucket, (names, prefixes) in COUNTER_NAMES[target].items():
         for key in set(before) | set(after):
-            if any(key == n or key.startswith(n + "_") or (n.endswith("error") and key.startswith(n))
-                   for n in names):
+            if key in names or any(key.startswith(p) for p in prefixes):
                 out[bucket] += after.get(key, 0) - before.get(key, 0)
     return out
 
