@@ -734,6 +734,8 @@ def account(target: str, predicted: Counter[str], before: dict[str, int], after:
 # ------------------------------------------------------------------------------------ processes
 
 ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
+#: Takeoff, one roll step and back, 10 s: the scenario of the short fuzzed flights and the fault matrix.
+SHORT_SCENARIO = Path(__file__).resolve().with_name("fault_scenario.yaml")
 
 
 def free_udp_port() -> int:
@@ -1023,13 +1025,13 @@ def run_waiting(target: str, frames: int, *, seed: int = 0, signed: bool = False
 
 def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: str = "motors",
                 signed: bool = False, spoofed: bool = False, forgery: bool = False, commands: bool = False,
-                duration: float | None = None, chunk: int = 2000, max_flights: int = 500,
-                directory: Path | None = None) -> FuzzRun:
+                scenario: Path | None = None, duration: float | None = None, chunk: int = 2000,
+                max_flights: int = 500, stop_on_failure: bool = True, directory: Path | None = None) -> FuzzRun:
     """Fuzz one process of lockstep flights while the vehicle is flying (OFFBOARD) or landing (AUTO.LAND).
 
     Flights are flown one after another (one simulator, a companion per flight) until ``frames``
     datagrams have been sent in the chosen state. The simulator takes setpoints only from the
-    companion (``autopilot.setpoint_source``). Each flight must end 0; flying the bundled scenario
+    companion (``autopilot.setpoint_source``). Each flight must end 0; flying a whole scenario
     (``duration`` None) it must also stay within the end-to-end bounds of the lockstep tests.
 
     Parameters
@@ -1054,8 +1056,12 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
         Send well-formed hostile commands too, with the simulator configured to take commands only
         from the companion (``autopilot.command_sources``, from the simproto branch). Without it the
         simulator's fuzz has no commands (PX4 takes commands from anyone by default).
+    scenario : path, optional
+        ``companion run --scenario`` (default the bundled one; :data:`SHORT_SCENARIO` is shorter).
     duration : float, optional
-        ``companion run --duration``; default the bundled scenario when flying, 2 s when landing.
+        ``companion run --duration``; default the whole scenario when flying, 2 s when landing.
+    stop_on_failure : bool
+        Stop after the first flight that does not end 0 (the rest would only repeat it).
     """
     if state not in ("flying", "landing"):
         raise ValueError(f"state must be flying or landing, got {state!r}")
@@ -1095,10 +1101,11 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
         sim_err = ""
         try:
             give_up = time.monotonic() + 30
-            while watcher.peer is None and time.monotonic() < give_up:
+            while watcher.peer is None and time.monotonic() < give_up and sim.poll() is None:
                 time.sleep(0.02)
             if watcher.peer is None:
-                raise RuntimeError("sim-bridge sent nothing")
+                _, _, sim_err = finish(sim)
+                raise RuntimeError(f"sim-bridge sent nothing: {sim_err.strip()}")
             gcs_source_port = watcher.peer[1]
             while sim_row is None and time.monotonic() < give_up:
                 sim_row = find_socket(pid=sim.pid, exclude_ports=(gcs_source_port,))
@@ -1112,6 +1119,8 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
                        "--arm", "--output", output, "--log", str(log), "--quiet", *key_args]
                 if duration is not None:
                     cmd += ["--duration", f"{duration:g}"]
+                if scenario is not None:
+                    cmd += ["--scenario", str(scenario)]
                 comp = start(cmd)
                 row = wait_bound(port, comp.pid) if target == "companion" else sim_row
                 address = ("127.0.0.1", row.port)
@@ -1136,6 +1145,8 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
                         comp_counters[k] = comp_counters.get(k, 0) + v
                 if code != 0:
                     checks.append(f"flight {flights}: exit {code}: {' '.join(err.strip().splitlines()[-1:])}")
+                    if stop_on_failure:
+                        break
                 elif state == "flying" and duration is None:
                     checks.append(_bounds_check(log, truth, output, flights))
         finally:
