@@ -1202,6 +1202,11 @@ def table(runs: Sequence[FuzzRun]) -> str:
     return "\n".join(lines)
 
 
+def fz_scenario(name: str) -> Path | None:
+    """The scenario file for ``--scenario`` (None: the bundled one)."""
+    return SHORT_SCENARIO if name == "short" else None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -1215,6 +1220,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--spoofed", action="store_true", help="add frames with the peer's ids")
     p.add_argument("--commands", action="store_true",
                    help="flying/landing sim: fuzz commands too, with command_sources set (simproto)")
+    p.add_argument("--scenario", choices=("bundled", "short"), default="bundled",
+                   help="flying: the bundled 44 s scenario (default) or the short one (fault_scenario.yaml)")
     p.add_argument("--verbose", action="store_true", help="print each run's accounting table")
     args = p.parse_args(argv)
     pairs = [(t, s) for t in TARGETS for s in STATES] if args.all else [(args.target, args.state)]
@@ -1224,7 +1231,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             run = run_waiting(target, args.frames, seed=args.seed, signed=args.signed)
         else:
             run = run_flights(target, state, args.frames, seed=args.seed, output=args.output, signed=args.signed,
-                              spoofed=args.spoofed, commands=args.commands)
+                              spoofed=args.spoofed, commands=args.commands, stop_on_failure=False,
+                              scenario=fz_scenario(args.scenario))
         runs.append(run)
         print(f"{target} {state}: {run.send.sent} frames in {run.wall:.1f} s, {run.send.fps:.0f} fps, "
               f"exit codes {sorted(Counter(run.exit_codes).items())}, accounted {run.accounting.ok}",
