@@ -38,6 +38,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -387,7 +388,8 @@ def run_waiting(target: str, frames: int, *, seed: int = 0, signed: bool = False
 def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: str = "motors",
                 signed: bool = False, spoofed: bool = False, forgery: bool = False, commands: bool = False,
                 scenario: Path | None = None, duration: float | None = None, chunk: int = 2000,
-                max_flights: int = 500, stop_on_failure: bool = True, directory: Path | None = None) -> FuzzRun:
+                max_flights: int = 500, stop_on_failure: bool = True, control: bool = False,
+                directory: Path | None = None) -> FuzzRun:
     """Fuzz one process of lockstep flights while the vehicle is flying (OFFBOARD) or landing (AUTO.LAND).
 
     Flights are flown one after another (one simulator, a companion per flight) until ``frames``
@@ -423,6 +425,8 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
         ``companion run --duration``; default the whole scenario when flying, 2 s when landing.
     stop_on_failure : bool
         Stop after the first flight that does not end 0 (the rest would only repeat it).
+    control : bool
+        Fly ``max_flights`` flights the same way but send nothing (what the machine alone does).
     """
     if state not in ("flying", "landing"):
         raise ValueError(f"state must be flying or landing, got {state!r}")
@@ -451,6 +455,8 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
         checks: list[str] = []
         tracebacks = 0
         comp_counters: dict[str, int] = {}
+        excluded: Counter[str] = Counter()
+        notes: list[str] = []
         flights = 0
         t0 = time.monotonic()
         port = free_udp_port()
@@ -473,7 +479,7 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
                 time.sleep(0.02)
             if sim_row is None:
                 raise RuntimeError("sim-bridge's companion link not found")
-            while report.sent < frames and flights < max_flights and sim.poll() is None:
+            while (control or report.sent < frames) and flights < max_flights and sim.poll() is None:
                 flights += 1
                 log = d / f"flight{flights}.csv"
                 cmd = [sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
@@ -483,13 +489,15 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
                 if scenario is not None:
                     cmd += ["--scenario", str(scenario)]
                 comp = start(cmd)
+                predicted_before = Counter(predictor.buckets)
                 row = wait_bound(port, comp.pid) if target == "companion" else sim_row
                 address = ("127.0.0.1", row.port)
                 drops0 = row.drops
                 while comp.poll() is None and watcher.state != state:
                     time.sleep(0.002)
                 watcher.active = True
-                while comp.poll() is None and watcher.state == state and report.sent < frames:
+                watcher.gap.last = None   # silences are measured within each window, not between flights
+                while not control and comp.poll() is None and watcher.state == state and report.sent < frames:
                     batch = factory.frames(min(chunk, frames - report.sent), weights)
                     send_paced(fuzz, address, batch, row.inode, report=report, on_sent=predictor.add,
                                keep_going=lambda c=comp: watcher.state == state and c.poll() is None)
@@ -502,8 +510,19 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
                 tracebacks += _tracebacks(err)
                 codes.append(code)
                 if target == "companion":
-                    for k, v in companion_counters(log).items():
-                        comp_counters[k] = comp_counters.get(k, 0) + v
+                    flight_counters = companion_counters(log)
+                    if code == 0:
+                        for k, v in flight_counters.items():
+                            comp_counters[k] = comp_counters.get(k, 0) + v
+                    else:
+                        # a companion that exits on its own discards what is still queued for it: that
+                        # flight is reported apart, not in the accounting
+                        mine = predictor.buckets - predicted_before
+                        got = observed("companion", {}, flight_counters)
+                        unread = sum(mine[b] - got[b] for b in ("bad", "bad_signature", "echo", "foreign"))
+                        excluded.update(mine)
+                        notes.append(f"flight {flights} ended {code} with {unread} fuzz frames unread at its exit "
+                                     "(left out of the accounting)")
                 if code != 0:
                     checks.append(f"flight {flights}: exit {code}: {' '.join(err.strip().splitlines()[-1:])}")
                     if stop_on_failure:
@@ -517,11 +536,13 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
             watcher.stop()
             fuzz.close()
         tracebacks += _tracebacks(sim_err)
+        m = re.search(r"lockstep fallbacks (\d+)", sim_err)
+        notes.append(f"simulator: lockstep fallbacks {m.group(1) if m else '?'}")
         report.drops_before, report.drops_after = 0, drops
         after = sim_counters(sim_err) if target == "sim" else comp_counters
-        acc = account(target, predictor.buckets, {}, after, legit=True, kernel_drops=drops)
+        acc = account(target, predictor.buckets - excluded, {}, after, legit=True, kernel_drops=drops)
         return FuzzRun(target, state, report, acc, codes, (0,), tracebacks, watcher.gap.longest,
-                       time.monotonic() - t0, flights, [c for c in checks if c])
+                       time.monotonic() - t0, flights, [c for c in checks if c], notes)
 
 
 def _bounds_check(log: Path, truth: Path, output: str, n: int) -> str:
