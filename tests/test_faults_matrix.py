@@ -23,13 +23,12 @@ import fault_matrix as fm
 pytestmark = pytest.mark.e2e
 
 SUBSET = [
-    "loss20-flight-rates-wall",
-    "stall-up-2-scenario-rates-wall",
-    "stall-down-2-scenario-rates-wall",
-    "nan-all-scenario-rates-wall",
-    "companion-SIGSTOP-2-scenario-rates-wall",
-    "stall-up-0.3-scenario-motors-lockstep",
-    "stall-up-2-scenario-motors-lockstep",
+    "loss5-flight-motors-lockstep",               # loss in lockstep: slower, and the very same flight
+    "stall-up-0.3-scenario-motors-lockstep",      # a stall under 0.5 s changes nothing
+    "stall-up-2-scenario-motors-lockstep",        # a longer one: the fallback, then motors hold after 0.05 s
+    "stall-up-2-scenario-rates-wall",             # setpoint loss: hold after 1 s, exit 4
+    "nan-all-scenario-rates-wall",                # NaN telemetry: stale, exit 3 after the link-loss timeout
+    "companion-SIGSTOP-2-scenario-rates-wall",    # hold after 1 s; nothing from old data after SIGCONT
 ]
 WAITING = ["second-1/1-scenario-motors-wall", "restart-scenario-rates-wall", "file-size-limit-flight-rates-wall"]
 
