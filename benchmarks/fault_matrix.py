@@ -249,7 +249,8 @@ def flies_on(factor: float = 2.0) -> Callable[[Outcome], str]:
 
 
 def flies_on_or_named_failsafe(max_tilt: float = 30.0) -> Callable[[Outcome], str]:
-    """Exit 0, or a failsafe that is named (exit 3 or 4 with a reason); never |tilt| above ``max_tilt``°."""
+    """Exit 0, or a failsafe that is named (exit 3 or 4 with a reason), or a start refused (exit 1, never
+    armed); never |tilt| above ``max_tilt``°."""
     def check(o: Outcome) -> str:
         tilt = o.max_tilt_deg()
         o.extra["max tilt"] = f"{tilt:.1f}°"
@@ -257,7 +258,10 @@ def flies_on_or_named_failsafe(max_tilt: float = 30.0) -> Callable[[Outcome], st
             return f"tilt {tilt:.1f}° >= {max_tilt}°"
         if o.code == 0:
             return ""
-        if o.code in (3, 4) and o.summary and o.summary.get("exit_reason"):
+        named = bool(o.summary and o.summary.get("exit_reason"))
+        if o.code in (3, 4) and named:
+            return ""
+        if o.code == 1 and named and not any(o.truth.get("armed", [])):
             return ""
         return f"exit {o.code} without a named failsafe"
     return check
@@ -339,6 +343,27 @@ def no_stale_setpoints(base: Callable[[Outcome], str]) -> Callable[[Outcome], st
             why = (why + ", " if why else "") + f"{len(stale)} setpoints from before the stop sent after SIGCONT"
         return why
     return check
+
+
+#: COMMAND_LONGs a flight of the short scenario sends with no fault (2 stream rates, 2 streams off,
+#: OFFBOARD, arm, AUTO.LAND): one more means the companion asked for something again.
+COMMANDS_OF_A_FLIGHT = 7
+
+
+def rate_warned_and_asked_again(o: Outcome) -> str:
+    """A warning about the ATTITUDE rate, the rate asked for again, then flies on or exits 3 (DESIGN §7)."""
+    summary = o.summary or {}
+    bad = []
+    if not any("warning" in e and "ATTITUDE" in e for e in summary.get("events", [])):
+        bad.append("no warning about the ATTITUDE rate")
+    sent = summary.get("link", {}).get("commands_sent", 0)
+    o.extra["commands sent"] = str(sent)
+    if sent <= COMMANDS_OF_A_FLIGHT:
+        bad.append("the rate was not asked for again")
+    outcome = either(flies_on(2.0), exits(3))(o)
+    if outcome:
+        bad.append(outcome)
+    return ", ".join(bad)
 
 
 def second_vehicle_ignored(o: Outcome) -> str:
@@ -639,8 +664,18 @@ def fly(row: Row, directory: Path, seed: int = 0) -> Outcome:
     return o
 
 
+NOT_JUDGED = "not judged: the flight ended before the fault's phase"
+
+
 def judge(o: Outcome) -> str:
-    """Empty when the row's expectation holds (and no traceback, logs complete), else what does not."""
+    """Empty when the row's expectation holds (and no traceback, logs complete), else what does not.
+
+    A flight that ended before the fault's phase (the machine, not the fault) starts with
+    :data:`NOT_JUDGED`.
+    """
+    if "phase not reached" in o.marks:
+        reason = (o.summary or {}).get("exit_reason") or ""
+        return f"{NOT_JUDGED} (exit {o.code}: {reason[:50]})"
     whys = []
     if "Traceback (most recent call last)" in o.stderr + o.sim_stderr:
         whys.append("traceback")
@@ -665,6 +700,9 @@ def _rows() -> list[Row]:
         rows.append(Row(f"{name}-{phase}-{output}-{clock}", fault, clock, phase, output, expected, check, **kw))
 
     motors_hold = vehicle_hold_then(MOTOR_TIMEOUT, 4)
+    for out in ("motors", "rates"):
+        for clock in ("wall", "lockstep"):   # what the machine does with no fault at all
+            add("baseline", "none", clock, "flight", out, "flies on, within the runtime bounds", flies_on(1.0))
     for out in ("motors", "rates"):
         w = "wall"
         for p in (0.05, 0.20):
@@ -718,7 +756,7 @@ def _rows() -> list[Row]:
             second_vehicle_ignored, action=second_vehicle, needs="runtime: address pinning")
         add("rate-under-min", "ATTITUDE asked down to 10 Hz on the companion's link", w, "scenario", out,
             "warning, rate asked for again; under min_sample_rate for 1 s: hold, exit 3",
-            either(flies_on(2.0), exits(3)), action=slow_attitude,
+            rate_warned_and_asked_again, action=slow_attitude,
             needs="runtime: controller.link.min_sample_rate, the rate asked for again")
         hold_after = MOTOR_TIMEOUT if out == "motors" else OFFBOARD_LOSS
         add("companion-SIGKILL", "companion SIGKILL", w, "scenario", out,
@@ -772,7 +810,10 @@ def table(results: Sequence[tuple[Outcome, str]]) -> str:
              "| verdict |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for o, why in results:
         r = o.row
-        verdict = "pass" if not why else (f"FAIL (waits on {r.needs})" if r.needs else "FAIL") + f": {why}"
+        if why.startswith(NOT_JUDGED):
+            verdict = why
+        else:
+            verdict = "pass" if not why else (f"FAIL (waits on {r.needs})" if r.needs else "FAIL") + f": {why}"
         lines.append(f"| {r.fault} | {r.clock} | {r.phase} | {r.output} | {r.expected} | {o.happened()} | "
                      f"{_fmt_failsafe(o)} | {o.logs} | {verdict} |")
     return "\n".join(lines)
@@ -802,9 +843,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                   file=sys.stderr, flush=True)
     print(table(results))
     passed = sum(1 for _, w in results if not w)
-    waiting = sum(1 for o, w in results if w and o.row.needs)
-    print(f"\n{passed} of {len(results)} rows pass; {waiting} of the failures wait on another branch; "
-          f"{time.monotonic() - t0:.0f} s")
+    unjudged = sum(1 for _, w in results if w.startswith(NOT_JUDGED))
+    waiting = sum(1 for o, w in results if w and o.row.needs and not w.startswith(NOT_JUDGED))
+    print(f"\n{passed} of {len(results)} rows pass; {unjudged} not judged (the flight ended before the fault); "
+          f"{waiting} of the failures wait on another branch; {time.monotonic() - t0:.0f} s")
     return 0 if passed == len(results) else 1
 
 
