@@ -234,7 +234,8 @@ class SendReport:
 
 def send_paced(sock: socket.socket, address: tuple[str, int], frames: Sequence[Frame], inode: int, *,
                queue_limit: int = 48 * 1024, check_every: int = 16, keep_going: Callable[[], bool] | None = None,
-               report: SendReport | None = None, on_sent: Callable[[Frame], None] | None = None) -> SendReport:
+               report: SendReport | None = None, on_sent: Callable[[Frame], None] | None = None,
+               max_fps: float | None = None) -> SendReport:
     """Send ``frames`` to ``address``, pausing while the receiving socket's queue is over ``queue_limit``.
 
     Parameters
@@ -257,6 +258,8 @@ def send_paced(sock: socket.socket, address: tuple[str, int], frames: Sequence[F
         Added to (a run over several calls); a new one by default.
     on_sent : callable, optional
         Called with each frame the kernel took (the predictor counts exactly what was sent).
+    max_fps : float, optional
+        At most this many datagrams per second (default: as fast as the receiver drains).
 
     Returns
     -------
@@ -273,6 +276,10 @@ def send_paced(sock: socket.socket, address: tuple[str, int], frames: Sequence[F
     i = 0
     n = len(frames)
     while i < n:
+        if max_fps is not None:
+            ahead = start + i / max_fps - time.monotonic()
+            if ahead > 0:
+                time.sleep(ahead)
         if i % check_every == 0:
             if keep_going is not None and not keep_going():
                 break

@@ -178,6 +178,7 @@ class Watcher(threading.Thread):
         self.peer: tuple[str, int] | None = None
         self.armed = False
         self.custom_mode: int | None = None
+        self.landed_state: int | None = None   # EXTENDED_SYS_STATE: 1 on the ground
         self.active = True      # gaps are measured only while active (between flights they are not)
         self._halt = False
         self._mav = mavlink.MAVLink(None, 0, 0)
@@ -192,7 +193,8 @@ class Watcher(threading.Thread):
         if main == 6:
             return "flying"
         if main == 4 and sub == 6:
-            return "landing"
+            # until touchdown: the 2 s to the disarm leave the companion time to read what is queued
+            return "touched down" if self.landed_state == 1 else "landing"
         return "armed"
 
     def run(self) -> None:
@@ -211,13 +213,17 @@ class Watcher(threading.Thread):
             if self.active:
                 self.gap.saw(time.monotonic())
             for off, length, msg_id in _walk_frames(data):
-                if msg_id != 0:
+                if msg_id not in (0, 245):
                     continue
                 msgs = self._mav.parse_buffer(bytearray(data[off:off + length])) or []
                 for m in msgs:
-                    if m.get_type() == "HEARTBEAT" and (m.get_srcSystem(), m.get_srcComponent()) == VEHICLE:
+                    if (m.get_srcSystem(), m.get_srcComponent()) != VEHICLE:
+                        continue
+                    if m.get_type() == "HEARTBEAT":
                         self.armed = bool(m.base_mode & 128)
                         self.custom_mode = m.custom_mode
+                    elif m.get_type() == "EXTENDED_SYS_STATE":
+                        self.landed_state = m.landed_state
 
     def stop(self) -> None:
         self._halt = True
@@ -251,12 +257,22 @@ class FuzzRun:
 
     @property
     def crashes(self) -> int:
-        return sum(1 for c in self.exit_codes if c not in self.expected_codes) + self.tracebacks
+        """Tracebacks, deaths by a signal, and exit codes outside the exit-code table (DESIGN §3a)."""
+        return sum(1 for c in self.exit_codes if c not in DESIGNED_CODES) + self.tracebacks
+
+    @property
+    def failed_flights(self) -> int:
+        """Runs or flights that ended with another code than the expected one (a failsafe, say)."""
+        return sum(1 for c in self.exit_codes if c not in self.expected_codes)
 
     @property
     def ok(self) -> bool:
-        return (self.crashes == 0 and self.accounting.ok and self.longest_gap < HANG_GAP
-                and not any(self.flight_checks))
+        return (self.crashes == 0 and self.failed_flights == 0 and self.accounting.ok
+                and self.longest_gap < HANG_GAP and not any(self.flight_checks))
+
+
+#: Exit codes the programs are designed to end with (DESIGN §3a); anything else is a crash.
+DESIGNED_CODES = frozenset({0, 1, 2, 3, 4, 5, 6, 130})
 
 
 #: A silence this long (wall s) from a process being fuzzed counts as a hang: the simulator resends
@@ -388,6 +404,7 @@ def run_waiting(target: str, frames: int, *, seed: int = 0, signed: bool = False
 def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: str = "motors",
                 signed: bool = False, spoofed: bool = False, forgery: bool = False, commands: bool = False,
                 scenario: Path | None = None, duration: float | None = None, chunk: int = 2000,
+                max_fps: float | None = None,
                 max_flights: int = 500, stop_on_failure: bool = True, control: bool = False,
                 directory: Path | None = None) -> FuzzRun:
     """Fuzz one process of lockstep flights while the vehicle is flying (OFFBOARD) or landing (AUTO.LAND).
@@ -423,6 +440,8 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
         ``companion run --scenario`` (default the bundled one; :data:`SHORT_SCENARIO` is shorter).
     duration : float, optional
         ``companion run --duration``; default the whole scenario when flying, 2 s when landing.
+    max_fps : float, optional
+        Cap on the fuzz rate, datagrams per second (default: as fast as the target drains).
     stop_on_failure : bool
         Stop after the first flight that does not end 0 (the rest would only repeat it).
     control : bool
@@ -500,7 +519,8 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
                 while not control and comp.poll() is None and watcher.state == state and report.sent < frames:
                     batch = factory.frames(min(chunk, frames - report.sent), weights)
                     send_paced(fuzz, address, batch, row.inode, report=report, on_sent=predictor.add,
-                               keep_going=lambda c=comp: watcher.state == state and c.poll() is None)
+                               keep_going=lambda c=comp: watcher.state == state and c.poll() is None,
+                               max_fps=max_fps)
                 watcher.active = False
                 if target == "companion":
                     wait_drained(row.inode, timeout=10.0)
@@ -574,13 +594,13 @@ E2E_BOUNDS = {"motors": (0.5, 1.0), "rates": (1.0, 1.5)}
 
 def table(runs: Sequence[FuzzRun]) -> str:
     """The benchmark's table: one row per run."""
-    head = (f"{'target':<10} {'state':<8} {'frames':>9} {'fps':>7} {'wall s':>7} {'flights':>7} {'crashes':>7} "
-            f"{'longest gap s':>13} {'kernel drops':>12}  accounted")
+    head = (f"{'target':<10} {'state':<8} {'frames':>9} {'fps':>7} {'wall s':>7} {'flights':>7} {'not 0':>5} "
+            f"{'crashes':>7} {'longest silence s':>17} {'kernel drops':>12}  accounted")
     lines = [head, "-" * len(head)]
     for r in runs:
         lines.append(f"{r.target:<10} {r.state:<8} {r.send.sent:>9} {r.send.fps:>7.0f} {r.wall:>7.1f} "
-                     f"{r.flights:>7} {r.crashes:>7} {r.longest_gap:>13.2f} {r.accounting.kernel_drops:>12}  "
-                     f"{'yes' if r.accounting.ok else 'NO'}")
+                     f"{r.flights:>7} {r.failed_flights:>5} {r.crashes:>7} {r.longest_gap:>17.2f} "
+                     f"{r.accounting.kernel_drops:>12}  {'yes' if r.accounting.ok else 'NO'}")
     return "\n".join(lines)
 
 
@@ -604,6 +624,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="flying/landing sim: fuzz commands too, with command_sources set (simproto)")
     p.add_argument("--scenario", choices=("bundled", "short"), default="bundled",
                    help="flying: the bundled 44 s scenario (default) or the short one (fault_scenario.yaml)")
+    p.add_argument("--max-fps", type=float, metavar="N",
+                   help="flying/landing: at most N datagrams per second (default: as fast as the target drains)")
     p.add_argument("--verbose", action="store_true", help="print each run's accounting table")
     args = p.parse_args(argv)
     pairs = [(t, s) for t in TARGETS for s in STATES] if args.all else [(args.target, args.state)]
@@ -614,7 +636,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         else:
             run = run_flights(target, state, args.frames, seed=args.seed, output=args.output, signed=args.signed,
                               spoofed=args.spoofed, commands=args.commands, stop_on_failure=False,
-                              scenario=fz_scenario(args.scenario))
+                              scenario=fz_scenario(args.scenario), max_fps=args.max_fps)
         runs.append(run)
         print(f"{target} {state}: {run.send.sent} frames in {run.wall:.1f} s, {run.send.fps:.0f} fps, "
               f"exit codes {sorted(Counter(run.exit_codes).items())}, accounted {run.accounting.ok}",

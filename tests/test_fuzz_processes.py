@@ -30,6 +30,7 @@ def check(run: fz.FuzzRun) -> None:
     assert run.send.sent > 0
     assert run.tracebacks == 0
     assert run.crashes == 0, (run.exit_codes, run.flight_checks, run.notes)
+    assert run.failed_flights == 0, (run.exit_codes, run.flight_checks, run.notes)
     assert run.longest_gap < fz.HANG_GAP
     assert run.accounting.kernel_drops == 0
     assert run.accounting.ok, run.accounting.table()
