@@ -16,6 +16,9 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+import yaml
+
+from companion.config import read_config_tree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import fault_matrix as fm
@@ -40,9 +43,30 @@ def fly_and_judge(row: fm.Row, tmp_path: Path) -> str:
     return why
 
 
+#: Lockstep rows that must change nothing: flown with 5 s wall-clock timeouts (the simulator's
+#: fallback, the companion's link loss) and a 20 ms resend interval, so that a machine that stalls a
+#: process for half a second cannot fail them; the flight log holds vehicle-clock data only, so it
+#: still has to equal the unfaulted flight's. The benchmark flies them with the defaults.
+PATIENT = {"loss5-flight-motors-lockstep", "stall-up-0.3-scenario-motors-lockstep"}
+
+
+@pytest.fixture(scope="module")
+def patient_config(tmp_path_factory) -> Path:
+    tree = read_config_tree()
+    tree["autopilot"]["lockstep_fallback_timeout"] = 5.0
+    tree["autopilot"]["lockstep_resend_interval"] = 0.02   # a lost tick or answer costs 20 ms, not 100
+    path = tmp_path_factory.mktemp("patient") / "sim.yaml"
+    path.write_text(yaml.safe_dump(tree, sort_keys=False), encoding="utf-8")
+    return path
+
+
 @pytest.mark.parametrize("name", SUBSET)
-def test_fault_matrix_row(name, tmp_path):
-    why = fly_and_judge(fm.ROW[name], tmp_path)
+def test_fault_matrix_row(name, tmp_path, patient_config):
+    row = fm.ROW[name]
+    if name in PATIENT:
+        row = replace(row, sim_args=(*row.sim_args, "--config", str(patient_config)),
+                      comp_args=(*row.comp_args, "--set", "controller.link.link_loss_timeout=5.0"))
+    why = fly_and_judge(row, tmp_path)
     assert not why, why
 
 
