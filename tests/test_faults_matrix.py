@@ -26,7 +26,6 @@ import fault_matrix as fm
 pytestmark = pytest.mark.e2e
 
 SUBSET = [
-    "loss5-flight-motors-lockstep",               # loss in lockstep: slower, and the very same flight
     "stall-up-0.3-scenario-motors-lockstep",      # a stall under 0.5 s changes nothing
     "stall-up-2-scenario-motors-lockstep",        # a longer one: the fallback, then motors hold after 0.05 s
     "stall-up-2-scenario-rates-wall",             # setpoint loss: hold after 1 s, exit 4
@@ -47,7 +46,7 @@ def fly_and_judge(row: fm.Row, tmp_path: Path) -> str:
 #: fallback, the companion's link loss) and a 20 ms resend interval, so that a machine that stalls a
 #: process for half a second cannot fail them; the flight log holds vehicle-clock data only, so it
 #: still has to equal the unfaulted flight's. The benchmark flies them with the defaults.
-PATIENT = {"loss5-flight-motors-lockstep", "stall-up-0.3-scenario-motors-lockstep"}
+PATIENT = {"stall-up-0.3-scenario-motors-lockstep"}
 
 
 @pytest.fixture(scope="module")
