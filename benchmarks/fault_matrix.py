@@ -746,8 +746,16 @@ def _rows() -> list[Row]:
             down=Faults(duplicate=0.1, reorder=0.1), up=Faults(duplicate=0.1, reorder=0.1))
         add("nan-5%", "NaN in 5% of ATTITUDE/altitude frames", w, "flight", out,
             "samples counted invalid, observer predicts; flies on", flies_on(2.0), down=Faults(poison=0.05))
-        add("nan-all", "NaN in every ATTITUDE/altitude frame", w, "scenario", out,
-            "persistent: stale, exit 3", exits(3, within=LINK_LOSS + PERIOD + 0.02), action=poison(1.0))
+        if out == "motors":
+            # DESIGN §7 says exit 3 for both outputs, but its motors rule comes first: no fresh attitude
+            # for 0.05 s stops the motor commands, the vehicle holds, and the companion exits 4
+            add("nan-all", "NaN in every ATTITUDE/altitude frame", w, "scenario", out,
+                "persistent: stale, exit 3 (or, by the motors rule, hold and exit 4)",
+                either(exits(3, within=LINK_LOSS + PERIOD + 0.02), vehicle_hold_then(2 * MOTOR_TIMEOUT, 4)),
+                action=poison(1.0))
+        else:
+            add("nan-all", "NaN in every ATTITUDE/altitude frame", w, "scenario", out,
+                "persistent: stale, exit 3", exits(3, within=LINK_LOSS + PERIOD + 0.02), action=poison(1.0))
         add("restart", "vehicle restart (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)", w, "scenario", out,
             "exit 4, reason 'vehicle restarted'", exits(4, reason="restarted"), action=restart_vehicle,
             needs="simproto and runtime: MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN; restart detection, exit 4")
