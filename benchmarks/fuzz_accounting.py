@@ -10,6 +10,7 @@ queue so that nothing is dropped, and the drop counter proves it.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import re
@@ -43,10 +44,15 @@ class Rules:
     setpoint_source : (system, component) or None
         sim: setpoints only from this source (``autopilot.setpoint_source``).
     command_sources : tuple of (system, component), or None
-        sim: commands only from these sources (None: from anyone, PX4's default).
+        sim: commands, SET_MODE and parameter messages only from these sources
+        (``autopilot.command_sources``; None: from anyone, PX4's default).
     from_peer_address : bool
         companion: the datagrams come from the address the vehicle is pinned to (else frames with
         the vehicle's ids are foreign, DESIGN §3).
+    strict_signing : bool
+        The target checks a signature before it records the stream's timestamp (the MAVLink signing
+        specification; sim-bridge's ``signing.install``). False: pymavlink's check, which records it
+        first.
     """
 
     target: str
@@ -54,49 +60,104 @@ class Rules:
     setpoint_source: tuple[int, int] | None = None
     command_sources: tuple[tuple[int, int], ...] | None = None
     from_peer_address: bool = False
+    strict_signing: bool = False
+
+
+#: Messages whose sources ``autopilot.command_sources`` restricts (checked before their targets).
+RESTRICTED = frozenset({"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_SET", "PARAM_REQUEST_READ",
+                        "PARAM_REQUEST_LIST"})
 
 
 def _addressed(msg: Any, own: tuple[int, int]) -> bool:
     return msg.target_system in (0, own[0]) and msg.target_component in (0, own[1])
 
 
-def bucket_of(msg: Any, rules: Rules) -> str:
-    """The bucket a decoded frame belongs in (``None`` markers are trailing partial frames: bad)."""
+def _raw_source(buf: bytes) -> tuple[int, int] | None:
+    """(system, component) from a frame's header (MAVLink 1 or 2), or None."""
+    if len(buf) >= 12 and buf[0] == 0xFD:
+        return buf[5], buf[6]
+    if len(buf) >= 8 and buf[0] == 0xFE:
+        return buf[3], buf[4]
+    return None
+
+
+def bucket_of(msg: Any, rules: Rules, signature_ok: Callable[[bytes, int, int], bool] | None = None) -> str:
+    """The bucket a decoded frame belongs in (``None`` markers are trailing partial frames: bad).
+
+    ``signature_ok(buf, system, component)`` checks an unknown-id frame's signature on a signed link
+    (pymavlink checks neither the CRC nor the signature of a message id it does not know).
+    """
     if msg is None:
         return "bad"
     kind = msg.get_type()
     if kind == "BAD_DATA":
         return "bad_signature" if "signature" in str(getattr(msg, "reason", "")).lower() else "bad"
-    header = msg._header
-    src = (header.srcSystem, header.srcComponent)
     if rules.target == "companion":
+        if kind.startswith("UNKNOWN_"):
+            buf = bytes(msg.get_msgbuf())
+            src = _raw_source(buf)
+            if src is None:
+                return "bad"
+            if src != VEHICLE:
+                return "echo" if src == COMPANION else "foreign"
+            if rules.key is not None and not (len(buf) > 2 and buf[0] == 0xFD and buf[2] & 1
+                                              and signature_ok is not None and signature_ok(buf, *src)):
+                return "bad_signature"
+            return "vehicle" if rules.from_peer_address else "foreign"
+        header = msg._header
+        src = (header.srcSystem, header.srcComponent)
         if src == COMPANION:
             return "echo"
         if src != VEHICLE:
             return "foreign"
+        if not rules.from_peer_address:
+            return "foreign"   # the vehicle's ids from an address that is not the pinned one
         if hasattr(msg, "target_system"):
             t_sys, t_comp = msg.target_system, getattr(msg, "target_component", 0)
             if t_sys not in (0, COMPANION[0]) or (t_sys != 0 and t_comp not in (0, COMPANION[1])):
                 return "foreign"
-        return "vehicle" if rules.from_peer_address else "spoofed"
+        return "vehicle"
     # the simulator
+    header = msg._header
+    src = (header.srcSystem, header.srcComponent)
     if src == VEHICLE:
         return "ignored"
+    if kind in RESTRICTED and rules.command_sources is not None and src not in rules.command_sources:
+        return "foreign_command"
     if kind == "SET_ATTITUDE_TARGET":
         if not _addressed(msg, VEHICLE):
             return "unaddressed"
         return "foreign_setpoint" if rules.setpoint_source not in (None, src) else "setpoint"
     if kind == "HIL_ACTUATOR_CONTROLS":
         return "foreign_setpoint" if rules.setpoint_source not in (None, src) else "setpoint"
+    if kind == "SET_MODE":
+        return "command" if msg.target_system in (0, VEHICLE[0]) else "unaddressed"
     if kind in COMMANDS:
-        if not _addressed(msg, VEHICLE):
-            return "unaddressed"
-        if rules.command_sources is not None and src not in rules.command_sources:
-            return "foreign_command"
-        return "command"
+        return "command" if _addressed(msg, VEHICLE) else "unaddressed"
     if kind in PARAMS:
         return "param" if _addressed(msg, VEHICLE) else "unaddressed"
     return "ignored"
+
+
+def strict_check_signature(mav: Any) -> Callable[[bytearray, int, int], bool]:
+    """A ``check_signature`` for ``mav`` that verifies the signature, then the timestamp, then keeps it.
+
+    The MAVLink signing specification's order (pymavlink 2.4.50 keeps the timestamp first).
+    """
+    def check(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        s = mav.signing
+        if hashlib.sha256(s.secret_key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        tlow, thigh = struct.unpack("<IH", bytes(msgbuf[-12:-6]))
+        timestamp = tlow + (thigh << 32)
+        stream = (msgbuf[-13], src_system, src_component)
+        last = s.stream_timestamps.get(stream)
+        if (last is not None and timestamp <= last) or (last is None and timestamp + 6_000_000 < s.timestamp):
+            return False
+        s.stream_timestamps[stream] = timestamp
+        s.timestamp = max(s.timestamp, timestamp)
+        return True
+    return check
 
 
 class Predictor:
@@ -116,6 +177,8 @@ class Predictor:
             s.sign_outgoing = False
             s.allow_unsigned_callback = None
             s.timestamp = signing_now()
+            if rules.strict_signing:
+                self.mav.check_signature = strict_check_signature(self.mav)
         self.buckets: Counter[str] = Counter()
         self.by_kind: dict[str, Counter[str]] = {}
 
@@ -139,7 +202,8 @@ class Predictor:
         except Exception:
             self._reset()
             msgs.append(None)
-        out = [bucket_of(m, self.rules) for m in msgs]
+        check = self.mav.check_signature if self.rules.key is not None else None
+        out = [bucket_of(m, self.rules, lambda buf, sy, co: bool(check(bytearray(buf), sy, co))) for m in msgs]
         self.buckets.update(out)
         return out
 
@@ -328,7 +392,7 @@ def wait_drained(inode: int, timeout: float = 30.0) -> bool:
 COUNTER_NAMES: dict[str, dict[str, tuple[tuple[str, ...], tuple[str, ...]]]] = {
     "companion": {"bad": (("rx_bad",), ()), "bad_signature": (("rx_bad_signature",), ()),
                   "echo": (("rx_echo",), ()), "foreign": (("rx_foreign",), ("rx_foreign_",)),
-                  "vehicle": (("rx_messages",), ())},
+                  "vehicle": (("rx_messages", "rx_unknown"), ())},
     "sim": {"bad": (("malformed",), ()), "bad_signature": (("unsigned_rejected",), ()),
             "unaddressed": (("unaddressed",), ()), "foreign_setpoint": (("foreign_setpoints",), ()),
             "foreign_command": ((), ("foreign_command",)),

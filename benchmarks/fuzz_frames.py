@@ -33,11 +33,11 @@ COMPANION = (1, 191)      # the companion's (MAV_COMP_ID_ONBOARD_COMPUTER)
 READS: dict[str, tuple[str, ...]] = {
     "companion": ("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "ALTITUDE", "GLOBAL_POSITION_INT",
                   "EXTENDED_SYS_STATE", "SYSTEM_TIME", "STATUSTEXT", "PARAM_VALUE", "COMMAND_ACK"),
-    "sim": ("SET_ATTITUDE_TARGET", "HIL_ACTUATOR_CONTROLS", "COMMAND_LONG", "COMMAND_INT",
+    "sim": ("SET_ATTITUDE_TARGET", "HIL_ACTUATOR_CONTROLS", "COMMAND_LONG", "COMMAND_INT", "SET_MODE",
             "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"),
 }
 SETPOINTS = frozenset({"SET_ATTITUDE_TARGET", "HIL_ACTUATOR_CONTROLS"})
-COMMANDS = frozenset({"COMMAND_LONG", "COMMAND_INT"})
+COMMANDS = frozenset({"COMMAND_LONG", "COMMAND_INT", "SET_MODE"})
 PARAMS = frozenset({"PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET"})
 
 #: Commands worth aiming at (the simulator's, PX4's reboot, and two that nobody implements).

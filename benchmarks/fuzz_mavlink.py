@@ -342,7 +342,7 @@ def run_waiting(target: str, frames: int, *, seed: int = 0, signed: bool = False
         if target == "companion":
             # a HEARTBEAT from the vehicle's ids would end the companion's waiting
             factory.reads = tuple(r for r in factory.reads if r != "HEARTBEAT")
-        rules = Rules(target, key=key, from_peer_address=True)
+        rules = Rules(target, key=key, from_peer_address=True, strict_signing=target == "sim")
         predictor = Predictor(rules)
         weights = _kinds(target, "waiting", signed=signed, spoofed=False, forgery=False)
         fuzz = _bind()
@@ -459,7 +459,8 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
         factory = FrameFactory(target, seed, key=key)
         if target == "sim" and not commands:
             factory.reads = tuple(r for r in factory.reads if r not in COMMANDS)
-        rules = Rules(target, key=key, setpoint_source=COMPANION, command_sources=command_sources)
+        rules = Rules(target, key=key, setpoint_source=COMPANION, command_sources=command_sources,
+                      strict_signing=target == "sim")
         predictor = Predictor(rules)
         weights = _kinds(target, state, signed=signed, spoofed=spoofed, forgery=forgery)
         if duration is None and state == "landing":
@@ -478,29 +479,35 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
         notes: list[str] = []
         flights = 0
         t0 = time.monotonic()
-        port = free_udp_port()
-        truth = d / "truth.csv"
-        sim = start([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--config", str(cfg),
-                     "--mavlink", f"udpout:127.0.0.1:{port}", "--mavlink",
-                     f"udpout:127.0.0.1:{gcs.getsockname()[1]}", "--truth-log", str(truth), *key_args])
-        sim_row: UdpSocket | None = None
-        sim_err = ""
-        try:
+        sim_counts: dict[str, int] = {}
+        fallbacks = 0
+
+        def start_sim(port: int, truth: Path) -> tuple[subprocess.Popen, UdpSocket]:
+            """A simulator for one flight, and its companion link's socket."""
+            watcher.peer = None
+            sim = start([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--config", str(cfg),
+                         "--mavlink", f"udpout:127.0.0.1:{port}", "--mavlink",
+                         f"udpout:127.0.0.1:{gcs.getsockname()[1]}", "--truth-log", str(truth), *key_args])
             give_up = time.monotonic() + 30
             while watcher.peer is None and time.monotonic() < give_up and sim.poll() is None:
                 time.sleep(0.02)
-            if watcher.peer is None:
-                _, _, sim_err = finish(sim)
-                raise RuntimeError(f"sim-bridge sent nothing: {sim_err.strip()}")
-            gcs_source_port = watcher.peer[1]
-            while sim_row is None and time.monotonic() < give_up:
-                sim_row = find_socket(pid=sim.pid, exclude_ports=(gcs_source_port,))
+            row = None
+            while watcher.peer is not None and row is None and time.monotonic() < give_up:
+                row = find_socket(pid=sim.pid, exclude_ports=(watcher.peer[1],))
                 time.sleep(0.02)
-            if sim_row is None:
-                raise RuntimeError("sim-bridge's companion link not found")
-            while (control or report.sent < frames) and flights < max_flights and sim.poll() is None:
+            if row is None:
+                _, _, err = finish(sim)
+                raise RuntimeError(f"sim-bridge did not start: {err.strip()}")
+            return sim, row
+
+        try:
+            # One simulator per flight: a second companion on a simulator that has flown one is refused
+            # on main (it asks for its altitude stream, which the lockstep simulator's current tick lacks).
+            while (control or report.sent < frames) and flights < max_flights:
                 flights += 1
-                log = d / f"flight{flights}.csv"
+                port = free_udp_port()
+                log, truth = d / f"flight{flights}.csv", d / f"flight{flights}.truth.csv"
+                sim, sim_row = start_sim(port, truth)
                 cmd = [sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
                        "--arm", "--output", output, "--log", str(log), "--quiet", *key_args]
                 if duration is not None:
@@ -522,13 +529,18 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
                                keep_going=lambda c=comp: watcher.state == state and c.poll() is None,
                                max_fps=max_fps)
                 watcher.active = False
-                if target == "companion":
-                    wait_drained(row.inode, timeout=10.0)
+                wait_drained(row.inode, timeout=10.0)
                 cur = socket_row(row.inode)
                 drops += (cur.drops - drops0) if cur is not None else 0
                 code, _out, err = finish(comp, sig=None, timeout=900.0)
-                tracebacks += _tracebacks(err)
+                wait_drained(sim_row.inode, timeout=10.0)
+                _, _, sim_err = finish(sim, signal.SIGTERM)
+                tracebacks += _tracebacks(err, sim_err)
                 codes.append(code)
+                m = re.search(r"lockstep fallbacks (\d+)", sim_err)
+                fallbacks += int(m.group(1)) if m else 0
+                for k, v in sim_counters(sim_err).items():
+                    sim_counts[k] = sim_counts.get(k, 0) + v
                 if target == "companion":
                     flight_counters = companion_counters(log)
                     if code == 0:
@@ -550,16 +562,11 @@ def run_flights(target: str, state: str, frames: int, *, seed: int = 0, output: 
                 elif state == "flying" and duration is None:
                     checks.append(_bounds_check(log, truth, output, flights))
         finally:
-            if sim_row is not None:
-                wait_drained(sim_row.inode, timeout=10.0)
-            _, _, sim_err = finish(sim, signal.SIGTERM)
             watcher.stop()
             fuzz.close()
-        tracebacks += _tracebacks(sim_err)
-        m = re.search(r"lockstep fallbacks (\d+)", sim_err)
-        notes.append(f"simulator: lockstep fallbacks {m.group(1) if m else '?'}")
+        notes.append(f"simulator: lockstep fallbacks {fallbacks}")
         report.drops_before, report.drops_after = 0, drops
-        after = sim_counters(sim_err) if target == "sim" else comp_counters
+        after = sim_counts if target == "sim" else comp_counters
         acc = account(target, predictor.buckets - excluded, {}, after, legit=True, kernel_drops=drops)
         return FuzzRun(target, state, report, acc, codes, (0,), tracebacks, watcher.gap.longest,
                        time.monotonic() - t0, flights, [c for c in checks if c], notes)

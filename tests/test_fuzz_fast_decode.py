@@ -1,6 +1,6 @@
 """Property: the companion's fast frame decoder agrees with pymavlink on every byte string.
 
-``companion.runtime.link._fast_decode_all`` decodes a datagram made only of whole unsigned MAVLink 2
+``companion.runtime.frames.fast_decode_all`` decodes a datagram made only of whole unsigned MAVLink 2
 frames of the tick messages (and HEARTBEAT) itself, and answers None for anything else, which then
 goes whole through pymavlink's parser (robust parsing, which counts what is bad). So the property is:
 whenever the fast path answers, pymavlink parses the same datagram into exactly the same messages
@@ -22,7 +22,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.runtime.link import _FAST, _fast_decode, _fast_decode_all
+from companion.runtime.frames import _FAST, _fast_decode
+from companion.runtime.frames import fast_decode_all as _fast_decode_all
 
 FAST_IDS = sorted(_FAST)
 OTHER_IDS = [0, 22, 77, 253, 76, 82]   # messages the fast path does not take (HEARTBEAT it does)

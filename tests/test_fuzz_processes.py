@@ -73,20 +73,18 @@ def test_signed_flight_fuzzed_with_unsigned_wrongly_signed_and_replayed_frames(t
     assert run.send.by_kind["replayed"] and run.send.by_kind["unsigned"]
 
 
-@pytest.mark.xfail(strict=True, reason="needs runtime: address pinning (frames with the vehicle's ids from "
-                                       "another address counted as foreign, never believed)")
 def test_frames_with_the_vehicles_ids_from_another_address_are_not_believed():
     check(fz.run_flights("companion", "flying", 2000, seed=6, spoofed=True, scenario=fz.SHORT_SCENARIO))
 
 
-@pytest.mark.xfail(strict=True, reason="needs simproto: autopilot.command_sources (commands only from "
-                                       "configured sources)")
 def test_commands_from_a_source_not_allowed_are_not_acted_on_in_flight():
     check(fz.run_flights("sim", "flying", 3000, seed=7, commands=True, scenario=fz.SHORT_SCENARIO))
 
 
-@pytest.mark.xfail(strict=True, reason="needs runtime and simproto: check a frame's signature before its "
-                                       "timestamp updates the stream (pymavlink 2.4.50 check_signature)")
-@pytest.mark.parametrize("target", fz.TARGETS)
+@pytest.mark.parametrize("target", [
+    pytest.param("companion", marks=pytest.mark.xfail(
+        strict=True, reason="needs runtime: check a frame's signature before its timestamp updates the stream "
+                            "(pymavlink 2.4.50 check_signature; sim_bridge.signing.install does it for the simulator)")),
+    "sim"])
 def test_a_forged_frame_on_the_peers_stream_does_not_block_it(target):
     check(fz.run_flights(target, "flying", 1000, seed=8, signed=True, forgery=True, scenario=fz.SHORT_SCENARIO))

@@ -18,6 +18,7 @@ After the sequence the physics runs on and stays finite: no NaN reaches it.
 from __future__ import annotations
 
 import copy
+import enum
 import math
 import os
 import socket
@@ -105,15 +106,33 @@ def datagram(draw) -> bytes:
     return data
 
 
+def _plain(value: Any, depth: int = 0) -> Any:
+    """A value as plain data that compares by content (objects by their attributes)."""
+    if depth > 6 or isinstance(value, (int, float, str, bytes, bool, type(None), enum.Enum)):
+        return value
+    if isinstance(value, dict):
+        return {k: _plain(v, depth + 1) for k, v in value.items()}
+    if isinstance(value, (list, tuple, set, frozenset)):
+        return type(value)(_plain(v, depth + 1) for v in value) if not isinstance(value, (set, frozenset)) \
+            else sorted(map(repr, value))
+    if callable(value) and not hasattr(value, "__dict__"):
+        return repr(type(value))
+    if hasattr(value, "__dict__"):
+        return {k: _plain(v, depth + 1) for k, v in vars(value).items() if not callable(v)}
+    return repr(value)
+
+
 def state(server: MavlinkServer) -> dict[str, Any]:
     """Everything a frame could change about the vehicle (counters and message queues aside)."""
     sim, ap, gate = server.sim, server.sim.autopilot, server.gate
-    return copy.deepcopy({
+    return copy.deepcopy(_plain({
         "autopilot": {k: v for k, v in vars(ap).items() if k not in ("counters", "messages", "config")},
         "period_steps": sim.period_steps, "heartbeat_interval": sim.heartbeat_interval,
         "streams": {k: (s.interval, s.next_due) for k, s in sim.streams.items()},
         "gate": {k: v for k, v in vars(gate).items()},
-    })
+        "links": [{k: v for k, v in vars(lk).items() if k in ("streams", "heartbeat_interval")}
+                  for lk in server.links],
+    }))
 
 
 def counters(server: MavlinkServer) -> dict[str, int]:
@@ -151,7 +170,8 @@ def run_sequence(sink: int, variant: str, frames: list[bytes], armed_offboard: b
                 sim.rate_setpoint((0.0, 0.0, 0.0), 0.6)
                 sim.advance_period()
         src = cfg.autopilot.setpoint_source
-        rules = fz.Rules("sim", key=key, setpoint_source=None if src is None else (src.system, src.component))
+        rules = fz.Rules("sim", key=key, setpoint_source=None if src is None else (src.system, src.component),
+                         strict_signing=True)
         predictor = fz.Predictor(rules)
         link = server.links[0]
         for data in frames:
@@ -189,10 +209,7 @@ def test_handlers_keep_their_invariants(sink, variant, frames, armed):
     run_sequence(sink, variant, frames, armed)
 
 
-@pytest.mark.xfail(strict=True, reason="needs simproto: autopilot.command_sources (commands only from "
-                                       "configured sources)")
 def test_commands_from_a_source_not_allowed_change_nothing(sink):
-    # loaded before any example runs: without the key this fails at once, not once per example
     cfg = load_config(None, sections=("vehicle", "autopilot", "sim"),
                       overrides={"autopilot.command_sources": [{"system": 1, "component": 191}]})
 
