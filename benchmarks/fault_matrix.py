@@ -386,9 +386,18 @@ def second_vehicle_ignored(o: Outcome) -> str:
 
 
 def stall(direction: str, seconds: float) -> Callable[[Flight], None]:
+    """Stall one direction; the fault starts at the vehicle time of the last datagram that got through.
+
+    Up: the vehicle time at which the proxy forwarded the last setpoint before the stall (a companion
+    running late sent it some periods before the stall began); down: the newest tick forwarded.
+    """
     def act(f: Flight) -> None:
         rec = f.proxy.stall(direction, seconds)
         f.fault_t = None if rec.vehicle_ms is None else rec.vehicle_ms / 1000.0
+        if direction == "up":
+            before = [sp for sp in f.up_setpoints if sp[0] < rec.start and sp[1] is not None]
+            if before:
+                f.fault_t = before[-1][1] / 1000.0
         time.sleep(seconds)
     return act
 
@@ -456,7 +465,8 @@ def restart_vehicle(f: Flight) -> None:
     f.fault_t = f.vehicle_t()
     f.gcs_send(mavlink.MAVLink_command_long_message(1, 1, 246, 0, 1, 0, 0, 0, 0, 0, 0))
     time.sleep(0.2)
-    f.gcs_send(mavlink.MAVLink_command_long_message(1, 1, 246, 1, 1, 0, 0, 0, 0, 21196, 0))
+    # param6 20190226: PX4's REBOOT_SHUTDOWN_CONDITIONS_FORCE
+    f.gcs_send(mavlink.MAVLink_command_long_message(1, 1, 246, 1, 1, 0, 0, 0, 0, 20190226, 0))
 
 
 def second_vehicle(f: Flight) -> None:
@@ -651,6 +661,9 @@ def fly(row: Row, directory: Path, seed: int = 0) -> Outcome:
         summary = None
     timing = log.with_name(log.stem + ".timing.csv")
     checked = [log] + ([] if row.killed == "companion" else [timing]) + ([] if row.killed == "sim" else [truth])
+    if row.limit_file_size is not None:
+        # the companion's files end where the limit cut them (exit 6 says so); the truth log must be whole
+        checked = [truth]
     incomplete = [w for w in (_complete(p) for p in checked) if w]
     if summary is None and row.killed != "companion":
         incomplete.append("summary.json unreadable")
@@ -757,15 +770,13 @@ def _rows() -> list[Row]:
             add("nan-all", "NaN in every ATTITUDE/altitude frame", w, "scenario", out,
                 "persistent: stale, exit 3", exits(3, within=LINK_LOSS + PERIOD + 0.02), action=poison(1.0))
         add("restart", "vehicle restart (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)", w, "scenario", out,
-            "exit 4, reason 'vehicle restarted'", exits(4, reason="restarted"), action=restart_vehicle,
-            needs="simproto and runtime: MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN; restart detection, exit 4")
+            "exit 4, reason 'vehicle restarted'", exits(4, reason="restarted"), action=restart_vehicle)
         add("second-1/1", "a second 1/1 from another address", w, "scenario", out,
             "pinned address stays; the other's frames foreign, warned once; nothing sent to it",
-            second_vehicle_ignored, action=second_vehicle, needs="runtime: address pinning")
+            second_vehicle_ignored, action=second_vehicle)
         add("rate-under-min", "ATTITUDE asked down to 10 Hz on the companion's link", w, "scenario", out,
             "warning, rate asked for again; under min_sample_rate for 1 s: hold, exit 3",
-            rate_warned_and_asked_again, action=slow_attitude,
-            needs="runtime: controller.link.min_sample_rate, the rate asked for again")
+            rate_warned_and_asked_again, action=slow_attitude)
         hold_after = MOTOR_TIMEOUT if out == "motors" else OFFBOARD_LOSS
         add("companion-SIGKILL", "companion SIGKILL", w, "scenario", out,
             f"vehicle failsafe after {hold_after:g} s", vehicle_hold_then(hold_after, -9), action=kill_companion,
@@ -781,7 +792,7 @@ def _rows() -> list[Row]:
             action=stop_sim(2.0))
         add("file-size-limit", "file-size limit 256 KiB (SIGXFSZ ignored: EFBIG)", w, "flight", out,
             "flying never stops for a log; the error printed once; exit 6", exits(6),
-            limit_file_size=256 * 1024, needs="runtime: exit 6 on a log write failure")
+            limit_file_size=256 * 1024)
         # lockstep: loss flies on (slower), a stall under 0.5 s changes nothing, a longer one is the fallback
         ls = "lockstep"
         add("loss5", "packet loss 5% each direction", ls, "flight", out,

@@ -5,8 +5,8 @@ Each test flies one row of ``benchmarks/fault_matrix.py`` (the whole matrix is t
 fault switched on in the row's phase, and the row's expected outcome judged from the exit code, the
 truth log (time to the failsafe in simulation time) and logs that must parse to their last row.
 The wall-clock rows here use the rates output, whose 1 s setpoint-loss timeout leaves room for a
-busy machine; the motors output's 0.05 s is flown in lockstep. Rows that wait on another branch's fix
-are strict xfails, flown shortened (to the takeoff) so that they cost little until then.
+busy machine; the motors output's 0.05 s is flown in lockstep. Rows that need only the start of a
+flight (a second vehicle, a restart, a file-size limit) are flown shortened.
 """
 
 from __future__ import annotations
@@ -32,7 +32,14 @@ SUBSET = [
     "nan-all-scenario-rates-wall",                # NaN telemetry: stale, exit 3 after the link-loss timeout
     "companion-SIGSTOP-2-scenario-rates-wall",    # hold after 1 s; nothing from old data after SIGCONT
 ]
-WAITING = ["second-1/1-scenario-motors-wall", "restart-scenario-rates-wall", "file-size-limit-flight-rates-wall"]
+SHORTENED = [
+    "second-1/1-scenario-rates-wall",
+    pytest.param("restart-scenario-rates-wall", marks=pytest.mark.xfail(
+        strict=True, reason="needs runtime or simproto: the heartbeat of the reboot's boot mode arrives before "
+                            "any sample of the restarted clock, so the companion exits 4 'left OFFBOARD', not "
+                            "'vehicle restarted'")),
+    "file-size-limit-flight-rates-wall",
+]
 
 
 def fly_and_judge(row: fm.Row, tmp_path: Path) -> str:
@@ -69,15 +76,11 @@ def test_fault_matrix_row(name, tmp_path, patient_config):
     assert not why, why
 
 
-def _waiting(name: str) -> object:
+@pytest.mark.parametrize("name", SHORTENED)
+def test_fault_matrix_row_shortened(name, tmp_path):
+    """Rows that need only the start of a flight: at the takeoff, and a 3 s scenario."""
     row = fm.ROW[name]
-    return pytest.param(name, marks=pytest.mark.xfail(strict=True, reason=f"needs {row.needs}"))
-
-
-@pytest.mark.parametrize("name", [_waiting(n) for n in WAITING])
-def test_fault_matrix_row_waiting_on_another_branch(name, tmp_path):
-    row = fm.ROW[name]
-    if row.phase == "scenario":   # at the takeoff, and a 3 s scenario: the same row, sooner over
+    if row.phase == "scenario":
         row = replace(row, phase="takeoff", comp_args=(*row.comp_args, "--duration", "3"))
     why = fly_and_judge(row, tmp_path)
     assert not why, why
@@ -86,6 +89,6 @@ def test_fault_matrix_row_waiting_on_another_branch(name, tmp_path):
 def test_every_row_is_judged_and_named_once():
     names = [r.name for r in fm.ROWS]
     assert len(names) == len(set(names))
-    assert set(SUBSET + WAITING) <= set(names)
+    assert set(SUBSET) | {p if isinstance(p, str) else p.values[0] for p in SHORTENED} <= set(names)
     for r in fm.ROWS:
         assert r.phase in fm.PHASES and r.clock in ("wall", "lockstep") and r.output in ("motors", "rates")
