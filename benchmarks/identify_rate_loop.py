@@ -49,8 +49,10 @@ REALISE_CASES: tuple[tuple[float, float, str, float], ...] = (
 )
 
 
-#: Overrides that switch the gyro's noise off.
-NOISE_FREE: dict[str, Any] = {"sim.sensors.rates.noise_std": 0.0, "sim.sensors.rates.flying_noise_std": None}
+#: Overrides that switch the gyro's noise off, and with it the attitude estimator (its gyro bias estimate,
+#: learnt from the other sensors' noise, is all it would add to ATTITUDE's rates: ~1e-4 rad/s).
+NOISE_FREE: dict[str, Any] = {"sim.sensors.rates.noise_std": 0.0, "sim.sensors.rates.flying_noise_std": None,
+                              "sim.estimator": None}
 
 
 @dataclass

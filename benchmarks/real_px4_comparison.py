@@ -11,11 +11,14 @@ bundled scenario. The simulator plays:
   simulator before its calibration, the issue's right-hand column);
 * ``sih+ideal`` (with ``--all``): the SIH vehicle with the idealized profile.
 
-Each flight is judged from its flight log alone (:mod:`companion.log_metrics`), as the real PX4's
-were, and printed beside the real PX4's figures (issue 11, four flights). Separate OS processes over
-UDP on loopback.
+Each flight is judged from its flight log alone (:mod:`companion.log_metrics`: each channel over its
+own steps, as the real PX4's figures must have been), and printed beside the real PX4's figures (issue
+11, four flights). The calibrated column's ATTITUDE carries PX4 EKF2's estimate on SIH's sensors
+(``sim.estimator`` of sih_vehicle.yaml), which is where its yaw wander comes from. Separate OS processes
+over UDP on loopback.
 
-Run: ``python benchmarks/real_px4_comparison.py [--clock lockstep|wall] [--seed N] [--all]``.
+Run: ``python benchmarks/real_px4_comparison.py [--clock lockstep|wall] [--seed N] [--all] [--only KIND ...]
+[--sih-config FILE]``.
 """
 
 from __future__ import annotations
@@ -50,11 +53,11 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def sim_args(kind: str) -> list[str]:
-    """sim-bridge arguments for a column."""
-    return {"calibrated": ["--config", str(SIH_CONFIG)],
+def sim_args(kind: str, sih_config: Path = SIH_CONFIG) -> list[str]:
+    """sim-bridge arguments for a column (``sih_config``: the SIH vehicle file, an edited copy to compare)."""
+    return {"calibrated": ["--config", str(sih_config)],
             "idealized": ["--autopilot", "px4_ideal"],
-            "sih+ideal": ["--config", str(SIH_CONFIG), "--autopilot", "px4_ideal"]}[kind]
+            "sih+ideal": ["--config", str(sih_config), "--autopilot", "px4_ideal"]}[kind]
 
 
 def todays_formula() -> list[str]:
@@ -76,12 +79,13 @@ def todays_formula() -> list[str]:
     return flags
 
 
-def fly(kind: str, directory: Path, clock: str, seed: int, guard: float = 300.0) -> tuple[int, Path, float]:
+def fly(kind: str, directory: Path, clock: str, seed: int, guard: float = 300.0,
+        sih_config: Path = SIH_CONFIG) -> tuple[int, Path, float]:
     """One flight of the bundled scenario against the simulator ``kind``; (exit code, log, wall s)."""
     port = free_udp_port()
     log = directory / f"{kind}.csv"
     sim_cmd = [sys.executable, "-m", "sim_bridge.cli", "--mavlink", f"udpout:127.0.0.1:{port}", "--seed", str(seed),
-               *sim_args(kind)]
+               *sim_args(kind, sih_config)]
     if clock == "lockstep":
         sim_cmd.append("--lockstep")
     # The companion as flown on the real PX4; only its wall-clock link-loss guard is widened, so that a
@@ -133,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", choices=("calibrated", "idealized", "sih+ideal"), nargs="+", default=None,
                     help="fly only these columns")
     ap.add_argument("--keep", default=None, help="directory to keep the flight logs in")
+    ap.add_argument("--sih-config", default=str(SIH_CONFIG), metavar="FILE",
+                    help="the SIH vehicle file the calibrated and sih+ideal columns fly (default: the bundled "
+                         "sih_vehicle.yaml; an edited copy compares a change)")
     args = ap.parse_args(argv)
     kinds = args.only or (["calibrated", "idealized"] + (["sih+ideal"] if args.all else []))
     controller = load_config(None).controller
@@ -140,7 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     directory.mkdir(parents=True, exist_ok=True)
     columns: dict[str, LogFigures] = {}
     for kind in kinds:
-        code, log, wall = fly(kind, directory, args.clock, args.seed)
+        code, log, wall = fly(kind, directory, args.clock, args.seed, sih_config=Path(args.sih_config))
         columns[kind] = judge_flight(read_csv(log), controller)
         print(f"[{kind}] exit {code}, {wall:.0f} s wall, log {log}", file=sys.stderr)
     print(f"The bundled companion flight, rates output, judged from the log alone ({args.clock}, seed {args.seed})")
@@ -151,7 +158,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{REAL_PX4['yaw'][0]:.1f}–{REAL_PX4['yaw'][1]:.1f}",
               f"{REAL_PX4['yaw_wander'][0]:.1f}–{REAL_PX4['yaw_wander'][1]:.1f}",
               f"{REAL_PX4['z'][0]:.2f}–{REAL_PX4['z'][1]:.2f}",
-              f"{REAL_PX4['attitude_rate_hz'][0]:.0f}–{REAL_PX4['attitude_rate_hz'][1]:.0f}", "15–26%"]
+              f"{REAL_PX4['attitude_rate_hz'][0]:.0f}–{REAL_PX4['attitude_rate_hz'][1]:.0f}", "15–26%", "—"]
     head = next(iter(real))
     for i, line in enumerate(lines):
         print(line + f"{(head if i == 0 else ranges[i]):>22}")

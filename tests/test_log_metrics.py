@@ -85,3 +85,29 @@ def test_preflight_and_land_rows_are_left_out():
     log["meas_roll"] = [1.0] * 100 + [0.0] * 150 + [1.0] * 50
     f = judge_flight(log, load_config(None).controller)
     assert f.steps == 150 and f.max_deviation["roll"] < 1e-12
+
+
+def test_each_channel_is_judged_over_its_own_steps():
+    # preflight rows, then: the takeoff (z), a roll step, a yaw step; the yaw measured 3° off its
+    # command only while roll flies its step
+    n_pre, n = 100, 6000
+    cmd = np.zeros((n_pre + n, 4))
+    cmd[n_pre:, 3] = -2.0                           # takeoff at the first scenario row
+    cmd[n_pre + 2000:, 0] = math.radians(10.0)      # roll step
+    cmd[n_pre + 4000:, 2] = math.radians(10.0)      # yaw step
+    meas = np.zeros((n_pre + n, 4))
+    meas[n_pre + 2000:, 3] = -2.0                   # on the ground until the roll step
+    meas[n_pre + 2500:n_pre + 4000, 2] = math.radians(3.0)
+    meas[n_pre + 4000:, 2] = math.radians(10.0)
+    log = _log(n_pre + n, cmd, meas)
+    log["phase"] = ["preflight"] * n_pre + ["scenario"] * n
+    f = judge_flight(log, load_config(None).controller)
+    # yaw's own steps start at its step, where it follows its reference: the 3° while roll flew are
+    # not counted in its figure, only over the whole scenario
+    assert math.degrees(f.max_deviation["yaw"]) < 1e-6
+    assert math.degrees(f.max_deviation_whole["yaw"]) == pytest.approx(3.0, abs=1e-6)
+    assert math.degrees(f.yaw_wander) == pytest.approx(3.0, abs=1e-6)
+    # roll measured at 0 while its reference goes to 10°: the reference's travel, in its own steps
+    assert 5.0 < math.degrees(f.max_deviation["roll"]) <= 10.0
+    # z is judged from the takeoff (its own change at the first scenario row) to the roll step
+    assert f.max_deviation["z"] > 1.0 and f.max_deviation["z"] == f.max_deviation_whole["z"]

@@ -481,6 +481,77 @@ class PhysicsLimits:
 
 
 @dataclass(frozen=True)
+class Ekf2Params:
+    """The PX4 EKF2 parameters the simulated estimator uses (``sim_bridge.ekf2``); PX4 v1.16 defaults.
+
+    Named as PX4 names them without the ``EKF2_`` prefix, in PX4's units.
+    """
+
+    predict_us: int = _num(ge=1000, le=20000, default=10000)   # EKF2_PREDICT_US, µs
+    gyr_noise: float = _positive(0.015)        # EKF2_GYR_NOISE, rad/s
+    acc_noise: float = _positive(0.35)         # EKF2_ACC_NOISE, m/s²
+    gyr_b_noise: float = _nonnegative(0.001)   # EKF2_GYR_B_NOISE, rad/s²
+    acc_b_noise: float = _nonnegative(0.003)   # EKF2_ACC_B_NOISE, m/s³
+    mag_noise: float = _positive(0.05)         # EKF2_MAG_NOISE, gauss
+    mag_e_noise: float = _nonnegative(0.001)   # EKF2_MAG_E_NOISE, gauss/s
+    mag_b_noise: float = _nonnegative(0.0001)  # EKF2_MAG_B_NOISE, gauss/s
+    mag_gate: float = _positive(3.0)           # EKF2_MAG_GATE, SD
+    head_noise: float = _positive(0.3)         # EKF2_HEAD_NOISE, rad
+    gps_v_noise: float = _positive(0.3)        # EKF2_GPS_V_NOISE, m/s
+    gps_p_noise: float = _positive(0.5)        # EKF2_GPS_P_NOISE, m
+    gps_v_gate: float = _positive(5.0)         # EKF2_GPS_V_GATE, SD
+    gps_p_gate: float = _positive(5.0)         # EKF2_GPS_P_GATE, SD
+    angerr_init: float = _positive(0.1)        # EKF2_ANGERR_INIT, rad
+    gbias_init: float = _positive(0.1)         # EKF2_GBIAS_INIT, rad/s
+    abias_init: float = _positive(0.2)         # EKF2_ABIAS_INIT, m/s²
+
+
+@dataclass(frozen=True)
+class NavSensors:
+    """The simulated sensors that feed the estimator, as PX4 SIH SITL makes them (defaults: PX4 v1.16).
+
+    Accelerometer (sih.cpp): specific force plus Gaussian noise σ ``accel_noise_std`` (m/s²), per axis
+    ``accel_flying_noise_std`` while the rotors give thrust. Magnetometer (SensorMagSim): the WMM field
+    at the home position (``declination``, ``inclination`` in rad, ``field_strength`` in gauss) in body
+    axes plus noise σ ``mag_noise_std`` (gauss) at ``mag_rate_hz``. GNSS (SensorGpsSim): true position
+    and velocity plus noise σ ``gnss_position_noise`` (m) and ``gnss_velocity_noise`` (m/s), NED, at
+    ``gnss_rate_hz``, reporting the accuracies ``gnss_eph``, ``gnss_epv`` (m) and ``gnss_sacc`` (m/s).
+    """
+
+    accel_noise_std: float = _nonnegative(0.1)
+    accel_flying_noise_std: tuple[float, ...] = field(default=(0.5, 1.7, 1.4), metadata={"length": 3})
+    mag_rate_hz: float = _positive(50.0)
+    mag_noise_std: tuple[float, ...] = field(default=(0.02, 0.02, 0.03), metadata={"length": 3})
+    # WMM at SIH's default home (SIH_LOC_LAT0 47.397742°, SIH_LOC_LON0 8.545594°), rounded
+    declination: float = _num(ge=-math.pi, le=math.pi, default=0.0593)    # rad (3.4°)
+    inclination: float = _num(ge=-0.5 * math.pi, le=0.5 * math.pi, default=1.1153)   # rad (63.9°)
+    field_strength: float = _positive(0.48)                                # gauss
+    gnss_rate_hz: float = _positive(8.0)
+    gnss_position_noise: tuple[float, ...] = field(default=(0.2, 0.2, 0.5), metadata={"length": 3})
+    gnss_velocity_noise: tuple[float, ...] = field(default=(0.06, 0.077, 0.158), metadata={"length": 3})
+    gnss_eph: float = _positive(0.9)
+    gnss_epv: float = _positive(1.78)
+    gnss_sacc: float = _positive(0.4)
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """The autopilot's attitude estimator whose output ATTITUDE carries (``sim_bridge.ekf2``).
+
+    ``type: ekf2``: PX4 EKF2 fed by SIH's IMU, magnetometer and GNSS; ``sens_mag_rate`` (Hz) is PX4's
+    SENS_MAG_RATE, the magnetometer hub's averaging rate. ``ground_time`` (s): how long the
+    autopilot sat on the ground, disarmed, before the simulation starts (PX4 boots, aligns and waits for
+    its GNSS checks before anyone arms it); the filter is run over that much stationary data first.
+    """
+
+    type: Literal["ekf2"]
+    ground_time: float = _nonnegative(30.0)
+    sens_mag_rate: float = _positive(15.0)     # SENS_MAG_RATE, Hz: vehicle_magnetometer's rate
+    ekf2: Ekf2Params = Ekf2Params()
+    sensors: NavSensors = NavSensors()
+
+
+@dataclass(frozen=True)
 class SimConfig:
     """The simulator's physics, sensors and environment."""
 
@@ -501,6 +572,9 @@ class SimConfig:
     # The hover thrust the autopilot reports (PX4 MPC_THR_HOVER), a tuned parameter of the airframe;
     # None: the physics' exact m·g/(4·b·Ω_max²).
     hover_thrust_param: float | None = _num(gt=0.0, lt=1.0, default=None)
+    # The autopilot's attitude estimator (PX4 EKF2 on SIH's sensors); None: ATTITUDE's angles are the
+    # (delayed, noisy) truth, or the gyro-integrated estimate of sensors.attitude.estimate_time_constant.
+    estimator: EstimatorConfig | None = None
 
 
 @dataclass(frozen=True)
@@ -643,6 +717,10 @@ def _check_sim(s: SimConfig, source: str) -> None:
     if s.physics_rate_hz != int(s.physics_rate_hz):
         raise ConfigError(source, "sim.physics_rate_hz",
                           f"must be a whole number of Hz, got {s.physics_rate_hz:g}")
+    if s.estimator is not None and s.sensors.attitude.estimate_time_constant > 0.0:
+        raise ConfigError(source, "sim.sensors.attitude.estimate_time_constant",
+                          "must be 0 with sim.estimator (the estimator gives the attitude estimate), "
+                          f"got {s.sensors.attitude.estimate_time_constant:g}")
     steps = s.motor_update_interval * s.physics_rate_hz
     if s.motor_update_interval > 0.0 and (round(steps) < 1 or abs(steps - round(steps)) > 1e-6):
         raise ConfigError(source, "sim.motor_update_interval",

@@ -9,7 +9,14 @@ reads the file).
   the logged commands, the reference *restarted at each command change* (of any channel, and at the
   first scenario row) at the measured values with zero rates, then stepped exactly with each row's
   command held to the next row; yaw differences wrapped to (−π, π]. The figure is the largest
-  absolute deviation; for z it is the takeoff step's error.
+  absolute deviation *while the channel flies its own steps*: from each change of its command to the
+  next change of another channel's (for the bundled scenario: z the takeoff, roll the roll doublet,
+  pitch the pitch doublet, yaw the yaw doublet), as the paper's figures show one channel each. A
+  channel whose command never changes is judged over the whole scenario; ``max_deviation_whole``
+  keeps every channel's largest deviation over the whole scenario. The real PX4's figures of issue 11
+  can only have been taken per channel: their yaw deviation (3.1–3.8°) is smaller than the yaw's
+  wander during the roll and pitch doublets (4.8–13.6°), and over the whole scenario a yaw held off
+  its command for seconds deviates from the restarted reference by about that much.
 * **Yaw wander**: the largest ``|meas_yaw − cmd_yaw|`` while roll and pitch fly their doublets, from
   the first roll or pitch command change to the next yaw command change (or the end), the yaw command
   held meanwhile.
@@ -41,7 +48,10 @@ class LogFigures:
     Attributes
     ----------
     max_deviation : dict of str to float
-        Per channel ``roll, pitch, yaw`` (rad) and ``z`` (m): the largest |measured − reference|.
+        Per channel ``roll, pitch, yaw`` (rad) and ``z`` (m): the largest |measured − reference| while
+        the channel flies its own steps (module docstring).
+    max_deviation_whole : dict of str to float
+        The same over the whole scenario.
     yaw_wander : float
         rad; NaN when the scenario has no roll or pitch command change.
     wander_window : tuple of 2 float
@@ -60,6 +70,7 @@ class LogFigures:
     """
 
     max_deviation: dict[str, float] = field(default_factory=dict)
+    max_deviation_whole: dict[str, float] = field(default_factory=dict)
     yaw_wander: float = math.nan
     wander_window: tuple[float, float] = (math.nan, math.nan)
     attitude_rate_hz: float = math.nan
@@ -87,6 +98,17 @@ def _held(values: np.ndarray, fresh: np.ndarray) -> np.ndarray:
     ok = idx >= 0
     out[ok] = values[idx[ok]]
     return out
+
+
+def _own_steps(cmd_change: np.ndarray) -> np.ndarray:
+    """Rows × channels: the rows at which the latest command change (of any channel) was the channel's."""
+    own = np.zeros(cmd_change.shape, dtype=bool)
+    current = np.zeros(cmd_change.shape[1], dtype=bool)
+    for k in range(len(cmd_change)):
+        if cmd_change[k].any():
+            current = cmd_change[k]
+        own[k] = current
+    return own
 
 
 def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConfig) -> LogFigures:
@@ -135,9 +157,20 @@ def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConf
         # the held yaw on the same branch as the measurement it precedes
         held_all["yaw"] = hy + 2.0 * np.pi * np.round((cmd[:, 2] - hy) / (2.0 * np.pi))
     held = {ch: np.where(fresh[ch] & np.isfinite(meas[ch]), meas[ch], held_all[ch]) for ch in CHANNELS}
+    # which channels' commands change at each row; at the first scenario row, against the row before
+    # it in the log (the preflight's commands), all of them when there is none
+    cmd_change = np.zeros((len(t), len(CHANNELS)), dtype=bool)
+    cmd_change[1:] = cmd[1:] != cmd[:-1]
+    first_row = int(np.argmax(rows))
+    if first_row > 0:
+        before = np.array([_col(flight, f"cmd_{ch}", everything)[first_row - 1] for ch in CHANNELS])
+        cmd_change[0] = cmd[0] != before
+    else:
+        cmd_change[0] = True
     changed = np.zeros(len(t), dtype=bool)
     changed[0] = True
-    changed[1:] = np.any(cmd[1:] != cmd[:-1], axis=1)
+    changed[1:] = np.any(cmd_change[1:], axis=1)
+    own = _own_steps(cmd_change)
     ref = ReferenceModel(controller)
     xr = np.full((len(t), 8), np.nan)
     for k in range(len(t)):
@@ -157,7 +190,9 @@ def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConf
         dev[ok] = meas[ch][ok] - xr[ok, 2 * i]
         if ch == "yaw":
             dev[ok] = _wrap(dev[ok])
-        out.max_deviation[ch] = float(np.max(np.abs(dev[ok]))) if ok.any() else math.nan
+        out.max_deviation_whole[ch] = float(np.max(np.abs(dev[ok]))) if ok.any() else math.nan
+        mine = ok & own[:, i] if own[:, i].any() else ok
+        out.max_deviation[ch] = float(np.max(np.abs(dev[mine]))) if mine.any() else math.nan
         series[f"ref_{ch}"] = xr[:, 2 * i]
         series[f"meas_{ch}"] = np.where(ok, meas[ch], np.nan)
         series[f"dev_{ch}"] = dev
@@ -183,7 +218,7 @@ def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConf
 
 
 def figures_table(columns: Mapping[str, LogFigures]) -> str:
-    """The issue's table, one column per flight (degrees, m, Hz)."""
+    """The issue's table, one column per flight (degrees, m, Hz), and the yaw's deviation over the whole scenario."""
     names = list(columns)
     width = max(14, *(len(n) + 2 for n in names))
     lines = [f"{'figure':<44}" + "".join(f"{n:>{width}}" for n in names)]
@@ -199,4 +234,6 @@ def figures_table(columns: Mapping[str, LogFigures]) -> str:
     row("takeoff step (m)", [f"{f.max_deviation.get('z', math.nan):.3f}" for f in figs])
     row("ATTITUDE received (Hz)", [f"{f.attitude_rate_hz:.0f}" for f in figs])
     row("steps without a fresh attitude", [f"{f.steps_without_attitude:.0%}" for f in figs])
+    row("yaw over the whole scenario (deg)",
+        [f"{math.degrees(f.max_deviation_whole.get('yaw', math.nan)):.2f}" for f in figs])
     return "\n".join(lines)

@@ -53,6 +53,7 @@ __all__ = [
     "euler_from_quaternion",
     "euler_rates",
     "quaternion_from_euler",
+    "quaternion_from_matrix",
 ]
 
 
@@ -116,6 +117,30 @@ def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float,
             sr * cp * cy - cr * sp * sy,
             cr * sp * cy + sr * cp * sy,
             cr * cp * sy - sr * sp * cy)
+
+
+def quaternion_from_matrix(r: Sequence[Sequence[float]]) -> tuple[float, float, float, float]:
+    """Unit quaternion ``(qw, qx, qy, qz)``, qw ≥ 0, of a body-to-earth rotation matrix (3×3)."""
+    m00, m01, m02 = float(r[0][0]), float(r[0][1]), float(r[0][2])
+    m10, m11, m12 = float(r[1][0]), float(r[1][1]), float(r[1][2])
+    m20, m21, m22 = float(r[2][0]), float(r[2][1]), float(r[2][2])
+    tr = m00 + m11 + m22
+    # Shepperd: divide by the largest of the four candidates
+    if tr > max(m00, m11, m22):
+        s = 2.0 * math.sqrt(1.0 + tr)
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 >= m11 and m00 >= m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 >= m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    sign = 1.0 if q[0] >= 0.0 else -1.0
+    return (sign * q[0] / n, sign * q[1] / n, sign * q[2] / n, sign * q[3] / n)
 
 
 def euler_from_quaternion(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:

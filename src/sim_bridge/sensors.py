@@ -37,7 +37,9 @@ import numpy as np
 
 from companion.config import Config, ConfigError
 
+from .ekf2 import Ekf2
 from .filters import AlphaFilter, LowPass2p
+from .nav_sensors import NavSensorSim, VehicleMagnetometer
 from .physics import QuadrotorPhysics, euler_from_quaternion
 
 __all__ = ["AngularVelocityFilter", "AttitudeSample", "PositionSample", "SensorSuite"]
@@ -104,6 +106,13 @@ def _wrap(a: float) -> float:
 _State = tuple[float, float, float, float, float, float, float, float, float, float, float, float, float]
 
 
+def _matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
+    """Body-to-earth rotation matrix of a unit quaternion."""
+    return np.array([[1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)],
+                     [2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx)],
+                     [2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)]])
+
+
 def _state_of(ph: QuadrotorPhysics) -> _State:
     return (ph.x, ph.y, ph.z, ph.vx, ph.vy, ph.vz, ph.qw, ph.qx, ph.qy, ph.qz, ph.p, ph.q, ph.r)
 
@@ -157,6 +166,10 @@ class AngularVelocityFilter:
         self._dlp = [AlphaFilter(px4.dgyro_cutoff) for _ in range(3)]
         self.rates = (0.0, 0.0, 0.0)
         self.acceleration = (0.0, 0.0, 0.0)
+        #: The latest raw IMU sample (rad/s), what the estimator integrates.
+        self.raw = (0.0, 0.0, 0.0)
+        #: The estimator's gyro bias (rad/s), subtracted from ``rates`` (VehicleAngularVelocity does).
+        self.bias_correction = (0.0, 0.0, 0.0)
         self._prev = [0.0, 0.0, 0.0]
 
     def reset(self, rates: tuple[float, float, float]) -> None:
@@ -179,14 +192,18 @@ class AngularVelocityFilter:
         sd = self.flying_noise if (flying and self.flying_noise is not None) else (self.noise_std,) * 3
         out = [0.0, 0.0, 0.0]
         acc = [0.0, 0.0, 0.0]
+        raw = [0.0, 0.0, 0.0]
         decay, err = self._est_decay, self.estimate_error
+        bc = self.bias_correction
         for i in range(3):
+            raw[i] = true_rates[i] + b[i] + sd[i] * n[i]
             # the estimate integrates the gyro's error, the estimator pulls it back toward the truth
             err[i] = (err[i] + (b[i] + sd[i] * n[i]) * self.dt) * decay
-            w = self._lp[i].apply(true_rates[i] + b[i] + sd[i] * n[i])
+            w = self._lp[i].apply(raw[i])
             acc[i] = self._dlp[i].apply((w - self._prev[i]) * inv_dt, self.dt)
             self._prev[i] = w
-            out[i] = w
+            out[i] = w - bc[i]
+        self.raw = (raw[0], raw[1], raw[2])
         self.rates = (out[0], out[1], out[2])
         self.acceleration = (acc[0], acc[1], acc[2])
 
@@ -217,7 +234,8 @@ class SensorSuite:
         dt = physics.dt
         self.att_delay = round(s.attitude.latency / dt)
         self.pos_delay = round(s.altitude.latency / dt)
-        att_ss, pos_ss, gyro_ss = np.random.SeedSequence(int(seed)).spawn(3)
+        # the first three streams are those of the sensors without an estimator (unchanged by it)
+        att_ss, pos_ss, gyro_ss, *nav_ss = np.random.SeedSequence(int(seed)).spawn(7)
         self._att_rng = np.random.Generator(np.random.PCG64(att_ss))
         self._pos_rng = np.random.Generator(np.random.PCG64(pos_ss))
         self.att_bias = s.attitude.bias.as_tuple()
@@ -227,6 +245,12 @@ class SensorSuite:
         if config.autopilot.rate_loop.type == "px4":
             self.gyro = AngularVelocityFilter(config, np.random.Generator(np.random.PCG64(gyro_ss)))
             self.gyro.reset((physics.p, physics.q, physics.r))
+        #: PX4 EKF2 on SIH's sensors (``sim.estimator``, with PX4's rate controller and IMU), or None.
+        self.estimator: Ekf2 | None = None
+        self._nav: NavSensorSim | None = None
+        self._q_est: tuple[float, float, float, float] | None = None
+        if config.sim.estimator is not None and self.gyro is not None:
+            self._start_estimator(config, nav_ss)
         self._line: deque[_State] | None = None
         self.keep_history(max(self.att_delay, self.pos_delay))
 
@@ -243,6 +267,8 @@ class SensorSuite:
         if g is None:
             return st
         w = g.rates
+        if self._q_est is not None:
+            return (*st[:6], *self._q_est, w[0], w[1], w[2])
         e = g.estimate_error
         if e[0] == 0.0 and e[1] == 0.0 and e[2] == 0.0:
             return (*st[:10], w[0], w[1], w[2])
@@ -256,6 +282,69 @@ class SensorSuite:
         n = 1.0 / math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
         return (*st[:6], ew * n, ex * n, ey * n, ez * n, w[0], w[1], w[2])
 
+    def _start_estimator(self, config: Config, seeds: list[np.random.SeedSequence]) -> None:
+        """EKF2 at the current true attitude, run over ``ground_time`` of the vehicle standing still."""
+        est = config.sim.estimator
+        assert est is not None and self.gyro is not None
+        ph = self.physics
+        g = self.gyro
+        nav = NavSensorSim(est.sensors, seeds[:3], start=-est.ground_time)
+        r = _matrix(ph.qw, ph.qx, ph.qy, ph.qz)
+        self.estimator = Ekf2(est.ekf2, g.dt, r, nav.field, est.sensors.declination,
+                              gravity=config.vehicle.gravity)
+        self._nav = nav
+        self._mag_hub = VehicleMagnetometer(est.sens_mag_rate)
+        self._gravity = np.array([0.0, 0.0, config.vehicle.gravity])
+        self._v_prev = np.array([ph.vx, ph.vy, ph.vz])
+        # Before the simulation starts PX4 has been up for a while: the same vehicle, still, disarmed
+        # on the ground (or hovering where it starts in the air), its gyro with the disarmed noise.
+        rng = np.random.Generator(np.random.PCG64(seeds[3]))
+        n = round(est.ground_time / g.dt)
+        still = -r.T @ self._gravity
+        airborne = not ph.contact
+        sd = g.noise_std
+        for k in range(n):
+            gyro = (np.array(g.bias) + sd * rng.standard_normal(3)).tolist()
+            self._feed(-est.ground_time + (k + 1) * g.dt, gyro, still, r, airborne, airborne,
+                       not airborne, (ph.x, ph.y, ph.z), (0.0, 0.0, 0.0))
+        self._publish_estimate()
+
+    def _feed(self, t: float, gyro: list[float], specific_force: np.ndarray, r: np.ndarray, flying: bool,
+              in_air: bool, at_rest: bool, position: tuple[float, float, float],
+              velocity: tuple[float, float, float]) -> None:
+        """One IMU sample to the estimator, with the magnetometer and GNSS samples due at ``t``."""
+        est, nav = self.estimator, self._nav
+        assert est is not None and nav is not None
+        est.imu(gyro, nav.accel(specific_force, flying), in_air=in_air, at_rest=at_rest)
+        if nav.mag_due(t):
+            m = self._mag_hub.sample(t, nav.magnetometer(r))
+            if m is not None:
+                est.magnetometer(m, at_rest=at_rest)
+        if nav.gnss_due(t):
+            c = nav.cfg
+            pos, vel = nav.gnss(position, velocity)
+            est.gnss(pos, vel, eph=c.gnss_eph, epv=c.gnss_epv, sacc=c.gnss_sacc)
+
+    def _publish_estimate(self) -> None:
+        est, g = self.estimator, self.gyro
+        assert est is not None and g is not None
+        b = est.gyro_bias
+        g.bias_correction = (float(b[0]), float(b[1]), float(b[2]))
+        self._q_est = est.output
+
+    def _estimate(self, flying: bool) -> None:
+        """Feed the IMU sample just taken (and what else is due) to the estimator."""
+        ph, g = self.physics, self.gyro
+        assert g is not None
+        r = _matrix(ph.qw, ph.qx, ph.qy, ph.qz)
+        v = np.array([ph.vx, ph.vy, ph.vz])
+        # the IMU's delta velocity over the sample: the mean acceleration less gravity, body axes
+        specific_force = r.T @ ((v - self._v_prev) / g.dt - self._gravity)
+        self._v_prev = v
+        self._feed(ph.t, list(g.raw), specific_force, r, flying, not ph.contact, ph.resting and not flying,
+                   (ph.x, ph.y, ph.z), (ph.vx, ph.vy, ph.vz))
+        self._publish_estimate()
+
     def reset_gyro(self) -> None:
         """Settle the gyro filters at the current true rates (after the state was set by hand)."""
         if self.gyro is not None:
@@ -268,7 +357,10 @@ class SensorSuite:
         if g is not None and self.physics.steps % g.every == 0:
             ph = self.physics
             w = ph.omega
-            g.sample((ph.p, ph.q, ph.r), w[0] > 0.0 or w[1] > 0.0 or w[2] > 0.0 or w[3] > 0.0)
+            flying = w[0] > 0.0 or w[1] > 0.0 or w[2] > 0.0 or w[3] > 0.0
+            g.sample((ph.p, ph.q, ph.r), flying)
+            if self.estimator is not None:
+                self._estimate(flying)
         if self._line is not None:
             self._line.append(self._state())
 

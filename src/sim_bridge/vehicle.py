@@ -61,8 +61,6 @@ class SimulatedVehicle:
         self.physics = QuadrotorPhysics(config)
         self.physics_dt = self.physics.dt
         self.control = FlightController(config, self.physics_dt)
-        self.sensors = SensorSuite(config, self.physics, self.seed)
-        self._attach_gyro()
         v = config.vehicle
         self.hover_thrust = v.mass * v.gravity / (4.0 * v.thrust_coefficient * v.omega_max ** 2)
         init = config.sim.initial
@@ -71,6 +69,10 @@ class SimulatedVehicle:
             # than dropping with the motors off in the first instant.
             hover = math.sqrt(v.mass * v.gravity / (4.0 * v.thrust_coefficient))
             self.physics.reset(altitude=init.altitude, yaw=init.yaw, omega=[hover] * 4)
+        # the sensors (and an estimator) start from the state the vehicle starts in
+        self.sensors = SensorSuite(config, self.physics, self.seed)
+        self._attach_gyro()
+        if init.altitude > 0.0:
             self.command_hold()
 
     def _attach_gyro(self) -> None:

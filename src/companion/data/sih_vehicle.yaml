@@ -33,10 +33,8 @@ sim:
   physics_rate_hz: 1000
   seed: 0
   sensors:
-    # rad: ATTITUDE's angles are PX4's estimate, the attitude integrated from the gyro PX4 flies on
-    # (SIH's noise), pulled toward the truth in about 1 s (EKF2's corrections; chosen between the 0.5 s
-    # and 2 s flown, which put the companion's roll deviation at 1.9° and 1.6°), plus 0.001 rad of noise
-    attitude: {noise_std: 0.001, bias: 0.0, latency: 0.0, dropout: 0.0, estimate_time_constant: 1.0}
+    # rad: ATTITUDE's angles are PX4's estimate, EKF2's (sim.estimator below), plus 0.001 rad of noise
+    attitude: {noise_std: 0.001, bias: 0.0, latency: 0.0, dropout: 0.0}
     # rad/s per IMU sample, before PX4's gyro filter: SIH's gyro noise, 0.01 disarmed and per axis
     # (0.14, 0.07, 0.03) once armed (ATTITUDE's rates in the hover then show 0.03-0.09 rad/s)
     rates: {noise_std: 0.01, bias: 0.0, flying_noise_std: {roll: 0.14, pitch: 0.07, yaw: 0.03}}
@@ -58,3 +56,41 @@ sim:
     max_body_rate: 50.0
   motor_update_interval: 0.004   # s: SIH steps its motor lag by forward Euler once per 4 ms step
   hover_thrust_param: 0.5        # MPC_THR_HOVER as PX4 SIH ships it; the physics hovers at m·g/(4·5 N) = 0.4905
+  # PX4 EKF2 (v1.16 defaults) on SIH's IMU, magnetometer and GNSS gives ATTITUDE's angles and the gyro
+  # bias PX4's rate controller subtracts (sim_bridge.ekf2, sim_bridge.nav_sensors; docs/simulator.md).
+  estimator:
+    type: ekf2
+    ground_time: 30.0            # s PX4 sat aligned on the ground, disarmed, before the companion came
+    sens_mag_rate: 15.0          # SENS_MAG_RATE, Hz: PX4 averages the magnetometer to this rate for EKF2
+    ekf2:                        # EKF2_* as PX4 v1.16 ships them
+      predict_us: 10000          # EKF2_PREDICT_US: 3 IMU samples of 4 ms per filter step
+      gyr_noise: 0.015           # EKF2_GYR_NOISE, rad/s (SIH's armed gyro is 0.03-0.14 per sample)
+      acc_noise: 0.35            # EKF2_ACC_NOISE, m/s² (SIH's armed accelerometer is 0.5-1.7)
+      gyr_b_noise: 0.001         # EKF2_GYR_B_NOISE, rad/s²
+      acc_b_noise: 0.003         # EKF2_ACC_B_NOISE, m/s³
+      mag_noise: 0.05            # EKF2_MAG_NOISE, gauss
+      mag_e_noise: 0.001         # EKF2_MAG_E_NOISE, gauss/s
+      mag_b_noise: 0.0001        # EKF2_MAG_B_NOISE, gauss/s
+      mag_gate: 3.0              # EKF2_MAG_GATE, SD
+      head_noise: 0.3            # EKF2_HEAD_NOISE, rad: the heading variance after the in-flight reset
+      gps_v_noise: 0.3           # EKF2_GPS_V_NOISE, m/s
+      gps_p_noise: 0.5           # EKF2_GPS_P_NOISE, m
+      gps_v_gate: 5.0            # EKF2_GPS_V_GATE, SD
+      gps_p_gate: 5.0            # EKF2_GPS_P_GATE, SD
+      angerr_init: 0.1           # EKF2_ANGERR_INIT, rad
+      gbias_init: 0.1            # EKF2_GBIAS_INIT, rad/s
+      abias_init: 0.2            # EKF2_ABIAS_INIT, m/s²
+    sensors:                     # what SIH SITL simulates for it
+      accel_noise_std: 0.1       # m/s², sih.cpp, while the rotors are stopped
+      accel_flying_noise_std: [0.5, 1.7, 1.4]   # m/s² x, y, z, sih.cpp, while they give thrust
+      mag_rate_hz: 50.0          # SensorMagSim
+      mag_noise_std: [0.02, 0.02, 0.03]         # gauss, SensorMagSim
+      declination: 0.0593        # rad (3.4°): WMM at SIH's home, SIH_LOC_LAT0 47.397742, SIH_LOC_LON0 8.545594
+      inclination: 1.1153        # rad (63.9°)
+      field_strength: 0.48       # gauss
+      gnss_rate_hz: 8.0          # SensorGpsSim
+      gnss_position_noise: [0.2, 0.2, 0.5]      # m N, E, D, SensorGpsSim
+      gnss_velocity_noise: [0.06, 0.077, 0.158] # m/s N, E, D, SensorGpsSim
+      gnss_eph: 0.9              # m, the accuracies SensorGpsSim reports
+      gnss_epv: 1.78             # m
+      gnss_sacc: 0.4             # m/s
