@@ -373,6 +373,21 @@ def test_message_intervals_take_effect(client: Client) -> None:
         assert sim.stop() == 0
 
 
+def test_a_stream_asked_for_while_time_stands_still_comes_in_the_resent_tick(client: Client) -> None:
+    # A companion starting up asks for its streams while lockstep time stands at 0: the resent tick
+    # carries what a streaming autopilot would send meanwhile (else a stream the t = 0 tick skipped
+    # would never come before the first answer). Armed, a resend is the tick as it was.
+    with SimBridge(client.port, "--lockstep", "--autopilot", "px4_ideal") as sim:
+        assert "LOCAL_POSITION_NED" in client.next_tick().order
+        assert client.command(511, 32, -1).result == ACCEPTED           # LOCAL_POSITION_NED off
+        assert "LOCAL_POSITION_NED" not in client.next_tick(allow_repeat=True).order
+        assert client.command(511, 32, 20000).result == ACCEPTED
+        tick = client.next_tick(allow_repeat=True)
+        assert tick.time_boot_ms == 0 and "LOCAL_POSITION_NED" in tick.order
+        assert tick.msgs["LOCAL_POSITION_NED"].time_boot_ms == 0
+        assert sim.stop() == 0
+
+
 def test_lockstep_fallback_and_resume(client: Client) -> None:
     with SimBridge(client.port, "--lockstep") as sim:
         tick = client.next_tick()

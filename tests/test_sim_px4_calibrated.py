@@ -174,3 +174,23 @@ def test_stream_delivery_is_deterministic_and_tick_times_are_exact():
     a = run()
     assert a == run()
     assert [ms for ms, _ in a[:3]] == [0, 4, 8]
+
+
+def test_a_standing_tick_carries_every_stream_and_leaves_the_run_as_it_is():
+    # The calibrated PX4 skips a stream now and then (its 4 ms grid): a start-up waiting at t = 0 sees
+    # the resent tick, which carries every stream that is on, drawn apart from the sensors' sequences.
+    def ticks(stand: bool):
+        sim = Simulator(_sih(), seed=3)
+        first = sim.sample_tick()
+        standing = sim.standing_tick(first) if stand else None
+        out = []
+        for _ in range(50):
+            sim.advance_period()
+            t = sim.sample_tick()
+            out.append((t.attitude, t.position))
+        return standing, out
+
+    standing, after = ticks(True)
+    assert standing is not None and standing.attitude is not None and standing.position is not None
+    assert standing.send_local_position and standing.time_boot_ms == 0
+    assert ticks(False)[1] == after

@@ -222,6 +222,9 @@ class MavlinkServer:
                         break
                     continue
                 if gate.resend_due(now):
+                    if not armed:
+                        # time stands still, disarmed: resend what an autopilot streaming meanwhile sends
+                        self._bundles = self._encode_tick(self.sim.standing_tick(self._tick))
                     self._send_tick()
                     gate.resent(now)
                     self.counters.tick_resends += 1

@@ -371,16 +371,18 @@ class SensorSuite:
         idx = len(line) - 1 - n
         return line[max(idx, 0)]
 
-    def attitude(self, age: int = 0) -> AttitudeSample | None:
+    def attitude(self, age: int = 0, rng: np.random.Generator | None = None) -> AttitudeSample | None:
         """An ATTITUDE sample, or None if it is dropped.
 
         Parameters
         ----------
         age : int
             Physics steps in the past the sample was taken (0: now); on top of the configured latency.
+        rng : numpy.random.Generator, optional
+            Draw the noise from this generator instead of the sensor's own (leaves its sequence as it is).
         """
         c = self.cfg
-        rng = self._att_rng
+        rng = self._att_rng if rng is None else rng
         u = rng.random()
         n = rng.standard_normal(6).tolist()  # Python floats: the same values, cheaper arithmetic
         if u < c.attitude.dropout:
@@ -402,10 +404,10 @@ class SensorSuite:
             st[12] + gb[2] + sg * n[5],
         )
 
-    def position(self, age: int = 0) -> PositionSample | None:
-        """A position/altitude sample, or None if it is dropped (``age`` as for :meth:`attitude`)."""
+    def position(self, age: int = 0, rng: np.random.Generator | None = None) -> PositionSample | None:
+        """A position/altitude sample, or None if it is dropped (``age`` and ``rng`` as for :meth:`attitude`)."""
         c = self.cfg.altitude
-        rng = self._pos_rng
+        rng = self._pos_rng if rng is None else rng
         u = rng.random()
         n = rng.standard_normal(3).tolist()
         if u < c.dropout:

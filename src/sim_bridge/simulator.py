@@ -19,6 +19,7 @@ whole number of milliseconds and of physics steps, so tick times are exact milli
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -59,6 +60,9 @@ CMD_COMPONENT_ARM_DISARM = 400
 CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+
+#: Draws at most for a standing tick's missing sample (past dropouts).
+STANDING_DRAWS = 20
 
 #: Longest control period (ATTITUDE interval) accepted, µs: a tick every second at least.
 MAX_CONTROL_PERIOD_US = 1_000_000
@@ -224,6 +228,10 @@ class Simulator:
                                   str(exc)) from None
             self._keep_history()
         self.heartbeat_interval = 1.0 / ap.stream_rates.heartbeat   # wall seconds
+        # standing_tick's samples (for one tick) and their generator, apart from the sensors' own
+        self._standing: tuple[Tick, Any, Any] | None = None
+        standing_seed = int(getattr(vehicle, "seed", config.sim.seed if seed is None else seed))
+        self._standing_rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(standing_seed).spawn(5)[4]))
         self.on_period_change: Callable[[float], None] | None = None
         if not self.landed:
             # Configured to start in the air (sim.initial.altitude > 0): hold rather than drop.
@@ -306,6 +314,29 @@ class Simulator:
         return Tick(t=t, time_boot_ms=self.time_boot_ms, attitude=attitude, position=position,
                     send_local_position=send_lp, send_altitude=send_alt, send_global_position=send_gp,
                     landed_state=self.autopilot.landed_state(self.landed), truth=row, earlier_attitudes=earlier)
+
+    def standing_tick(self, tick: Tick) -> Tick:
+        """``tick`` as resent while time stands still, disarmed, waiting for an answer.
+
+        A real autopilot streams all the while a companion starts up; in lockstep time stands still
+        until the next answer (at 0 before the first flight, or where a flight ended), so one tick is
+        all a companion sees then. Resent, it carries every stream that is on now (one asked for since
+        it was first sent included), whatever its first send skipped. Missing samples are drawn once
+        per tick from a generator of their own, so the sensors' sequences, and the run, stay the same.
+        """
+        if self._standing is None or self._standing[0] is not tick:
+            v = self.vehicle.sensors
+            attitude, position = tick.attitude, tick.position
+            for _ in range(STANDING_DRAWS):   # past a dropout: a streaming autopilot sends the next one
+                attitude = attitude or v.attitude(rng=self._standing_rng)
+                position = position or v.position(rng=self._standing_rng)
+            self._standing = (tick, attitude, position)
+        _, attitude, position = self._standing
+        on = {mid for mid, stream in self.streams.items() if stream.interval is not None}
+        return dataclasses.replace(
+            tick, attitude=attitude, position=position, earlier_attitudes=[],
+            send_local_position=MSG_LOCAL_POSITION_NED in on, send_altitude=MSG_ALTITUDE in on,
+            send_global_position=MSG_GLOBAL_POSITION_INT in on)
 
     def _scheduled_samples(self) -> tuple[Any, list[Any], Any, bool, bool, bool]:
         """The period's samples as the stream scheduler sends them.
