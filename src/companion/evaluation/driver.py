@@ -184,6 +184,8 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
     output = c.output
     if output == "rates":
         law.hover_thrust = float32(sim.hover_thrust)  # MPC_THR_HOVER, as PARAM_VALUE carries it
+    # as Flight: the HGO law's rates output previews the scenario's command one delay ahead per axis
+    preview = c.rate_loop_model.preview and output == "rates" and hasattr(law, "preview_horizons")
     env = c.envelope
     duration = scenario.duration
     omega_max = sim_config.vehicle.omega_max
@@ -279,7 +281,12 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
                 outcome, reason = "envelope", f"measured tilt {tilt:.1f} deg beyond the envelope at t={t:.3f} s"
                 sim.command(CMD_DO_SET_MODE, (1, 4, 3))  # hold, as the runtime asks
                 break
-        out = law.step(Measurement(att, z, body_rates), cmd, dt, active)
+        ahead = None
+        if preview and flying:
+            assert t0 is not None
+            ahead = tuple(scenario.command_at(t - t0 + h, yaw0, z0)[i] for i, h in enumerate(law.preview_horizons))
+        out = (law.step(Measurement(att, z, body_rates), cmd, dt, active) if ahead is None
+               else law.step(Measurement(att, z, body_rates), cmd, dt, active, command_ahead=ahead))
         # -- send (as Flight._control / _send)
         if output == "motors":
             values = tuple(out.motors.tolist()) if out.motors is not None else (0.0,) * 4
