@@ -68,7 +68,9 @@ def todays_formula() -> list[str]:
     they are set so; where it has not, today's formula is the only one.
     """
     ctl = load_config(None).controller
-    flags: list[str] = []
+    # the rate-loop model bundled then (the idealized PX4's, fitted on this simulator)
+    flags: list[str] = ["--set", "controller.rate_loop_model.gain={roll: 30.3, pitch: 30.3, yaw: 21.4}",
+                        "--set", "controller.rate_loop_model.delay={roll: 0.0195, pitch: 0.0195, yaw: 0.0013}"]
     model = ctl.rate_loop_model
     if hasattr(model, "compensation"):
         flags += ["--set", "controller.rate_loop_model.compensation=effective_gain"]

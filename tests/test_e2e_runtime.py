@@ -108,6 +108,19 @@ PATIENT_COMPANION = ("--set", "controller.link.link_loss_timeout=10")
 #: The rates-output figures of these tests are judged on the idealized PX4 (issues 7 and 11: "today
 #: 0.41°"); the calibrated PX4 (the default) is judged against the real one in tests/test_real_px4_flight.py.
 IDEAL_PX4 = ("--autopilot", "px4_ideal")
+#: The idealized PX4's loop as the companion models it (benchmarks/identify_rate_loop.py --autopilot
+#: px4_ideal; the bundled model is the calibrated PX4's on the paper's vehicle).
+IDEAL_GAIN = {"roll": 30.3, "pitch": 30.3, "yaw": 21.4}
+IDEAL_DELAY = {"roll": 0.0195, "pitch": 0.0195, "yaw": 0.0013}
+
+
+def ideal_model(gain: float = 1.0, delay: float = 1.0) -> tuple[str, ...]:
+    """``companion run`` flags: the idealized PX4's rate-loop model, its gains and delays scaled."""
+    def mapping(values: dict[str, float], factor: float) -> str:
+        return "{" + ", ".join(f"{axis}: {v * factor!r}" for axis, v in values.items()) + "}"
+
+    return ("--set", f"controller.rate_loop_model.gain={mapping(IDEAL_GAIN, gain)}",
+            "--set", f"controller.rate_loop_model.delay={mapping(IDEAL_DELAY, delay)}")
 
 
 def fly(directory: Path, name: str, output: str, *extra: str) -> Flown:
@@ -118,7 +131,8 @@ def fly(directory: Path, name: str, output: str, *extra: str) -> Flown:
     sim = spawn(sim_cmd(port, truth, *PATIENT_SIM, *(IDEAL_PX4 if output == "rates" else ())))
     try:
         start = time.monotonic()
-        comp = subprocess.run(companion_cmd(port, output, log, *PATIENT_COMPANION, *extra), env=ENV,
+        model = ideal_model() if output == "rates" else ()
+        comp = subprocess.run(companion_cmd(port, output, log, *PATIENT_COMPANION, *model, *extra), env=ENV,
                               capture_output=True, text=True, timeout=GUARD)
         wall = time.monotonic() - start
     finally:
@@ -149,17 +163,14 @@ def flights(tmp_path_factory):
     # the companion's model of the rate loop wrong by these factors (issue 7): gain ×0.7, ×1.3, delay ×0, ×2
     scale = {"rates_k07": ("gain", 0.7), "rates_k13": ("gain", 1.3), "rates_d0": ("delay", 0.0),
              "rates_d2": ("delay", 2.0)}
-    model = load_config(None).controller.rate_loop_model
 
     def get(name: str) -> Flown:
         if name not in cache:
             output = "motors" if name.startswith("motors") else "rates"
-            extra: list[str] = []
+            extra: tuple[str, ...] = ()
             if name in scale:
                 key, factor = scale[name]
-                for axis in ("roll", "pitch", "yaw"):
-                    extra += ["--set", f"controller.rate_loop_model.{key}.{axis}="
-                                       f"{getattr(getattr(model, key), axis) * factor!r}"]
+                extra = ideal_model(**{key: factor})   # after fly()'s own, so it wins
             cache[name] = fly(directory, name, output, *extra)
         return cache[name]
 
@@ -554,8 +565,8 @@ def test_comparison_laws_fly_over_mavlink(tmp_path, law):
     sim = spawn(sim_cmd(port, truth, *PATIENT_SIM, *IDEAL_PX4))
     try:
         comp = subprocess.run(companion_cmd(port, "rates", log, "--duration", "14", "--set", f"controller.law={law}",
-                                            *PATIENT_COMPANION), env=ENV, capture_output=True, text=True,
-                              timeout=GUARD)
+                                            *PATIENT_COMPANION, *ideal_model()),
+                              env=ENV, capture_output=True, text=True, timeout=GUARD)
     finally:
         stop(sim)
     assert comp.returncode == 0, comp.stderr

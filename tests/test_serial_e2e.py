@@ -31,6 +31,7 @@ from test_e2e_runtime import (
     PATIENT_SIM,
     Flown,
     check_bounds,
+    ideal_model,
     report,
     spawn,
     stop,
@@ -54,7 +55,7 @@ def fly_serial(directory: Path, output: str, baud: int = BAUD, *extra: str) -> t
             start = time.monotonic()
             comp = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--connect", f"{companion_end},{baud}",
                                    "--arm", "--output", output, "--log", str(log), "--quiet",
-                                   *PATIENT_COMPANION, *extra],
+                                   *PATIENT_COMPANION, *(ideal_model() if output == "rates" else ()), *extra],
                                   env=ENV, capture_output=True, text=True, timeout=GUARD)
             wall = time.monotonic() - start
         finally:

@@ -53,13 +53,15 @@ controller:
   law: hgo
   finite_difference:
     corner: 30.0                 # rad/s, first-order low-pass on the differenced angles (HGO poles' order)
-  # The controller's model of the autopilot's rate loop, ω̇ = k·(ω_sp(t − delay) − ω):
-  # first-order gain and delay fitted to a step test of the simulator's default PID.
-  # Measured by benchmarks/identify_rate_loop.py (0.5 rad/s steps): fit rms 3.8 % of the step on
-  # roll/pitch (the motor lag makes most of the delay), 1.9 % on yaw.
+  # The controller's model of the autopilot's rate loop, ω̇ = k·(ω_sp(t − delay) − ω): first-order
+  # gain and delay of PX4 v1.16's rate controller (its default gains and filters) on this vehicle, as
+  # the simulator's calibrated PX4 answers 0.25–1 rad/s steps (`python benchmarks/identify_rate_loop.py
+  # --noise-free`: fit rms 4 % of the step on roll/pitch, 10 % on yaw, whose response is second order).
+  # Another vehicle or autopilot has another loop: identify it (`companion identify`). The idealized
+  # PX4 (`sim-bridge --autopilot px4_ideal`) is 30.3/30.3/21.4 1/s, 19.5/19.5/1.3 ms.
   rate_loop_model:
-    gain: {roll: 30.3, pitch: 30.3, yaw: 21.4}        # 1/s
-    delay: {roll: 0.0195, pitch: 0.0195, yaw: 0.0013} # s
+    gain: {roll: 40.4, pitch: 40.4, yaw: 6.65}        # 1/s
+    delay: {roll: 0.0195, pitch: 0.0195, yaw: 0.112}  # s
     # effective_gain: setpoint = rate + acceleration·(1/k + delay), the delay counted as lag (the
     # formula flown before, and on the real PX4 of issue 11); smith: the law on the state predicted one
     # delay ahead from the setpoints already sent (docs/design.md). A mapping {roll, pitch, yaw} sets
