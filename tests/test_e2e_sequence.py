@@ -41,13 +41,22 @@ def sim_config(tmp_path, edit) -> str:
     return str(path)
 
 
-def flight(tmp_path, output: str, *extra: str, sim_extra: tuple[str, ...] = (), preexec=None):
+def logged_rows(truth) -> int:
+    return truth.read_text().count("\n") if truth.exists() else 0
+
+
+def flight(tmp_path, output: str, *extra: str, sim_extra: tuple[str, ...] = (), preexec=None, linger: int = 0):
+    """One flight; ``linger`` rows: let the simulator log that many more after the companion's exit (it
+    is frozen in lockstep until its real-time fallback, and flushes its truth log every 250 rows)."""
     port = free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
     sim = spawn(sim_cmd(port, truth, *sim_extra))
     try:
         comp = subprocess.run(companion_cmd(port, output, log, *extra), env=ENV, capture_output=True, text=True,
                               timeout=GUARD, preexec_fn=preexec)
+        wanted, deadline = logged_rows(truth) + linger, time.monotonic() + GUARD
+        while linger and logged_rows(truth) < wanted and sim.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
     finally:
         stop(sim)
     summary = json.loads(log_paths(log)[2].read_text())
@@ -148,7 +157,7 @@ def test_attitude_under_min_sample_rate_holds_with_3_and_a_slow_stream_is_asked_
     assert sum("asking for it again" in e for e in summary["events"]) >= 1
     starved, summary, _, truth = flight(tmp_path, "motors", "--duration", "6",
                                         "--set", "controller.link.min_sample_rate=120",
-                                        sim_extra=("--config", sim_config(tmp_path, dropout(0.6))))
+                                        sim_extra=("--config", sim_config(tmp_path, dropout(0.6))), linger=300)
     assert starved.returncode == 3, starved.stderr
     assert "under controller.link.min_sample_rate (120 Hz)" in summary["exit_reason"]
     assert read_csv(truth)["mode"][-1] == "AUTO.LOITER"
