@@ -436,3 +436,38 @@ def test_incoming_samples_are_measured_for_a_bench_check(pair):
         sender.join(5)
     assert ok.status == PASS and "ATTITUDE at 100.0 Hz (asked 100)" in ok.detail and "jitter p99" in ok.detail
     assert slow.status == WARN and "(asked 250)" in slow.detail
+
+
+@pytest.mark.parametrize("vehicle_key, words", [(None, "the vehicle does not sign its frames"),
+                                                (bytes([7]) * 32, "the vehicle signs with another key")])
+def test_a_companion_with_a_key_says_why_it_hears_no_vehicle(vehicle_key, words):
+    """Issue 8: with --signing-key facing a vehicle that does not sign (or signs otherwise), not only
+    "no vehicle heartbeat": the frames signing refused, counted, and what that means."""
+    import threading
+
+    from companion.runtime.session import Session
+    from companion.runtime.startup import FAIL, await_heartbeat
+    from companion.runtime.telemetry import Telemetry
+
+    port = free_udp_port()
+    link = MavLink(f"udpin:127.0.0.1:{port}", LinkIds(), signing_key=bytes(range(32)))
+    link.open()
+    vehicle = Vehicle(port, key=vehicle_key)
+    stop = threading.Event()
+
+    def beat() -> None:
+        while not stop.is_set():
+            vehicle.heartbeat()
+            time.sleep(0.05)
+
+    sender = threading.Thread(target=beat, daemon=True)
+    sender.start()
+    try:
+        check = await_heartbeat(Session(link, Telemetry()), link.url, 0.5)
+    finally:
+        stop.set()
+        sender.join(5)
+        link.close()
+        vehicle.close()
+    assert check.status == FAIL and check.detail.startswith("no vehicle heartbeat on ")
+    assert "frames refused by signing" in check.detail and words in check.detail

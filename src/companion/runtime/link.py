@@ -48,6 +48,10 @@ MAV_RESULT_NAMES = {
 }
 
 
+UNSIGNED = "unsigned"                                 # kinds of frames refused by signing
+SIGNED_ELSEWHERE = "signed with another key or replayed"
+
+
 class LinkError(RuntimeError):
     """The link could not be opened (port busy, bad address, device missing)."""
 
@@ -229,7 +233,9 @@ class MavLink:
         self._own_src = (ids.system_id, ids.component_id)
         self.vehicle_address: tuple[str, int] | None = None  # UDP: the pinned address of the vehicle
         self._foreign_warned: set[tuple[str, int]] = set()
-        self._rejected_said: set[str] = set()
+        # frames refused by signing, by kind ("unsigned", "signed with another key or replayed"): a
+        # companion with a key that hears only these says why it hears no vehicle
+        self.signature_refusals: dict[str, int] = {}
         # one line for people (a foreign address, once each); an EVENT from the vehicle
         self.on_notice: Callable[[str], None] | None = None
         self.on_event: Callable[[VehicleEvent], None] | None = None
@@ -404,14 +410,13 @@ class MavLink:
                                "(a second vehicle or simulator on this port?)")
         return False
 
-    def _say_rejected(self, msg: Any, addr: tuple[str, int] | None) -> None:
-        """The first frame refused by signing, of each kind (unsigned, wrongly signed), said once."""
-        buf = bytes(getattr(msg, "data", b"") or b"")
-        kind = "signed with another key or replayed" if len(buf) > 2 and buf[0] == 0xFD and buf[2] & 1 \
-            else "unsigned"
-        if kind in self._rejected_said:
+    def _say_rejected(self, buf: bytes, addr: tuple[str, int] | None) -> None:
+        """Count a frame refused by signing by its kind (unsigned, wrongly signed); the first of each is said."""
+        kind = SIGNED_ELSEWHERE if len(buf) > 2 and buf[0] == 0xFD and buf[2] & 1 else UNSIGNED
+        seen = self.signature_refusals.get(kind, 0)
+        self.signature_refusals[kind] = seen + 1
+        if seen:
             return
-        self._rejected_said.add(kind)
         if self.on_notice is not None:
             where = f" from {addr[0]}:{addr[1]}" if addr is not None else ""
             self.on_notice(f"warning: a frame {kind}{where} refused by signing (counted in rx_bad_signature; "
@@ -423,7 +428,7 @@ class MavLink:
         if kind == "BAD_DATA":
             if "signature" in str(getattr(msg, "reason", "")).lower():
                 c.rx_bad_signature += 1
-                self._say_rejected(msg, addr)
+                self._say_rejected(bytes(getattr(msg, "data", b"") or b""), addr)
             else:
                 c.rx_bad += 1
             return
@@ -476,6 +481,7 @@ class MavLink:
         if self.signing_key is not None and not (
                 signed and self.conn.mav.check_signature(bytearray(buf), src[0], src[1])):
             c.rx_bad_signature += 1
+            self._say_rejected(buf, addr)
             return
         if not self._from_vehicle_address(addr):
             return

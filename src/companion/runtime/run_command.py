@@ -99,11 +99,7 @@ def build_flight(args: argparse.Namespace, printer: Any = None) -> Flight:
     for warning in validate(cfg):  # singular mixer or unstable sampled loop raise ConfigError
         print(f"companion run: warning: {warning}", file=sys.stderr)
     c = cfg.controller
-    rate = c.loop_rate_hz
-    if abs(1e6 / rate - round(1e6 / rate)) > 1e-6:
-        raise ConfigError("command line" if args.rate is not None else cfg.source,
-                          "--rate" if args.rate is not None else "controller.loop_rate_hz",
-                          f"{rate:g} Hz is not a whole number of microseconds per period")
+    rate = c.loop_rate_hz  # a whole number of ms per period: validate() above refuses any other
     scenario = load_scenario(args.scenario)
     key = read_signing_key(args.signing_key) if args.signing_key else None
     settings = RunSettings(
@@ -130,12 +126,16 @@ def format_summary(result: FlightResult) -> str:
     lines = [f"exit {result.code}: {result.reason}"]
     ch = s.get("channels", {})
     if any(v.get("max_meas_deviation") is not None for v in ch.values()):
-        lines.append(f"{'channel':8s} {'max |meas-ref|':>15s} {'rms':>10s}   (rad, z in m)")
+        # one unit per quantity, as the demo's table: angles in deg, z in m (the summary keeps rad)
+        lines.append(f"{'channel':8s} {'max |meas-ref|':>15s} {'rms':>11s}")
         for name, v in ch.items():
             mx, rms = v.get("max_meas_deviation"), v.get("rms_meas_deviation")
             if mx is None:
                 continue
-            lines.append(f"{name:8s} {mx:15.5f} {rms:10.5f}")
+            if name == "z":
+                lines.append(f"{name:8s} {mx:13.4f} m  {rms:9.4f} m")
+            else:
+                lines.append(f"{name:8s} {math.degrees(mx):11.3f} deg {math.degrees(rms):9.3f} deg")
     loop = s.get("loop", {})
     if loop:
         comp = loop.get("compute", {})

@@ -21,7 +21,7 @@ from companion.runtime.autopilots import (
     dialect_for_heartbeat,
     dialect_named,
 )
-from companion.runtime.link import CommandTransaction, LinkError
+from companion.runtime.link import SIGNED_ELSEWHERE, UNSIGNED, CommandTransaction, LinkError, MavLink
 from companion.runtime.session import Session
 from companion.runtime.telemetry import ALTITUDE_MESSAGE_IDS, ALTITUDE_MESSAGES
 
@@ -76,8 +76,23 @@ def await_heartbeat(session: Session, url: str, timeout: float) -> Check:
         return session.tel.heartbeats > 0
 
     if not session.wait(have_heartbeat, timeout):
-        return Check("heartbeat", FAIL, f"no vehicle heartbeat on {url} within {timeout:g} s")
+        return Check("heartbeat", FAIL, f"no vehicle heartbeat on {url} within {timeout:g} s"
+                     + _signing_refusal_text(session.link))
     return Check("heartbeat", PASS, "vehicle heartbeat received")
+
+
+def _signing_refusal_text(link: MavLink) -> str:
+    """Why a companion with a key heard no vehicle: the frames signing refused, in words ('' if none)."""
+    refused = link.signature_refusals
+    if not refused:
+        return ""
+    parts = [f"{n} {kind}" for kind, n in refused.items()]
+    text = f"; {' and '.join(parts)} frame{'s' if sum(refused.values()) > 1 else ''} refused by signing ("
+    if UNSIGNED in refused and SIGNED_ELSEWHERE not in refused:
+        return text + "the vehicle does not sign its frames: give it the same key, or run without --signing-key)"
+    if SIGNED_ELSEWHERE in refused and UNSIGNED not in refused:
+        return text + "the vehicle signs with another key: the key files differ)"
+    return text + "check the key on both sides)"
 
 
 def identify_autopilot(session: Session, requested: str) -> tuple[Check, AutopilotDialect | None]:
