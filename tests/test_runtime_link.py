@@ -406,6 +406,47 @@ def test_serial_link_over_a_pseudo_terminal():
         os.close(slave)
 
 
+def test_a_byte_stream_is_decoded_whole_across_reads_cut_anywhere():
+    """Serial: the fast path takes the leading hot frames of what a read returns, pymavlink the rest
+    (other messages, garbage, a frame cut short until its bytes come), in order, every frame once."""
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    link = MavLink(f"{os.ttyname(slave)},921600", LinkIds())
+    try:
+        link.open()
+        enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+        frames = [enc.attitude_encode(4, 0.1, 0, 0, 0, 0, 0).pack(enc),
+                  enc.statustext_encode(6, b"hello").pack(enc),
+                  enc.attitude_encode(8, 0.2, 0, 0, 0, 0, 0).pack(enc),
+                  b"\x00garbage",
+                  enc.local_position_ned_encode(8, 0, 0, -2.0, 0, 0, 0).pack(enc),
+                  enc.system_time_encode(0, 8).pack(enc),
+                  enc.attitude_encode(12, 0.3, 0, 0, 0, 0, 0).pack(enc)]
+        stream = b"".join(frames)
+        got: list = []
+        for cut in (5, 40, 41, 77, len(stream) - 3, len(stream)):  # write the stream in pieces
+            os.write(master, stream[:cut])
+            stream = stream[cut:]
+            time.sleep(0.01)
+            link.wait_readable(0.1)
+            got += link.receive()
+        end = time.monotonic() + GUARD
+        while len(got) < 6 and time.monotonic() < end:
+            link.wait_readable(0.05)
+            got += link.receive()
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)
+    kinds = [m.get_type() for m in got]
+    assert kinds == ["ATTITUDE", "STATUSTEXT", "ATTITUDE", "LOCAL_POSITION_NED", "SYSTEM_TIME", "ATTITUDE"]
+    assert [m.roll for m in got if m.get_type() == "ATTITUDE"] == [pytest.approx(0.1), pytest.approx(0.2),
+                                                                   pytest.approx(0.3)]
+    assert link.counters.rx_messages == 6 and link.counters.rx_bad >= 1
+
+
 def test_incoming_samples_are_measured_for_a_bench_check(pair):
     """The start-up step a preflight shows: ATTITUDE's rate, gaps and delay jitter, from real datagrams."""
     import threading

@@ -1,6 +1,7 @@
 """Decoding frames without pymavlink's per-frame work: the hot tick messages, and EVENT (#410).
 
-Fast path for the messages every tick brings (DESIGN §3): see :func:`fast_decode_all`. EVENT is not
+Fast path for the messages every tick brings (DESIGN §3): see :func:`fast_decode_all` (a datagram)
+and :func:`fast_decode_stream` (the bytes a serial or TCP read returned). EVENT is not
 in the ``common`` dialect pymavlink ships here, which hands it over as an unknown message with neither
 its CRC nor its signature checked: :func:`decode_event` checks the CRC and unpacks it.
 """
@@ -90,6 +91,28 @@ def fast_decode_all(data: bytes) -> list[Any] | None:
         out.append(m)
         i = end
     return out
+
+
+def fast_decode_stream(data: bytes) -> tuple[list[Any], int]:
+    """The leading whole hot-message frames of a byte stream (serial, TCP), and the bytes they took.
+
+    Decoding stops at the first frame that is not one (another message, a signed frame, a bad CRC,
+    garbage) and at a frame cut short: the rest, from the returned offset, is for pymavlink's parser,
+    which keeps a partial frame until its remaining bytes arrive.
+    """
+    out: list[Any] = []
+    n = len(data)
+    i = 0
+    while n - i >= 12 and data[i] == 0xFD:
+        end = i + data[i + 1] + 12
+        if end > n:
+            break
+        m = _fast_decode(data[i:end])
+        if m is None:
+            break
+        out.append(m)
+        i = end
+    return out, i
 
 
 def decode_event(buf: bytes, head: int, plen: int) -> VehicleEvent | None:

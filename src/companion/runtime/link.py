@@ -35,7 +35,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from companion.config import ConfigError
 from companion.runtime.connection import Endpoint, parse_connect
-from companion.runtime.frames import EVENT_MSG_ID, VehicleEvent, decode_event, fast_decode_all
+from companion.runtime.frames import (
+    EVENT_MSG_ID,
+    VehicleEvent,
+    decode_event,
+    fast_decode_all,
+    fast_decode_stream,
+)
 
 MAV_RESULT_NAMES = {
     mavlink.MAV_RESULT_ACCEPTED: "ACCEPTED",
@@ -229,6 +235,7 @@ class MavLink:
         self._last_heartbeat_sent = -1e9
         self.last_rx = None  # monotonic time of the last accepted vehicle message
         self._is_udp = self.endpoint.is_udp
+        self.fast_path = True   # decode the hot tick messages ourselves (frames.py); False: pymavlink only
         self._vehicle_src = (ids.vehicle_system_id, ids.vehicle_component_id)
         self._own_src = (ids.system_id, ids.component_id)
         self.vehicle_address: tuple[str, int] | None = None  # UDP: the pinned address of the vehicle
@@ -340,8 +347,9 @@ class MavLink:
         if conn is None:
             return out
         mav = conn.mav
-        # the fast path needs whole datagrams and no signing (signed frames must be checked)
-        fast = self._is_udp and self.signing_key is None and mav.buf_len() == 0
+        # the fast path needs no signing (signed frames must be checked); on UDP whole datagrams, on a
+        # byte stream (serial, TCP) a parser holding no partial frame
+        fast = self.signing_key is None and self.fast_path
         sock = conn.port if self._is_udp else None
         addr: tuple[str, int] | None = None
         for _ in range(max_datagrams):
@@ -350,19 +358,27 @@ class MavLink:
                     # recvfrom ourselves: pymavlink's recv would add every sender to its answer list
                     data, addr = sock.recvfrom(65535)
                 else:
-                    data = conn.recv(4096)
+                    data = conn.recv(4096)  # everything waiting (pyserial and sockets read what is there)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
                 break
             if not data:
                 break
-            if fast:
-                msgs = fast_decode_all(data)
-                if msgs is not None:
+            if fast and mav.buf_len() == 0:
+                if sock is not None:
+                    msgs = fast_decode_all(data)
+                    if msgs is not None:
+                        for msg in msgs:
+                            self._accept(msg, out, addr)
+                        continue
+                else:
+                    msgs, used = fast_decode_stream(data)
                     for msg in msgs:
                         self._accept(msg, out, addr)
-                    continue
+                    if used == len(data):
+                        continue
+                    data = data[used:]
             try:
                 msg = mav.parse_char(data)
                 while msg is not None:

@@ -1,0 +1,96 @@
+"""What taking in one tick costs the companion's link, per transport, with and without its fast path.
+
+A tick as sim-bridge sends it (ATTITUDE, LOCAL_POSITION_NED, EXTENDED_SYS_STATE, SYSTEM_TIME in one
+write) goes into a real pseudo-terminal (the companion's end opened as a serial device through
+pyserial, as /dev/ttyAMA0 would be) or a real UDP socket, and ``MavLink.receive()`` takes it in: read,
+parse, filter, count. Timed per tick (µs, median and p99) over ``--ticks`` ticks, with the link's fast
+path (frames.py: the hot messages decoded with one struct unpack each) and with pymavlink's parser only.
+Prints a table; never a test.
+
+Run: ``python benchmarks/bench_link_receive.py [--ticks N]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import socket
+import statistics
+import time
+import tty
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink
+
+from companion.runtime.link import LinkIds, MavLink
+
+
+def tick_bytes(packer: mavlink.MAVLink, k: int) -> bytes:
+    """One tick's frames, packed as the vehicle (1/1) sends them."""
+    ms = 4 * k
+    msgs = (mavlink.MAVLink_attitude_message(ms, 0.01, -0.02, 0.3, 0.001, 0.002, 0.003),
+            mavlink.MAVLink_local_position_ned_message(ms, 0.1, 0.2, -2.0, 0.0, 0.0, 0.01),
+            mavlink.MAVLink_extended_sys_state_message(0, 2),
+            mavlink.MAVLink_system_time_message(1_700_000_000_000_000 + ms * 1000, ms))
+    return b"".join(m.pack(packer) for m in msgs)
+
+
+def measure(transport: str, fast: bool, ticks: int) -> list[float]:
+    """Per-tick receive times (µs) over ``transport`` (serial or udp)."""
+    packer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    if transport == "serial":
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        link = MavLink(f"{os.ttyname(slave)},921600", LinkIds())
+        link.open()
+
+        def send(data: bytes) -> None:
+            os.write(master, data)
+    else:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.bind(("127.0.0.1", 0))
+            port = probe.getsockname()[1]
+        link = MavLink(f"udpin:127.0.0.1:{port}", LinkIds())
+        link.open()
+        sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+        def send(data: bytes) -> None:
+            sender.sendto(data, ("127.0.0.1", port))
+    link.fast_path = fast
+    times = []
+    try:
+        for k in range(ticks):
+            send(tick_bytes(packer, k))
+            link.wait_readable(0.1)
+            time.sleep(0.0002)  # the whole tick is there (a pty may hand over a write in pieces)
+            t0 = time.perf_counter_ns()
+            got = link.receive()
+            times.append((time.perf_counter_ns() - t0) / 1000.0)
+            if len(got) != 4:
+                raise RuntimeError(f"{transport}: tick {k} gave {len(got)} messages")
+    finally:
+        link.close()
+        if transport == "serial":
+            os.close(master)
+            os.close(slave)
+        else:
+            sender.close()
+    return times
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--ticks", type=int, default=5000, help="ticks per row (default 5000)")
+    args = ap.parse_args(argv)
+    print(f"{'transport':<10} {'decoding':<22} {'ticks':>6} {'median µs':>10} {'p99 µs':>8}")
+    for transport in ("serial", "udp"):
+        for fast in (False, True):
+            s = sorted(measure(transport, fast, args.ticks))
+            p99 = s[min(len(s) - 1, round(0.99 * len(s)) - 1)]
+            label = "fast path + pymavlink" if fast else "pymavlink only"
+            print(f"{transport:<10} {label:<22} {len(s):>6} {statistics.median(s):>10.1f} {p99:>8.1f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
