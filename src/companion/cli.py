@@ -18,6 +18,9 @@ from companion.config import ConfigError
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "design": ("companion.design_report", "print the controller and observer design for a configuration"),
     "run": ("companion.runtime.run_command", "fly the vehicle over MAVLink with the HGO controller"),
+    "preflight": ("companion.runtime.preflight_command",
+                  "check everything short of arming on the bench: link, vehicle, streams, parameters, timing, "
+                  "step cost (read only)"),
     "demo": ("companion.runtime.demo_command",
              "launch the simulator and fly a scenario (the bundled one by default) in lockstep, "
              "with metrics and plots"),

@@ -290,6 +290,13 @@ class StreamDelivery:
     main_loop_delay: float = _nonnegative()
 
 
+#: autopilot.stream_rates' names of the streams SET_MESSAGE_INTERVAL sets (autopilot.denied_streams)
+StreamName = Literal["attitude", "local_position_ned", "altitude", "global_position_int"]
+#: The parameters the simulated autopilot reports (autopilot.missing_params)
+SimParamName = Literal["MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_LAND", "MPC_LAND_SPEED",
+                       "SIM_MOTOR_SP"]
+
+
 @dataclass(frozen=True)
 class AutopilotConfig:
     """The flight controller the simulator plays (PX4-like by default)."""
@@ -307,6 +314,10 @@ class AutopilotConfig:
     stabilizer: StabilizerConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     setpoint_source: SourceId | None = None
     stream_delivery: StreamDelivery | None = None
+    # Bench-check rehearsals (`companion preflight`): streams whose SET_MESSAGE_INTERVAL is DENIED, and
+    # parameters the autopilot does not have (never reported, never answered).
+    denied_streams: tuple[StreamName, ...] = ()
+    missing_params: tuple[SimParamName, ...] = ()
 
 
 # --------------------------------------------------------------------------- controller

@@ -442,9 +442,12 @@ class MavlinkServer:
 
     def _param_table(self) -> list[tuple[str, float]]:
         ap = self.sim.config.autopilot
-        return [("MPC_THR_HOVER", self.sim.hover_thrust), ("COM_OF_LOSS_T", ap.offboard_loss_timeout),
-                ("COM_DISARM_LAND", ap.land_disarm_delay), ("MPC_LAND_SPEED", ap.land_speed),
-                ("SIM_MOTOR_SP", 1.0)]  # 1: takes HIL_ACTUATOR_CONTROLS (a real PX4 has no such parameter)
+        table = [("MPC_THR_HOVER", self.sim.hover_thrust), ("COM_OF_LOSS_T", ap.offboard_loss_timeout),
+                 # PX4's offboard-loss action: 5 Hold, 4 Land (commander's failsafe action values)
+                 ("COM_OBL_RC_ACT", 5.0 if ap.offboard_loss_action == "hold" else 4.0),
+                 ("COM_DISARM_LAND", ap.land_disarm_delay), ("MPC_LAND_SPEED", ap.land_speed),
+                 ("SIM_MOTOR_SP", 1.0)]  # 1: takes HIL_ACTUATOR_CONTROLS (a real PX4 has no such parameter)
+        return [(name, value) for name, value in table if name not in ap.missing_params]
 
     def _param_value(self, index: int) -> Any:
         name, value = self._params[index]

@@ -410,7 +410,7 @@ class Simulator:
             else:
                 return MAV_RESULT_DENIED
             return MAV_RESULT_ACCEPTED
-        if mid not in STREAMS:
+        if mid not in STREAMS or STREAMS[mid] in self.config.autopilot.denied_streams:
             return MAV_RESULT_DENIED
         default = _rate_to_interval(getattr(rates, STREAMS[mid]))
         if interval_us == 0:

@@ -60,6 +60,7 @@ from companion.runtime.startup import (
 )
 from companion.runtime.summary import build_summary
 from companion.runtime.telemetry import ALTITUDE_MESSAGES, Telemetry
+from companion.runtime.timing import FIXED, SAMPLE, Delivery, TimingChoice, choose_timing, delivery_from_arrivals
 from companion.scenario import Scenario
 
 __all__ = ["Flight", "FlightAbort", "FlightResult", "RunSettings"]
@@ -69,6 +70,7 @@ HOVER_MEASURE_WINDOW = (4.0, 7.5)  # s of scenario time: the hover after the tak
 _NAN8 = [math.nan] * 8
 _NAN3 = (math.nan, math.nan, math.nan)
 MAX_SKIP = 12  # periods a late wall-clock step may cover with a pre-computed discretization
+DELIVERY_SPAN = 1.0  # s of wall time over which start-up measures ATTITUDE's delivery (wall clock)
 
 
 @dataclass
@@ -145,6 +147,9 @@ class Flight:
         self.rate_watch = SampleRateWatch(settings.rate_hz, settings.min_sample_rate)
         self.t_last_step: float | None = None
         self.altitude_source = settings.altitude_source   # resolved at start-up when "auto"
+        # the wall-clock loop's timing (timing.py), chosen at start-up from the delivery measured
+        self.timing = TimingChoice(FIXED, "not chosen yet", 3.0 * self.period)
+        self.delivery: Delivery | None = None
 
     @property
     def link(self) -> MavLink:
@@ -200,9 +205,13 @@ class Flight:
         (matrix exponential, and scipy's import) inside the loop would cost tens of ms and cause the
         very overruns it is meant to absorb.
         """
-        for k in range(1, MAX_SKIP + 1):
-            self.ctrl.observer.prepare(k * self.period)
-            self.ref.prepare(k * self.period)
+        periods = [k * self.period for k in range(1, MAX_SKIP + 1)]
+        if not self.vehicle_clock and self.timing.mode == SAMPLE:
+            # one step per sample: dt is any whole number of ms up to MAX_SKIP periods (time_boot_ms)
+            periods = [k * 1e-3 for k in range(1, round(MAX_SKIP * self.period * 1e3) + 1)]
+        for dt in periods:
+            self.ctrl.observer.prepare(dt)
+            self.ref.prepare(dt)
 
     def _startup(self) -> None:
         s = self.s
@@ -227,6 +236,7 @@ class Flight:
             self._require(signing)
         if s.output == "motors":
             self._require(check_motor_setpoints(session, dialect), say_pass=False)
+        granted_at = session.clock()
         checks, chosen = request_streams(session, dialect, s.rate_hz, s.altitude_source)
         for check in checks:
             self._require(check)
@@ -245,6 +255,18 @@ class Flight:
             self.hover_from, self.measure_hover = h.source, h.measure
             if h.note:
                 self.note(h.note)
+        if not self.vehicle_clock:
+            self._choose_timing(granted_at)
+
+    def _choose_timing(self, granted_at: float) -> None:
+        """Measure ATTITUDE's delivery since its rate was granted (at least DELIVERY_SPAN s), choose the timing."""
+        session = self.session
+        session.wait(lambda: session.clock() - granted_at >= DELIVERY_SPAN + 0.1, DELIVERY_SPAN + 1.0)
+        # the first 0.1 s may still carry the old rate
+        arrivals = [(w, t) for w, t in self.tel.attitude_arrivals if w >= granted_at + 0.1]
+        self.delivery = delivery_from_arrivals(arrivals)
+        self.timing = choose_timing(self.s.timing, self.s.rate_hz, self.delivery)
+        self.note(self.timing.text(self.s.rate_hz))
 
     def _check_rates(self, t: float) -> None:
         """Warn when the telemetry came slower than asked over the preflight."""

@@ -112,11 +112,19 @@ class LinkCounters:
     command_retries: int = 0
 
     unknown_ids: dict[int, int] = field(default_factory=dict)  # message id -> count (rx_unknown)
+    # (system, component) -> frames, of the sources counted in rx_foreign (to name a misconfigured id)
+    foreign_sources: dict[tuple[int, int], int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = dict(self.__dict__)
         d["unknown_ids"] = {str(k): v for k, v in sorted(self.unknown_ids.items())}
+        del d["foreign_sources"]
         return d
+
+    def count_foreign(self, src: tuple[int, int]) -> None:
+        self.rx_foreign += 1
+        if src in self.foreign_sources or len(self.foreign_sources) < 32:
+            self.foreign_sources[src] = self.foreign_sources.get(src, 0) + 1
 
 
 
@@ -457,7 +465,7 @@ class MavLink:
             if src == self._own_src:
                 c.rx_echo += 1
             else:
-                c.rx_foreign += 1
+                c.count_foreign(src)
             return
         if not self._from_vehicle_address(addr):
             return
@@ -492,7 +500,7 @@ class MavLink:
             if src == self._own_src:
                 c.rx_echo += 1
             else:
-                c.rx_foreign += 1
+                c.count_foreign(src)
             return
         if self.signing_key is not None and not (
                 signed and self.conn.mav.check_signature(bytearray(buf), src[0], src[1])):

@@ -33,6 +33,7 @@ class LoopStats:
     missing_altitude: int = 0
     duplicate_ticks: int = 0
     grace_waits: int = 0        # wall clock: deadlines at which the sample had not arrived yet
+    predicted_steps: int = 0    # wall clock, timing sample: steps without a sample (max_gap passed)
     jitter: list[float] = field(default_factory=list)      # s, wake-up lateness (wall) / period error
     compute: list[float] = field(default_factory=list)     # s per step, controller + encode + send
     periods: list[float] = field(default_factory=list)     # s between step starts (wall)
@@ -57,6 +58,7 @@ class LoopStats:
                 "late_attitude": self.late_attitude, "missing_attitude": self.missing_attitude,
                 "late_altitude": self.late_altitude, "missing_altitude": self.missing_altitude,
                 "duplicate_ticks": self.duplicate_ticks, "grace_waits": self.grace_waits,
+                "predicted_steps": self.predicted_steps,
                 "achieved_rate_hz": achieved,
                 "period_jitter": jit, "compute": comp}
 
@@ -142,6 +144,64 @@ class FixedRateScheduler:
             advance += missed
         self.k += advance
         return lateness, advance
+
+
+class SampleScheduler:
+    """Wall clock, one step per ATTITUDE sample as it arrives (timing ``sample``, :mod:`~companion.runtime.timing`).
+
+    :meth:`wait` drains the socket until an ATTITUDE is queued, or until ``max_gap`` s (wall) have
+    passed since the last step without one; it then keeps stepping once per ``period`` on the
+    observer's prediction until samples come again (the sequence, the safety checks and the
+    link-loss check go on).
+
+    Parameters
+    ----------
+    period : float
+        Loop period, s (the prediction steps' spacing).
+    max_gap : float
+        s of wall time without a sample before a step on the prediction.
+    clock : callable
+        Monotonic clock, s.
+    """
+
+    def __init__(self, period: float, max_gap: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.period = float(period)
+        self.max_gap = float(max_gap)
+        self.clock = clock
+        self.last_step: float | None = None
+        self.predicting = False   # the last step had no sample
+
+    def wait(self, inbox: Inbox, stats: LoopStats) -> tuple[float, bool]:
+        """Wait for the next sample; return (lateness s, True when a sample came).
+
+        The lateness is the time from the sample's arrival to now (the reaction time), or from the
+        deadline of a prediction step.
+        """
+        link = inbox.link
+        start = self.clock()
+        if self.last_step is None:
+            self.last_step = start
+        deadline = self.last_step + (self.period if self.predicting else self.max_gap)
+        while True:
+            inbox.fill()
+            if inbox.has("ATTITUDE"):
+                break
+            now = self.clock()
+            if now >= deadline:
+                break
+            link.wait_readable(deadline - now)
+        now = self.clock()
+        arrived = inbox.arrival_of("ATTITUDE")
+        got = arrived is not None
+        if got:
+            lateness = now - arrived
+            self.predicting = False
+        else:
+            lateness = now - deadline
+            self.predicting = True
+            stats.predicted_steps += 1
+        self.last_step = now
+        return lateness, got
 
 
 class TickSource:

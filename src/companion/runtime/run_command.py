@@ -37,6 +37,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, metavar="HZ", help="loop rate, Hz (default: the configuration's)")
     parser.add_argument("--clock", choices=("auto", "wall", "vehicle"), default="auto",
                         help="auto: the vehicle clock when the vehicle announces lockstep, else the wall clock")
+    parser.add_argument("--timing", choices=("auto", "fixed", "sample"), default="auto",
+                        help="wall clock: fixed = one step per period of --rate; sample = one step per "
+                             "ATTITUDE sample as it arrives (dt from the samples' times); auto = fixed when "
+                             "the vehicle delivers the asked rate, else sample (measured at start-up)")
     parser.add_argument("--scenario", metavar="FILE", help="scenario YAML (default: the bundled one)")
     parser.add_argument("--log", metavar="FILE", help="flight log CSV (plus FILE.timing.csv, FILE.summary.json)")
     parser.add_argument("--tlog", metavar="FILE", help="raw MAVLink stream in .tlog format")
@@ -76,7 +80,7 @@ def parse_overrides(items: list[str], flag: str = "--set") -> dict[str, Any]:
     return out
 
 
-def _positive_flag(value: float | None, flag: str) -> None:
+def positive_flag(value: float | None, flag: str) -> None:
     if value is not None and (not math.isfinite(value) or value <= 0):
         raise ConfigError("command line", flag, f"must be a positive number, got {value:g}")
 
@@ -88,9 +92,9 @@ def build_flight(args: argparse.Namespace, printer: Any = None) -> Flight:
     if args.output is not None:
         overrides["controller.output"] = args.output
         labels["controller.output"] = "--output"
-    _positive_flag(args.rate, "--rate")
-    _positive_flag(args.duration, "--duration")
-    _positive_flag(args.heartbeat_timeout, "--heartbeat-timeout")
+    positive_flag(args.rate, "--rate")
+    positive_flag(args.duration, "--duration")
+    positive_flag(args.heartbeat_timeout, "--heartbeat-timeout")
     if args.rate is not None:
         overrides["controller.loop_rate_hz"] = args.rate
         labels["controller.loop_rate_hz"] = "--rate"
@@ -105,6 +109,7 @@ def build_flight(args: argparse.Namespace, printer: Any = None) -> Flight:
     settings = RunSettings(
         url=args.connect, output=c.output, rate_hz=rate, clock=args.clock, duration=args.duration,
         arm=args.arm, hover_source=args.hover_thrust, autopilot=args.autopilot, set_params=args.set_params,
+        timing=args.timing,
         heartbeat_timeout=args.heartbeat_timeout if args.heartbeat_timeout is not None else c.link.heartbeat_timeout,
         link_loss_timeout=c.link.link_loss_timeout, min_sample_rate=c.link.min_sample_rate,
         altitude_source=c.link.altitude_source, quiet=args.quiet)

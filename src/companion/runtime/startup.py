@@ -9,7 +9,6 @@ Every wait here is on the wall clock, through :meth:`Session.wait`.
 
 from __future__ import annotations
 
-import itertools
 import math
 from dataclasses import dataclass
 
@@ -24,6 +23,7 @@ from companion.runtime.autopilots import (
 from companion.runtime.link import SIGNED_ELSEWHERE, UNSIGNED, CommandTransaction, LinkError, MavLink
 from companion.runtime.session import Session
 from companion.runtime.telemetry import ALTITUDE_MESSAGE_IDS, ALTITUDE_MESSAGES
+from companion.runtime.timing import Delivery, delivery_from_arrivals
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
 ATTITUDE_MSG_ID = 30
@@ -77,8 +77,20 @@ def await_heartbeat(session: Session, url: str, timeout: float) -> Check:
 
     if not session.wait(have_heartbeat, timeout):
         return Check("heartbeat", FAIL, f"no vehicle heartbeat on {url} within {timeout:g} s"
-                     + _signing_refusal_text(session.link))
+                     + _signing_refusal_text(session.link) + _foreign_text(session.link))
     return Check("heartbeat", PASS, "vehicle heartbeat received")
+
+
+def _foreign_text(link: MavLink) -> str:
+    """Frames heard from other ids than the vehicle's: maybe the vehicle under another system id ('' if none)."""
+    sources = link.counters.foreign_sources
+    if not sources:
+        return ""
+    (sysid, compid), n = max(sources.items(), key=lambda kv: kv[1])
+    ids = link.ids
+    return (f"; heard {n} frames from system {sysid} component {compid}, not the vehicle's "
+            f"{ids.vehicle_system_id}/{ids.vehicle_component_id} (controller.link.vehicle_system_id, "
+            "vehicle_component_id)")
 
 
 def _signing_refusal_text(link: MavLink) -> str:
@@ -361,43 +373,56 @@ def check_signing(session: Session) -> Check:
         return Check("signing", FAIL, "the vehicle signs its frames: give the companion its --signing-key")
     if ours:
         return Check("signing", PASS, "MAVLink 2 signing: our frames signed, only signed frames accepted")
-    return Check("signing", WARN, "the link is not signed (MAVLink ids can be spoofed; see --signing-key)")
+    if session.link.endpoint.kind == "serial":
+        # a wire between two boards: nobody else speaks on it (PX4 v1.16 cannot sign anyway)
+        return Check("signing", PASS, "not signed: a serial wire of its own (sign it where both sides can: "
+                                      "--signing-key)")
+    return Check("signing", WARN, "the link is not signed: on a network MAVLink ids can be spoofed (see --signing-key)")
 
 
-def _quantile(values: list[float], p: float) -> float:
-    s = sorted(values)
-    return s[min(len(s) - 1, max(0, math.ceil(p * len(s)) - 1))]
+def measure_delivery(session: Session, span: float = 2.0) -> Delivery | None:
+    """ATTITUDE as it arrives over the next ``span`` s (wall); None for a lockstep vehicle.
+
+    A lockstep vehicle's time stands still until it is answered: there is nothing to measure.
+    """
+    tel = session.tel
+    if tel.lockstep:
+        return None
+    start = session.clock()
+    session.wait(lambda: session.clock() - start >= span, span + 1.0)
+    return delivery_from_arrivals([(w, t) for w, t in tel.attitude_arrivals if w >= start])
+
+
+def delivery_check(delivery: Delivery | None, rate_hz: float, span: float, min_rate: float = 0.0) -> Check:
+    """The samples line: ATTITUDE's rate, gaps and delay jitter; WARN under 80 % of ``rate_hz``.
+
+    FAIL under ``min_rate`` (``controller.link.min_sample_rate``: a flight would end there, exit 3).
+    """
+    if delivery is None:
+        return Check("samples", PASS, "lockstep: the vehicle's time advances with our answers (not measured)")
+    if delivery.samples < 3:
+        return Check("samples", FAIL, f"ATTITUDE: {delivery.samples} samples in {span:g} s")
+    d = delivery
+    text = (f"ATTITUDE at {d.rate_hz:.1f} Hz (asked {rate_hz:g}), gaps {d.gaps_text()}, p99 {d.gap_p99 * 1e3:.1f} ms, "
+            f"max {d.gap_max * 1e3:.1f} ms; delay jitter p99 {d.delay_jitter_p99 * 1e3:.1f} ms")
+    if d.rate_hz < min_rate:
+        return Check("samples", FAIL, f"{text}: under controller.link.min_sample_rate ({min_rate:g} Hz), "
+                                      "where a flight ends (exit 3)")
+    return Check("samples", PASS if d.rate_hz >= 0.8 * rate_hz else WARN, text)
 
 
 def measure_incoming(session: Session, rate_hz: float, span: float = 2.0) -> Check:
     """ATTITUDE as it arrives over ``span`` s (wall): rate, gaps, and the jitter of its delay.
 
     The delay is the wall receive time minus the sample's vehicle time; its spread above its minimum
-    (p99) is the jitter a wall-clock loop sees. A lockstep vehicle's time stands still until it is
-    answered: nothing to measure there. Under 80 % of ``rate_hz``: WARN.
+    (p99) is the jitter a wall-clock loop sees. Under 80 % of ``rate_hz``: WARN.
     """
-    tel = session.tel
-    if tel.lockstep:
-        return Check("samples", PASS, "lockstep: the vehicle's time advances with our answers (not measured)")
-    start = session.clock()
-    session.wait(lambda: session.clock() - start >= span, span + 1.0)
-    got = [(w, t) for w, t in tel.attitude_arrivals if w >= start]
-    if len(got) < 3:
-        return Check("samples", FAIL, f"ATTITUDE: {len(got)} samples in {span:g} s")
-    times = [t for _, t in got]
-    rate = (len(got) - 1) / (times[-1] - times[0]) if times[-1] > times[0] else math.nan
-    gaps = [b - a for a, b in itertools.pairwise(times)]
-    delays = [w - t for w, t in got]
-    base = min(delays)
-    jitter = _quantile([d - base for d in delays], 0.99)
-    text = (f"ATTITUDE at {rate:.1f} Hz (asked {rate_hz:g}), gaps p99 {_quantile(gaps, 0.99) * 1e3:.1f} ms, "
-            f"max {max(gaps) * 1e3:.1f} ms; delay jitter p99 {jitter * 1e3:.1f} ms")
-    return Check("samples", PASS if rate >= 0.8 * rate_hz else WARN, text)
+    return delivery_check(measure_delivery(session, span), rate_hz, span)
 
 
-def sample_rate_check(name: str, count: int, span: float, rate_hz: float) -> Check:
-    """A message received ``count`` times in ``span`` s against the asked ``rate_hz``: under 80 % is a WARN."""
+def sample_rate_check(name: str, count: int, span: float, rate_hz: float, share: float = 0.8) -> Check:
+    """A message received ``count`` times in ``span`` s against the asked ``rate_hz``: under ``share`` of it, WARN."""
     got = count / span if span > 0 else math.nan
-    if not got >= 0.8 * rate_hz:
+    if not got >= share * rate_hz:
         return Check(name, WARN, f"{name} arrives at {got:.1f} Hz, asked for {rate_hz:g} Hz")
     return Check(name, PASS, f"{name} arrives at {got:.1f} Hz, asked for {rate_hz:g} Hz")

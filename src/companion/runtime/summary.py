@@ -33,6 +33,16 @@ def build_summary(flight: Flight, code: int, reason: str) -> dict[str, Any]:
         loop["achieved_rate_hz"] = ((steps - 1) / (last - first)
                                     if first is not None and last is not None and last > first and steps > 1
                                     else None)
+    if not flight.vehicle_clock:
+        d = flight.delivery
+        loop["timing"] = {
+            "mode": flight.timing.mode, "reason": flight.timing.reason,
+            "delivery": None if d is None else {
+                "samples": d.samples, "rate_hz": d.rate_hz, "gap_median_s": d.gap_median, "gap_p99_s": d.gap_p99,
+                "gap_max_s": d.gap_max, "delay_jitter_p99_s": d.delay_jitter_p99,
+                "gaps": {f"{g * 1e3:g} ms": share for g, share in d.gap_shares[:6]}}}
+    else:
+        loop["timing"] = None   # one step per tick
     names = flight.ctrl.saturation_names
     seq = flight.seq
     scenario = flight.scenario_phase

@@ -72,6 +72,9 @@ class Telemetry:
     params: dict[str, float] = field(default_factory=dict)
     param_types: dict[str, int] = field(default_factory=dict)   # MAV_PARAM_TYPE of each, as reported
     message_counts: dict[str, int] = field(default_factory=dict)
+    # SYSTEM_TIME's UTC clock against ours: vehicle time_unix_usec − our time.time() at receipt, s
+    # (None until a SYSTEM_TIME with the vehicle's UTC clock set arrives)
+    unix_offset: float | None = None
 
     @property
     def armed(self) -> bool:
@@ -154,6 +157,8 @@ class Telemetry:
             self.landed_state = int(msg.landed_state)
         elif kind == "SYSTEM_TIME":
             self._time(msg.time_boot_ms, now)
+            if msg.time_unix_usec > 0:
+                self.unix_offset = msg.time_unix_usec * 1e-6 - time.time()
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
             self.statustext.append((self.vehicle_time, int(msg.severity), text.rstrip("\x00")))
@@ -186,6 +191,10 @@ class Inbox:
     def has(self, kind: str) -> bool:
         """True when a message of this type waits in the queue."""
         return any(m.get_type() == kind for _, m in self.queue)
+
+    def arrival_of(self, kind: str) -> float | None:
+        """Wall time (s) the first queued message of this type arrived, or None when none waits."""
+        return next((t for t, m in self.queue if m.get_type() == kind), None)
 
     def process_all(self) -> None:
         """Ingest everything queued (wall-clock loop)."""

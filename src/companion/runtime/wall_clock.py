@@ -1,8 +1,12 @@
-"""The wall-clock driver: a fixed-rate loop on absolute monotonic deadlines, phase-locked to the samples.
+"""The wall-clock driver: a fixed-rate loop phase-locked to the samples, or one step per sample.
 
-Each period it drains the socket, steps once with the fresh samples and sends one setpoint; commands
-resolve in later periods. Time in the log is the vehicle's (its newest time_boot_ms advanced by the
-wall time since), so that the log lines up with the vehicle's own records.
+Timing ``fixed`` (:class:`~companion.runtime.loop.FixedRateScheduler`): each period it drains the
+socket, steps once with the fresh samples and sends one setpoint; time in the log is the vehicle's
+(its newest time_boot_ms advanced by the wall time since). Timing ``sample``
+(:class:`~companion.runtime.loop.SampleScheduler`): it steps when an ATTITUDE arrives, at that
+sample's vehicle time, dt from the previous step's; without a sample for the scheduler's ``max_gap``
+it steps on the observer's prediction once per period, on the vehicle-time grid of the last sample.
+Commands resolve in later periods either way (:mod:`~companion.runtime.timing` says which is used).
 """
 
 from __future__ import annotations
@@ -10,21 +14,26 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-from companion.runtime.loop import FixedRateScheduler
+from companion.runtime.loop import FixedRateScheduler, SampleScheduler
 from companion.runtime.safety import check_link_alive
+from companion.runtime.timing import SAMPLE
 
 if TYPE_CHECKING:
     from companion.runtime.flight import Flight
 
+MS = 1e-3  # s: ATTITUDE's time resolution (time_boot_ms)
+
 
 def run_wall_clock(flight: Flight) -> None:
-    """Step ``flight`` once per period until it ends (a FlightAbort)."""
+    """Step ``flight`` once per period (or per sample) until it ends (a FlightAbort)."""
     session = flight.session
     tel = session.tel
     inbox = session.inbox
     stats = flight.stats
     period = flight.period
-    sched = FixedRateScheduler(period, flight.clock)
+    per_sample = flight.timing.mode == SAMPLE
+    fixed = FixedRateScheduler(period, flight.clock)
+    by_sample = SampleScheduler(period, flight.timing.max_gap, flight.clock)
     last_start: float | None = None
     t_fallback0 = flight.clock()
     t_prev: float | None = None
@@ -34,19 +43,39 @@ def run_wall_clock(flight: Flight) -> None:
         return tel.attitude_new or inbox.has("ATTITUDE") or not session.loop_started
 
     while True:
-        lateness, periods = sched.wait(inbox, stats, fresh=fresh, grace=0.25 * period)
+        if per_sample:
+            lateness, _ = by_sample.wait(inbox, stats)
+        else:
+            lateness, periods = fixed.wait(inbox, stats, fresh=fresh, grace=0.25 * period)
         inbox.process_all()
         now = flight.clock()
         check_link_alive(session.link.last_rx, now, flight.s.link_loss_timeout)
         att = tel.attitude
-        if tel.attitude_new and att is not None:
-            sched.align(att.received)
+        sample_now = tel.attitude_new and att is not None
+        if sample_now:
+            assert att is not None
+            if not per_sample:
+                fixed.align(att.received)
             flight.setpoint_ms = round(att.t * 1000)
-        vt = tel.vehicle_time_now(now)
-        t = vt if vt is not None else now - t_fallback0
-        if t_prev is not None and t <= t_prev:
-            t = t_prev + 1e-6
-        dt = periods * period
+        if per_sample:
+            if sample_now:
+                assert att is not None
+                t = att.t
+            else:
+                # no sample: step on the prediction, a whole number of periods on from the last step
+                vt = tel.vehicle_time_now(now)
+                ahead = 1 if t_prev is None or vt is None else max(1, round((vt - t_prev) / period))
+                t = (t_prev if t_prev is not None else (vt if vt is not None else now - t_fallback0)) + ahead * period
+            if t_prev is not None:
+                t = max(t, t_prev + MS)   # a sample no newer than a prediction step already made
+            dt = period if t_prev is None else t - t_prev
+            periods = max(1, round(dt / period))
+        else:
+            vt = tel.vehicle_time_now(now)
+            t = vt if vt is not None else now - t_fallback0
+            if t_prev is not None and t <= t_prev:
+                t = t_prev + 1e-6
+            dt = periods * period
         t_prev = t
         start = now
         flight.begin_step(t, now)

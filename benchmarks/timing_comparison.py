@@ -1,0 +1,163 @@
+"""Timing against an autopilot that cannot deliver the asked rate (issue 11): which loop flies best.
+
+The calibrated PX4 (``sim-bridge --config sih_vehicle.yaml``: the SIH airframe and PX4 v1.16's stream
+delivery, DESIGN §5b) ACCEPTS 250 Hz ATTITUDE and delivers about 207 Hz on a 4 ms grid. The bundled
+companion flight (rates output, bundled scenario) is flown with each way of pacing the loop:
+
+* ``lockstep``: sim-bridge ``--lockstep``, the companion on the vehicle clock (one step per tick; a
+  tick without ATTITUDE is a step on the observer's prediction);
+* ``wall fixed 250``: real time, the companion's fixed 250 Hz loop (``--timing fixed``);
+* ``wall sample``: real time, one step per ATTITUDE sample as it arrives (``--timing sample``);
+* ``wall fixed 100``: real time, a rate the vehicle serves (``--rate 100``: about 96 Hz delivered).
+
+Each flight is judged from its flight log alone (:mod:`companion.log_metrics`, as the real PX4's
+flights were) and, because the simulator knows the truth, from the truth too (:mod:`companion.metrics`).
+Separate OS processes over UDP; the wall-clock flights depend on the machine's load (say it with the
+figures). The companion's link-loss guard is widened to 5 s and the simulator's lockstep fallback to
+5 s so that a busy machine cannot end a flight (neither changes what is flown).
+
+Run: ``python benchmarks/timing_comparison.py [--seeds 0 1 2] [--only NAME ...] [--keep DIR]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import yaml
+
+from companion.config import load_config, read_config_tree
+from companion.log_metrics import judge_flight
+from companion.metrics import compute_metrics
+from companion.runtime.flight_log import read_csv
+
+SIH_CONFIG = Path(__file__).resolve().parents[1] / "src" / "companion" / "data" / "sih_vehicle.yaml"
+ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
+
+#: name -> (lockstep, companion flags)
+VARIANTS: dict[str, tuple[bool, list[str]]] = {
+    "lockstep": (True, ["--clock", "vehicle"]),
+    "wall fixed 250": (False, ["--clock", "wall", "--timing", "fixed"]),
+    "wall sample": (False, ["--clock", "wall", "--timing", "sample"]),
+    "wall fixed 100": (False, ["--clock", "wall", "--timing", "fixed", "--rate", "100"]),
+}
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def sim_config(directory: Path) -> Path:
+    """The SIH configuration with the lockstep fallback widened to 5 s (a busy machine's stalls)."""
+    tree = read_config_tree(SIH_CONFIG)
+    tree["autopilot"]["lockstep_fallback_timeout"] = 5.0
+    path = directory / "sih_patient.yaml"
+    path.write_text(yaml.safe_dump(tree, sort_keys=False))
+    return path
+
+
+def fly(name: str, directory: Path, seed: int, config: Path, extra: list[str] = (),
+        guard: float = 400.0) -> tuple[int, Path, Path, float]:
+    """One flight of the bundled scenario; (companion exit code, flight log, truth log, wall s)."""
+    lockstep, flags = VARIANTS[name]
+    port = free_udp_port()
+    tag = name.replace(" ", "_") + f"_s{seed}"
+    log, truth = directory / f"{tag}.csv", directory / f"{tag}.truth.csv"
+    sim_cmd = [sys.executable, "-m", "sim_bridge.cli", "--mavlink", f"udpout:127.0.0.1:{port}", "--seed", str(seed),
+               "--config", str(config), "--truth-log", str(truth)]
+    if lockstep:
+        sim_cmd.append("--lockstep")
+    comp_cmd = [sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}", "--arm",
+                "--output", "rates", "--log", str(log), "--quiet", "--set", "controller.link.link_loss_timeout=5.0",
+                *flags, *extra]
+    sim = subprocess.Popen(sim_cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    start = time.monotonic()
+    try:
+        comp = subprocess.run(comp_cmd, env=ENV, capture_output=True, text=True, timeout=guard)
+    finally:
+        if sim.poll() is None:
+            sim.send_signal(2)
+        try:
+            sim.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            sim.kill()
+            sim.communicate()
+    if comp.returncode != 0:
+        print(f"[{name} seed {seed}] companion exited {comp.returncode}: "
+              f"{comp.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
+    return comp.returncode, log, truth, time.monotonic() - start
+
+
+def figures(log: Path, truth: Path) -> dict[str, float]:
+    """Log-judged (deg, m, Hz, share) and truth-judged (deg, m) figures of one flight."""
+    controller = load_config(None).controller
+    flight = read_csv(log)
+    f = judge_flight(flight, controller)
+    m = compute_metrics(flight, read_csv(truth), controller)
+    out = {ch: math.degrees(f.max_deviation[ch]) for ch in ("roll", "pitch", "yaw")}
+    out["z"] = f.max_deviation["z"]
+    out["att_hz"] = f.attitude_rate_hz
+    out["without"] = f.steps_without_attitude
+    for ch in ("roll", "pitch", "yaw"):
+        out["true_" + ch] = math.degrees(m.channels[ch]["max_ref_deviation"])
+    out["true_z"] = m.channels["z"]["max_ref_deviation"]
+    return out
+
+
+COLUMNS = (("roll", "roll°", "{:.2f}"), ("pitch", "pitch°", "{:.2f}"), ("yaw", "yaw°", "{:.2f}"),
+           ("z", "z m", "{:.3f}"), ("att_hz", "ATT Hz", "{:.0f}"), ("without", "w/o att", "{:.0%}"),
+           ("true_roll", "true roll°", "{:.2f}"), ("true_pitch", "true pitch°", "{:.2f}"),
+           ("true_yaw", "true yaw°", "{:.2f}"), ("true_z", "true z m", "{:.3f}"))
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="simulator seeds (default 0 1 2)")
+    ap.add_argument("--only", choices=list(VARIANTS), nargs="+", default=None, help="fly only these variants")
+    ap.add_argument("--keep", default=None, help="directory to keep the logs in")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="passed to every companion (e.g. a rate-loop model)")
+    args = ap.parse_args(argv)
+    directory = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="timing_"))
+    directory.mkdir(parents=True, exist_ok=True)
+    config = sim_config(directory)
+    extra = [x for kv in args.set for x in ("--set", kv)]
+    names = args.only or list(VARIANTS)
+    rows: dict[str, list[dict[str, float]]] = {}
+    load = []
+    for name in names:
+        for seed in args.seeds:
+            load.append(os.getloadavg()[0])
+            code, log, truth, wall = fly(name, directory, seed, config, extra)
+            if code == 0:
+                rows.setdefault(name, []).append(figures(log, truth))
+            print(f"[{name} seed {seed}] exit {code}, {wall:.0f} s wall", file=sys.stderr)
+    print(f"The bundled flight, rates output, against the calibrated PX4 (SIH); seeds {args.seeds}; "
+          f"load average {min(load):.1f}–{max(load):.1f}; each cell: median over seeds [max]")
+    print(f"{'variant':<16}" + "".join(f"{h:>15}" for _, h, _ in COLUMNS))
+    for name in names:
+        got = rows.get(name, [])
+        if not got:
+            print(f"{name:<16} (no flight ended 0)")
+            continue
+        cells = []
+        for key, _, fmt in COLUMNS:
+            values = [r[key] for r in got]
+            cells.append(f"{fmt.format(statistics.median(values))} [{fmt.format(max(values))}]")
+        print(f"{name:<16}" + "".join(f"{c:>15}" for c in cells))
+    print(f"logs in {directory}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,182 @@
+"""`companion preflight` against `sim-bridge` (issue 8): separate OS processes over real UDP.
+
+The simulator runs in real time with its default (calibrated PX4) profile, or configured to deny a
+stream, to lack the hover parameter, or to require signing; each preflight's JSON lines are checked.
+One simulator serves the preflights of its configuration one after the other (each binds the same
+port in turn). Timeouts are guards against hangs, never assertions.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from companion.cli import main
+from companion.config import read_config_tree
+from companion.runtime.flight_log import read_csv
+from test_e2e_runtime import ENV, free_udp_port, reap, stop
+
+pytestmark = pytest.mark.e2e
+
+GUARD = 120.0
+
+
+class Sim:
+    """``sim-bridge`` in real time sending to a free port, optionally configured and signed."""
+
+    def __init__(self, directory: Path, *, autopilot_edit: dict[str, Any] | None = None,
+                 key: Path | None = None) -> None:
+        self.port = free_udp_port()
+        self.truth = directory / f"truth_{self.port}.csv"
+        cmd = [sys.executable, "-m", "sim_bridge.cli", "--mavlink", f"udpout:127.0.0.1:{self.port}",
+               "--truth-log", str(self.truth)]
+        if autopilot_edit:
+            tree = read_config_tree()
+            tree["autopilot"].update(autopilot_edit)
+            config = directory / f"sim_{self.port}.yaml"
+            config.write_text(yaml.safe_dump({"autopilot": tree["autopilot"]}, sort_keys=False))
+            cmd += ["--config", str(config)]
+        if key is not None:
+            cmd += ["--signing-key", str(key)]
+        self.proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def preflight(self, *extra: str, process: bool = False) -> tuple[int, dict[str, Any], str]:
+        """One `companion preflight --json`; (exit code, the JSON, stderr).
+
+        ``process``: as a separate OS process; else the same entry point in this process (the
+        simulator is a separate process either way), which spares the interpreter's start-up.
+        """
+        argv = ["preflight", "--connect", f"udpin:127.0.0.1:{self.port}", "--seconds", "1", "--json", *extra]
+        if process:
+            comp = subprocess.run([sys.executable, "-m", "companion.cli", *argv], env=ENV, capture_output=True,
+                                  text=True, timeout=GUARD)
+            code, out, err = comp.returncode, comp.stdout, comp.stderr
+        else:
+            code, out, err = in_process(argv)
+        report = json.loads(out) if out.strip().startswith("{") else {}
+        return code, report, err
+
+    def close(self) -> str:
+        _, _, err = stop(self.proc)
+        return err
+
+
+def in_process(argv: list[str]) -> tuple[int, str, str]:
+    """`companion ARGV` through its entry point in this process: (exit code, stdout, stderr)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(argv)
+    return code, out.getvalue(), err.getvalue()
+
+
+def statuses(report: dict[str, Any]) -> dict[str, str]:
+    return {c["item"]: c["status"] for c in report["checks"]}
+
+
+def detail(report: dict[str, Any], item: str) -> str:
+    return next(c["detail"] for c in report["checks"] if c["item"] == item)
+
+
+@pytest.fixture
+def key_file(tmp_path: Path) -> Path:
+    path = tmp_path / "key.hex"
+    path.write_text("5a" * 32 + "\n")
+    path.chmod(0o600)
+    return path
+
+
+@pytest.fixture
+def sims(tmp_path: Path) -> Iterator[Any]:
+    started: list[Sim] = []
+
+    def start(**kw: Any) -> Sim:
+        sim = Sim(tmp_path, **kw)
+        started.append(sim)
+        return sim
+
+    yield start
+    for sim in started:
+        reap(sim.proc)
+
+
+def test_signed_simulator_all_pass_and_nothing_is_changed(sims, key_file):
+    """Against the simulator (signed, as the deployment guide sets it up): every line PASS, exit 0; the
+    vehicle was never armed, never left its boot mode, and got no setpoint."""
+    sim = sims(key=key_file)
+    code, report, err = sim.preflight("--signing-key", str(key_file), process=True)
+    motors_code, motors, _ = sim.preflight("--signing-key", str(key_file), "--output", "motors")
+    sim_err = sim.close()
+    assert code == 0, err
+    assert set(statuses(report).values()) == {"PASS"}, report["checks"]
+    for item in ("link", "heartbeat", "autopilot", "vehicle", "signing", "clock", "ATTITUDE", "samples",
+                 "altitude", "timing", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MPC_THR_HOVER", "step cost"):
+        assert item in statuses(report), item
+    # the calibrated PX4 delivers about 207 Hz of the 250 asked: a wall-clock flight steps per sample
+    assert "one step per ATTITUDE sample" in detail(report, "timing")
+    assert "gaps 4/8/" in detail(report, "samples")  # its 4 ms grid: 4, 8 and (rarely) 12 ms
+    assert motors_code == 0 and statuses(motors)["motors"] == "PASS"
+    truth = read_csv(sim.truth)
+    assert set(truth["armed"]) == {0.0} and set(truth["mode"]) == {"AUTO.LOITER"}
+    assert "rejected setpoints 0" in sim_err
+
+
+def test_unsigned_link_warns_and_a_key_the_vehicle_lacks_is_said(sims, key_file):
+    sim = sims()
+    code, report, err = sim.preflight()
+    key_code, keyed, _ = sim.preflight("--signing-key", str(key_file), "--heartbeat-timeout", "2")
+    sim.close()
+    assert code == 0, err
+    got = statuses(report)
+    assert got["signing"] == "WARN" and [k for k, v in got.items() if v != "PASS"] == ["signing"]
+    # issue 8: with a key facing a vehicle that does not sign, say what happened, not only "no heartbeat"
+    assert key_code == 1 and statuses(keyed) == {"link": "PASS", "heartbeat": "FAIL"}
+    assert "unsigned frames refused by signing (the vehicle does not sign" in detail(keyed, "heartbeat")
+
+
+def test_a_vehicle_that_requires_signing_is_a_fail(sims, key_file):
+    sim = sims(key=key_file)
+    code, report, _ = sim.preflight()
+    sim.close()
+    assert code == 1
+    assert statuses(report)["signing"] == "FAIL"
+    assert "give the companion its --signing-key" in detail(report, "signing")
+    assert "ATTITUDE" not in statuses(report)  # nothing more is asked of a vehicle that would not answer
+
+
+def test_a_denied_stream_fails_and_a_missing_hover_parameter_warns(sims):
+    sim = sims(autopilot_edit={"denied_streams": ["attitude"], "missing_params": ["MPC_THR_HOVER"]})
+    code, report, _ = sim.preflight()
+    param_code, param, _ = sim.preflight("--hover-thrust", "param")
+    sim.close()
+    assert code == 1
+    got = statuses(report)
+    assert got["ATTITUDE"] == "FAIL" and "refused ATTITUDE at 250 Hz (SET_MESSAGE_INTERVAL: DENIED" in \
+        detail(report, "ATTITUDE")
+    assert got["MPC_THR_HOVER"] == "WARN" and "measured in the hover" in detail(report, "MPC_THR_HOVER")
+    assert "samples" not in got          # not measured without the stream
+    assert param_code == 1 and statuses(param)["MPC_THR_HOVER"] == "FAIL"
+
+
+def test_usage_errors_exit_2():
+    for args in (["--rate", "400"], ["--connect", "bogus"], ["--seconds", "0"]):
+        code, _, err = in_process(["preflight", *args])
+        assert code == 2, (args, err)
+        assert err.startswith("companion preflight: error: ") and "Traceback" not in err
+
+
+def test_no_vehicle_is_a_fail_with_exit_1():
+    code, out, _ = in_process(["preflight", "--connect", f"udpin:127.0.0.1:{free_udp_port()}",
+                               "--heartbeat-timeout", "1"])
+    assert code == 1
+    assert "heartbeat  FAIL    no vehicle heartbeat" in out
+    assert "note: nothing else checked: no vehicle" in out
+    assert out.rstrip().endswith("1 FAIL, 0 WARN: not ready to fly (exit 1)")
