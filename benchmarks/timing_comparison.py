@@ -16,7 +16,7 @@ Separate OS processes over UDP; the wall-clock flights depend on the machine's l
 figures). The companion's link-loss guard is widened to 5 s and the simulator's lockstep fallback to
 5 s so that a busy machine cannot end a flight (neither changes what is flown).
 
-Run: ``python benchmarks/timing_comparison.py [--seeds 0 1 2] [--only NAME ...] [--keep DIR]``.
+Run: ``python benchmarks/timing_comparison.py [--seeds 0 1 2] [--only NAME ...] [--nice -10] [--keep DIR]``.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def sim_config(directory: Path) -> Path:
     return path
 
 
-def fly(name: str, directory: Path, seed: int, config: Path, extra: list[str] = (),
+def fly(name: str, directory: Path, seed: int, config: Path, extra: list[str] = (), nice: int | None = None,
         guard: float = 400.0) -> tuple[int, Path, Path, float]:
     """One flight of the bundled scenario; (companion exit code, flight log, truth log, wall s)."""
     lockstep, flags = VARIANTS[name]
@@ -80,6 +80,8 @@ def fly(name: str, directory: Path, seed: int, config: Path, extra: list[str] = 
     comp_cmd = [sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}", "--arm",
                 "--output", "rates", "--log", str(log), "--quiet", "--set", "controller.link.link_loss_timeout=5.0",
                 *flags, *extra]
+    if nice is not None:  # as the systemd unit runs the companion (Nice=-10); the simulator alike
+        sim_cmd, comp_cmd = ["nice", "-n", str(nice), *sim_cmd], ["nice", "-n", str(nice), *comp_cmd]
     sim = subprocess.Popen(sim_cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     start = time.monotonic()
     try:
@@ -127,6 +129,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep", default=None, help="directory to keep the logs in")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="passed to every companion (e.g. a rate-loop model)")
+    ap.add_argument("--nice", type=int, default=None,
+                    help="run both programs at this niceness (e.g. -10, as deploy/hgo-companion.service; root)")
     args = ap.parse_args(argv)
     directory = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="timing_"))
     directory.mkdir(parents=True, exist_ok=True)
@@ -138,12 +142,13 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         for seed in args.seeds:
             load.append(os.getloadavg()[0])
-            code, log, truth, wall = fly(name, directory, seed, config, extra)
+            code, log, truth, wall = fly(name, directory, seed, config, extra, args.nice)
             if code == 0:
                 rows.setdefault(name, []).append(figures(log, truth))
             print(f"[{name} seed {seed}] exit {code}, {wall:.0f} s wall", file=sys.stderr)
     print(f"The bundled flight, rates output, against the calibrated PX4 (SIH); seeds {args.seeds}; "
-          f"load average {min(load):.1f}–{max(load):.1f}; each cell: median over seeds [max]")
+          f"load average {min(load):.1f}–{max(load):.1f}{'' if args.nice is None else f', nice {args.nice}'}; "
+          "each cell: median over seeds [max]")
     print(f"{'variant':<16}" + "".join(f"{h:>15}" for _, h, _ in COLUMNS))
     for name in names:
         got = rows.get(name, [])

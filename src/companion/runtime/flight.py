@@ -150,6 +150,10 @@ class Flight:
         # the wall-clock loop's timing (timing.py), chosen at start-up from the delivery measured
         self.timing = TimingChoice(FIXED, "not chosen yet", 3.0 * self.period)
         self.delivery: Delivery | None = None
+        # timing sample: loop time − the samples' vehicle time (s), grown when prediction steps ran past
+        # a sample that came later (wall_clock.py), and how often that happened
+        self.time_offset = 0.0
+        self.time_rebases = 0
 
     @property
     def link(self) -> MavLink:

@@ -37,6 +37,7 @@ def build_summary(flight: Flight, code: int, reason: str) -> dict[str, Any]:
         d = flight.delivery
         loop["timing"] = {
             "mode": flight.timing.mode, "reason": flight.timing.reason,
+            "time_rebases": flight.time_rebases, "time_offset_s": flight.time_offset,
             "delivery": None if d is None else {
                 "samples": d.samples, "rate_hz": d.rate_hz, "gap_median_s": d.gap_median, "gap_p99_s": d.gap_p99,
                 "gap_max_s": d.gap_max, "delay_jitter_p99_s": d.delay_jitter_p99,

@@ -6,6 +6,10 @@ socket, steps once with the fresh samples and sends one setpoint; time in the lo
 (:class:`~companion.runtime.loop.SampleScheduler`): it steps when an ATTITUDE arrives, at that
 sample's vehicle time, dt from the previous step's; without a sample for the scheduler's ``max_gap``
 it steps on the observer's prediction once per period, on the vehicle-time grid of the last sample.
+A sample that comes after prediction steps already ran past its time (the vehicle's clock fell behind
+ours, or the sample was held up on the way) is taken one period after the last step, and the loop's
+time stays that far ahead of the vehicle's from then on (``time_offset`` in the summary): the observer
+always steps by the vehicle's own sample spacing, never by a compressed one.
 Commands resolve in later periods either way (:mod:`~companion.runtime.timing` says which is used).
 """
 
@@ -60,15 +64,23 @@ def run_wall_clock(flight: Flight) -> None:
         if per_sample:
             if sample_now:
                 assert att is not None
-                t = att.t
+                t = att.t + flight.time_offset
+                if t_prev is not None and t <= t_prev:
+                    # the prediction steps ran past this sample (its vehicle fell behind our clock, or
+                    # it was held up on the way): it is this step's, one period on; dt stays the vehicle's
+                    # own spacing from here on (feeding it at a compressed dt would fake fast motion)
+                    flight.time_offset += t_prev + period - t
+                    flight.time_rebases += 1
+                    t = t_prev + period
+            elif t_prev is None:
+                vt = tel.vehicle_time_now(now)
+                t = vt if vt is not None else now - t_fallback0
             else:
                 # no sample: step on the prediction, a whole number of periods on from the last step
                 vt = tel.vehicle_time_now(now)
-                ahead = 1 if t_prev is None or vt is None else max(1, round((vt - t_prev) / period))
-                t = (t_prev if t_prev is not None else (vt if vt is not None else now - t_fallback0)) + ahead * period
-            if t_prev is not None:
-                t = max(t, t_prev + MS)   # a sample no newer than a prediction step already made
-            dt = period if t_prev is None else t - t_prev
+                ahead = 1 if vt is None else max(1, round((vt + flight.time_offset - t_prev) / period))
+                t = t_prev + ahead * period
+            dt = period if t_prev is None else max(t - t_prev, MS)
             periods = max(1, round(dt / period))
         else:
             vt = tel.vehicle_time_now(now)

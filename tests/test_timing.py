@@ -1,0 +1,189 @@
+"""Timing against an autopilot that cannot deliver the asked rate (issue 11): the delivery's figures,
+the choice of the wall-clock loop's timing, and the per-sample loop's time base (an injected clock,
+scripted arrivals, no sleeping)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+import os
+from dataclasses import dataclass, field
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink
+
+from companion.runtime.loop import LoopStats, SampleScheduler
+from companion.runtime.outcome import FlightAbort
+from companion.runtime.telemetry import Inbox, Telemetry
+from companion.runtime.timing import FIXED, SAMPLE, TimingChoice, choose_timing, delivery_from_arrivals
+
+PERIOD = 0.004
+
+
+def px4_like(n: int = 500, every: tuple[int, ...] = (1, 1, 1, 1, 2, 1, 1, 1, 1, 3, 1, 1)) -> list[tuple[float, float]]:
+    """(wall, vehicle) arrival times on a 4 ms grid with 8 and 12 ms gaps, 0.9 ms late."""
+    out, k = [], 0
+    for i in range(n):
+        k += every[i % len(every)]
+        out.append((100.0 + k * PERIOD + 0.0009, k * PERIOD))
+    return out
+
+
+def test_the_delivery_of_a_px4_like_stream():
+    d = delivery_from_arrivals(px4_like())
+    # 12 samples per 15 grid steps of 4 ms: 200 Hz, gaps 4 (10 of 12), 8 and 12 ms
+    assert d.rate_hz == pytest.approx(200.0, rel=0.01)
+    assert d.gaps_text() == "4/8/12 ms"
+    assert d.gap_median == pytest.approx(0.004) and d.gap_max == pytest.approx(0.012)
+    assert d.delay_jitter_p99 == pytest.approx(0.0, abs=1e-9) and d.pace == pytest.approx(1.0)
+
+
+def test_too_few_samples_are_no_figures():
+    d = delivery_from_arrivals([(1.0, 0.0)])
+    assert d.samples == 1 and math.isnan(d.rate_hz)
+    assert choose_timing("auto", 250.0, d).mode == FIXED
+
+
+def test_timing_auto_steps_per_sample_where_the_vehicle_does_not_serve_the_rate():
+    px4 = delivery_from_arrivals(px4_like())
+    full = delivery_from_arrivals(px4_like(every=(1,)))
+    chosen = choose_timing("auto", 250.0, px4)
+    assert chosen.mode == SAMPLE and "does not serve the asked rate" in chosen.reason
+    assert chosen.max_gap == pytest.approx(2 * 0.012)   # twice its longest usual gap
+    assert choose_timing("auto", 250.0, full).mode == FIXED
+    # a 100 Hz loop is served by the same 200 Hz stream (gaps of at most 12 ms, under 1.5 periods)
+    assert choose_timing("auto", 100.0, px4).mode == FIXED
+    assert choose_timing("fixed", 250.0, px4).mode == FIXED and choose_timing("sample", 250.0, full).mode == SAMPLE
+    assert choose_timing("auto", 250.0, None).mode == FIXED
+    assert "one step per ATTITUDE sample" in chosen.text(250.0)
+
+
+# --------------------------------------------------------------------------- the per-sample loop
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+class ScriptedLink:
+    """Delivers (wall time, message) pairs when the injected clock reaches them."""
+
+    def __init__(self, clock: Clock, arrivals: list[tuple[float, object]]) -> None:
+        self.clock = clock
+        self.arrivals = sorted(arrivals, key=lambda a: a[0])
+        self.last_rx: float | None = None
+
+    def wait_readable(self, timeout: float) -> None:
+        nxt = self.arrivals[0][0] if self.arrivals else math.inf
+        self.clock.t = max(self.clock.t, min(self.clock.t + max(timeout, 0.0), nxt))
+
+    def receive(self) -> list:
+        out = []
+        while self.arrivals and self.arrivals[0][0] <= self.clock.t:
+            out.append(self.arrivals.pop(0)[1])
+        if out:
+            self.last_rx = self.clock.t
+        return out
+
+
+def attitude(t: float) -> object:
+    return mavlink.MAVLink_attitude_message(round(t * 1000), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def test_the_sample_scheduler_steps_at_each_arrival_and_predicts_after_max_gap():
+    clock = Clock()
+    link = ScriptedLink(clock, [(100.004, attitude(1.004)), (100.008, attitude(1.008)), (100.040, attitude(1.040))])
+    tel = Telemetry()
+    inbox = Inbox(link, tel, clock)  # type: ignore[arg-type]
+    sched, stats = SampleScheduler(PERIOD, 0.012, clock), LoopStats()
+    steps = []
+    for _ in range(6):
+        _lateness, got = sched.wait(inbox, stats)
+        inbox.process_all()
+        steps.append((round(clock.t, 6), got))
+    # two samples, then nothing for 12 ms (max_gap): predictions once per period until the third comes
+    assert steps == [(100.004, True), (100.008, True), (100.020, False), (100.024, False), (100.028, False),
+                     (100.032, False)]
+    assert stats.predicted_steps == 4
+
+
+@dataclass
+class StubFlight:
+    """What run_wall_clock needs of a Flight: records (t, dt, fresh) per step, ends after ``steps``."""
+
+    session: object
+    clock: Clock
+    steps: int
+    period: float = PERIOD
+    timing: TimingChoice = field(default_factory=lambda: TimingChoice(SAMPLE, "test", 0.012))
+    stats: LoopStats = field(default_factory=LoopStats)
+    time_offset: float = 0.0
+    time_rebases: int = 0
+    setpoint_ms: int | None = None
+    rows: list = field(default_factory=list)
+
+    class _S:
+        link_loss_timeout = 10.0
+
+    s = _S()
+
+    class _Log:
+        def timing_row(self, _row: list) -> None:
+            pass
+
+    log = _Log()
+
+    def begin_step(self, t: float, now: float) -> None:
+        pass
+
+    def finish_step(self, t: float, dt: float, now: float, tick: object) -> None:
+        tel = self.session.tel
+        self.rows.append((round(t, 6), round(dt, 6), tel.attitude_new))
+        tel.mark_consumed()
+        if len(self.rows) >= self.steps:
+            raise FlightAbort(0, "done")
+
+    def after_step(self, t: float, now: float) -> None:
+        pass
+
+
+@dataclass
+class StubSession:
+    tel: Telemetry
+    inbox: Inbox
+    link: ScriptedLink
+    loop_started: bool = True
+
+
+def test_a_sample_behind_the_predictions_never_compresses_time():
+    """The vehicle's clock falls behind ours (a busy simulator re-anchoring): the samples that come
+    after the prediction steps are taken one period on, then at their own spacing (never at a
+    compressed dt, which would fake fast motion and make the observer diverge)."""
+    from companion.runtime.wall_clock import run_wall_clock
+
+    clock = Clock()
+    arrivals = [(100.0 + 0.004 * k, attitude(1.0 + 0.004 * k)) for k in range(1, 6)]      # 1.004 .. 1.020
+    # the vehicle stalls 100 ms of our time and resumes at its own time 1.024 (it fell behind)
+    arrivals += [(100.120 + 0.004 * k, attitude(1.024 + 0.004 * k)) for k in range(0, 6)]
+    link = ScriptedLink(clock, arrivals)
+    tel = Telemetry()
+    inbox = Inbox(link, tel, clock)  # type: ignore[arg-type]
+    flight = StubFlight(StubSession(tel, inbox, link), clock, steps=40)
+    with pytest.raises(FlightAbort):
+        run_wall_clock(flight)  # type: ignore[arg-type]
+    ts = [r[0] for r in flight.rows]
+    dts = [r[1] for r in flight.rows[1:]]
+    assert all(b > a for a, b in itertools.pairwise(ts))
+    assert min(dts) >= PERIOD - 1e-9                       # never compressed
+    fresh = [r for r in flight.rows if r[2]]
+    assert len(fresh) == 11
+    # after the re-base the samples come at their own 4 ms spacing
+    after = [r for r in flight.rows if r[2]][5:]
+    assert [r[1] for r in after[1:]] == [pytest.approx(0.004)] * 5
+    assert flight.time_rebases == 1 and flight.time_offset > 0.05
