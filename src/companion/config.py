@@ -292,9 +292,24 @@ class StreamDelivery:
 
 #: autopilot.stream_rates' names of the streams SET_MESSAGE_INTERVAL sets (autopilot.denied_streams)
 StreamName = Literal["attitude", "local_position_ned", "altitude", "global_position_int"]
-#: The parameters the simulated autopilot reports (autopilot.missing_params)
-SimParamName = Literal["MPC_THR_HOVER", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_LAND", "MPC_LAND_SPEED",
-                       "SIM_MOTOR_SP"]
+
+
+@dataclass(frozen=True)
+class ArduPilotConfig:
+    """What the ArduPilot Copter personality boots with (``autopilot.ardupilot``; DESIGN §5).
+
+    The parameters keep ArduPilot's names in lower case; GUID_TIMEOUT is ``offboard_loss_timeout``
+    and LAND_SPEED ``land_speed`` (shared with PX4).
+    """
+
+    gps: bool                                     # False: no position, altitude in GLOBAL_POSITION_INT only
+    guid_options: int = _num(ge=0)                # GUID_OPTIONS bitmask; bit 3 (8): thrust is thrust
+    atc_angle_boost: int = _num(ge=0, le=1)       # ATC_ANGLE_BOOST: thrust divided by cos(tilt)
+    mot_thst_hover: float | None = _num(gt=0.0, lt=1.0)  # MOT_THST_HOVER; null: the vehicle's own, as learned
+    arming_check: int = _num(ge=0)                # ARMING_CHECK bitmask; 1 (all) or 64 (RC) refuse without RC
+    disarm_delay: int = _num(ge=0, le=127)        # DISARM_DELAY, s armed on the ground before auto-disarm
+    climb_rate_up: float = _positive()            # WPNAV_SPEED_UP, m/s: thrust 1 as a climb rate
+    climb_rate_down: float = _positive()          # WPNAV_SPEED_DN, m/s: thrust 0 as a climb rate
 
 
 @dataclass(frozen=True)
@@ -314,10 +329,14 @@ class AutopilotConfig:
     stabilizer: StabilizerConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     setpoint_source: SourceId | None = None
     stream_delivery: StreamDelivery | None = None
+    #: Sources whose commands, mode changes and parameter messages count (None: anyone's, as PX4).
+    command_sources: tuple[SourceId, ...] | None = None
+    #: The ArduPilot personality's boot parameters (required when personality is ardupilot).
+    ardupilot: ArduPilotConfig | None = None
     # Bench-check rehearsals (`companion preflight`): streams whose SET_MESSAGE_INTERVAL is DENIED, and
-    # parameters the autopilot does not have (never reported, never answered).
+    # parameters the autopilot stays silent about (as about a name it does not have).
     denied_streams: tuple[StreamName, ...] = ()
-    missing_params: tuple[SimParamName, ...] = ()
+    missing_params: tuple[str, ...] = ()
 
 
 # --------------------------------------------------------------------------- controller
@@ -582,6 +601,10 @@ def _build(tp: Any, raw: Any, source: str, key: str, meta: typing.Mapping[str, A
         if raw not in choices:
             raise ConfigError(source, key, f"must be {_type_name(tp)}, got {raw!r}")
         return raw
+    if tp is str:
+        if not isinstance(raw, str) or not raw:
+            raise ConfigError(source, key, f"must be a name, got {raw!r}")
+        return raw
     if tp is bool:
         if not isinstance(raw, bool):
             raise ConfigError(source, key, f"must be true or false, got {raw!r}")
@@ -661,7 +684,21 @@ def _check_sim(s: SimConfig, source: str) -> None:
                           f"got {s.motor_update_interval:g} s")
 
 
-_SECTION_CHECKS = {"vehicle": _check_vehicle, "controller": _check_controller, "sim": _check_sim}
+def _check_autopilot(a: AutopilotConfig, source: str) -> None:
+    if a.personality == "ardupilot":
+        if a.ardupilot is None:
+            raise ConfigError(source, "autopilot.ardupilot", "missing key (the ardupilot personality needs "
+                              "its boot parameters; copy the section from the bundled profile ardupilot)")
+        if a.offboard_loss_action != "hold":
+            raise ConfigError(source, "autopilot.offboard_loss_action", "must be 'hold' for ardupilot (after "
+                              "GUID_TIMEOUT ArduPilot levels and holds altitude by itself)")
+    if a.command_sources is not None and not a.command_sources:
+        raise ConfigError(source, "autopilot.command_sources", "must list at least one source, or be null "
+                          "(commands from anyone)")
+
+
+_SECTION_CHECKS = {"vehicle": _check_vehicle, "autopilot": _check_autopilot, "controller": _check_controller,
+                   "sim": _check_sim}
 
 
 def bundled_config_path() -> Path:
@@ -752,6 +789,26 @@ def _read_yaml(path: Path, label: str) -> dict[str, Any]:
         raise ConfigError(label, "file", "must be a mapping of sections "
                           "(vehicle, autopilot, controller, sim)")
     return data
+
+
+def parse_override_items(items: typing.Iterable[str], flag: str = "--set") -> dict[str, Any]:
+    """``KEY=VALUE`` strings (a repeatable ``--set`` flag) to dotted keys and YAML-parsed values.
+
+    Raises
+    ------
+    ConfigError
+        An item without ``=`` or a key, or a value that is not valid YAML; names ``flag``.
+    """
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(flag, item, "expected KEY=VALUE")
+        try:
+            out[key.strip()] = yaml.safe_load(value)
+        except yaml.YAMLError:
+            raise ConfigError(flag, key, f"value {value!r} is not valid YAML") from None
+    return out
 
 
 def _set_dotted(tree: dict[str, Any], dotted: str, value: Any) -> None:

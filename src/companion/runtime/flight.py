@@ -271,20 +271,36 @@ class Flight:
         self.delivery = delivery_from_arrivals(arrivals)
         self.timing = choose_timing(self.s.timing, self.s.rate_hz, self.delivery)
         self.note(self.timing.text(self.s.rate_hz))
+        # mid-flight, ATTITUDE is watched against what the vehicle delivers (DESIGN §7's 80 % rule)
+        self.rate_watch.asked_hz = self.watched_rate
 
     def _check_rates(self, t: float) -> None:
-        """Warn when the telemetry came slower than asked over the preflight."""
+        """Warn when the telemetry came slower than asked over the preflight.
+
+        ATTITUDE against 80 % of what the vehicle delivered at start-up (a PX4 delivers ~207 Hz of a
+        250 Hz request: that is its rate, not a fault); the altitude message against a third of the
+        loop rate (its samples are used up to three of its intervals old: faster adds nothing).
+        """
         seq = self.seq
         if seq is None or seq.t_first is None or self.rate_check_counts is None:
             return
         span = t - seq.t_first
         if span <= 0:
             return
-        for name in ("ATTITUDE", ALTITUDE_MESSAGES[self.altitude_source]):
+        for name, share in (("ATTITUDE", 0.8), (ALTITUDE_MESSAGES[self.altitude_source], 1.0 / 3.0)):
             count = self.tel.message_counts.get(name, 0) - self.rate_check_counts.get(name, 0)
-            check = sample_rate_check(name, count, span, self.s.rate_hz)
+            asked = self.watched_rate if name == "ATTITUDE" else self.s.rate_hz
+            check = sample_rate_check(name, count, span, asked, share=share)
             if check.status == WARN:
                 self.note(f"warning: {check.detail}")
+
+    @property
+    def watched_rate(self) -> float:
+        """The ATTITUDE rate the flight expects (Hz): the asked rate, or less where the vehicle delivers less."""
+        d = self.delivery
+        if d is not None and math.isfinite(d.rate_hz) and d.rate_hz < self.s.rate_hz:
+            return d.rate_hz
+        return self.s.rate_hz
 
     # ------------------------------------------------------------------ one step
     def begin_step(self, t: float, now: float) -> None:
@@ -327,8 +343,10 @@ class Flight:
             low = self.rate_watch.update(t, self.tel.attitude_samples)
             if low is not None:
                 interval_us = round(1e6 / self.s.rate_hz)
-                self.note(f"warning: t={t:.3f} s: ATTITUDE arrives at {low:.1f} Hz, asked for {self.s.rate_hz:g} Hz; "
-                          "asking for it again")
+                watched = self.watched_rate
+                expected = "" if watched == self.s.rate_hz else f", delivered {watched:.0f} Hz at start-up"
+                self.note(f"warning: t={t:.3f} s: ATTITUDE arrives at {low:.1f} Hz, asked for {self.s.rate_hz:g} Hz"
+                          f"{expected}; asking for it again")
                 self.link.set_message_interval(ATTITUDE_MSG_ID, interval_us)
 
     def sample_age_ms(self, t: float, which: str) -> float:
