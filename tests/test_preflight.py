@@ -18,10 +18,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-import yaml
 
 from companion.cli import main
-from companion.config import read_config_tree
 from companion.runtime.flight_log import read_csv
 from test_e2e_runtime import ENV, free_udp_port, reap, stop
 
@@ -31,22 +29,13 @@ GUARD = 120.0
 
 
 class Sim:
-    """``sim-bridge`` in real time sending to a free port, optionally configured and signed."""
+    """``sim-bridge`` in real time sending to a free port, with extra flags (``--set``, ``--signing-key``)."""
 
-    def __init__(self, directory: Path, *, autopilot_edit: dict[str, Any] | None = None,
-                 key: Path | None = None) -> None:
+    def __init__(self, directory: Path, *extra: str) -> None:
         self.port = free_udp_port()
         self.truth = directory / f"truth_{self.port}.csv"
         cmd = [sys.executable, "-m", "sim_bridge.cli", "--mavlink", f"udpout:127.0.0.1:{self.port}",
-               "--truth-log", str(self.truth)]
-        if autopilot_edit:
-            tree = read_config_tree()
-            tree["autopilot"].update(autopilot_edit)
-            config = directory / f"sim_{self.port}.yaml"
-            config.write_text(yaml.safe_dump({"autopilot": tree["autopilot"]}, sort_keys=False))
-            cmd += ["--config", str(config)]
-        if key is not None:
-            cmd += ["--signing-key", str(key)]
+               "--truth-log", str(self.truth), *extra]
         self.proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
     def preflight(self, *extra: str, process: bool = False) -> tuple[int, dict[str, Any], str]:
@@ -98,8 +87,8 @@ def key_file(tmp_path: Path) -> Path:
 def sims(tmp_path: Path) -> Iterator[Any]:
     started: list[Sim] = []
 
-    def start(**kw: Any) -> Sim:
-        sim = Sim(tmp_path, **kw)
+    def start(*extra: str) -> Sim:
+        sim = Sim(tmp_path, *extra)
         started.append(sim)
         return sim
 
@@ -111,7 +100,7 @@ def sims(tmp_path: Path) -> Iterator[Any]:
 def test_signed_simulator_all_pass_and_nothing_is_changed(sims, key_file):
     """Against the simulator (signed, as the deployment guide sets it up): every line PASS, exit 0; the
     vehicle was never armed, never left its boot mode, and got no setpoint."""
-    sim = sims(key=key_file)
+    sim = sims("--signing-key", str(key_file))
     code, report, err = sim.preflight("--signing-key", str(key_file), process=True)
     motors_code, motors, _ = sim.preflight("--signing-key", str(key_file), "--output", "motors")
     sim_err = sim.close()
@@ -143,7 +132,7 @@ def test_unsigned_link_warns_and_a_key_the_vehicle_lacks_is_said(sims, key_file)
 
 
 def test_a_vehicle_that_requires_signing_is_a_fail(sims, key_file):
-    sim = sims(key=key_file)
+    sim = sims("--signing-key", str(key_file))
     code, report, _ = sim.preflight()
     sim.close()
     assert code == 1
@@ -153,7 +142,7 @@ def test_a_vehicle_that_requires_signing_is_a_fail(sims, key_file):
 
 
 def test_a_denied_stream_fails_and_a_missing_hover_parameter_warns(sims):
-    sim = sims(autopilot_edit={"denied_streams": ["attitude"], "missing_params": ["MPC_THR_HOVER"]})
+    sim = sims("--set", "autopilot.denied_streams=[attitude]", "--set", "autopilot.missing_params=[MPC_THR_HOVER]")
     code, report, _ = sim.preflight()
     param_code, param, _ = sim.preflight("--hover-thrust", "param")
     sim.close()
@@ -180,3 +169,20 @@ def test_no_vehicle_is_a_fail_with_exit_1():
     assert "heartbeat  FAIL    no vehicle heartbeat" in out
     assert "note: nothing else checked: no vehicle" in out
     assert out.rstrip().endswith("1 FAIL, 0 WARN: not ready to fly (exit 1)")
+
+
+def test_ardupilot_parameters_the_flight_needs_are_named(sims):
+    """ArduPilot's defaults (GUID_OPTIONS 0, GUID_TIMEOUT 3 s, ATC_ANGLE_BOOST 1) are each a FAIL naming
+    the parameter and why; read only (preflight never sets them); MOT_THST_HOVER gives the hover thrust."""
+    sim = sims("--autopilot", "ardupilot")
+    code, report, _ = sim.preflight()
+    sim.close()
+    assert code == 1
+    got = statuses(report)
+    assert got["autopilot"] == "PASS" and "ArduPilot" in detail(report, "autopilot")
+    for name, words in (("GUID_OPTIONS", "GUID_OPTIONS is 0, the flight needs bit 3 (8) set"),
+                        ("GUID_TIMEOUT", "GUID_TIMEOUT is 3, the flight needs <= 1 s"),
+                        ("ATC_ANGLE_BOOST", "ATC_ANGLE_BOOST is 1, the flight needs 0")):
+        assert got[name] == "FAIL" and words in detail(report, name)
+    assert got["MOT_THST_HOVER"] == "PASS"
+    assert got["GLOBAL_POSITION_INT"] == "PASS"   # no GPS: altitude from GLOBAL_POSITION_INT
