@@ -9,8 +9,8 @@ flight) and :mod:`~companion.runtime.summary`. This module holds what they share
 (the core's ``AttitudeController.step()``, the only control step), the setpoint sent, the log row.
 
 Safety (issue 4): samples older than their maximum age are not used (the observer predicts); the
-rates output holds its last setpoint without fresh attitude, the motors output stops sending after
-0.05 s; no telemetry for the link-loss timeout (wall) or no attitude for that long (loop time) stops
+rates output flies on the prediction for up to three periods without fresh attitude and then holds its
+last setpoint, the motors output stops sending after 0.05 s; no telemetry for the link-loss timeout (wall) or no attitude for that long (loop time) stops
 commanding, asks for hold and exits 3; leaving the control mode exits 4 at once; the envelope aborts
 to hold with 5.
 """
@@ -66,6 +66,9 @@ from companion.scenario import Scenario
 __all__ = ["Flight", "FlightAbort", "FlightResult", "RunSettings"]
 
 MOTOR_STALE_LIMIT = 0.05    # s without fresh attitude before motor commands stop (DESIGN §3)
+# rates output: periods without a fresh attitude flown on the observer's prediction before the last
+# setpoint is held (the maximum age of a sample; measured: benchmarks/timing_comparison.py, lockstep)
+HOLD_AFTER_PERIODS = 3.0
 HOVER_MEASURE_WINDOW = (4.0, 7.5)  # s of scenario time: the hover after the takeoff step settles
 _NAN8 = [math.nan] * 8
 _NAN3 = (math.nan, math.nan, math.nan)
@@ -383,8 +386,11 @@ class Flight:
         phase = seq.log_phase()
         if flying:
             if self.s.output == "rates":
-                if not att_fresh and seq.state == AIRBORNE:
-                    values = self.last_rates  # hold the last rate setpoint without fresh attitude
+                if not att_fresh and seq.state == AIRBORNE and \
+                        meas.attitude_stale_for(t, now) > HOLD_AFTER_PERIODS * self.period + 1e-9:
+                    # stale: hold the last rate setpoint (DESIGN §7); a period or three without a sample
+                    # (a PX4 delivering 207 of 250 Hz) is flown on the observer's prediction instead
+                    values = self.last_rates
                 self.last_rates = values
                 send = StepOutput("rates", values)
             else:
