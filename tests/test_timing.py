@@ -187,3 +187,44 @@ def test_a_sample_behind_the_predictions_never_compresses_time():
     after = [r for r in flight.rows if r[2]][5:]
     assert [r[1] for r in after[1:]] == [pytest.approx(0.004)] * 5
     assert flight.time_rebases == 1 and flight.time_offset > 0.05
+
+
+@pytest.mark.e2e
+def test_a_wall_clock_flight_against_the_calibrated_px4_steps_per_sample(tmp_path):
+    """sim-bridge in real time with its calibrated PX4 (ATTITUDE at ~207 of the 250 Hz asked) and
+    `companion run --clock wall` (timing auto), separate processes over UDP: the start-up measures the
+    delivery, chooses one step per sample and says so; the flight ends 0 with nearly every step on a
+    fresh sample and a time base that only goes forward. The simulator's offboard-loss timeout and the
+    companion's link-loss guard are widened so that a starved machine cannot end the flight."""
+    import json
+    import subprocess
+    import sys
+
+    from companion.runtime.flight_log import log_paths, read_csv
+    from test_e2e_runtime import ENV, free_udp_port, reap, stop
+
+    port = free_udp_port()
+    log = tmp_path / "wall.csv"
+    sim = subprocess.Popen([sys.executable, "-m", "sim_bridge.cli", "--mavlink", f"udpout:127.0.0.1:{port}",
+                            "--set", "autopilot.offboard_loss_timeout=3.0"], env=ENV,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        comp = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
+                               "--arm", "--clock", "wall", "--duration", "1.5", "--log", str(log),
+                               "--set", "controller.link.link_loss_timeout=2.0"],
+                              env=ENV, capture_output=True, text=True, timeout=120)
+    finally:
+        stop(sim)
+        reap(sim)
+    assert comp.returncode == 0, comp.stderr
+    assert "timing: one step per ATTITUDE sample as it arrives (ATTITUDE at " in comp.stderr
+    summary = json.loads(log_paths(log)[2].read_text())
+    timing = summary["loop"]["timing"]
+    assert timing["mode"] == "sample" and "does not serve the asked rate" in timing["reason"]
+    assert 150.0 < timing["delivery"]["rate_hz"] < 240.0
+    flight = read_csv(log)
+    t = flight["t"]
+    assert all(b > a for a, b in itertools.pairwise(t))
+    scenario = [i for i, p in enumerate(flight["phase"]) if p == "scenario"]
+    fresh = sum(flight["att_fresh"][i] for i in scenario) / len(scenario)
+    assert fresh > 0.9   # a fixed 250 Hz loop would have ~17 % of its steps without a sample
