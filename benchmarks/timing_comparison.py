@@ -22,6 +22,7 @@ Run: ``python benchmarks/timing_comparison.py [--seeds 0 1 2] [--only NAME ...] 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import socket
@@ -33,6 +34,8 @@ import time
 from pathlib import Path
 
 import yaml
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (the scripted vehicle)
 
 from companion.config import load_config, read_config_tree
 from companion.log_metrics import judge_flight
@@ -116,6 +119,112 @@ def figures(log: Path, truth: Path) -> dict[str, float]:
     return out
 
 
+def scripted_latency(timing: str, seconds: float, seed: int, nice: int | None = None,
+                     skip: float = 0.17) -> dict[str, float]:
+    """ATTITUDE-to-setpoint latency of `companion run --clock wall --timing TIMING` against a scripted vehicle.
+
+    The vehicle (this process) sends its samples as PX4 does at a 250 Hz request: on a 4 ms grid, a
+    grid step without a sample with probability ``skip`` (the calibrated PX4's 17 %), and answers the
+    companion's commands. Latency: from a sample's send to the setpoint that carries its time (the
+    setpoint computed from it). Returns the median and p99 latency (µs), the share of samples answered,
+    and setpoints per second.
+    """
+    import random
+    import select
+    import statistics
+
+    from pymavlink import mavutil
+
+    from companion.runtime.flight_log import log_paths
+
+    port = free_udp_port()
+    tmp = Path(tempfile.mkdtemp())
+    log = tmp / "f.csv"
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    mav = conn.mav
+    cmd = [sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}", "--clock", "wall",
+           "--timing", timing, "--arm", "--output", "rates", "--duration", str(seconds), "--log", str(log), "--quiet",
+           "--hover-thrust", "config", "--set", "controller.link.link_loss_timeout=5.0"]
+    if nice is not None:
+        cmd = ["nice", "-n", str(nice), *cmd]
+    comp = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    rng = random.Random(seed)
+    grid = 0.004
+    period = 0.01
+    custom = (4 << 16) | (3 << 24)
+    armed = False
+    landed_at: float | None = None
+    sent: dict[int, float] = {}
+    answered: list[float] = []
+    setpoints = 0
+    t0 = time.monotonic()
+    next_tick, next_hb = t0, t0
+    flying_from: float | None = None
+    samples_flying = 0
+    try:
+        while comp.poll() is None and time.monotonic() - t0 < seconds + 60:
+            now = time.monotonic()
+            if now >= next_hb:
+                base = 1 | (128 if armed else 0)
+                mav.heartbeat_send(2, 12, base, custom, 4)
+                next_hb += 1.0
+            if now >= next_tick:
+                ms = round((next_tick - t0) * 1000)
+                if period > grid * 1.5 or rng.random() >= skip:
+                    send_time = time.monotonic()
+                    mav.attitude_send(ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                    mav.local_position_ned_send(ms, 0.0, 0.0, -2.0, 0.0, 0.0, 0.0)
+                    sent[ms] = send_time
+                    if flying_from is not None and landed_at is None:
+                        samples_flying += 1
+                mav.extended_sys_state_send(0, 1 if landed_at is not None else 2)
+                next_tick += min(period, grid) if period <= grid * 1.5 else period
+                if time.monotonic() > next_tick:
+                    next_tick = time.monotonic() + grid
+            if landed_at is not None and armed and time.monotonic() - landed_at > 0.2:
+                armed = False
+                next_hb = time.monotonic()
+            timeout = max(0.0, min(next_tick, next_hb) - time.monotonic())
+            r, _, _ = select.select([conn.port], [], [], timeout)
+            if not r:
+                continue
+            while True:
+                m = conn.recv_msg()
+                if m is None:
+                    break
+                kind = m.get_type()
+                if kind == "SET_ATTITUDE_TARGET" and armed and landed_at is None:
+                    setpoints += 1
+                    if m.time_boot_ms in sent:
+                        answered.append(time.monotonic() - sent.pop(m.time_boot_ms))
+                elif kind == "COMMAND_LONG":
+                    if m.command == 511 and int(m.param1) == 30 and m.param2 > 0:
+                        period = m.param2 * 1e-6
+                    elif m.command == 400:
+                        armed = m.param1 > 0.5
+                        flying_from = time.monotonic() if armed else flying_from
+                        next_hb = time.monotonic()
+                    elif m.command == 176:
+                        custom = (int(m.param2) << 16) | (int(m.param3) << 24)
+                        if int(m.param2) == 4 and int(m.param3) == 6:
+                            landed_at = time.monotonic()
+                        next_hb = time.monotonic()
+                    mav.command_ack_send(m.command, 0, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+    finally:
+        if comp.poll() is None:
+            comp.kill()
+        comp.communicate()
+        conn.close()
+    flown = (landed_at or time.monotonic()) - (flying_from or t0)
+    summary = json.loads(log_paths(log)[2].read_text())
+    s = sorted(answered)
+    return {"latency_median_us": statistics.median(s) * 1e6 if s else math.nan,
+            "latency_p99_us": s[min(len(s) - 1, round(0.99 * len(s)) - 1)] * 1e6 if s else math.nan,
+            "answered": len(answered) / samples_flying if samples_flying else math.nan,
+            "setpoints_hz": setpoints / flown if flown > 0 else math.nan, "exit": summary["exit_code"],
+            "mode": (summary["loop"].get("timing") or {}).get("mode")}
+
+
 COLUMNS = (("roll", "roll°", "{:.2f}"), ("pitch", "pitch°", "{:.2f}"), ("yaw", "yaw°", "{:.2f}"),
            ("z", "z m", "{:.3f}"), ("att_hz", "ATT Hz", "{:.0f}"), ("without", "w/o att", "{:.0%}"),
            ("true_roll", "true roll°", "{:.2f}"), ("true_pitch", "true pitch°", "{:.2f}"),
@@ -131,7 +240,12 @@ def main(argv: list[str] | None = None) -> int:
                     help="passed to every companion (e.g. a rate-loop model)")
     ap.add_argument("--nice", type=int, default=None,
                     help="run both programs at this niceness (e.g. -10, as deploy/hgo-companion.service; root)")
+    ap.add_argument("--latency", type=float, default=None, metavar="S",
+                    help="instead: ATTITUDE-to-setpoint latency of each wall-clock timing against a scripted "
+                         "PX4-like vehicle, S s per flight")
     args = ap.parse_args(argv)
+    if args.latency is not None:
+        return latency_table(args.latency, args.seeds, args.nice)
     directory = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="timing_"))
     directory.mkdir(parents=True, exist_ok=True)
     config = sim_config(directory)
@@ -139,8 +253,8 @@ def main(argv: list[str] | None = None) -> int:
     names = args.only or list(VARIANTS)
     rows: dict[str, list[dict[str, float]]] = {}
     load = []
-    for name in names:
-        for seed in args.seeds:
+    for seed in args.seeds:       # interleaved, so that a machine's load changing over time hits every variant
+        for name in names:
             load.append(os.getloadavg()[0])
             code, log, truth, wall = fly(name, directory, seed, config, extra, args.nice)
             if code == 0:
@@ -161,6 +275,34 @@ def main(argv: list[str] | None = None) -> int:
             cells.append(f"{fmt.format(statistics.median(values))} [{fmt.format(max(values))}]")
         print(f"{name:<16}" + "".join(f"{c:>15}" for c in cells))
     print(f"logs in {directory}")
+    return 0
+
+
+def latency_table(seconds: float, seeds: list[int], nice: int | None) -> int:
+    """Print the latency comparison of the two wall-clock timings (alternating, one flight per seed each)."""
+    rows: dict[str, list[dict[str, float]]] = {"fixed": [], "sample": []}
+    load = []
+    for seed in seeds:
+        for timing in ("fixed", "sample"):
+            load.append(os.getloadavg()[0])
+            got = scripted_latency(timing, seconds, seed, nice)
+            print(f"[latency {timing} seed {seed}] {got}", file=sys.stderr)
+            if got["exit"] == 0:
+                rows[timing].append(got)
+    print(f"ATTITUDE to setpoint against a scripted PX4-like vehicle (4 ms grid, 17 % of steps without a "
+          f"sample), {seconds:g} s per flight, seeds {seeds}; load average {min(load):.1f}–{max(load):.1f}"
+          f"{'' if nice is None else f', nice {nice}'}; median over flights [max]")
+    print(f"{'timing':<8}{'latency median µs':>22}{'latency p99 µs':>20}{'samples answered':>20}{'setpoints/s':>16}")
+    for timing, got in rows.items():
+        if not got:
+            print(f"{timing:<8} (no flight ended 0)")
+            continue
+        cells = []
+        for key, fmt in (("latency_median_us", "{:.0f}"), ("latency_p99_us", "{:.0f}"), ("answered", "{:.1%}"),
+                         ("setpoints_hz", "{:.0f}")):
+            v = [g[key] for g in got]
+            cells.append(f"{fmt.format(statistics.median(v))} [{fmt.format(max(v))}]")
+        print(f"{timing:<8}" + "".join(f"{c:>20}" for c in cells))
     return 0
 
 
