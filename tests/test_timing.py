@@ -170,11 +170,11 @@ def test_a_sample_behind_the_predictions_never_compresses_time():
     clock = Clock()
     arrivals = [(100.0 + 0.004 * k, attitude(1.0 + 0.004 * k)) for k in range(1, 6)]      # 1.004 .. 1.020
     # the vehicle stalls 100 ms of our time and resumes at its own time 1.024 (it fell behind)
-    arrivals += [(100.120 + 0.004 * k, attitude(1.024 + 0.004 * k)) for k in range(0, 6)]
+    arrivals += [(100.120 + 0.004 * k, attitude(1.024 + 0.004 * k)) for k in range(0, 40)]
     link = ScriptedLink(clock, arrivals)
     tel = Telemetry()
     inbox = Inbox(link, tel, clock)  # type: ignore[arg-type]
-    flight = StubFlight(StubSession(tel, inbox, link), clock, steps=40)
+    flight = StubFlight(StubSession(tel, inbox, link), clock, steps=70)
     with pytest.raises(FlightAbort):
         run_wall_clock(flight)  # type: ignore[arg-type]
     ts = [r[0] for r in flight.rows]
@@ -182,11 +182,15 @@ def test_a_sample_behind_the_predictions_never_compresses_time():
     assert all(b > a for a, b in itertools.pairwise(ts))
     assert min(dts) >= PERIOD - 1e-9                       # never compressed
     fresh = [r for r in flight.rows if r[2]]
-    assert len(fresh) == 11
+    assert len(fresh) == 45
     # after the re-base the samples come at their own 4 ms spacing
-    after = [r for r in flight.rows if r[2]][5:]
-    assert [r[1] for r in after[1:]] == [pytest.approx(0.004)] * 5
+    after = fresh[5:]
+    assert [r[1] for r in after[1:]] == [pytest.approx(0.004)] * 39
     assert flight.time_rebases == 1 and flight.time_offset > 0.05
+    # the log's time is the vehicle's: held while the vehicle's time catches up, then the samples' own
+    assert fresh[-1][0] == pytest.approx(1.024 + 0.004 * 39)
+    held = [r for r in fresh[5:] if abs(r[0] * 1e3 - round(r[0] * 1e3)) > 1e-4]  # t_prev + 1 µs, not a sample's ms
+    assert held, "the time did not hold while the vehicle caught up"
 
 
 @pytest.mark.e2e

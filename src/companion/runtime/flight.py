@@ -9,10 +9,10 @@ flight) and :mod:`~companion.runtime.summary`. This module holds what they share
 (the core's ``AttitudeController.step()``, the only control step), the setpoint sent, the log row.
 
 Safety (issue 4): samples older than their maximum age are not used (the observer predicts); the
-rates output flies on the prediction for up to three periods without fresh attitude and then holds its
-last setpoint, the motors output stops sending after 0.05 s; no telemetry for the link-loss timeout (wall) or no attitude for that long (loop time) stops
-commanding, asks for hold and exits 3; leaving the control mode exits 4 at once; the envelope aborts
-to hold with 5.
+rates output flies on the prediction for up to three periods without fresh attitude and then holds
+its last setpoint, the motors output stops sending after 0.05 s; no telemetry for the link-loss
+timeout (wall) or no attitude for that long (loop time) stops commanding, asks for hold and exits 3;
+leaving the control mode exits 4 at once; the envelope aborts to hold with 5.
 """
 
 from __future__ import annotations

@@ -7,9 +7,11 @@ socket, steps once with the fresh samples and sends one setpoint; time in the lo
 sample's vehicle time, dt from the previous step's; without a sample for the scheduler's ``max_gap``
 it steps on the observer's prediction once per period, on the vehicle-time grid of the last sample.
 A sample that comes after prediction steps already ran past its time (the vehicle's clock fell behind
-ours, or the sample was held up on the way) is taken one period after the last step, and the loop's
-time stays that far ahead of the vehicle's from then on (``time_offset`` in the summary): the observer
-always steps by the vehicle's own sample spacing, never by a compressed one.
+ours, or the sample was held up on the way) is taken one period after the last step, and the
+observer's time base stays that far ahead of the vehicle's from then on (``time_offset`` in the
+summary): the observer always steps by the vehicle's own sample spacing, never by a compressed one.
+The log's and the sequence's time stays the vehicle's: it holds still until the vehicle's time has
+caught up with the prediction steps' (as the fixed-rate loop's does).
 Commands resolve in later periods either way (:mod:`~companion.runtime.timing` says which is used).
 """
 
@@ -41,6 +43,7 @@ def run_wall_clock(flight: Flight) -> None:
     last_start: float | None = None
     t_fallback0 = flight.clock()
     t_prev: float | None = None
+    base_prev: float | None = None   # timing sample: the observer's time base at the last step
 
     def fresh() -> bool:
         # the period's attitude is in (the phase lock puts the deadline just after it)
@@ -62,32 +65,32 @@ def run_wall_clock(flight: Flight) -> None:
                 fixed.align(att.received)
             flight.setpoint_ms = round(att.t * 1000)
         if per_sample:
+            # base: the observer's time (the samples' vehicle time + time_offset), dt from it; t, for the
+            # log and the sequence, is the vehicle's own time, held while the vehicle catches up
             if sample_now:
                 assert att is not None
-                t = att.t + flight.time_offset
-                if t_prev is not None and t <= t_prev:
+                base = att.t + flight.time_offset
+                if base_prev is not None and base <= base_prev:
                     # the prediction steps ran past this sample (its vehicle fell behind our clock, or
                     # it was held up on the way): it is this step's, one period on; dt stays the vehicle's
                     # own spacing from here on (feeding it at a compressed dt would fake fast motion)
-                    flight.time_offset += t_prev + period - t
+                    flight.time_offset += base_prev + period - base
                     flight.time_rebases += 1
-                    t = t_prev + period
-            elif t_prev is None:
+                    base = base_prev + period
+                vehicle_t = att.t
+            elif base_prev is None:
                 vt = tel.vehicle_time_now(now)
-                t = vt if vt is not None else now - t_fallback0
+                base = vehicle_t = vt if vt is not None else now - t_fallback0
             else:
                 # no sample: step on the prediction, a whole number of periods on from the last step
                 vt = tel.vehicle_time_now(now)
-                ahead = 1 if vt is None else max(1, round((vt + flight.time_offset - t_prev) / period))
-                t = t_prev + ahead * period
-            dt = period if t_prev is None else max(t - t_prev, MS)
+                ahead = 1 if vt is None else max(1, round((vt + flight.time_offset - base_prev) / period))
+                base = base_prev + ahead * period
+                vehicle_t = base - flight.time_offset
+            dt = period if base_prev is None else max(base - base_prev, MS)
             periods = max(1, round(dt / period))
-        else:
-            vt = tel.vehicle_time_now(now)
-            t = vt if vt is not None else now - t_fallback0
-            if t_prev is not None and t <= t_prev:
-                t = t_prev + 1e-6
-            dt = periods * period
+            base_prev = base
+            t = vehicle_t if t_prev is None or vehicle_t > t_prev else t_prev + 1e-6
         t_prev = t
         start = now
         flight.begin_step(t, now)
