@@ -25,6 +25,7 @@ import argparse
 import json
 import math
 import os
+import re
 import socket
 import statistics
 import subprocess
@@ -74,7 +75,7 @@ def fly(name: str, directory: Path, seed: int, config: Path, extra: list[str] = 
     """One flight of the bundled scenario; (companion exit code, flight log, truth log, wall s)."""
     lockstep, flags = VARIANTS[name]
     port = free_udp_port()
-    tag = name.replace(" ", "_") + f"_s{seed}"
+    tag = re.sub(r"[^A-Za-z0-9]+", "_", name) + f"_s{seed}"
     log, truth = directory / f"{tag}.csv", directory / f"{tag}.truth.csv"
     sim_cmd = [sys.executable, "-m", "sim_bridge.cli", "--mavlink", f"udpout:127.0.0.1:{port}", "--seed", str(seed),
                "--config", str(config), "--truth-log", str(truth)]

@@ -91,6 +91,12 @@ def run_wall_clock(flight: Flight) -> None:
             periods = max(1, round(dt / period))
             base_prev = base
             t = vehicle_t if t_prev is None or vehicle_t > t_prev else t_prev + 1e-6
+        else:
+            vt = tel.vehicle_time_now(now)
+            t = vt if vt is not None else now - t_fallback0
+            if t_prev is not None and t <= t_prev:
+                t = t_prev + 1e-6
+            dt = periods * period
         t_prev = t
         start = now
         flight.begin_step(t, now)
