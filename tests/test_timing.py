@@ -84,6 +84,7 @@ class ScriptedLink:
         self.clock.t = max(self.clock.t, min(self.clock.t + max(timeout, 0.0), nxt))
 
     def receive(self) -> list:
+        self.clock.t += 1e-5  # a read costs time too (the fixed loop spins its last 0.2 ms on it)
         out = []
         while self.arrivals and self.arrivals[0][0] <= self.clock.t:
             out.append(self.arrivals.pop(0)[1])
@@ -106,7 +107,7 @@ def test_the_sample_scheduler_steps_at_each_arrival_and_predicts_after_max_gap()
     for _ in range(6):
         _lateness, got = sched.wait(inbox, stats)
         inbox.process_all()
-        steps.append((round(clock.t, 6), got))
+        steps.append((round(clock.t, 3), got))
     # two samples, then nothing for 12 ms (max_gap): predictions once per period until the third comes
     assert steps == [(100.004, True), (100.008, True), (100.020, False), (100.024, False), (100.028, False),
                      (100.032, False)]
@@ -232,3 +233,25 @@ def test_a_wall_clock_flight_against_the_calibrated_px4_steps_per_sample(tmp_pat
     scenario = [i for i, p in enumerate(flight["phase"]) if p == "scenario"]
     fresh = sum(flight["att_fresh"][i] for i in scenario) / len(scenario)
     assert fresh > 0.9   # a fixed 250 Hz loop would have ~17 % of its steps without a sample
+
+
+def test_the_fixed_loop_steps_once_per_period_on_the_vehicle_time():
+    """Timing fixed against the same PX4-like stream: one step per 4 ms period, dt one period, the
+    log's time the vehicle's (its newest sample advanced by the wall time since), never backwards."""
+    from companion.runtime.wall_clock import run_wall_clock
+
+    clock = Clock()
+    arrivals = [(w, attitude(t)) for w, t in px4_like(n=60)]
+    link = ScriptedLink(clock, arrivals)
+    tel = Telemetry()
+    inbox = Inbox(link, tel, clock)  # type: ignore[arg-type]
+    flight = StubFlight(StubSession(tel, inbox, link), clock, steps=60,
+                        timing=TimingChoice(FIXED, "test", 0.012))
+    with pytest.raises(FlightAbort):
+        run_wall_clock(flight)  # type: ignore[arg-type]
+    ts = [r[0] for r in flight.rows]
+    assert all(b > a for a, b in itertools.pairwise(ts))
+    assert [r[1] for r in flight.rows] == [pytest.approx(PERIOD)] * len(flight.rows)
+    # about one step in six has no sample (the stream's 8 and 12 ms gaps): the observer predicts there
+    missing = sum(not r[2] for r in flight.rows[5:])
+    assert 0.1 * 55 < missing < 0.35 * 55
