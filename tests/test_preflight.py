@@ -109,8 +109,9 @@ def test_signed_simulator_all_pass_and_nothing_is_changed(sims, key_file):
     for item in ("link", "heartbeat", "autopilot", "vehicle", "signing", "clock", "ATTITUDE", "samples",
                  "altitude", "timing", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MPC_THR_HOVER", "step cost"):
         assert item in statuses(report), item
-    # the calibrated PX4 delivers about 207 Hz of the 250 asked: a wall-clock flight steps per sample
-    assert "one step per ATTITUDE sample" in detail(report, "timing")
+    # the calibrated PX4 delivers about 207 Hz of the 250 asked: said, with what it means for the loop
+    assert "a fixed 250 Hz loop" in detail(report, "timing")
+    assert "of the periods fly on the observer's prediction" in detail(report, "timing")
     assert "gaps 4/8/" in detail(report, "samples")  # its 4 ms grid: 4, 8 and (rarely) 12 ms
     assert motors_code == 0 and statuses(motors)["motors"] == "PASS"
     truth = read_csv(sim.truth)

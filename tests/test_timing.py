@@ -43,21 +43,25 @@ def test_the_delivery_of_a_px4_like_stream():
 def test_too_few_samples_are_no_figures():
     d = delivery_from_arrivals([(1.0, 0.0)])
     assert d.samples == 1 and math.isnan(d.rate_hz)
-    assert choose_timing("auto", 250.0, d).mode == FIXED
+    assert choose_timing("fixed", 250.0, d).reason == "ATTITUDE's delivery not measured"
 
 
-def test_timing_auto_steps_per_sample_where_the_vehicle_does_not_serve_the_rate():
+def test_the_timing_says_what_the_vehicle_delivers_and_what_it_means():
     px4 = delivery_from_arrivals(px4_like())
     full = delivery_from_arrivals(px4_like(every=(1,)))
-    chosen = choose_timing("auto", 250.0, px4)
-    assert chosen.mode == SAMPLE and "does not serve the asked rate" in chosen.reason
-    assert chosen.max_gap == pytest.approx(2 * 0.012)   # twice its longest usual gap
-    assert choose_timing("auto", 250.0, full).mode == FIXED
-    # a 100 Hz loop is served by the same 200 Hz stream (gaps of at most 12 ms, under 1.5 periods)
-    assert choose_timing("auto", 100.0, px4).mode == FIXED
-    assert choose_timing("fixed", 250.0, px4).mode == FIXED and choose_timing("sample", 250.0, full).mode == SAMPLE
-    assert choose_timing("auto", 250.0, None).mode == FIXED
-    assert "one step per ATTITUDE sample" in chosen.text(250.0)
+    fixed = choose_timing("fixed", 250.0, px4)
+    assert fixed.mode == FIXED
+    assert fixed.reason.startswith("ATTITUDE at 200.2 Hz of the 250 Hz asked, gaps 4/8/12 ms: about 20% of the "
+                                   "periods fly on the observer's prediction")
+    assert "a fixed 250 Hz loop" in fixed.text(250.0)
+    sample = choose_timing("sample", 250.0, px4)
+    assert sample.mode == SAMPLE and "does not serve the asked rate" in sample.reason
+    assert sample.max_gap == pytest.approx(2 * 0.012)   # twice its longest usual gap
+    assert "one step per ATTITUDE sample" in sample.text(250.0)
+    assert "serves the asked rate" in choose_timing("fixed", 250.0, full).reason
+    # a 100 Hz loop is served by the same 200 Hz stream
+    assert "serves the asked rate" in choose_timing("fixed", 100.0, px4).reason
+    assert choose_timing("sample", 250.0, None).mode == SAMPLE
 
 
 # --------------------------------------------------------------------------- the per-sample loop
@@ -197,9 +201,9 @@ def test_a_sample_behind_the_predictions_never_compresses_time():
 @pytest.mark.e2e
 def test_a_wall_clock_flight_against_the_calibrated_px4_steps_per_sample(tmp_path):
     """sim-bridge in real time with its calibrated PX4 (ATTITUDE at ~207 of the 250 Hz asked) and
-    `companion run --clock wall` (timing auto), separate processes over UDP: the start-up measures the
-    delivery, chooses one step per sample and says so; the flight ends 0 with nearly every step on a
-    fresh sample and a time base that only goes forward. The simulator's offboard-loss timeout and the
+    `companion run --clock wall --timing sample`, separate processes over UDP: the start-up measures
+    the delivery and says so; the flight ends 0 with nearly every step on a fresh sample and a time base
+    that only goes forward. The simulator's offboard-loss timeout and the
     companion's link-loss guard are widened so that a starved machine cannot end the flight."""
     import json
     import subprocess
@@ -215,7 +219,8 @@ def test_a_wall_clock_flight_against_the_calibrated_px4_steps_per_sample(tmp_pat
                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         comp = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
-                               "--arm", "--clock", "wall", "--duration", "1.5", "--log", str(log),
+                               "--arm", "--clock", "wall", "--timing", "sample", "--duration", "1.5",
+                               "--log", str(log),
                                "--set", "controller.link.link_loss_timeout=2.0"],
                               env=ENV, capture_output=True, text=True, timeout=120)
     finally:

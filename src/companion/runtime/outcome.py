@@ -30,7 +30,7 @@ class RunSettings:
     altitude_source: str = "auto"    # local_position_ned | altitude | global_position_int | auto
     autopilot: str = "auto"          # px4 | ardupilot | auto (from the heartbeat)
     set_params: bool = False         # set the dialect's parameters the flight needs (else refuse)
-    timing: str = "auto"             # wall clock: fixed | sample | auto (from ATTITUDE's delivery; timing.py)
+    timing: str = "fixed"            # wall clock: fixed | sample (timing.py)
     quiet: bool = False
 
 

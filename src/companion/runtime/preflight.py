@@ -67,7 +67,7 @@ class PreflightSettings:
     span: float = 2.0             # s of samples measured
     altitude_source: str = "auto"
     min_sample_rate: float = 50.0
-    timing: str = "auto"
+    timing: str = "fixed"
 
 
 def px4_offboard_loss_checks(session: Session) -> list[Check]:

@@ -44,7 +44,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (64 hex characters)")
     parser.add_argument("--hover-thrust", choices=("auto", "param", "measure", "config"), default="auto",
                         help="as `companion run --hover-thrust` (param: a missing hover parameter is a FAIL)")
-    parser.add_argument("--timing", choices=("auto", "fixed", "sample"), default="auto",
+    parser.add_argument("--timing", choices=("fixed", "sample"), default="fixed",
                         help="as `companion run --timing`: the wall-clock timing the timing line reports")
     parser.add_argument("--seconds", type=float, default=2.0, metavar="S",
                         help="s of incoming samples to measure (default 2)")

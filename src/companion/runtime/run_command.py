@@ -37,10 +37,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, metavar="HZ", help="loop rate, Hz (default: the configuration's)")
     parser.add_argument("--clock", choices=("auto", "wall", "vehicle"), default="auto",
                         help="auto: the vehicle clock when the vehicle announces lockstep, else the wall clock")
-    parser.add_argument("--timing", choices=("auto", "fixed", "sample"), default="auto",
-                        help="wall clock: fixed = one step per period of --rate; sample = one step per "
-                             "ATTITUDE sample as it arrives (dt from the samples' times); auto = fixed when "
-                             "the vehicle delivers the asked rate, else sample (measured at start-up)")
+    parser.add_argument("--timing", choices=("fixed", "sample"), default="fixed",
+                        help="wall clock: fixed (default) = one step per period of --rate, phase-locked to the "
+                             "samples; sample = one step per ATTITUDE sample as it arrives (dt from the samples' "
+                             "times). ATTITUDE's delivery is measured at start-up and said either way")
     parser.add_argument("--scenario", metavar="FILE", help="scenario YAML (default: the bundled one)")
     parser.add_argument("--log", metavar="FILE", help="flight log CSV (plus FILE.timing.csv, FILE.summary.json)")
     parser.add_argument("--tlog", metavar="FILE", help="raw MAVLink stream in .tlog format")

@@ -2,14 +2,17 @@
 
 A real PX4 ACCEPTS a 250 Hz ATTITUDE request and then delivers 197–214 Hz on its 4 ms grid, with gaps
 of 4, 8 and 12 ms. A fixed-rate loop at 250 Hz then steps without a fresh attitude on 15–26 % of its
-periods (the observer predicts), and its phase lock to the samples slips at every gap. The other
-choice is to step on each ATTITUDE as it arrives, dt from the samples' own times. Which one flies
-better was measured (docs/usage.md, "Timing", and benchmarks/timing_comparison.py); this module holds
-the figures of the delivery and the choice made from them. Pure: numbers in, numbers and words out.
+periods, where the observer predicts. The alternatives are to step on each ATTITUDE as it arrives (dt
+from the samples' own times) or to run the loop at a rate the vehicle serves in full (100 Hz: 96 Hz
+delivered). All were flown against the calibrated PX4, on the wall clock and in lockstep, and judged
+from the log (docs/usage.md, "Timing on the wall clock"; benchmarks/timing_comparison.py): they fly
+alike (within ±0.15° roll and pitch, ±0.25° yaw of each other and of the lockstep flight), so the
+simplest stays the default, the fixed loop at the asked rate, and the start-up says what the vehicle
+delivers and what that means. Pure: numbers in, numbers and words out.
 
-Timing modes of the wall-clock loop:
+Timing modes of the wall-clock loop (``--timing``):
 
-``fixed``
+``fixed`` (default)
     one step per period of the loop rate, on absolute deadlines phase-locked to the samples (the
     loop of :class:`~companion.runtime.loop.FixedRateScheduler`);
 ``sample``
@@ -26,11 +29,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 FIXED, SAMPLE = "fixed", "sample"
-TIMING_CHOICES = ("auto", FIXED, SAMPLE)
-#: A delivery this close to the asked rate, with no gap longer than this many periods (p99), is
-#: served by the fixed-rate loop; anything less is stepped on each sample.
+TIMING_CHOICES = (FIXED, SAMPLE)
+#: A delivery at least this share of the asked rate counts as the asked rate (no remark made)
 FULL_RATE_SHARE = 0.95
-REGULAR_GAP_PERIODS = 1.5
 
 
 def _quantile(values: Sequence[float], p: float) -> float:
@@ -117,12 +118,12 @@ class TimingChoice:
 
 
 def choose_timing(requested: str, rate_hz: float, delivery: Delivery | None) -> TimingChoice:
-    """The wall-clock loop's timing from ``--timing`` and the delivery measured at start-up.
+    """The wall-clock loop's timing (``--timing``), with the delivery measured at start-up in words.
 
     Parameters
     ----------
     requested : str
-        ``auto``, ``fixed`` or ``sample``.
+        ``fixed`` or ``sample``.
     rate_hz : float
         The loop rate asked for (ATTITUDE was asked for at it), Hz.
     delivery : Delivery or None
@@ -131,28 +132,22 @@ def choose_timing(requested: str, rate_hz: float, delivery: Delivery | None) -> 
     Returns
     -------
     TimingChoice
-        ``auto``: fixed when ATTITUDE comes at ≥ 95 % of the asked rate with gaps (p99) of at most
-        1.5 periods, else one step per sample.
+        The mode asked for; its reason says what was delivered and, for a vehicle that delivers less
+        than the asked rate, what share of the fixed loop's periods fly on the observer's prediction.
     """
     period = 1.0 / rate_hz
     gap = 3.0 * period
     measured = delivery is not None and delivery.samples >= 2 and math.isfinite(delivery.rate_hz)
-    if measured:
-        assert delivery is not None
-        # a sample later than twice the longest usual gap is missing: step on the prediction then
-        gap = max(gap, 2.0 * delivery.gap_p99)
-        seen = (f"ATTITUDE at {delivery.rate_hz:.1f} Hz of the {rate_hz:g} Hz asked, gaps "
-                f"{delivery.gaps_text()}")
-    else:
-        seen = "ATTITUDE's delivery not measured"
-    if requested == FIXED:
-        return TimingChoice(FIXED, f"--timing fixed; {seen}", gap)
-    if requested == SAMPLE:
-        return TimingChoice(SAMPLE, f"--timing sample; {seen}", gap)
     if not measured:
-        return TimingChoice(FIXED, seen, gap)
+        return TimingChoice(requested, "ATTITUDE's delivery not measured", gap)
     assert delivery is not None
-    full = delivery.rate_hz >= FULL_RATE_SHARE * rate_hz and delivery.gap_p99 <= REGULAR_GAP_PERIODS * period + 1e-4
-    if full:
-        return TimingChoice(FIXED, f"{seen}: the vehicle serves the asked rate", gap)
-    return TimingChoice(SAMPLE, f"{seen}: the vehicle does not serve the asked rate", gap)
+    # a sample later than twice the longest usual gap is missing: the per-sample loop predicts then
+    gap = max(gap, 2.0 * delivery.gap_p99)
+    seen = f"ATTITUDE at {delivery.rate_hz:.1f} Hz of the {rate_hz:g} Hz asked, gaps {delivery.gaps_text()}"
+    if delivery.rate_hz >= FULL_RATE_SHARE * rate_hz:
+        return TimingChoice(requested, f"{seen}: the vehicle serves the asked rate", gap)
+    if requested == SAMPLE:
+        return TimingChoice(SAMPLE, f"{seen}: the vehicle does not serve the asked rate", gap)
+    missing = max(0.0, 1.0 - delivery.rate_hz / rate_hz)
+    return TimingChoice(FIXED, f"{seen}: about {missing:.0%} of the periods fly on the observer's prediction, "
+                               "which flies as well as one step per sample (measured: docs/usage.md)", gap)
