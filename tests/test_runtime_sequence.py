@@ -12,6 +12,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion.runtime import EXIT_MODE
 from companion.runtime.autopilots import autopilot_label, dialect_for_heartbeat, dialect_named
 from companion.runtime.autopilots.px4 import Px4
+from companion.runtime.connection import parse_connect
 from companion.runtime.link import CommandTransaction
 from companion.runtime.measurements import MeasurementTracker
 from companion.runtime.outcome import FlightAbort, RunSettings
@@ -39,6 +40,7 @@ class ScriptedLink:
     """Records COMMAND_LONGs; the test acknowledges them by hand."""
 
     signing_key = None
+    endpoint = parse_connect("udpin:0.0.0.0:14540")
 
     def __init__(self) -> None:
         self.sent: list[CommandTransaction] = []
