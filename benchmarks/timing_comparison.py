@@ -8,7 +8,8 @@ companion flight (rates output, bundled scenario) is flown with each way of paci
   tick without ATTITUDE is a step on the observer's prediction);
 * ``wall fixed 250``: real time, the companion's fixed 250 Hz loop (``--timing fixed``);
 * ``wall sample``: real time, one step per ATTITUDE sample as it arrives (``--timing sample``);
-* ``wall fixed 100``: real time, a rate the vehicle serves (``--rate 100``: about 96 Hz delivered).
+* ``wall fixed 100``: real time, a rate the vehicle serves (``--rate 100``: about 96 Hz delivered);
+* ``lockstep 100``: the same rate in lockstep.
 
 Each flight is judged from its flight log alone (:mod:`companion.log_metrics`, as the real PX4's
 flights were) and, because the simulator knows the truth, from the truth too (:mod:`companion.metrics`).
@@ -52,6 +53,7 @@ VARIANTS: dict[str, tuple[bool, list[str]]] = {
     "wall fixed 250": (False, ["--clock", "wall", "--timing", "fixed"]),
     "wall sample": (False, ["--clock", "wall", "--timing", "sample"]),
     "wall fixed 100": (False, ["--clock", "wall", "--timing", "fixed", "--rate", "100"]),
+    "lockstep 100": (True, ["--clock", "vehicle", "--rate", "100"]),
 }
 
 

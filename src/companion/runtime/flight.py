@@ -155,6 +155,7 @@ class Flight:
         # the wall-clock loop's timing (timing.py), chosen at start-up from the delivery measured
         self.timing = TimingChoice(FIXED, "not chosen yet", 3.0 * self.period)
         self.delivery: Delivery | None = None
+        self.streamed_rate: float | None = None   # vehicle clock: ATTITUDE Hz while the preflight streamed
         # timing sample: loop time − the samples' vehicle time (s), grown when prediction steps ran past
         # a sample that came later (wall_clock.py), and how often that happened
         self.time_offset = 0.0
@@ -294,6 +295,11 @@ class Flight:
             return
         for name, share in (("ATTITUDE", 0.8), (ALTITUDE_MESSAGES[self.altitude_source], 1.0 / 3.0)):
             count = self.tel.message_counts.get(name, 0) - self.rate_check_counts.get(name, 0)
+            if name == "ATTITUDE" and self.delivery is None and span >= 0.25:
+                # the vehicle clock measured nothing at start-up (a lockstep vehicle's time stands still
+                # until answered): what came while streaming is what the vehicle delivers
+                self.streamed_rate = min(count / span, self.s.rate_hz)
+                self.rate_watch.asked_hz = self.watched_rate
             asked = self.watched_rate if name == "ATTITUDE" else self.s.rate_hz
             check = sample_rate_check(name, count, span, asked, share=share)
             if check.status == WARN:
@@ -305,6 +311,8 @@ class Flight:
         d = self.delivery
         if d is not None and math.isfinite(d.rate_hz) and d.rate_hz < self.s.rate_hz:
             return d.rate_hz
+        if self.streamed_rate is not None and self.streamed_rate > 0.0:
+            return self.streamed_rate
         return self.s.rate_hz
 
     # ------------------------------------------------------------------ one step
