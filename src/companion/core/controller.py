@@ -187,6 +187,30 @@ class AttitudeController:
                 u = self.rate_output.last_sent[ch]
                 self._inputs[ch] = (u, u)
 
+    def continue_from(self, previous: AttitudeController) -> None:
+        """Fly on, mid-flight, from ``previous`` (same vehicle; another rate-loop model or disturbance rejection).
+
+        For a controller built (and discretized) elsewhere, e.g. in the identification's worker
+        process: the estimate, the last inputs, the hover thrust and the setpoints held in the delay
+        model carry over; a disturbance estimate is kept only where both estimate one. Exact in a
+        steady hover, where a new model is taken after identification.
+        """
+        self.rate_output.carry_over(previous.rate_output)
+        self.observer.x = list(previous.observer.x)
+        self.observer.initialized = list(previous.observer.initialized)
+        if (isinstance(self.observer, ChannelObserver) and isinstance(previous.observer, ChannelObserver)
+                and self._extended and previous._extended):
+            self.observer.sigma = list(previous.observer.sigma)
+        self.hover_thrust = previous.hover_thrust
+        self._phi0 = list(previous._phi0)
+        self._latest_yaw, self._latest_z = previous._latest_yaw, previous._latest_z
+        inputs = [(self._phi0[j], self._phi0[j]) for _, j in self._b]
+        for ch in range(3):
+            if self.rate_output.smith[ch]:
+                u = self.rate_output.last_sent[ch]
+                inputs[ch] = (u, u)
+        self._inputs = inputs
+
     def reset(self) -> None:
         """Forget the estimate and the last applied input."""
         self.observer.reset()

@@ -22,6 +22,7 @@ import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,6 +35,7 @@ from companion.runtime import EXIT_INTERRUPTED, EXIT_LINK, EXIT_LOG, EXIT_OK
 from companion.runtime.autopilots import AutopilotDialect
 from companion.runtime.flight_log import FlightLog
 from companion.runtime.frames import VehicleEvent
+from companion.runtime.identify import IdentifyPhase, doublet_config
 from companion.runtime.link import MavLink
 from companion.runtime.loop import LoopStats, TickSource
 from companion.runtime.measurements import MeasurementTracker
@@ -66,6 +68,7 @@ from companion.scenario import Scenario
 __all__ = ["Flight", "FlightAbort", "FlightResult", "RunSettings"]
 
 MOTOR_STALE_LIMIT = 0.05    # s without fresh attitude before motor commands stop (DESIGN §3)
+FIT_WAIT = 30.0             # s (wall) the vehicle clock waits for the identification's fit at most
 # rates output: periods without a fresh attitude flown on the observer's prediction before the last
 # setpoint is held (the maximum age of a sample; measured: benchmarks/timing_comparison.py, lockstep)
 HOLD_AFTER_PERIODS = 3.0
@@ -74,6 +77,11 @@ _NAN8 = [math.nan] * 8
 _NAN3 = (math.nan, math.nan, math.nan)
 MAX_SKIP = 12  # periods a late wall-clock step may cover with a pre-computed discretization
 DELIVERY_SPAN = 1.0  # s of wall time over which start-up measures ATTITUDE's delivery (wall clock)
+
+
+def _finite(x: float) -> float | None:
+    """A figure for strict JSON: None where it does not exist (NaN)."""
+    return float(x) if math.isfinite(x) else None
 
 
 @dataclass
@@ -105,12 +113,15 @@ class Flight:
         Airborne phases flown after arming and before the scenario (none by default).
     law : ControlLaw, optional
         The control law (``controller.law``); built from ``cfg`` when not given.
+    fly_scenario : bool
+        False: only the ``before_scenario`` phases are flown, then the landing (`companion identify`).
     """
 
     def __init__(self, settings: RunSettings, cfg: Config, scenario: Scenario, link: MavLink,
                  log: FlightLog, printer: Callable[[str], None] = print,
                  clock: Callable[[], float] = time.monotonic,
-                 before_scenario: list[FlightPhase] | None = None, law: ControlLaw | None = None) -> None:
+                 before_scenario: list[FlightPhase] | None = None, law: ControlLaw | None = None,
+                 fly_scenario: bool = True) -> None:
         self.s = settings
         self.cfg = cfg
         self.scenario = scenario
@@ -118,7 +129,16 @@ class Flight:
         self.printer = printer
         self.say = (lambda _msg: None) if settings.quiet else printer
         self.clock = clock
-        self.ctrl = law if law is not None else build_runtime_law(cfg)
+        phases = [*(before_scenario or [])]
+        #: the in-flight identification of the rate loop (issue 7), when one is flown before the scenario
+        self.identify: IdentifyPhase | None = next((p for p in phases if isinstance(p, IdentifyPhase)), None)
+        if self.identify is not None:
+            self.identify.on_result = self._identified
+        # with an identification the doublets are flown without disturbance rejection (doublet_config);
+        # a law given is built so by the caller
+        self.ctrl = law if law is not None else build_runtime_law(
+            doublet_config(cfg) if self.identify is not None else cfg)
+        self.identification: dict[str, Any] | None = None   # the summary's, once the fit is in
         # the scenario is known ahead: the rates output's HGO law may take each axis's command one delay
         # ahead (the comparison laws take the command as it is)
         self.preview = (cfg.controller.rate_loop_model.preview and cfg.controller.output == "rates"
@@ -131,7 +151,9 @@ class Flight:
         self.meas = MeasurementTracker(self.period, self.period, vehicle_clock=False)
         self.duration = settings.duration if settings.duration is not None else scenario.duration
         self.scenario_phase = ScenarioPhase(scenario, self.duration)
-        self.phases: list[FlightPhase] = [*(before_scenario or []), self.scenario_phase]
+        self.fly_scenario = fly_scenario
+        self.command = "companion run" if fly_scenario else "companion identify"   # for the lines printed
+        self.phases: list[FlightPhase] = [*phases, *([self.scenario_phase] if fly_scenario else [])]
         self.vehicle_clock = False
         self.dialect: AutopilotDialect | None = None
         self.seq: FlightSequence | None = None
@@ -182,7 +204,7 @@ class Flight:
     def _log_failed(self, text: str) -> None:
         """A log file could not be written: said once (even --quiet), the flight goes on."""
         self.events.append(f"warning: {text}")
-        self.printer(f"companion run: warning: {text}")
+        self.printer(f"{self.command}: warning: {text}")
 
     def _on_event(self, event: VehicleEvent) -> None:
         """An EVENT (#410) from the vehicle: said when the dialect names it, always listed in the summary."""
@@ -212,6 +234,66 @@ class Flight:
         self.seq = FlightSequence(self.session, dialect, self.s, self.phases, self.meas, self.note,
                                   on_streaming_done=self._check_rates)
 
+    def _wait_for_fit(self, done: Callable[[], bool]) -> None:
+        """Vehicle clock: wait (pumping the link) for the identification's fit before this tick is answered."""
+        self.session.wait(done, FIT_WAIT)
+
+    def _identified(self, result: Any) -> None:
+        """The identification's fit is in: say it, fly on with its model, keep it for the summary."""
+        from companion.core.identification import AXES, fit_report, rate_loop_model_yaml
+
+        old = self.ctrl
+        if isinstance(result, BaseException):
+            self.note(f"identification: the fit failed ({type(result).__name__}: {result}); flying on with the "
+                      "configured rate-loop model")
+            self.identification = {"error": f"{type(result).__name__}: {result}", "model": None}
+            # rare: the configured controller is discretized here, in the loop (one long step)
+            ctrl = build_runtime_law(self.cfg)
+            for dt in self._step_lengths():
+                prepare_law(ctrl, dt)
+        else:
+            fit, ctrl = result
+            for line in fit_report(fit):
+                self.note(f"identification: {line}")
+        # the new controller (built and discretized in the worker) continues from this one's state: the
+        # estimate, the setpoints held in the delay model; its disturbance estimate starts at zero
+        ctrl.continue_from(old)
+        self.ctrl = ctrl
+        if isinstance(result, BaseException):
+            return
+        model = ctrl.controller.rate_loop_model
+        words = ", ".join(f"{a} k {g:.3g} 1/s, τ {d * 1e3:.1f} ms" for a, g, d in
+                          zip(AXES, model.gain.as_tuple(), model.delay.as_tuple(), strict=True))
+        if all(fit.accepted):
+            self.note(f"identification: flying on with the identified model: {words}")
+        elif any(fit.accepted):
+            self.note(f"identification: flying on with the model {words} (the configured values where the fit "
+                      "was refused)")
+        else:
+            self.note(f"identification: every fit refused; flying on with the configured model: {words}")
+        snippet = rate_loop_model_yaml(fit, self.cfg.controller)
+        written = self._write_snippet(snippet)
+        self.identification = {
+            "axes": {f.axis: {"gain": _finite(f.gain), "delay": _finite(f.delay), "residual": _finite(f.residual),
+                              "noise": _finite(f.noise), "relative_residual": _finite(f.relative_residual),
+                              "samples": f.samples, "accepted": f.accepted, "reason": f.reason} for f in fit.axes},
+            "model": {"gain": dict(zip(AXES, model.gain.as_tuple(), strict=True)),
+                      "delay": dict(zip(AXES, model.delay.as_tuple(), strict=True))},
+            "snippet": snippet, "snippet_file": written}
+
+    def _write_snippet(self, snippet: str) -> str | None:
+        """Write the controller.rate_loop_model snippet beside the flight log (FLIGHT.rate_loop_model.yaml)."""
+        path = self.s.snippet_path
+        if path is None:
+            return None
+        try:
+            Path(path).write_text(snippet, encoding="utf-8")
+        except OSError as exc:
+            self._log_failed(f"cannot write {path}: {exc.strerror or exc}")
+            return None
+        self.note(f"identification: the model as a configuration snippet in {path}")
+        return str(path)
+
     def _warm_caches(self) -> None:
         """Discretize the observer and the reference model for 1..MAX_SKIP periods before flying.
 
@@ -219,13 +301,18 @@ class Flight:
         (matrix exponential, and scipy's import) inside the loop would cost tens of ms and cause the
         very overruns it is meant to absorb.
         """
-        periods = [k * self.period for k in range(1, MAX_SKIP + 1)]
-        if not self.vehicle_clock and self.timing.mode == SAMPLE:
-            # one step per sample: dt is any whole number of ms up to MAX_SKIP periods (time_boot_ms)
-            periods = [k * 1e-3 for k in range(1, round(MAX_SKIP * self.period * 1e3) + 1)]
-        for dt in periods:
+        for dt in self._step_lengths():
             prepare_law(self.ctrl, dt)
             self.ref.prepare(dt)
+
+    def _step_lengths(self) -> list[float]:
+        """The step lengths (s) the loop may take: 1..MAX_SKIP periods, or any whole ms per sample."""
+        if not self.vehicle_clock and self.timing.mode == SAMPLE:
+            # one step per sample: dt is any whole number of ms up to MAX_SKIP periods (time_boot_ms)
+            return [k * 1e-3 for k in range(1, round(MAX_SKIP * self.period * 1e3) + 1)]
+        if self.vehicle_clock and self.tel.lockstep:
+            return [self.period]
+        return [k * self.period for k in range(1, MAX_SKIP + 1)]
 
     def _startup(self) -> None:
         s = self.s
@@ -258,7 +345,7 @@ class Flight:
         self.altitude_source = chosen
         for text in serial_budget_warnings(session, s.rate_hz, s.output, chosen):
             self.events.append(f"warning: {text}")
-            self.printer(f"companion run: warning: {text}")  # said with --quiet too: the link cannot carry it
+            self.printer(f"{self.command}: warning: {text}")  # said with --quiet too: the link cannot carry it
         self.meas.altitude_interval = round(1e6 / s.rate_hz) * 1e-6
         for check in check_params(session, dialect.param_rules(self.cfg.controller, s.output), s.set_params):
             self._require(check, say_pass=check.item != dialect.hover_param)
@@ -271,6 +358,11 @@ class Flight:
                 self.note(h.note)
         if not self.vehicle_clock:
             self._choose_timing(granted_at)
+        if self.identify is not None:
+            self.identify.periods = tuple(self._step_lengths())
+            if self.vehicle_clock:
+                # lockstep stays deterministic: the phase ends at the same tick however long the fit takes
+                self.identify.wait_for = lambda done: self._wait_for_fit(done)
 
     def _choose_timing(self, granted_at: float) -> None:
         """Measure ATTITUDE's delivery since its rate was granted (at least DELIVERY_SPAN s), choose the timing."""
@@ -349,8 +441,9 @@ class Flight:
             self.log.row_fast(*self._row)
         if seq.state == DONE:
             stopped = self.session.stop_requests > 0
+            flown = "scenario" if self.fly_scenario else "identification"
             raise FlightAbort(EXIT_INTERRUPTED if stopped else EXIT_OK,
-                              "interrupted; landed and disarmed" if stopped else "scenario flown; landed and disarmed")
+                              "interrupted; landed and disarmed" if stopped else f"{flown} flown; landed and disarmed")
 
     def after_step(self, t: float, now: float) -> None:
         """Checks once the step's answer is out: attitude staleness, the attitude rate while flying."""
@@ -382,12 +475,24 @@ class Flight:
         cmd = seq.command(t, (0.0, 0.0, meas.yaw_cont or 0.0, meas.last_z or 0.0))
         if flying:
             check_envelope(cmd, meas.last_att, self.envelope)
-        ahead = None
+        kwargs: dict[str, Any] = {}
         if self.preview and seq.state == AIRBORNE:
             # the phase's command is known ahead: each channel's one delay ahead (rates output)
-            ahead = tuple(seq.command(t + h, cmd)[i] for i, h in enumerate(self.ctrl.preview_horizons))
-        out = (self.ctrl.step(measurement, cmd, dt, active) if ahead is None
-               else self.ctrl.step(measurement, cmd, dt, active, command_ahead=ahead))
+            horizons = self.ctrl.preview_horizons
+            kwargs["command_ahead"] = tuple(seq.command(t + h, cmd)[i] for i, h in enumerate(horizons))
+        # rates output: stale attitude holds the last setpoint (DESIGN §7); a period or three without a
+        # sample (a PX4 delivering 207 of 250 Hz) is flown on the observer's prediction instead
+        hold = (flying and self.s.output == "rates" and not att_fresh and seq.state == AIRBORNE
+                and meas.attitude_stale_for(t, now) > HOLD_AFTER_PERIODS * self.period + 1e-9)
+        phase_now = seq.phase if seq.state == AIRBORNE else None
+        override = None
+        if hold:
+            override = self.last_rates[:3]
+        elif isinstance(phase_now, IdentifyPhase):
+            override = phase_now.rate_override(t)   # the doublet's rate on its axis, the law's elsewhere
+        if override is not None and hasattr(self.ctrl, "set_rate_loop_model"):
+            kwargs["rate_override"] = override      # the HGO's delay model and observer see what is sent
+        out = self.ctrl.step(measurement, cmd, dt, active, **kwargs)
         est = out.estimate
         # reference model (companion's view): started from the estimate at the first airborne row
         if flying and not self.ref_started:
@@ -405,13 +510,12 @@ class Flight:
         phase = seq.log_phase()
         if flying:
             if self.s.output == "rates":
-                if not att_fresh and seq.state == AIRBORNE and \
-                        meas.attitude_stale_for(t, now) > HOLD_AFTER_PERIODS * self.period + 1e-9:
-                    # stale: hold the last rate setpoint (DESIGN §7); a period or three without a sample
-                    # (a PX4 delivering 207 of 250 Hz) is flown on the observer's prediction instead
+                if hold:
                     values = self.last_rates
                 self.last_rates = values
                 send = StepOutput("rates", values)
+                if isinstance(phase_now, IdentifyPhase):
+                    phase_now.record(t, meas.last_att if att_fresh else None, values)
             else:
                 stale = meas.attitude_stale_for(t, now)
                 send = StepOutput("motors", values, armed_flag=True) if stale <= MOTOR_STALE_LIMIT + 1e-9 \
@@ -535,6 +639,8 @@ class Flight:
             code, reason = EXIT_INTERRUPTED, "interrupted"
             self._hold(wait=False)
         finally:
+            if self.identify is not None:
+                self.identify.close()
             self.link.close()
             self.log.close()
             if code == EXIT_OK and not self.log.complete:
@@ -547,7 +653,7 @@ class Flight:
         else:
             # a failure is always said, --quiet or not
             self.events.append(f"exit ({code}): {reason}")
-            self.printer(f"companion run: exit {code}: {reason}")
+            self.printer(f"{self.command}: exit {code}: {reason}")
         return FlightResult(code, reason, summary)
 
     def summary(self, code: int, reason: str) -> dict[str, Any]:

@@ -39,6 +39,13 @@ def log_paths(log: str | Path) -> tuple[Path, Path, Path]:
     return (p, stem.with_name(stem.name + ".timing.csv"), stem.with_name(stem.name + ".summary.json"))
 
 
+def snippet_path(log: str | Path) -> Path:
+    """FLIGHT.rate_loop_model.yaml beside ``--log FLIGHT.csv``: the identified model as a configuration snippet."""
+    p = Path(log)
+    stem = p.with_suffix("") if p.suffix.lower() == ".csv" else p
+    return stem.with_name(stem.name + ".rate_loop_model.yaml")
+
+
 def flight_columns(output: str, saturation_names: Sequence[str]) -> tuple[str, ...]:
     """Header of the flight log for an output (``motors`` or ``rates``) and the core's saturation names."""
     return (STATE_COLUMNS + OUTPUT_COLUMNS[output] + FLAG_HEAD_COLUMNS + tuple(saturation_names)

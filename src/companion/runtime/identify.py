@@ -18,6 +18,7 @@ wall clock it hovers on until the fit is done (never blocking the loop).
 from __future__ import annotations
 
 import concurrent.futures
+import dataclasses
 import math
 import multiprocessing
 import signal
@@ -26,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.config import ControllerConfig
+from companion.config import Config, ControllerConfig
 
 TAKEOFF_HOVER = 4.0   # s from the phase's start (the takeoff step) to the first doublet
 FIT_HOVER = 2.0       # s of hover after the last fit window while the fit runs
@@ -38,10 +39,42 @@ def _quiet_worker() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
-def _fit(t: np.ndarray, angles: np.ndarray, sent: np.ndarray, schedule: Any, controller: ControllerConfig) -> Any:
+def _fit_and_build(t: np.ndarray, angles: np.ndarray, sent: np.ndarray, schedule: Any, config: Config,
+                   periods: tuple[float, ...]) -> tuple[Any, Any]:
+    """In the worker: the fit, and the controller to fly on with (built and discretized here, not in the loop).
+
+    The controller has the configuration's disturbance rejection and the model of the fit: the
+    identified (k, τ) on the axes whose fit was accepted, the configured ones elsewhere.
+    """
+    from companion.core.controller import AttitudeController
     from companion.core.identification import fit_rate_loop
 
-    return fit_rate_loop(t, angles, sent, schedule, controller)
+    fit = fit_rate_loop(t, angles, sent, schedule, config.controller)
+    controller = identified_controller(config.controller, fit)
+    ctrl = AttitudeController(config.vehicle, controller)
+    for dt in periods:
+        ctrl.observer.prepare(dt)
+    return fit, ctrl
+
+
+def doublet_config(config: Config) -> Config:
+    """The configuration the doublets are flown with: the paper's law alone, no disturbance rejection.
+
+    A disturbance estimate needs a model of the rate loop that is not badly wrong, which is what is
+    being identified; the configured rejection comes back with the identified model.
+    """
+    c = config.controller
+    return dataclasses.replace(config, controller=dataclasses.replace(
+        c, disturbance=dataclasses.replace(c.disturbance, rates="none")))
+
+
+def identified_controller(controller: ControllerConfig, fit: Any) -> ControllerConfig:
+    """``controller`` with the rate-loop model of ``fit`` (its per-axis gain and delay, already merged
+    with the configured values where an axis was refused)."""
+    model = controller.rate_loop_model
+    gain = dataclasses.replace(model.gain, roll=fit.gain[0], pitch=fit.gain[1], yaw=fit.gain[2])
+    delay = dataclasses.replace(model.delay, roll=fit.delay[0], pitch=fit.delay[1], yaw=fit.delay[2])
+    return dataclasses.replace(controller, rate_loop_model=dataclasses.replace(model, gain=gain, delay=delay))
 
 
 class IdentifyPhase:
@@ -49,22 +82,30 @@ class IdentifyPhase:
 
     Parameters
     ----------
-    controller : ControllerConfig
-        ``identification`` (doublets, bounds), ``loop_rate_hz`` and the configured ``rate_loop_model``.
+    config : Config
+        ``controller.identification`` (doublets, bounds), ``loop_rate_hz``, the configured
+        ``rate_loop_model`` and disturbance rejection (for the controller flown afterwards), ``vehicle``.
     altitude : float
         m up from the takeoff point to hover at.
     on_result : callable
-        Called once with the :class:`companion.core.identification.RateLoopFit` when the phase ends
-        (or with the exception the fit raised).
+        Called once when the phase ends, with ``(fit, controller)``: the
+        :class:`companion.core.identification.RateLoopFit` and the controller to fly on with; or with
+        the exception the fit raised.
+
+    Attributes
+    ----------
+    periods : tuple of float
+        The step lengths (s) the controller flown afterwards is discretized for (set by the flight).
     """
 
     name = "identify"
 
-    def __init__(self, controller: ControllerConfig, altitude: float,
-                 on_result: Callable[[Any], None] = lambda _fit: None) -> None:
+    def __init__(self, config: Config, altitude: float,
+                 on_result: Callable[[Any], None] = lambda _result: None) -> None:
         from companion.core.identification import doublet_schedule, schedule_end
 
-        self.controller = controller
+        self.config = config
+        self.controller = config.controller
         self.altitude = float(altitude)
         self.on_result = on_result
         self._doublet_schedule = doublet_schedule
@@ -76,6 +117,7 @@ class IdentifyPhase:
         self.z0 = 0.0
         #: the vehicle clock: wait for the fit at the phase's end (set by the flight once the clock is known)
         self.wait_for: Callable[[Callable[[], bool]], None] | None = None
+        self.periods: tuple[float, ...] = (1.0 / config.controller.loop_rate_hz,)
         self._t: list[float] = []
         self._angles: list[tuple[float, float, float]] = []
         self._sent: list[tuple[float, float, float]] = []
@@ -120,8 +162,8 @@ class IdentifyPhase:
     def _launch(self) -> None:
         ctx = multiprocessing.get_context("fork")
         self._pool = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_quiet_worker)
-        self._future = self._pool.submit(_fit, np.asarray(self._t), np.asarray(self._angles), np.asarray(self._sent),
-                                         self.schedule, self.controller)
+        self._future = self._pool.submit(_fit_and_build, np.asarray(self._t), np.asarray(self._angles),
+                                         np.asarray(self._sent), self.schedule, self.config, self.periods)
 
     def finished(self, t: float) -> bool:
         if self._done:

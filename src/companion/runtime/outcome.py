@@ -31,6 +31,7 @@ class RunSettings:
     autopilot: str = "auto"          # px4 | ardupilot | auto (from the heartbeat)
     set_params: bool = False         # set the dialect's parameters the flight needs (else refuse)
     timing: str = "fixed"            # wall clock: fixed | sample (timing.py)
+    snippet_path: str | None = None  # identification: where the controller.rate_loop_model snippet goes
     quiet: bool = False
 
 

@@ -14,19 +14,36 @@ from typing import Any
 
 import yaml
 
-from companion.config import ConfigError, load_config
+from companion.config import Config, ConfigError, load_config
 from companion.core.design import validate
 from companion.core.laws import build_runtime_law
 from companion.runtime.flight import Flight, FlightResult, RunSettings
-from companion.runtime.flight_log import FlightLog
+from companion.runtime.flight_log import FlightLog, snippet_path
+from companion.runtime.identify import IdentifyPhase, doublet_config
 from companion.runtime.link import LinkIds, MavLink, read_signing_key
-from companion.scenario import load_scenario
+from companion.scenario import Scenario, load_scenario
 
 DEFAULT_URL = "udpin:0.0.0.0:14540"
+MIN_IDENTIFY_ALTITUDE = 0.5      # m: a scenario that takes off lower identifies at the default
+DEFAULT_IDENTIFY_ALTITUDE = 1.5  # m up
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     """Register the flags of `companion run`."""
+    add_flight_flags(parser)
+    parser.add_argument("--scenario", metavar="FILE", help="scenario YAML (default: the bundled one)")
+    parser.add_argument("--duration", type=float, metavar="S",
+                        help="fly the scenario for S seconds (default: its own duration), then land")
+    parser.add_argument("--identify", action="store_true",
+                        help="rates output: after takeoff, identify the autopilot's rate loop in the hover (rate "
+                             "doublets per axis, a fit of gain and delay per axis; a poor fit keeps the configured "
+                             "model), then fly the scenario with the identified model (controller.identification)")
+    parser.add_argument("--identify-altitude", type=float, metavar="M",
+                        help="m up to hover at for --identify (default: the scenario's takeoff altitude)")
+
+
+def add_flight_flags(parser: argparse.ArgumentParser) -> None:
+    """The flags `companion run` and `companion identify` share: connection, configuration, arming, output."""
     parser.add_argument("--config", metavar="FILE", help="configuration YAML (default: the bundled paper vehicle)")
     parser.add_argument("--connect", metavar="URL", default=DEFAULT_URL,
                         help="udpin:HOST:PORT (listen; default " + DEFAULT_URL + "), udpout:HOST:PORT, "
@@ -42,11 +59,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="wall clock: fixed (default) = one step per period of --rate, phase-locked to the "
                              "samples; sample = one step per ATTITUDE sample as it arrives (dt from the samples' "
                              "times). ATTITUDE's delivery is measured at start-up and said either way")
-    parser.add_argument("--scenario", metavar="FILE", help="scenario YAML (default: the bundled one)")
     parser.add_argument("--log", metavar="FILE", help="flight log CSV (plus FILE.timing.csv, FILE.summary.json)")
     parser.add_argument("--tlog", metavar="FILE", help="raw MAVLink stream in .tlog format")
-    parser.add_argument("--duration", type=float, metavar="S",
-                        help="fly the scenario for S seconds (default: its own duration), then land")
     parser.add_argument("--arm", action="store_true", help="arm the vehicle (otherwise wait until it is armed)")
     parser.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (64 hex characters)")
     parser.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default="auto",
@@ -86,8 +100,11 @@ def positive_flag(value: float | None, flag: str) -> None:
         raise ConfigError("command line", flag, f"must be a positive number, got {value:g}")
 
 
-def build_flight(args: argparse.Namespace, printer: Any = None) -> Flight:
-    """Load everything `companion run` needs from its flags; raises ConfigError on bad input."""
+def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bool = True) -> Flight:
+    """Load everything `companion run` needs from its flags; raises ConfigError on bad input.
+
+    ``fly_scenario`` False: only the identification, then the landing (`companion identify`).
+    """
     overrides = parse_overrides(args.set)
     labels = {key: "--set" for key in overrides}
     if args.output is not None:
@@ -102,7 +119,7 @@ def build_flight(args: argparse.Namespace, printer: Any = None) -> Flight:
     cfg = load_config(args.config, sections=("vehicle", "controller", "autopilot"), overrides=overrides,
                       override_labels=labels)
     for warning in validate(cfg):  # singular mixer or unstable sampled loop raise ConfigError
-        print(f"companion run: warning: {warning}", file=sys.stderr)
+        print(f"companion {'run' if fly_scenario else 'identify'}: warning: {warning}", file=sys.stderr)
     c = cfg.controller
     rate = c.loop_rate_hz  # a whole number of ms per period: validate() above refuses any other
     scenario = load_scenario(args.scenario)
@@ -113,17 +130,63 @@ def build_flight(args: argparse.Namespace, printer: Any = None) -> Flight:
         timing=args.timing,
         heartbeat_timeout=args.heartbeat_timeout if args.heartbeat_timeout is not None else c.link.heartbeat_timeout,
         link_loss_timeout=c.link.link_loss_timeout, min_sample_rate=c.link.min_sample_rate,
-        altitude_source=c.link.altitude_source, quiet=args.quiet)
+        altitude_source=c.link.altitude_source, quiet=args.quiet,
+        snippet_path=getattr(args, "out", None) or (str(snippet_path(args.log)) if args.log else None))
     ids = LinkIds(c.link.system_id, c.link.component_id, c.link.vehicle_system_id, c.link.vehicle_component_id)
     link = MavLink(args.connect, ids, signing_key=key, tlog=args.tlog,
                    command_timeout=c.link.command_timeout, command_retries=c.link.command_retries)
-    law = build_runtime_law(cfg)  # refuses true_rates (in process only) before any file is written
+    identifying = getattr(args, "identify", False) or not fly_scenario
+    before = [identify_phase(args, cfg, scenario)] if identifying else []
+    # refuses true_rates (in process only) before any file is written; the doublets fly without
+    # disturbance rejection (the identified model brings the configured one back)
+    law = build_runtime_law(doublet_config(cfg) if identifying else cfg)
     try:
         log = FlightLog(args.log, c.output, law.saturation_names)
     except OSError as exc:
         raise ConfigError(str(args.log), "--log", f"cannot write: {exc.strerror or exc}") from None
     return Flight(settings, cfg, scenario, link, log,
-                  printer=printer or (lambda line: print(line, file=sys.stderr, flush=True)), law=law)
+                  printer=printer or (lambda line: print(line, file=sys.stderr, flush=True)), law=law,
+                  before_scenario=before, fly_scenario=fly_scenario)
+
+
+def identify_phase(args: argparse.Namespace, cfg: Config, scenario: Scenario) -> IdentifyPhase:
+    """The identification phase `--identify` (and `companion identify`) flies; ConfigError when it cannot.
+
+    It identifies an autopilot's rate loop through the HGO law's rate setpoints: the rates output and
+    the ``hgo`` law only.
+    """
+    what = "--identify" if getattr(args, "identify", False) else "companion identify"
+    if cfg.controller.output != "rates":
+        raise ConfigError(cfg.source_of("controller.output"), "controller.output",
+                          f"{what} identifies the autopilot's rate loop through the rates output, not "
+                          f"{cfg.controller.output} (the motors output has no rate loop to identify); "
+                          "use --output rates")
+    if cfg.controller.law != "hgo":
+        raise ConfigError(cfg.source_of("controller.law"), "controller.law",
+                          f"{what} flies its doublets through the hgo law's rate output, not {cfg.controller.law}")
+    altitude = getattr(args, "identify_altitude", None)
+    positive_flag(altitude, "--identify-altitude" if getattr(args, "identify", False) else "--altitude")
+    if altitude is None:
+        takeoff = -scenario.command_at(0.0, 0.0, 0.0)[3]   # m up at the scenario's start
+        altitude = takeoff if takeoff >= MIN_IDENTIFY_ALTITUDE else DEFAULT_IDENTIFY_ALTITUDE
+    return IdentifyPhase(cfg, altitude)
+
+
+def identification_lines(ident: dict[str, Any] | None) -> list[str]:
+    """The identified rate-loop model for the summary printed at exit (none without an identification)."""
+    if not ident:
+        return []
+    if ident.get("error"):
+        return [f"identification failed ({ident['error']}): the configured rate-loop model was flown"]
+    lines = [f"{'axis':8s} {'k 1/s':>8s} {'tau ms':>7s} {'unexplained':>11s}  rate-loop model"]
+    for axis, f in ident["axes"].items():
+        k, d = ident["model"]["gain"][axis], ident["model"]["delay"][axis]
+        share = f.get("relative_residual")
+        used = "identified" if f["accepted"] else f"configured (fit refused: {f['reason']})"
+        lines.append(f"{axis:8s} {k:8.3g} {d * 1e3:7.1f} {'-' if share is None else f'{share:.1%}':>11s}  {used}")
+    if ident.get("snippet_file"):
+        lines.append(f"controller.rate_loop_model snippet: {ident['snippet_file']}")
+    return lines
 
 
 def format_summary(result: FlightResult) -> str:
@@ -142,6 +205,7 @@ def format_summary(result: FlightResult) -> str:
                 lines.append(f"{name:8s} {mx:13.4f} m  {rms:9.4f} m")
             else:
                 lines.append(f"{name:8s} {math.degrees(mx):11.3f} deg {math.degrees(rms):9.3f} deg")
+    lines += identification_lines(s.get("identification"))
     loop = s.get("loop", {})
     if loop:
         comp = loop.get("compute", {})

@@ -63,6 +63,7 @@ def build_summary(flight: Flight, code: int, reason: str) -> dict[str, Any]:
                      "start_t": scenario.t0, "land_t": seq.t_land if seq is not None else None},
         "statustext": [f"{'' if t is None else f'{t:.3f} s '}{text}" for t, _sev, text in tel.statustext],
         "vehicle_events": flight.vehicle_events,
+        "identification": flight.identification,
         "log": flight.log.status(),
         "events": flight.events,
     }
