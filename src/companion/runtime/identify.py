@@ -10,9 +10,10 @@ in a worker process (the fit takes a few hundred ms of CPU: the control loop mus
 The result is handed to ``on_result`` when the phase ends; the flight then flies on with the
 identified model where a fit was accepted, and with the configured one where it was refused.
 
-On the vehicle clock the phase ends exactly ``FIT_HOVER`` s of vehicle time after the doublets and
-waits there for the fit if it is not done yet, so that a lockstep run stays deterministic; on the
-wall clock it hovers on until the fit is done (never blocking the loop).
+On the vehicle clock the result is taken exactly ``FIT_HOVER`` s of vehicle time after the doublets,
+waiting there for the fit if it is not done yet, so that a lockstep run stays deterministic; on the
+wall clock the phase hovers on until the fit is done (never blocking the loop). Either way the phase
+then hovers ``SWAP_SETTLE`` s more with the controller flown on before it ends.
 """
 
 from __future__ import annotations
@@ -31,6 +32,10 @@ from companion.config import Config, ControllerConfig
 
 TAKEOFF_HOVER = 4.0   # s from the phase's start (the takeoff step) to the first doublet
 FIT_HOVER = 2.0       # s of hover after the last fit window while the fit runs
+# s of hover with the controller flown on (the identified model, the configured disturbance
+# rejection) before the phase ends: its disturbance estimate starts at zero and settles here, not in
+# the scenario's first steps (measured: benchmarks/identify_in_flight.py)
+SWAP_SETTLE = 2.0
 
 
 def _quiet_worker() -> None:
@@ -124,13 +129,14 @@ class IdentifyPhase:
         self._future: concurrent.futures.Future[Any] | None = None
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
         self._done = False
+        self._applied_at: float | None = None   # loop time the result was handed over (s)
         self.result: Any = None
 
     @property
     def length(self) -> float:
         """s from the start to the end of the last fit window, plus the fit's hover."""
         schedule = self._doublet_schedule(self.controller.identification, TAKEOFF_HOVER)
-        return self._schedule_end(schedule, self.controller.identification) + FIT_HOVER
+        return self._schedule_end(schedule, self.controller.identification) + FIT_HOVER + SWAP_SETTLE
 
     def title(self) -> str:
         return (f"identification ({self.length:.0f} s: {self.altitude:g} m up, rate doublets on roll, "
@@ -167,7 +173,7 @@ class IdentifyPhase:
 
     def finished(self, t: float) -> bool:
         if self._done:
-            return True
+            return self._applied_at is not None and t >= self._applied_at + SWAP_SETTLE - 1e-9
         if self.fit_from is None or t < self.fit_from - 1e-9:
             return False
         if self._future is None:
@@ -186,8 +192,9 @@ class IdentifyPhase:
             self.result = exc
         self.close()
         self._done = True
+        self._applied_at = t
         self.on_result(self.result)
-        return True
+        return False
 
     def close(self) -> None:
         """Shut the worker down (idempotent; a flight that ends early calls it too)."""

@@ -123,6 +123,8 @@ def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bo
     c = cfg.controller
     rate = c.loop_rate_hz  # a whole number of ms per period: validate() above refuses any other
     scenario = load_scenario(args.scenario)
+    identifying = getattr(args, "identify", False) or not fly_scenario
+    before = [identify_phase(args, cfg, scenario)] if identifying else []   # refused before any socket
     key = read_signing_key(args.signing_key) if args.signing_key else None
     settings = RunSettings(
         url=args.connect, output=c.output, rate_hz=rate, clock=args.clock, duration=args.duration,
@@ -135,8 +137,6 @@ def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bo
     ids = LinkIds(c.link.system_id, c.link.component_id, c.link.vehicle_system_id, c.link.vehicle_component_id)
     link = MavLink(args.connect, ids, signing_key=key, tlog=args.tlog,
                    command_timeout=c.link.command_timeout, command_retries=c.link.command_retries)
-    identifying = getattr(args, "identify", False) or not fly_scenario
-    before = [identify_phase(args, cfg, scenario)] if identifying else []
     # refuses true_rates (in process only) before any file is written; the doublets fly without
     # disturbance rejection (the identified model brings the configured one back)
     law = build_runtime_law(doublet_config(cfg) if identifying else cfg)

@@ -1,0 +1,198 @@
+"""In-flight identification of the rate loop (issue 7) end to end: `companion run --identify` and `companion identify`.
+
+The simulator (profile px4_ideal, its rate loop set to ``first_order`` with a known gain and delay per
+axis through ``--set``) and the companion are separate OS processes over UDP on loopback, lockstep,
+default noise. The fit must recover the simulator's loop within 15 % and 3 ms per axis (issue 7); from
+a deliberately wrong model (gain ×0.5, delay 0) the flight with the identified model must be more
+accurate, judged from the flight log alone (:func:`companion.log_metrics.judge_flight`); a poor fit
+is refused and the configured model flown. Timeouts are guards against hangs, never assertions.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from companion.config import load_config
+from companion.log_metrics import judge_flight
+from companion.runtime.flight_log import log_paths, read_csv
+from test_e2e_runtime import ENV, GUARD, PATIENT_COMPANION, PATIENT_SIM, free_udp_port, sim_cmd, spawn, stop
+
+pytestmark = pytest.mark.e2e
+
+AXES = ("roll", "pitch", "yaw")
+BUNDLED = Path(__file__).resolve().parent.parent / "src" / "companion" / "data" / "paper_vehicle.yaml"
+
+
+def first_order_loop(gain: float, delay: float) -> list[str]:
+    """Simulator flags: its rate loop first order with ``gain`` (1/s) and ``delay`` (s) on every axis."""
+    flags = ["--autopilot", "px4_ideal", "--set", "autopilot.rate_loop.type=first_order"]
+    for axis in AXES:
+        flags += ["--set", f"autopilot.rate_loop.first_order.gain.{axis}={gain}",
+                  "--set", f"autopilot.rate_loop.first_order.delay.{axis}={delay}"]
+    return flags
+
+
+def companion_model(gain: float, delay: float) -> list[str]:
+    """Companion flags: its configured rate-loop model (every axis)."""
+    flags = []
+    for axis in AXES:
+        flags += ["--set", f"controller.rate_loop_model.gain.{axis}={gain}",
+                  "--set", f"controller.rate_loop_model.delay.{axis}={delay}"]
+    return flags
+
+
+def start_flights(directory: Path, loop: list[str], flights: dict[str, list[str]]
+                  ) -> dict[str, tuple[subprocess.Popen, subprocess.Popen]]:
+    """Start one simulator and one companion per flight (``companion`` + args, ``{port}``/``{log}`` filled in)."""
+    running = {}
+    for name, argv in flights.items():
+        port = free_udp_port()
+        sim = spawn(sim_cmd(port, directory / f"{name}.truth.csv", *PATIENT_SIM, *loop))
+        args = [a.format(port=port, log=directory / f"{name}.csv") for a in argv]
+        comp = spawn([sys.executable, "-m", "companion.cli", *args, *PATIENT_COMPANION])
+        running[name] = (sim, comp)
+    return running
+
+
+def finish(running: dict[str, tuple[subprocess.Popen, subprocess.Popen]]) -> dict[str, tuple[int, str, str]]:
+    """Wait for each companion, then stop its simulator; (exit code, stdout, stderr) per flight."""
+    out = {}
+    try:
+        for name, (_sim, comp) in running.items():
+            stdout, stderr = comp.communicate(timeout=GUARD)
+            out[name] = (comp.returncode, stdout, stderr)
+    finally:
+        for sim, comp in running.values():
+            if comp.poll() is None:
+                comp.kill()
+                comp.communicate()
+            stop(sim)
+    return out
+
+
+def run_flight(port_log: str = "udpin:127.0.0.1:{port}") -> list[str]:
+    return ["run", "--connect", port_log, "--arm", "--output", "rates", "--log", "{log}"]
+
+
+def identified(stdout: str) -> dict[str, tuple[float, float, str]]:
+    """The summary's table: axis -> (k 1/s, τ s, ``identified`` or ``configured``)."""
+    rows = re.findall(r"^(roll|pitch|yaw)\s+([0-9.e+-]+)\s+([0-9.]+)\s+(\S+)\s+(.*)$", stdout, re.M)
+    return {a: (float(k), float(tau) * 1e-3, used.split()[0]) for a, k, tau, _share, used in rows}
+
+
+def assert_recovered(model: dict[str, tuple[float, float, str]], gain: float, delay: float) -> None:
+    assert set(model) == set(AXES)
+    for axis, (k, tau, used) in model.items():
+        assert used == "identified", (axis, used)
+        assert k == pytest.approx(gain, rel=0.15), axis
+        assert tau == pytest.approx(delay, abs=0.003), axis
+
+
+def paste(snippet: str, directory: Path) -> Path:
+    """The bundled file with its controller.rate_loop_model block replaced by ``snippet``, as a user would."""
+    lines = BUNDLED.read_text(encoding="utf-8").splitlines(keepends=True)
+    start = next(i for i, line in enumerate(lines) if line.startswith("  rate_loop_model:"))
+    end = start + 1
+    while end < len(lines) and (lines[end].startswith("    ") or not lines[end].strip()):
+        end += 1
+    path = directory / "pasted.yaml"
+    path.write_text("".join(lines[:start]) + snippet + "".join(lines[end:]), encoding="utf-8")
+    return path
+
+
+def test_run_identify_recovers_a_slow_loop_and_beats_the_wrong_model(tmp_path):
+    """Simulator loop (3.2 1/s, 120 ms): from the model (1.6 1/s, 0 ms), --identify against no identification."""
+    gain, delay = 3.2, 0.12
+    wrong = companion_model(gain * 0.5, 0.0)
+    running = start_flights(tmp_path, first_order_loop(gain, delay), {
+        "identify": [*run_flight(), "--quiet", *wrong, "--identify"],
+        "wrong": [*run_flight(), "--quiet", *wrong]})
+    done = finish(running)
+    code, stdout, stderr = done["identify"]
+    assert code == 0, stderr
+    assert_recovered(identified(stdout), gain, delay)
+    log = tmp_path / "identify.csv"
+    summary = json.loads(log_paths(log)[2].read_text())
+    entry = summary["identification"]
+    assert all(entry["axes"][a]["accepted"] for a in AXES)
+    for axis in AXES:
+        assert entry["model"]["gain"][axis] == pytest.approx(gain, rel=0.15)
+        assert entry["model"]["delay"][axis] == pytest.approx(delay, abs=0.003)
+    snippet_file = Path(entry["snippet_file"])
+    assert snippet_file == tmp_path / "identify.rate_loop_model.yaml"
+    assert f"snippet: {snippet_file}" in stdout
+    pasted = load_config(paste(snippet_file.read_text(encoding="utf-8"), tmp_path)).controller.rate_loop_model
+    assert pasted.gain.as_tuple() == pytest.approx(tuple(entry["model"]["gain"][a] for a in AXES), rel=1e-3)
+    assert pasted.delay.as_tuple() == pytest.approx(tuple(entry["model"]["delay"][a] for a in AXES), abs=1e-4)
+    # the identified model against the wrong one, from the logs alone, over the scenario
+    code_w, _, stderr_w = done["wrong"]
+    assert code_w == 0, stderr_w
+    controller = load_config().controller
+    with_id = judge_flight(read_csv(log), controller).max_deviation
+    without = judge_flight(read_csv(tmp_path / "wrong.csv"), controller).max_deviation
+    for axis in AXES:
+        assert with_id[axis] < without[axis], (axis, with_id[axis], without[axis])
+
+
+def test_companion_identify_flies_lands_and_prints_the_model(tmp_path):
+    """`companion identify` against a (21 1/s, 40 ms) loop from the bundled model: exit 0, the model, the snippet."""
+    gain, delay = 21.0, 0.04
+    out = tmp_path / "model.yaml"
+    done = finish(start_flights(tmp_path, first_order_loop(gain, delay), {
+        "identify": ["identify", "--connect", "udpin:127.0.0.1:{port}", "--arm", "--output", "rates",
+                     "--out", str(out)]}))
+    code, stdout, stderr = done["identify"]
+    assert code == 0, stderr
+    assert "identification flown; landed and disarmed" in stdout
+    assert "vehicle disarmed itself" in stderr
+    assert_recovered(identified(stdout), gain, delay)
+    snippet = out.read_text(encoding="utf-8")
+    assert snippet in stdout                      # printed as it was written
+    model = yaml.safe_load(snippet)["rate_loop_model"]
+    assert model["gain"]["roll"] == pytest.approx(gain, rel=0.15)
+
+
+def test_a_refused_fit_flies_the_configured_model_and_says_so(tmp_path):
+    """Roll doublets lost in the noise, and a delay bound (30 ms) below the loop's 40 ms: every fit refused."""
+    done = finish(start_flights(tmp_path, first_order_loop(21.0, 0.04), {
+        "refused": [*run_flight(), "--identify", "--duration", "10",
+                    "--set", "controller.identification.amplitude.roll=0.002",
+                    "--set", "controller.identification.max_delay=0.03"]}))
+    code, stdout, stderr = done["refused"]
+    assert code == 0, stderr
+    assert "every fit refused; flying on with the configured model" in stderr
+    model = identified(stdout)
+    configured = load_config().controller.rate_loop_model
+    for i, axis in enumerate(AXES):
+        k, tau, used = model[axis]
+        assert used == "configured", (axis, used)
+        assert k == pytest.approx(configured.gain.as_tuple()[i], rel=1e-2)
+        assert tau == pytest.approx(configured.delay.as_tuple()[i], abs=1e-4)
+    assert "roll: no fit (no response to fit" in stderr
+    assert re.search(r"pitch: fit refused \(delay \d+ ms at the edge of the sane range", stderr)
+    entry = json.loads(log_paths(tmp_path / "refused.csv")[2].read_text())["identification"]
+    assert not any(entry["axes"][a]["accepted"] for a in AXES)
+
+
+@pytest.mark.parametrize("argv, key", [
+    (["run", "--identify", "--output", "motors"], "--output"),
+    (["identify", "--output", "motors"], "--output"),
+    (["identify", "--output", "rates", "--set", "controller.law=finite_difference"], "controller.law"),
+    (["identify", "--output", "rates", "--altitude", "-1"], "--altitude"),
+])
+def test_identification_usage_errors_exit_2_with_one_line(argv, key, tmp_path):
+    port = free_udp_port()
+    res = subprocess.run([sys.executable, "-m", "companion.cli", *argv, "--connect", f"udpin:127.0.0.1:{port}",
+                          "--log", str(tmp_path / "f.csv")], env=ENV, capture_output=True, text=True, timeout=60)
+    assert res.returncode == 2
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and key in lines[0], res.stderr
+    assert "Traceback" not in res.stderr
+    assert not (tmp_path / "f.csv").exists()
