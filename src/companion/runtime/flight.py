@@ -264,13 +264,14 @@ class Flight:
         model = ctrl.controller.rate_loop_model
         words = ", ".join(f"{a} k {g:.3g} 1/s, τ {d * 1e3:.1f} ms" for a, g, d in
                           zip(AXES, model.gain.as_tuple(), model.delay.as_tuple(), strict=True))
+        going_on = "flying on with" if self.fly_scenario else "landing;"
         if all(fit.accepted):
-            self.note(f"identification: flying on with the identified model: {words}")
+            self.note(f"identification: {going_on} the identified model: {words}")
         elif any(fit.accepted):
-            self.note(f"identification: flying on with the model {words} (the configured values where the fit "
+            self.note(f"identification: {going_on} the model {words} (the configured values where the fit "
                       "was refused)")
         else:
-            self.note(f"identification: every fit refused; flying on with the configured model: {words}")
+            self.note(f"identification: every fit refused; {going_on} the configured model: {words}")
         snippet = rate_loop_model_yaml(fit, self.cfg.controller)
         written = self._write_snippet(snippet)
         self.identification = {

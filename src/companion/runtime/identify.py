@@ -34,7 +34,8 @@ TAKEOFF_HOVER = 4.0   # s from the phase's start (the takeoff step) to the first
 FIT_HOVER = 2.0       # s of hover after the last fit window while the fit runs
 # s of hover with the controller flown on (the identified model, the configured disturbance
 # rejection) before the phase ends: its disturbance estimate starts at zero and settles here, not in
-# the scenario's first steps (measured: benchmarks/identify_in_flight.py)
+# the scenario's first steps (measured, 21 1/s and 40 ms loop: without it the scenario's first second
+# deviated 0.35-0.40 deg in roll, against 0.26 deg with it)
 SWAP_SETTLE = 2.0
 
 
@@ -92,6 +93,8 @@ class IdentifyPhase:
         ``rate_loop_model`` and disturbance rejection (for the controller flown afterwards), ``vehicle``.
     altitude : float
         m up from the takeoff point to hover at.
+    settle : float
+        s of hover with the controller flown on before the phase ends (0 when nothing follows).
     on_result : callable
         Called once when the phase ends, with ``(fit, controller)``: the
         :class:`companion.core.identification.RateLoopFit` and the controller to fly on with; or with
@@ -106,12 +109,13 @@ class IdentifyPhase:
     name = "identify"
 
     def __init__(self, config: Config, altitude: float,
-                 on_result: Callable[[Any], None] = lambda _result: None) -> None:
+                 on_result: Callable[[Any], None] = lambda _result: None, settle: float = SWAP_SETTLE) -> None:
         from companion.core.identification import doublet_schedule, schedule_end
 
         self.config = config
         self.controller = config.controller
         self.altitude = float(altitude)
+        self.settle = float(settle)
         self.on_result = on_result
         self._doublet_schedule = doublet_schedule
         self._schedule_end = schedule_end
@@ -136,7 +140,7 @@ class IdentifyPhase:
     def length(self) -> float:
         """s from the start to the end of the last fit window, plus the fit's hover."""
         schedule = self._doublet_schedule(self.controller.identification, TAKEOFF_HOVER)
-        return self._schedule_end(schedule, self.controller.identification) + FIT_HOVER + SWAP_SETTLE
+        return self._schedule_end(schedule, self.controller.identification) + FIT_HOVER + self.settle
 
     def title(self) -> str:
         return (f"identification ({self.length:.0f} s: {self.altitude:g} m up, rate doublets on roll, "
@@ -173,7 +177,7 @@ class IdentifyPhase:
 
     def finished(self, t: float) -> bool:
         if self._done:
-            return self._applied_at is not None and t >= self._applied_at + SWAP_SETTLE - 1e-9
+            return self._applied_at is not None and t >= self._applied_at + self.settle - 1e-9
         if self.fit_from is None or t < self.fit_from - 1e-9:
             return False
         if self._future is None:
@@ -194,7 +198,7 @@ class IdentifyPhase:
         self._done = True
         self._applied_at = t
         self.on_result(self.result)
-        return False
+        return self.settle <= 0.0
 
     def close(self) -> None:
         """Shut the worker down (idempotent; a flight that ends early calls it too)."""

@@ -19,7 +19,7 @@ from companion.core.design import validate
 from companion.core.laws import build_runtime_law
 from companion.runtime.flight import Flight, FlightResult, RunSettings
 from companion.runtime.flight_log import FlightLog, snippet_path
-from companion.runtime.identify import IdentifyPhase, doublet_config
+from companion.runtime.identify import SWAP_SETTLE, IdentifyPhase, doublet_config
 from companion.runtime.link import LinkIds, MavLink, read_signing_key
 from companion.scenario import Scenario, load_scenario
 
@@ -124,7 +124,7 @@ def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bo
     rate = c.loop_rate_hz  # a whole number of ms per period: validate() above refuses any other
     scenario = load_scenario(args.scenario)
     identifying = getattr(args, "identify", False) or not fly_scenario
-    before = [identify_phase(args, cfg, scenario)] if identifying else []   # refused before any socket
+    before = [identify_phase(args, cfg, scenario, fly_scenario)] if identifying else []   # refused before any socket
     key = read_signing_key(args.signing_key) if args.signing_key else None
     settings = RunSettings(
         url=args.connect, output=c.output, rate_hz=rate, clock=args.clock, duration=args.duration,
@@ -149,7 +149,8 @@ def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bo
                   before_scenario=before, fly_scenario=fly_scenario)
 
 
-def identify_phase(args: argparse.Namespace, cfg: Config, scenario: Scenario) -> IdentifyPhase:
+def identify_phase(args: argparse.Namespace, cfg: Config, scenario: Scenario,
+                   fly_scenario: bool = True) -> IdentifyPhase:
     """The identification phase `--identify` (and `companion identify`) flies; ConfigError when it cannot.
 
     It identifies an autopilot's rate loop through the HGO law's rate setpoints: the rates output and
@@ -169,7 +170,8 @@ def identify_phase(args: argparse.Namespace, cfg: Config, scenario: Scenario) ->
     if altitude is None:
         takeoff = -scenario.command_at(0.0, 0.0, 0.0)[3]   # m up at the scenario's start
         altitude = takeoff if takeoff >= MIN_IDENTIFY_ALTITUDE else DEFAULT_IDENTIFY_ALTITUDE
-    return IdentifyPhase(cfg, altitude)
+    # the controller flown on settles in the hover before a scenario; nothing to settle for a landing
+    return IdentifyPhase(cfg, altitude, settle=SWAP_SETTLE if fly_scenario else 0.0)
 
 
 def identification_lines(ident: dict[str, Any] | None) -> list[str]:
