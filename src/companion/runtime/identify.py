@@ -45,6 +45,42 @@ def _quiet_worker() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
+def uniform_steps(t: np.ndarray, angles: np.ndarray, sent: np.ndarray, period: float
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The per-step record on a uniform grid of ``period`` s, as the fit assumes (one step per period).
+
+    On the vehicle clock the steps already are that grid (returned unchanged). On the wall clock a
+    late step may cover several periods: the grid points it skipped hold the setpoint sent before
+    (the autopilot holds it) and have no angle (NaN).
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        Step times, s, increasing.
+    angles : ndarray, shape (N, 3)
+        Measured roll, pitch, continuous yaw at each step (rad; NaN without a fresh sample).
+    sent : ndarray, shape (N, 3)
+        Body-rate setpoints sent at each step (rad/s).
+    period : float
+        The grid's period T, s.
+
+    Returns
+    -------
+    grid : ndarray, shape (M,)
+    angles, sent : ndarray, shape (M, 3)
+    """
+    if len(t) < 2:
+        return t, angles, sent
+    n = math.floor((t[-1] - t[0]) / period + 0.5) + 1
+    if n == len(t) and np.all(np.abs(np.diff(t) - period) < 1e-6 * period):
+        return t, angles, sent          # the vehicle clock: already the grid
+    grid = t[0] + period * np.arange(n)
+    idx = np.searchsorted(t, grid + 0.5 * period, side="right") - 1   # the step nearest, or the last before
+    on_grid = np.abs(t[idx] - grid) < 0.5 * period
+    out_angles = np.where(on_grid[:, None], angles[idx], np.nan)
+    return grid, out_angles, sent[idx]
+
+
 def _fit_and_build(t: np.ndarray, angles: np.ndarray, sent: np.ndarray, schedule: Any, config: Config,
                    periods: tuple[float, ...]) -> tuple[Any, Any]:
     """In the worker: the fit, and the controller to fly on with (built and discretized here, not in the loop).
@@ -55,6 +91,7 @@ def _fit_and_build(t: np.ndarray, angles: np.ndarray, sent: np.ndarray, schedule
     from companion.core.controller import AttitudeController
     from companion.core.identification import fit_rate_loop
 
+    t, angles, sent = uniform_steps(t, angles, sent, 1.0 / config.controller.loop_rate_hz)
     fit = fit_rate_loop(t, angles, sent, schedule, config.controller)
     controller = identified_controller(config.controller, fit)
     ctrl = AttitudeController(config.vehicle, controller)
