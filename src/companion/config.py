@@ -290,6 +290,10 @@ class StreamDelivery:
     main_loop_delay: float = _nonnegative()
 
 
+#: autopilot.stream_rates' names of the streams SET_MESSAGE_INTERVAL sets (autopilot.denied_streams)
+StreamName = Literal["attitude", "local_position_ned", "altitude", "global_position_int"]
+
+
 @dataclass(frozen=True)
 class ArduCopterAttitudeControl:
     """ArduCopter's body-rate input path in front of ``autopilot.rate_loop`` (``autopilot.ardupilot.attitude_control``).
@@ -354,6 +358,10 @@ class AutopilotConfig:
     command_sources: tuple[SourceId, ...] | None = None
     #: The ArduPilot personality's boot parameters (required when personality is ardupilot).
     ardupilot: ArduPilotConfig | None = None
+    # Bench-check rehearsals (`companion preflight`): streams whose SET_MESSAGE_INTERVAL is DENIED, and
+    # parameters the autopilot stays silent about (as about a name it does not have).
+    denied_streams: tuple[StreamName, ...] = ()
+    missing_params: tuple[str, ...] = ()
 
 
 # --------------------------------------------------------------------------- controller
@@ -775,6 +783,10 @@ def _build(tp: Any, raw: Any, source: str, key: str, meta: typing.Mapping[str, A
         choices = typing.get_args(tp)
         if raw not in choices:
             raise ConfigError(source, key, f"must be {_type_name(tp)}, got {raw!r}")
+        return raw
+    if tp is str:
+        if not isinstance(raw, str) or not raw:
+            raise ConfigError(source, key, f"must be a name, got {raw!r}")
         return raw
     if tp is bool:
         if not isinstance(raw, bool):

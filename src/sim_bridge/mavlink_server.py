@@ -734,9 +734,11 @@ class MavlinkServer:
             return
         self.counters.param_requests += 1
         params = self.sim.autopilot.params
+        # autopilot.missing_params: a rehearsal of an autopilot without them (never reported, never set)
+        hidden = self.sim.config.autopilot.missing_params
         mtype = msg.get_type()
         if mtype == "PARAM_REQUEST_LIST":
-            link.send_bundle([self._param_value(i) for i in range(len(params))])
+            link.send_bundle([self._param_value(i) for i in range(len(params)) if params.at(i).name not in hidden])
             return
         name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "ignore")
         name = name.rstrip("\x00")
@@ -747,11 +749,11 @@ class MavlinkServer:
                 if found is None:
                     return   # PX4 and ArduPilot stay silent on unknown names
                 index = found
-            if 0 <= index < len(params):
+            if 0 <= index < len(params) and params.at(index).name not in hidden:
                 link.send_bundle([self._param_value(index)])
             return
         found = params.index(name)
-        if found is None:
+        if found is None or name in hidden:
             return
         # Stored if writable and sane; the answer is the value in force either way (as PX4 and
         # ArduPilot answer a set), to every link, so that a ground station sees the change too.

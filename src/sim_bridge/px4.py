@@ -12,7 +12,7 @@
   collective thrust t·4·b·Ω_max². Attitude setpoints are not flown here (rejected, counted).
 - AUTO.LAND (DO_SET_MODE 4/6 or NAV_LAND) descends at ``land_speed`` and disarms itself
   ``land_disarm_delay`` (COM_DISARM_LAND) after touchdown.
-- Parameters MPC_THR_HOVER, COM_OF_LOSS_T (settable), COM_DISARM_LAND (settable), MPC_LAND_SPEED,
+- Parameters MPC_THR_HOVER, COM_OF_LOSS_T (settable), COM_OBL_RC_ACT, COM_DISARM_LAND (settable), MPC_LAND_SPEED,
   SIM_MOTOR_SP (1: this vehicle takes HIL_ACTUATOR_CONTROLS, which a real PX4 ignores).
 """
 
@@ -106,6 +106,8 @@ class Px4Autopilot(Autopilot):
         return [
             Param("MPC_THR_HOVER", PARAM_REAL32, self.airframe.hover_thrust, read_only=True),
             Param("COM_OF_LOSS_T", PARAM_REAL32, c.offboard_loss_timeout, minimum=0.01, maximum=60.0),
+            # the offboard-loss action (commander's failsafe action values: 5 Hold, 4 Land)
+            Param("COM_OBL_RC_ACT", PARAM_INT32, 5.0 if c.offboard_loss_action == "hold" else 4.0, read_only=True),
             Param("COM_DISARM_LAND", PARAM_REAL32, c.land_disarm_delay, minimum=0.0, maximum=20.0),
             Param("MPC_LAND_SPEED", PARAM_REAL32, c.land_speed, read_only=True),
             Param("SIM_MOTOR_SP", PARAM_INT32, 1.0, read_only=True),

@@ -199,6 +199,11 @@ class Simulator:
         except (KeyError, ValueError) as exc:
             raise ConfigError(config.source_of("autopilot"), "autopilot.personality",
                               f"the simulator cannot play {ap.personality!r}: {exc}") from None
+        for i, name in enumerate(ap.missing_params):
+            if name not in self.autopilot.params:
+                raise ConfigError(config.source_of("autopilot"), f"autopilot.missing_params[{i}]",
+                                  f"the {ap.personality} personality has no parameter {name!r} (it has "
+                                  + ", ".join(self.autopilot.params.names()) + ")")
         #: Simulation time (s) of the last (re)boot: time_boot_ms counts from here.
         self.boot_t = 0.0
         #: Restarts so far (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN).
@@ -493,7 +498,7 @@ class Simulator:
             else:
                 return MAV_RESULT_DENIED
             return MAV_RESULT_ACCEPTED
-        if mid not in STREAMS:
+        if mid not in STREAMS or STREAMS[mid] in self.config.autopilot.denied_streams:
             return MAV_RESULT_DENIED
         default = _rate_to_interval(getattr(rates, STREAMS[mid]))
         if interval_us == 0:

@@ -9,10 +9,10 @@ flight) and :mod:`~companion.runtime.summary`. This module holds what they share
 (the configured law's ``step()``, the only control step: the HGO's by default), the setpoint sent, the log row.
 
 Safety (issue 4): samples older than their maximum age are not used (the observer predicts); the
-rates output holds its last setpoint without fresh attitude, the motors output stops sending after
-0.05 s; no telemetry for the link-loss timeout (wall) or no attitude for that long (loop time) stops
-commanding, asks for hold and exits 3; leaving the control mode exits 4 at once; the envelope aborts
-to hold with 5.
+rates output flies on the prediction for up to three periods without fresh attitude and then holds
+its last setpoint, the motors output stops sending after 0.05 s; no telemetry for the link-loss
+timeout (wall) or no attitude for that long (loop time) stops commanding, asks for hold and exits 3;
+leaving the control mode exits 4 at once; the envelope aborts to hold with 5.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import signal
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -34,6 +35,7 @@ from companion.runtime import EXIT_INTERRUPTED, EXIT_LINK, EXIT_LOG, EXIT_OK
 from companion.runtime.autopilots import AutopilotDialect
 from companion.runtime.flight_log import FlightLog
 from companion.runtime.frames import VehicleEvent
+from companion.runtime.identify import IdentifyPhase, doublet_config
 from companion.runtime.link import MavLink
 from companion.runtime.loop import LoopStats, TickSource
 from companion.runtime.measurements import MeasurementTracker
@@ -60,15 +62,26 @@ from companion.runtime.startup import (
 )
 from companion.runtime.summary import build_summary
 from companion.runtime.telemetry import ALTITUDE_MESSAGES, Telemetry
+from companion.runtime.timing import FIXED, SAMPLE, Delivery, TimingChoice, choose_timing, delivery_from_arrivals
 from companion.scenario import Scenario
 
 __all__ = ["Flight", "FlightAbort", "FlightResult", "RunSettings"]
 
 MOTOR_STALE_LIMIT = 0.05    # s without fresh attitude before motor commands stop (DESIGN §3)
+FIT_WAIT = 30.0             # s (wall) the vehicle clock waits for the identification's fit at most
+# rates output: periods without a fresh attitude flown on the observer's prediction before the last
+# setpoint is held (the maximum age of a sample; measured: benchmarks/timing_comparison.py, lockstep)
+HOLD_AFTER_PERIODS = 3.0
 HOVER_MEASURE_WINDOW = (4.0, 7.5)  # s of scenario time: the hover after the takeoff step settles
 _NAN8 = [math.nan] * 8
 _NAN3 = (math.nan, math.nan, math.nan)
 MAX_SKIP = 12  # periods a late wall-clock step may cover with a pre-computed discretization
+DELIVERY_SPAN = 1.0  # s of wall time over which start-up measures ATTITUDE's delivery (wall clock)
+
+
+def _finite(x: float) -> float | None:
+    """A figure for strict JSON: None where it does not exist (NaN)."""
+    return float(x) if math.isfinite(x) else None
 
 
 @dataclass
@@ -100,12 +113,15 @@ class Flight:
         Airborne phases flown after arming and before the scenario (none by default).
     law : ControlLaw, optional
         The control law (``controller.law``); built from ``cfg`` when not given.
+    fly_scenario : bool
+        False: only the ``before_scenario`` phases are flown, then the landing (`companion identify`).
     """
 
     def __init__(self, settings: RunSettings, cfg: Config, scenario: Scenario, link: MavLink,
                  log: FlightLog, printer: Callable[[str], None] = print,
                  clock: Callable[[], float] = time.monotonic,
-                 before_scenario: list[FlightPhase] | None = None, law: ControlLaw | None = None) -> None:
+                 before_scenario: list[FlightPhase] | None = None, law: ControlLaw | None = None,
+                 fly_scenario: bool = True) -> None:
         self.s = settings
         self.cfg = cfg
         self.scenario = scenario
@@ -113,7 +129,16 @@ class Flight:
         self.printer = printer
         self.say = (lambda _msg: None) if settings.quiet else printer
         self.clock = clock
-        self.ctrl = law if law is not None else build_runtime_law(cfg)
+        phases = [*(before_scenario or [])]
+        #: the in-flight identification of the rate loop (issue 7), when one is flown before the scenario
+        self.identify: IdentifyPhase | None = next((p for p in phases if isinstance(p, IdentifyPhase)), None)
+        if self.identify is not None:
+            self.identify.on_result = self._identified
+        # with an identification the doublets are flown without disturbance rejection (doublet_config);
+        # a law given is built so by the caller
+        self.ctrl = law if law is not None else build_runtime_law(
+            doublet_config(cfg) if self.identify is not None else cfg)
+        self.identification: dict[str, Any] | None = None   # the summary's, once the fit is in
         # the scenario is known ahead: the rates output's HGO law may take each axis's command one delay
         # ahead (the comparison laws take the command as it is)
         self.preview = (cfg.controller.rate_loop_model.preview and cfg.controller.output == "rates"
@@ -126,7 +151,9 @@ class Flight:
         self.meas = MeasurementTracker(self.period, self.period, vehicle_clock=False)
         self.duration = settings.duration if settings.duration is not None else scenario.duration
         self.scenario_phase = ScenarioPhase(scenario, self.duration)
-        self.phases: list[FlightPhase] = [*(before_scenario or []), self.scenario_phase]
+        self.fly_scenario = fly_scenario
+        self.command = "companion run" if fly_scenario else "companion identify"   # for the lines printed
+        self.phases: list[FlightPhase] = [*phases, *([self.scenario_phase] if fly_scenario else [])]
         self.vehicle_clock = False
         self.dialect: AutopilotDialect | None = None
         self.seq: FlightSequence | None = None
@@ -151,6 +178,14 @@ class Flight:
         self.rate_watch = SampleRateWatch(settings.rate_hz, settings.min_sample_rate)
         self.t_last_step: float | None = None
         self.altitude_source = settings.altitude_source   # resolved at start-up when "auto"
+        # the wall-clock loop's timing (timing.py), chosen at start-up from the delivery measured
+        self.timing = TimingChoice(FIXED, "not chosen yet", 3.0 * self.period)
+        self.delivery: Delivery | None = None
+        self.streamed_rate: float | None = None   # vehicle clock: ATTITUDE Hz while the preflight streamed
+        # timing sample: loop time − the samples' vehicle time (s), grown when prediction steps ran past
+        # a sample that came later (wall_clock.py), and how often that happened
+        self.time_offset = 0.0
+        self.time_rebases = 0
 
     @property
     def link(self) -> MavLink:
@@ -169,7 +204,7 @@ class Flight:
     def _log_failed(self, text: str) -> None:
         """A log file could not be written: said once (even --quiet), the flight goes on."""
         self.events.append(f"warning: {text}")
-        self.printer(f"companion run: warning: {text}")
+        self.printer(f"{self.command}: warning: {text}")
 
     def _on_event(self, event: VehicleEvent) -> None:
         """An EVENT (#410) from the vehicle: said when the dialect names it, always listed in the summary."""
@@ -199,6 +234,67 @@ class Flight:
         self.seq = FlightSequence(self.session, dialect, self.s, self.phases, self.meas, self.note,
                                   on_streaming_done=self._check_rates)
 
+    def _wait_for_fit(self, done: Callable[[], bool]) -> None:
+        """Vehicle clock: wait (pumping the link) for the identification's fit before this tick is answered."""
+        self.session.wait(done, FIT_WAIT)
+
+    def _identified(self, result: Any) -> None:
+        """The identification's fit is in: say it, fly on with its model, keep it for the summary."""
+        from companion.core.identification import AXES, fit_report, rate_loop_model_yaml
+
+        old = self.ctrl
+        if isinstance(result, BaseException):
+            self.note(f"identification: the fit failed ({type(result).__name__}: {result}); flying on with the "
+                      "configured rate-loop model")
+            self.identification = {"error": f"{type(result).__name__}: {result}", "model": None}
+            # rare: the configured controller is discretized here, in the loop (one long step)
+            ctrl = build_runtime_law(self.cfg)
+            for dt in self._step_lengths():
+                prepare_law(ctrl, dt)
+        else:
+            fit, ctrl = result
+            for line in fit_report(fit):
+                self.note(f"identification: {line}")
+        # the new controller (built and discretized in the worker) continues from this one's state: the
+        # estimate, the setpoints held in the delay model; its disturbance estimate starts at zero
+        ctrl.continue_from(old)
+        self.ctrl = ctrl
+        if isinstance(result, BaseException):
+            return
+        model = ctrl.controller.rate_loop_model
+        words = ", ".join(f"{a} k {g:.3g} 1/s, τ {d * 1e3:.1f} ms" for a, g, d in
+                          zip(AXES, model.gain.as_tuple(), model.delay.as_tuple(), strict=True))
+        going_on = "flying on with" if self.fly_scenario else "landing;"
+        if all(fit.accepted):
+            self.note(f"identification: {going_on} the identified model: {words}")
+        elif any(fit.accepted):
+            self.note(f"identification: {going_on} the model {words} (the configured values where the fit "
+                      "was refused)")
+        else:
+            self.note(f"identification: every fit refused; {going_on} the configured model: {words}")
+        snippet = rate_loop_model_yaml(fit, self.cfg.controller)
+        written = self._write_snippet(snippet)
+        self.identification = {
+            "axes": {f.axis: {"gain": _finite(f.gain), "delay": _finite(f.delay), "residual": _finite(f.residual),
+                              "noise": _finite(f.noise), "relative_residual": _finite(f.relative_residual),
+                              "samples": f.samples, "accepted": f.accepted, "reason": f.reason} for f in fit.axes},
+            "model": {"gain": dict(zip(AXES, model.gain.as_tuple(), strict=True)),
+                      "delay": dict(zip(AXES, model.delay.as_tuple(), strict=True))},
+            "snippet": snippet, "snippet_file": written}
+
+    def _write_snippet(self, snippet: str) -> str | None:
+        """Write the controller.rate_loop_model snippet beside the flight log (FLIGHT.rate_loop_model.yaml)."""
+        path = self.s.snippet_path
+        if path is None:
+            return None
+        try:
+            Path(path).write_text(snippet, encoding="utf-8")
+        except OSError as exc:
+            self._log_failed(f"cannot write {path}: {exc.strerror or exc}")
+            return None
+        self.note(f"identification: the model as a configuration snippet in {path}")
+        return str(path)
+
     def _warm_caches(self) -> None:
         """Discretize the observer and the reference model for 1..MAX_SKIP periods before flying.
 
@@ -206,9 +302,18 @@ class Flight:
         (matrix exponential, and scipy's import) inside the loop would cost tens of ms and cause the
         very overruns it is meant to absorb.
         """
-        for k in range(1, MAX_SKIP + 1):
-            prepare_law(self.ctrl, k * self.period)
-            self.ref.prepare(k * self.period)
+        for dt in self._step_lengths():
+            prepare_law(self.ctrl, dt)
+            self.ref.prepare(dt)
+
+    def _step_lengths(self) -> list[float]:
+        """The step lengths (s) the loop may take: 1..MAX_SKIP periods, or any whole ms per sample."""
+        if not self.vehicle_clock and self.timing.mode == SAMPLE:
+            # one step per sample: dt is any whole number of ms up to MAX_SKIP periods (time_boot_ms)
+            return [k * 1e-3 for k in range(1, round(MAX_SKIP * self.period * 1e3) + 1)]
+        if self.vehicle_clock and self.tel.lockstep:
+            return [self.period]
+        return [k * self.period for k in range(1, MAX_SKIP + 1)]
 
     def _startup(self) -> None:
         s = self.s
@@ -233,6 +338,7 @@ class Flight:
             self._require(signing)
         if s.output == "motors":
             self._require(check_motor_setpoints(session, dialect), say_pass=False)
+        granted_at = session.clock()
         checks, chosen = request_streams(session, dialect, s.rate_hz, s.altitude_source)
         for check in checks:
             self._require(check)
@@ -240,7 +346,7 @@ class Flight:
         self.altitude_source = chosen
         for text in serial_budget_warnings(session, s.rate_hz, s.output, chosen):
             self.events.append(f"warning: {text}")
-            self.printer(f"companion run: warning: {text}")  # said with --quiet too: the link cannot carry it
+            self.printer(f"{self.command}: warning: {text}")  # said with --quiet too: the link cannot carry it
         self.meas.altitude_interval = round(1e6 / s.rate_hz) * 1e-6
         for check in check_params(session, dialect.param_rules(self.cfg.controller, s.output), s.set_params):
             self._require(check, say_pass=check.item != dialect.hover_param)
@@ -251,20 +357,60 @@ class Flight:
             self.hover_from, self.measure_hover = h.source, h.measure
             if h.note:
                 self.note(h.note)
+        if not self.vehicle_clock:
+            self._choose_timing(granted_at)
+        if self.identify is not None:
+            self.identify.periods = tuple(self._step_lengths())
+            if self.vehicle_clock:
+                # lockstep stays deterministic: the phase ends at the same tick however long the fit takes
+                self.identify.wait_for = lambda done: self._wait_for_fit(done)
+
+    def _choose_timing(self, granted_at: float) -> None:
+        """Measure ATTITUDE's delivery since its rate was granted (at least DELIVERY_SPAN s), choose the timing."""
+        session = self.session
+        session.wait(lambda: session.clock() - granted_at >= DELIVERY_SPAN + 0.1, DELIVERY_SPAN + 1.0)
+        # the first 0.1 s may still carry the old rate
+        arrivals = [(w, t) for w, t in self.tel.attitude_arrivals if w >= granted_at + 0.1]
+        self.delivery = delivery_from_arrivals(arrivals)
+        self.timing = choose_timing(self.s.timing, self.s.rate_hz, self.delivery)
+        self.note(self.timing.text(self.s.rate_hz))
+        # mid-flight, ATTITUDE is watched against what the vehicle delivers (DESIGN §7's 80 % rule)
+        self.rate_watch.asked_hz = self.watched_rate
 
     def _check_rates(self, t: float) -> None:
-        """Warn when the telemetry came slower than asked over the preflight."""
+        """Warn when the telemetry came slower than asked over the preflight.
+
+        ATTITUDE against 80 % of what the vehicle delivered at start-up (a PX4 delivers ~207 Hz of a
+        250 Hz request: that is its rate, not a fault); the altitude message against a third of the
+        loop rate (its samples are used up to three of its intervals old: faster adds nothing).
+        """
         seq = self.seq
         if seq is None or seq.t_first is None or self.rate_check_counts is None:
             return
         span = t - seq.t_first
         if span <= 0:
             return
-        for name in ("ATTITUDE", ALTITUDE_MESSAGES[self.altitude_source]):
+        for name, share in (("ATTITUDE", 0.8), (ALTITUDE_MESSAGES[self.altitude_source], 1.0 / 3.0)):
             count = self.tel.message_counts.get(name, 0) - self.rate_check_counts.get(name, 0)
-            check = sample_rate_check(name, count, span, self.s.rate_hz)
+            if name == "ATTITUDE" and self.delivery is None and span >= 0.25:
+                # the vehicle clock measured nothing at start-up (a lockstep vehicle's time stands still
+                # until answered): what came while streaming is what the vehicle delivers
+                self.streamed_rate = min(count / span, self.s.rate_hz)
+                self.rate_watch.asked_hz = self.watched_rate
+            asked = self.watched_rate if name == "ATTITUDE" else self.s.rate_hz
+            check = sample_rate_check(name, count, span, asked, share=share)
             if check.status == WARN:
                 self.note(f"warning: {check.detail}")
+
+    @property
+    def watched_rate(self) -> float:
+        """The ATTITUDE rate the flight expects (Hz): the asked rate, or less where the vehicle delivers less."""
+        d = self.delivery
+        if d is not None and math.isfinite(d.rate_hz) and d.rate_hz < self.s.rate_hz:
+            return d.rate_hz
+        if self.streamed_rate is not None and self.streamed_rate > 0.0:
+            return self.streamed_rate
+        return self.s.rate_hz
 
     # ------------------------------------------------------------------ one step
     def begin_step(self, t: float, now: float) -> None:
@@ -296,8 +442,9 @@ class Flight:
             self.log.row_fast(*self._row)
         if seq.state == DONE:
             stopped = self.session.stop_requests > 0
+            flown = "scenario" if self.fly_scenario else "identification"
             raise FlightAbort(EXIT_INTERRUPTED if stopped else EXIT_OK,
-                              "interrupted; landed and disarmed" if stopped else "scenario flown; landed and disarmed")
+                              "interrupted; landed and disarmed" if stopped else f"{flown} flown; landed and disarmed")
 
     def after_step(self, t: float, now: float) -> None:
         """Checks once the step's answer is out: attitude staleness, the attitude rate while flying."""
@@ -307,8 +454,10 @@ class Flight:
             low = self.rate_watch.update(t, self.tel.attitude_samples)
             if low is not None:
                 interval_us = round(1e6 / self.s.rate_hz)
-                self.note(f"warning: t={t:.3f} s: ATTITUDE arrives at {low:.1f} Hz, asked for {self.s.rate_hz:g} Hz; "
-                          "asking for it again")
+                watched = self.watched_rate
+                expected = "" if watched == self.s.rate_hz else f", delivered {watched:.0f} Hz at start-up"
+                self.note(f"warning: t={t:.3f} s: ATTITUDE arrives at {low:.1f} Hz, asked for {self.s.rate_hz:g} Hz"
+                          f"{expected}; asking for it again")
                 self.link.set_message_interval(ATTITUDE_MSG_ID, interval_us)
 
     def sample_age_ms(self, t: float, which: str) -> float:
@@ -327,12 +476,24 @@ class Flight:
         cmd = seq.command(t, (0.0, 0.0, meas.yaw_cont or 0.0, meas.last_z or 0.0))
         if flying:
             check_envelope(cmd, meas.last_att, self.envelope)
-        ahead = None
+        kwargs: dict[str, Any] = {}
         if self.preview and seq.state == AIRBORNE:
             # the phase's command is known ahead: each channel's one delay ahead (rates output)
-            ahead = tuple(seq.command(t + h, cmd)[i] for i, h in enumerate(self.ctrl.preview_horizons))
-        out = (self.ctrl.step(measurement, cmd, dt, active) if ahead is None
-               else self.ctrl.step(measurement, cmd, dt, active, command_ahead=ahead))
+            horizons = self.ctrl.preview_horizons
+            kwargs["command_ahead"] = tuple(seq.command(t + h, cmd)[i] for i, h in enumerate(horizons))
+        # rates output: stale attitude holds the last setpoint (DESIGN §7); a period or three without a
+        # sample (a PX4 delivering 207 of 250 Hz) is flown on the observer's prediction instead
+        hold = (flying and self.s.output == "rates" and not att_fresh and seq.state == AIRBORNE
+                and meas.attitude_stale_for(t, now) > HOLD_AFTER_PERIODS * self.period + 1e-9)
+        phase_now = seq.phase if seq.state == AIRBORNE else None
+        override = None
+        if hold:
+            override = self.last_rates[:3]
+        elif isinstance(phase_now, IdentifyPhase):
+            override = phase_now.rate_override(t)   # the doublet's rate on its axis, the law's elsewhere
+        if override is not None and hasattr(self.ctrl, "set_rate_loop_model"):
+            kwargs["rate_override"] = override      # the HGO's delay model and observer see what is sent
+        out = self.ctrl.step(measurement, cmd, dt, active, **kwargs)
         est = out.estimate
         # reference model (companion's view): started from the estimate at the first airborne row
         if flying and not self.ref_started:
@@ -350,10 +511,12 @@ class Flight:
         phase = seq.log_phase()
         if flying:
             if self.s.output == "rates":
-                if not att_fresh and seq.state == AIRBORNE:
-                    values = self.last_rates  # hold the last rate setpoint without fresh attitude
+                if hold:
+                    values = self.last_rates
                 self.last_rates = values
                 send = StepOutput("rates", values)
+                if isinstance(phase_now, IdentifyPhase):
+                    phase_now.record(t, meas.last_att if att_fresh else None, values)
             else:
                 stale = meas.attitude_stale_for(t, now)
                 send = StepOutput("motors", values, armed_flag=True) if stale <= MOTOR_STALE_LIMIT + 1e-9 \
@@ -477,6 +640,8 @@ class Flight:
             code, reason = EXIT_INTERRUPTED, "interrupted"
             self._hold(wait=False)
         finally:
+            if self.identify is not None:
+                self.identify.close()
             self.link.close()
             self.log.close()
             if code == EXIT_OK and not self.log.complete:
@@ -489,7 +654,7 @@ class Flight:
         else:
             # a failure is always said, --quiet or not
             self.events.append(f"exit ({code}): {reason}")
-            self.printer(f"companion run: exit {code}: {reason}")
+            self.printer(f"{self.command}: exit {code}: {reason}")
         return FlightResult(code, reason, summary)
 
     def summary(self, code: int, reason: str) -> dict[str, Any]:

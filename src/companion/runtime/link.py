@@ -35,7 +35,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from companion.config import ConfigError
 from companion.runtime.connection import Endpoint, parse_connect
-from companion.runtime.frames import EVENT_MSG_ID, VehicleEvent, decode_event, fast_decode_all
+from companion.runtime.frames import (
+    EVENT_MSG_ID,
+    VehicleEvent,
+    decode_event,
+    fast_decode_all,
+    fast_decode_stream,
+)
 
 MAV_RESULT_NAMES = {
     mavlink.MAV_RESULT_ACCEPTED: "ACCEPTED",
@@ -46,6 +52,10 @@ MAV_RESULT_NAMES = {
     mavlink.MAV_RESULT_IN_PROGRESS: "IN_PROGRESS",
     6: "CANCELLED",  # MAV_RESULT_CANCELLED (newer dialects)
 }
+
+
+UNSIGNED = "unsigned"                                 # kinds of frames refused by signing
+SIGNED_ELSEWHERE = "signed with another key or replayed"
 
 
 class LinkError(RuntimeError):
@@ -102,11 +112,19 @@ class LinkCounters:
     command_retries: int = 0
 
     unknown_ids: dict[int, int] = field(default_factory=dict)  # message id -> count (rx_unknown)
+    # (system, component) -> frames, of the sources counted in rx_foreign (to name a misconfigured id)
+    foreign_sources: dict[tuple[int, int], int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = dict(self.__dict__)
         d["unknown_ids"] = {str(k): v for k, v in sorted(self.unknown_ids.items())}
+        del d["foreign_sources"]
         return d
+
+    def count_foreign(self, src: tuple[int, int]) -> None:
+        self.rx_foreign += 1
+        if src in self.foreign_sources or len(self.foreign_sources) < 32:
+            self.foreign_sources[src] = self.foreign_sources.get(src, 0) + 1
 
 
 
@@ -225,11 +243,14 @@ class MavLink:
         self._last_heartbeat_sent = -1e9
         self.last_rx = None  # monotonic time of the last accepted vehicle message
         self._is_udp = self.endpoint.is_udp
+        self.fast_path = True   # decode the hot tick messages ourselves (frames.py); False: pymavlink only
         self._vehicle_src = (ids.vehicle_system_id, ids.vehicle_component_id)
         self._own_src = (ids.system_id, ids.component_id)
         self.vehicle_address: tuple[str, int] | None = None  # UDP: the pinned address of the vehicle
         self._foreign_warned: set[tuple[str, int]] = set()
-        self._rejected_said: set[str] = set()
+        # frames refused by signing, by kind ("unsigned", "signed with another key or replayed"): a
+        # companion with a key that hears only these says why it hears no vehicle
+        self.signature_refusals: dict[str, int] = {}
         # one line for people (a foreign address, once each); an EVENT from the vehicle
         self.on_notice: Callable[[str], None] | None = None
         self.on_event: Callable[[VehicleEvent], None] | None = None
@@ -334,8 +355,9 @@ class MavLink:
         if conn is None:
             return out
         mav = conn.mav
-        # the fast path needs whole datagrams and no signing (signed frames must be checked)
-        fast = self._is_udp and self.signing_key is None and mav.buf_len() == 0
+        # the fast path needs no signing (signed frames must be checked); on UDP whole datagrams, on a
+        # byte stream (serial, TCP) a parser holding no partial frame
+        fast = self.signing_key is None and self.fast_path
         sock = conn.port if self._is_udp else None
         addr: tuple[str, int] | None = None
         for _ in range(max_datagrams):
@@ -344,19 +366,27 @@ class MavLink:
                     # recvfrom ourselves: pymavlink's recv would add every sender to its answer list
                     data, addr = sock.recvfrom(65535)
                 else:
-                    data = conn.recv(4096)
+                    data = conn.recv(4096)  # everything waiting (pyserial and sockets read what is there)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError:
                 break
             if not data:
                 break
-            if fast:
-                msgs = fast_decode_all(data)
-                if msgs is not None:
+            if fast and mav.buf_len() == 0:
+                if sock is not None:
+                    msgs = fast_decode_all(data)
+                    if msgs is not None:
+                        for msg in msgs:
+                            self._accept(msg, out, addr)
+                        continue
+                else:
+                    msgs, used = fast_decode_stream(data)
                     for msg in msgs:
                         self._accept(msg, out, addr)
-                    continue
+                    if used == len(data):
+                        continue
+                    data = data[used:]
             try:
                 msg = mav.parse_char(data)
                 while msg is not None:
@@ -404,14 +434,13 @@ class MavLink:
                                "(a second vehicle or simulator on this port?)")
         return False
 
-    def _say_rejected(self, msg: Any, addr: tuple[str, int] | None) -> None:
-        """The first frame refused by signing, of each kind (unsigned, wrongly signed), said once."""
-        buf = bytes(getattr(msg, "data", b"") or b"")
-        kind = "signed with another key or replayed" if len(buf) > 2 and buf[0] == 0xFD and buf[2] & 1 \
-            else "unsigned"
-        if kind in self._rejected_said:
+    def _say_rejected(self, buf: bytes, addr: tuple[str, int] | None) -> None:
+        """Count a frame refused by signing by its kind (unsigned, wrongly signed); the first of each is said."""
+        kind = SIGNED_ELSEWHERE if len(buf) > 2 and buf[0] == 0xFD and buf[2] & 1 else UNSIGNED
+        seen = self.signature_refusals.get(kind, 0)
+        self.signature_refusals[kind] = seen + 1
+        if seen:
             return
-        self._rejected_said.add(kind)
         if self.on_notice is not None:
             where = f" from {addr[0]}:{addr[1]}" if addr is not None else ""
             self.on_notice(f"warning: a frame {kind}{where} refused by signing (counted in rx_bad_signature; "
@@ -423,7 +452,7 @@ class MavLink:
         if kind == "BAD_DATA":
             if "signature" in str(getattr(msg, "reason", "")).lower():
                 c.rx_bad_signature += 1
-                self._say_rejected(msg, addr)
+                self._say_rejected(bytes(getattr(msg, "data", b"") or b""), addr)
             else:
                 c.rx_bad += 1
             return
@@ -436,7 +465,7 @@ class MavLink:
             if src == self._own_src:
                 c.rx_echo += 1
             else:
-                c.rx_foreign += 1
+                c.count_foreign(src)
             return
         if not self._from_vehicle_address(addr):
             return
@@ -471,11 +500,12 @@ class MavLink:
             if src == self._own_src:
                 c.rx_echo += 1
             else:
-                c.rx_foreign += 1
+                c.count_foreign(src)
             return
         if self.signing_key is not None and not (
                 signed and self.conn.mav.check_signature(bytearray(buf), src[0], src[1])):
             c.rx_bad_signature += 1
+            self._say_rejected(buf, addr)
             return
         if not self._from_vehicle_address(addr):
             return

@@ -33,6 +33,17 @@ def build_summary(flight: Flight, code: int, reason: str) -> dict[str, Any]:
         loop["achieved_rate_hz"] = ((steps - 1) / (last - first)
                                     if first is not None and last is not None and last > first and steps > 1
                                     else None)
+    if not flight.vehicle_clock:
+        d = flight.delivery
+        loop["timing"] = {
+            "mode": flight.timing.mode, "reason": flight.timing.reason,
+            "time_rebases": flight.time_rebases, "time_offset_s": flight.time_offset,
+            "delivery": None if d is None else {
+                "samples": d.samples, "rate_hz": d.rate_hz, "gap_median_s": d.gap_median, "gap_p99_s": d.gap_p99,
+                "gap_max_s": d.gap_max, "delay_jitter_p99_s": d.delay_jitter_p99,
+                "gaps": {f"{g * 1e3:g} ms": share for g, share in d.gap_shares[:6]}}}
+    else:
+        loop["timing"] = None   # one step per tick
     names = flight.ctrl.saturation_names
     seq = flight.seq
     scenario = flight.scenario_phase
@@ -52,6 +63,7 @@ def build_summary(flight: Flight, code: int, reason: str) -> dict[str, Any]:
                      "start_t": scenario.t0, "land_t": seq.t_land if seq is not None else None},
         "statustext": [f"{'' if t is None else f'{t:.3f} s '}{text}" for t, _sev, text in tel.statustext],
         "vehicle_events": flight.vehicle_events,
+        "identification": flight.identification,
         "log": flight.log.status(),
         "events": flight.events,
     }
