@@ -29,10 +29,10 @@ from companion.config import Config, ConfigError
 from companion.core.angles import wrap_pi
 from companion.core.controller import Measurement
 from companion.core.laws import build_law, law_estimates, prepare_law
+from companion.runtime.flight import HOLD_AFTER_PERIODS, MOTOR_STALE_LIMIT
 from companion.scenario import Scenario
 
 PREFLIGHT_TIME = 0.5         # s of neutral setpoints before OFFBOARD, as RunSettings.preflight_time
-MOTOR_STALE_LIMIT = 0.05     # s, DESIGN §3
 LAND_TIMEOUT = 60.0          # s from the land request to disarm
 MSG_ATTITUDE, MSG_LOCAL_POSITION_NED, MSG_GLOBAL_POSITION_INT, MSG_ALTITUDE = 30, 32, 33, 141
 CMD_DO_SET_MODE, CMD_ARM = 176, 400
@@ -281,12 +281,19 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
                 outcome, reason = "envelope", f"measured tilt {tilt:.1f} deg beyond the envelope at t={t:.3f} s"
                 sim.command(CMD_DO_SET_MODE, (1, 4, 3))  # hold, as the runtime asks
                 break
-        ahead = None
+        kwargs: dict[str, Any] = {}
         if preview and flying:
             assert t0 is not None
-            ahead = tuple(scenario.command_at(t - t0 + h, yaw0, z0)[i] for i, h in enumerate(law.preview_horizons))
-        out = (law.step(Measurement(att, z, body_rates), cmd, dt, active) if ahead is None
-               else law.step(Measurement(att, z, body_rates), cmd, dt, active, command_ahead=ahead))
+            kwargs["command_ahead"] = tuple(scenario.command_at(t - t0 + h, yaw0, z0)[i]
+                                            for i, h in enumerate(law.preview_horizons))
+        # as Flight: a few periods without a fresh attitude fly on the prediction, then the last
+        # setpoint holds, and the HGO's delay model sees what is sent
+        stale_for = t - (att_fresh_t if att_fresh_t is not None else t_first)
+        hold = (flying and output == "rates" and att is None
+                and stale_for > HOLD_AFTER_PERIODS * dt_nominal + 1e-9)
+        if hold and hasattr(law, "set_rate_loop_model"):
+            kwargs["rate_override"] = last_rates[:3]
+        out = law.step(Measurement(att, z, body_rates), cmd, dt, active, **kwargs)
         # -- send (as Flight._control / _send)
         if output == "motors":
             values = tuple(out.motors.tolist()) if out.motors is not None else (0.0,) * 4
@@ -295,8 +302,8 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
             values = (r[0], r[1], r[2], float(out.thrust if out.thrust is not None else 0.0))
         if flying:
             if output == "rates":
-                if att is None:
-                    values = last_rates  # hold the last rate setpoint without fresh attitude
+                if hold:
+                    values = last_rates
                 last_rates = values
                 sim.rate_setpoint(values[:3], values[3])
             elif att_fresh_t is not None and t - att_fresh_t <= MOTOR_STALE_LIMIT + 1e-9:
