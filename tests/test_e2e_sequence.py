@@ -151,10 +151,13 @@ def test_attitude_under_min_sample_rate_holds_with_3_and_a_slow_stream_is_asked_
             tree["sim"]["sensors"]["attitude"]["dropout"] = p
         return edit
 
+    # slow from the start (a third of the samples lost): said at start-up, then watched against what it
+    # delivered, not asked again every second (a drop mid-flight is: tests/test_faults_matrix.py's
+    # rate-under-min row)
     slow, summary, _, _ = flight(tmp_path, "motors", "--duration", "3",
                                  sim_extra=("--config", sim_config(tmp_path, dropout(0.35))))
     assert slow.returncode == 0, slow.stderr
-    assert sum("asking for it again" in e for e in summary["events"]) >= 1
+    assert not any("asking for it again" in e for e in summary["events"])
     starved, summary, _, truth = flight(tmp_path, "motors", "--duration", "6",
                                         "--set", "controller.link.min_sample_rate=120",
                                         sim_extra=("--config", sim_config(tmp_path, dropout(0.6))), linger=300)

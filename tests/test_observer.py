@@ -141,13 +141,14 @@ def test_rates_output_clips_to_the_envelope(paper_config):
     c = _effective_gain_rates(paper_config)
     ctrl = AttitudeController(paper_config.vehicle, c)
     weight = paper_config.vehicle.mass * paper_config.vehicle.gravity
-    # 5 N·m of roll torque asks for 83 rad/s², i.e. ~5.8 rad/s of setpoint: beyond the 3.84 rad/s limit
-    sp = ctrl.rate_output.setpoint((4 * weight, 5.0, 0.0, 0.0), 0.0, 0.0, (0.0, 0.0, 0.0), c.hover_thrust)
+    # 8 N·m of roll torque asks for 133 rad/s², i.e. 133/k_eff rad/s of setpoint: beyond the limit
     limit = c.envelope.max_cmd_rate
+    k_eff = 1.0 / (1.0 / c.rate_loop_model.gain.roll + c.rate_loop_model.delay.roll)
+    assert 8.0 / (paper_config.vehicle.inertia.xx * k_eff) > 1.5 * limit
+    sp = ctrl.rate_output.setpoint((4 * weight, 8.0, 0.0, 0.0), 0.0, 0.0, (0.0, 0.0, 0.0), c.hover_thrust)
     assert sp.saturated == (True, False, False, True)
     assert sp.rates[0] == pytest.approx(limit)
     assert sp.thrust == c.envelope.max_thrust
-    k_eff = 1.0 / (1.0 / c.rate_loop_model.gain.roll + c.rate_loop_model.delay.roll)
     assert sp.implied[1] == pytest.approx(paper_config.vehicle.inertia.xx * k_eff * limit)
     assert sp.implied[0] == pytest.approx(weight * c.envelope.max_thrust / c.hover_thrust)
 

@@ -121,18 +121,30 @@ def _identify():
     return identify_rate_loop
 
 
-def test_bundled_rate_loop_model_describes_the_pid_step_response():
-    """The YAML's controller.rate_loop_model (from benchmarks/identify_rate_loop.py) fits the idealized PID."""
+def test_idealized_pids_first_order_fit_describes_its_step_response():
+    """px4_ideal's first-order values (from benchmarks/identify_rate_loop.py) fit its PID's steps."""
     irl = _identify()
     cfg = load_config(None, autopilot_profile="px4_ideal")
-    model = cfg.controller.rate_loop_model
+    model = cfg.autopilot.rate_loop.first_order
     for axis, name in enumerate(("roll", "pitch", "yaw")):
         r = irl.step_response(cfg, axis, 0.5, 0.5)
         pred = irl.first_order_response(r.t, getattr(model.gain, name), getattr(model.delay, name), 0.5)
         rms = math.sqrt(float(np.mean((pred - r.w) ** 2))) / 0.5
         assert rms < 0.05, (name, rms)
-    assert cfg.autopilot.rate_loop.first_order.gain == model.gain
-    assert cfg.autopilot.rate_loop.first_order.delay == model.delay
+
+
+def test_bundled_rate_loop_model_describes_the_default_px4_step_response():
+    """The YAML's controller.rate_loop_model fits PX4's rate controller on the paper's vehicle (the
+    default simulator), noise off: roll and pitch to 5 % of the step, yaw (second order) to 11 %."""
+    irl = _identify()
+    cfg = load_config(None, overrides=dict(irl.NOISE_FREE))
+    model = cfg.controller.rate_loop_model
+    for axis, name in enumerate(("roll", "pitch", "yaw")):
+        window = 1.0 if name == "yaw" else 0.5
+        r = irl.step_response(cfg, axis, 0.5, window)
+        pred = irl.first_order_response(r.t, getattr(model.gain, name), getattr(model.delay, name), 0.5)
+        rms = math.sqrt(float(np.mean((pred - r.w) ** 2))) / 0.5
+        assert rms < (0.11 if name == "yaw" else 0.05), (name, rms)
 
 
 @pytest.mark.parametrize("case", _identify().REALISE_CASES, ids=lambda c: f"{c[2]}-k{c[0]:g}-d{c[1] * 1e3:g}ms")
