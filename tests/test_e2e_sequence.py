@@ -182,14 +182,6 @@ def test_a_vehicle_restart_is_exit_4(tmp_path):
         wait_for_scenario_time(log, 2.0, comp)
         # MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN: reboot the autopilot, forced (armed)
         gcs.mav.command_long_send(1, 1, 246, 0, 1, 0, 0, 0, 0, 20190226, 0)
-        ack, give_up = None, time.monotonic() + 5  # a simulator that restarts acknowledges at once
-        while ack is None and time.monotonic() < give_up:
-            m = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=1)
-            ack = m if m is not None and m.command == 246 else None
-        if ack is None or ack.result != 0:
-            comp.kill()
-            pytest.skip("this checkout's simulator does not restart on MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN "
-                        "(the simproto branch adds it)")
         _out, err = comp.communicate(timeout=60)
     finally:
         reap(comp)
