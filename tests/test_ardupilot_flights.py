@@ -183,7 +183,7 @@ def test_companion_killed_the_ardupilot_vehicle_levels_after_guid_timeout(tmp_pa
     # GUID_TIMEOUT: the last body rates (and thrust) are flown on for 1 s, then it turns to level
     guid_timeout, period = 1.0, 1.0 / load_config(None).controller.loop_rate_hz
     last_p = flight["rate_p"][-1]
-    assert abs(last_p) > 0.02, "the kill did not land in the roll step's climb (no rate to carry on)"
+    assert abs(last_p) > 0.02, "the kill did not land in the roll step's rise (no rate to carry on)"
     during = [i for i in after if tr["t"][i] < t_last + guid_timeout - period]
     assert max(abs(tr["p"][i] - last_p) for i in during[len(during) // 5:]) < 0.01  # the last rate, held
     turned = next((i for i in after if tr["p"][i] * last_p < 0), None)
