@@ -81,10 +81,6 @@ def test_commands_from_a_source_not_allowed_are_not_acted_on_in_flight():
     check(fz.run_flights("sim", "flying", 3000, seed=7, commands=True, scenario=fz.SHORT_SCENARIO))
 
 
-@pytest.mark.parametrize("target", [
-    pytest.param("companion", marks=pytest.mark.xfail(
-        strict=True, reason="needs runtime: check a frame's signature before its timestamp updates the stream "
-                            "(pymavlink 2.4.50 check_signature; sim_bridge.signing fixes the simulator)")),
-    "sim"])
+@pytest.mark.parametrize("target", fz.TARGETS)
 def test_a_forged_frame_on_the_peers_stream_does_not_block_it(target):
     check(fz.run_flights(target, "flying", 1000, seed=8, signed=True, forgery=True, scenario=fz.SHORT_SCENARIO))

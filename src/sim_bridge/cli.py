@@ -120,7 +120,7 @@ def read_signing_key(path: str) -> bytes:
     ConfigError
         If the file cannot be read, others may read it, or it does not hold 64 hex characters.
     """
-    from sim_bridge.signing import read_key_file
+    from companion.mavlink_signing import read_key_file
 
     return read_key_file(path)
 

@@ -18,14 +18,11 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sim_bridge import signing
+from companion import mavlink_signing as signing
 from sim_bridge.transport import Endpoint, Transport, open_transport, serial_capacity
 
 SYSTEM_ID = 1
 COMPONENT_ID = 1
-
-#: MAVLink 2 signing timestamps count 10 µs units from 2015-01-01.
-_SIGNING_EPOCH = 1420070400
 
 # Message ids of the tick (common.xml).
 _TICK_IDS = (30, 32, 141, 33, 245, 2)
@@ -117,8 +114,7 @@ class Link:
         self.mav.robust_parsing = True
         self.signing_key = signing_key
         if signing_key is not None:
-            stamp = int((max(time.time(), _SIGNING_EPOCH) - _SIGNING_EPOCH) * 100_000)
-            signing.install(self.mav, signing_key, index, stamp)
+            signing.install(self.mav, signing_key, index, signing.timestamp_from_unix(time.time()))
         self.streams = streams
         self.heartbeat_interval: float | None = None   # wall s; None: the simulator's default
         self.next_heartbeat = 0.0

@@ -42,8 +42,8 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion import mavlink_signing as signing
 from sim_bridge import autopilot as apmod
-from sim_bridge import signing
 from sim_bridge.clock import LockstepGate, RealTimePacer
 from sim_bridge.link import COMPONENT_ID, SYSTEM_ID, Link, LinkStreams
 from sim_bridge.simulator import (

@@ -33,7 +33,7 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (COMMON.
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
-from companion.config import ConfigError
+from companion import mavlink_signing
 from companion.runtime.connection import Endpoint, parse_connect
 from companion.runtime.frames import EVENT_MSG_ID, VehicleEvent, decode_event, fast_decode_all
 
@@ -53,7 +53,7 @@ class LinkError(RuntimeError):
 
 
 def read_signing_key(path: str | Path) -> bytes:
-    """Read a MAVLink 2 signing key: a file holding 64 hexadecimal characters (32 bytes).
+    """Read a MAVLink 2 signing key file for ``--signing-key``: see :func:`companion.mavlink_signing.read_key_file`.
 
     Raises
     ------
@@ -61,29 +61,7 @@ def read_signing_key(path: str | Path) -> bytes:
         Missing file, a file that others can read or write (as ssh refuses a private key), or content
         that is not 64 hex digits (exit status 2 at the command line).
     """
-    label = str(path)
-    try:
-        mode = Path(path).stat().st_mode
-    except FileNotFoundError:
-        raise ConfigError(label, "--signing-key", "no such file") from None
-    except OSError as exc:
-        raise ConfigError(label, "--signing-key", f"cannot read: {exc}") from None
-    if os.name == "posix" and mode & 0o077:
-        raise ConfigError(label, "--signing-key", f"permissions {mode & 0o777:04o} are too open: a signing key "
-                                                  f"must be readable by its owner only (chmod 600 {label})")
-    try:
-        text = Path(path).read_text(encoding="ascii").strip()
-    except FileNotFoundError:
-        raise ConfigError(label, "--signing-key", "no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(label, "--signing-key", f"cannot read: {exc}") from None
-    try:
-        key = bytes.fromhex(text)
-    except ValueError:
-        key = b""
-    if len(key) != 32:
-        raise ConfigError(label, "--signing-key", "must hold the key as 64 hexadecimal characters")
-    return key
+    return mavlink_signing.read_key_file(path, "--signing-key")
 
 
 @dataclass
@@ -267,8 +245,11 @@ class MavLink:
         if self._is_udp:
             self.conn.clients = set()  # nothing is sent until the vehicle's address is pinned
         if self.signing_key is not None:
-            # allow_unsigned_callback None: only frames signed with our key are accepted.
-            self.conn.setup_signing(self.signing_key, sign_outgoing=True, allow_unsigned_callback=None)
+            # Only frames signed with our key count, and a frame's signature is checked before its
+            # timestamp may move its stream (pymavlink 2.4.50 does it the other way round: one forged
+            # frame would silence the vehicle). Link id 0, as pymavlink's setup_signing.
+            mavlink_signing.install(self.conn.mav, self.signing_key, 0,
+                                    mavlink_signing.timestamp_from_unix(time.time()))
         if self.tlog_path is not None:
             self._tlog = open(self.tlog_path, "wb")
 

@@ -1,4 +1,7 @@
-"""MAVLink 2 signing for the simulator's links: the key file, a stricter check, and why a frame failed.
+"""MAVLink 2 signing for both processes' links: the key file, a stricter check, and why a frame failed.
+
+One module for the companion (``companion.runtime.link``) and the simulator (``sim_bridge.link``), so
+that the check below is the same on both sides of a signed link.
 
 pymavlink's ``MAVLink.check_signature`` records a stream's timestamp *before* it has checked the
 signature, so one forged frame (any key) with a timestamp far in the future, sent with the
@@ -11,7 +14,7 @@ A key file must not be readable by group or others (as ssh refuses an unprotecte
 :func:`rejection_kind` says why a frame was refused (unsigned, wrong key, old timestamp), so that the
 first refused frame of each kind can be logged.
 
-The module is pure apart from reading the key file: no sockets, no clocks.
+The module is pure apart from reading the key file: no sockets, no clocks (the caller passes the time).
 """
 
 from __future__ import annotations
@@ -31,6 +34,8 @@ _SIGNATURE_LEN = 13
 #: A new stream's first timestamp may lag ours by at most one minute (10 µs units), as pymavlink.
 _NEW_STREAM_SLACK = 6000 * 1000
 _TIMESTAMP = struct.Struct("<IH")
+#: MAVLink's signing epoch, 2015-01-01 00:00:00 UTC, in Unix seconds.
+SIGNING_EPOCH = 1420070400
 
 #: Kinds of rejected frames, in the words the log uses.
 UNSIGNED = "unsigned"
@@ -71,6 +76,11 @@ def read_key_file(path: str | Path, flag: str = "--signing-key") -> bytes:
         return bytes.fromhex(text)
     except ValueError:
         raise ConfigError(label, flag, "must hold 64 hexadecimal characters") from None
+
+
+def timestamp_from_unix(unix_seconds: float) -> int:
+    """A signing timestamp (10 µs units since MAVLink's epoch, 2015-01-01) from Unix time in seconds."""
+    return int((max(unix_seconds, SIGNING_EPOCH) - SIGNING_EPOCH) * 100_000)
 
 
 def _signature(key: bytes, frame: bytes | bytearray) -> bytes:
