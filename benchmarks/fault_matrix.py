@@ -770,8 +770,7 @@ def _rows() -> list[Row]:
             add("nan-all", "NaN in every ATTITUDE/altitude frame", w, "scenario", out,
                 "persistent: stale, exit 3", exits(3, within=LINK_LOSS + PERIOD + 0.02), action=poison(1.0))
         add("restart", "vehicle restart (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)", w, "scenario", out,
-            "exit 4, reason 'vehicle restarted'", exits(4, reason="restarted"), action=restart_vehicle,
-            needs="runtime or simproto: the reboot's heartbeat comes before the restarted clock")
+            "exit 4, reason 'vehicle restarted'", exits(4, reason="restarted"), action=restart_vehicle)
         add("second-1/1", "a second 1/1 from another address", w, "scenario", out,
             "pinned address stays; the other's frames foreign, warned once; nothing sent to it",
             second_vehicle_ignored, action=second_vehicle)

@@ -34,10 +34,7 @@ SUBSET = [
 ]
 SHORTENED = [
     "second-1/1-scenario-rates-wall",
-    pytest.param("restart-scenario-rates-wall", marks=pytest.mark.xfail(
-        strict=True, reason="needs runtime or simproto: the heartbeat of the reboot's boot mode arrives before "
-                            "any sample of the restarted clock, so the companion exits 4 'left OFFBOARD', not "
-                            "'vehicle restarted'")),
+    "restart-scenario-rates-wall",
     "file-size-limit-flight-rates-wall",
 ]
 

@@ -16,7 +16,7 @@ from companion.runtime.link import CommandTransaction
 from companion.runtime.measurements import MeasurementTracker
 from companion.runtime.outcome import FlightAbort, RunSettings
 from companion.runtime.phases import ScenarioPhase
-from companion.runtime.safety import SampleRateWatch, check_not_restarted
+from companion.runtime.safety import SampleRateWatch, check_in_control, check_not_restarted
 from companion.runtime.sequence import (
     AIRBORNE,
     DISARMING,
@@ -273,6 +273,42 @@ def test_a_restart_is_seen_as_the_vehicle_clock_going_back():
     with pytest.raises(FlightAbort) as stop:
         check_not_restarted(tel)
     assert stop.value.code == EXIT_MODE and "vehicle restarted" in stop.value.reason
+
+
+def test_a_restarts_boot_heartbeat_before_its_clock_is_reported_as_a_restart():
+    """The boot mode's heartbeat comes before the restarted clock: the verdict waits for that clock."""
+    enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    LOITER = (4 << 16) | (3 << 24)
+
+    def flying() -> Telemetry:
+        tel = Telemetry(dialect=Px4())
+        heartbeat(tel, OFFBOARD, True, 1.0)
+        tel.ingest(enc.system_time_encode(0, 40_000), 1.0)
+        check_in_control(tel, "OFFBOARD", 0.5, 1.0, 0.5)
+        heartbeat(tel, LOITER, False, 2.0)   # disarmed, in the boot mode
+        check_in_control(tel, "OFFBOARD", 0.5, 2.01, 0.5)   # not yet: a restart or a disarm?
+        return tel
+
+    tel = flying()
+    tel.ingest(enc.system_time_encode(0, 3), 2.004)   # the restarted clock
+    with pytest.raises(FlightAbort) as stop:
+        check_not_restarted(tel)
+    assert stop.value.code == EXIT_MODE and "vehicle restarted" in stop.value.reason
+
+    tel = flying()
+    tel.ingest(enc.system_time_encode(0, 40_004), 2.004)   # the same clock: it left OFFBOARD
+    check_not_restarted(tel)
+    with pytest.raises(FlightAbort, match="left OFFBOARD"):
+        check_in_control(tel, "OFFBOARD", 0.5, 2.01, 0.5)
+
+    tel = flying()   # no timed message at all: the verdict after the wait
+    with pytest.raises(FlightAbort, match="left OFFBOARD"):
+        check_in_control(tel, "OFFBOARD", 0.5, 2.5, 0.5)
+
+    tel = Telemetry(dialect=Px4())   # armed and out of OFFBOARD: at once
+    heartbeat(tel, LOITER, True, 2.0)
+    with pytest.raises(FlightAbort, match="left OFFBOARD"):
+        check_in_control(tel, "OFFBOARD", 0.5, 2.0, 0.5)
 
 
 def test_command_outcomes_in_words():

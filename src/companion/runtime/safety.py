@@ -1,6 +1,7 @@
 """The safety checks of a flight (issue 4, DESIGN §3 and §7), each ending the run with its exit status.
 
-Leaving the control mode or disarming in flight: 4 at once. Commanded or measured tilt beyond the
+Leaving the control mode or disarming in flight: 4 at once (a disarm: once the next timed message
+has shown whether the vehicle restarted). Commanded or measured tilt beyond the
 envelope: hold, 5. No fresh attitude, or no telemetry, for the link-loss timeout: hold, 3.
 """
 
@@ -14,10 +15,22 @@ from companion.runtime.outcome import FlightAbort
 from companion.runtime.telemetry import Telemetry
 
 
-def check_in_control(tel: Telemetry, control_mode: str, since: float) -> None:
-    """Exit 4 when a heartbeat received after wall time ``since`` shows the vehicle out of our control."""
+def check_in_control(tel: Telemetry, control_mode: str, since: float, now: float | None = None,
+                     restart_wait: float = 0.0) -> None:
+    """Exit 4 when a heartbeat received after wall time ``since`` shows the vehicle out of our control.
+
+    A disarmed heartbeat may be a restarted vehicle's first (PX4 and the simulator send their boot
+    mode, disarmed, before or with the first sample of the restarted clock). So that the exit says
+    "vehicle restarted" rather than "left OFFBOARD", the verdict on a disarmed heartbeat waits for the
+    next message with a vehicle time (:func:`check_not_restarted` then sees whether the clock went
+    back), at most ``restart_wait`` s of wall time after the heartbeat (``now``: wall time, s). An
+    armed vehicle out of our control ends the run at once.
+    """
     if not tel.heartbeat_received > since:
         return
+    if (not tel.armed and tel.timed_since_heartbeat == 0 and now is not None
+            and now - tel.heartbeat_received < restart_wait):
+        return   # a restart, or a disarm: the next timed message tells
     if not tel.in_control:
         raise FlightAbort(EXIT_MODE, f"vehicle left {control_mode} (now {tel.mode_name}): "
                                      "pilot takeover or its own failsafe; stopped commanding")

@@ -104,7 +104,8 @@ class FlightSequence:
 
     def _check_control(self) -> None:
         check_in_control(self.session.tel, self.dialect.control_mode,
-                         max(self.control_ack_at or 0.0, self.arm_ack_at or 0.0))
+                         max(self.control_ack_at or 0.0, self.arm_ack_at or 0.0),
+                         self.session.clock(), self.s.link_loss_timeout)
 
     # ------------------------------------------------------------------ transitions
     def _armed(self, t: float) -> None:

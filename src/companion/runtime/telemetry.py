@@ -65,6 +65,7 @@ class Telemetry:
     # (wall receive time, vehicle time) of the newest ATTITUDE samples, s: their rate, gaps and jitter
     attitude_arrivals: deque[tuple[float, float]] = field(default_factory=lambda: deque(maxlen=4096))
     restarts: int = 0                   # times the vehicle's clock went back by more than 1 s (a reboot)
+    timed_since_heartbeat: int = 0      # messages with a vehicle time taken in after the newest heartbeat
     autopilot: int | None = None        # HEARTBEAT.autopilot (MAV_AUTOPILOT) of the newest heartbeat
     vehicle_type: int | None = None     # HEARTBEAT.type (MAV_TYPE)
     dialect: AutopilotDialect | None = None  # decodes custom_mode once the autopilot is known
@@ -106,6 +107,7 @@ class Telemetry:
 
     def _time(self, ms: int, now: float) -> float:
         t = ms / 1000.0
+        self.timed_since_heartbeat += 1
         if self.vehicle_time is not None and t < self.vehicle_time - RESTART_BACKSTEP:
             # time_boot_ms restarts when the autopilot reboots (MAV_CMD_PREFLIGHT_REBOOT_SHUTDOWN)
             self.restarts += 1
@@ -149,6 +151,7 @@ class Telemetry:
             self.vehicle_type = int(msg.type)
             self.heartbeats += 1
             self.heartbeat_received = now
+            self.timed_since_heartbeat = 0
             self.signed = bool(getattr(msg._header, "incompat_flags", 0) & 1)  # MAVLINK_IFLAG_SIGNED
         elif kind == "EXTENDED_SYS_STATE":
             self.landed_state = int(msg.landed_state)
