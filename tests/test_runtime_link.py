@@ -80,7 +80,7 @@ def test_heartbeat_is_an_onboard_controller(pair):
 
 
 def test_a_drain_stops_at_the_vehicles_system_time(pair):
-    """On the vehicle clock frames queued behind a tick's SYSTEM_TIME (a flood) wait for the next receive()."""
+    """Frames queued behind a tick's SYSTEM_TIME (a flood) wait for the next receive(), not the tick."""
     link, vehicle, port = pair
     pump(link, lambda got: got)
     stranger = Vehicle(port, sysid=7, compid=1)   # a third party's frames: foreign
@@ -92,21 +92,16 @@ def test_a_drain_stops_at_the_vehicles_system_time(pair):
             stranger.heartbeat()
         vehicle.heartbeat()
         time.sleep(0.2)   # all of it in the socket's queue
-        first = link.receive(until_tick=True)
+        first = link.receive()
         assert [m.get_type() for m in first] == ["SYSTEM_TIME"]
         assert link.counters.rx_foreign == 20
         rest = pump(link, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
         assert [m.get_type() for m in rest] == ["HEARTBEAT"] and link.counters.rx_foreign == 50
         for _ in range(5):
             stranger.heartbeat()
-        vehicle.conn.mav.system_time_send(0, 1238)
-        vehicle.heartbeat()
         time.sleep(0.2)
-        link.receive(until_tick=True, budget=0.0)   # out of time after the first datagram
+        link.receive(budget=0.0)   # out of time after the first datagram
         assert link.counters.rx_foreign == 51
-        # the wall clock reads all: a step must not act on a sample older than the newest
-        assert [m.get_type() for m in link.receive()] == ["SYSTEM_TIME", "HEARTBEAT"]
-        assert link.counters.rx_foreign == 55
     finally:
         stranger.close()
 

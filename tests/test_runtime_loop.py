@@ -38,7 +38,7 @@ class FakeLink:
     def wait_readable(self, timeout: float) -> None:
         self.clock.t += timeout + (self.extra.pop(0) if self.extra else 0.0)
 
-    def receive(self, until_tick: bool = False) -> list:
+    def receive(self) -> list:
         self.clock.t += 1e-5  # the final spin before a deadline costs time too
         out, self.queue = self.queue, []
         return out

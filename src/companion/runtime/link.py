@@ -18,7 +18,6 @@ by id apart from foreign frames; EVENT is decoded (CRC checked) and handed to ``
 from __future__ import annotations
 
 import errno
-import math
 import os
 import select
 import socket
@@ -302,14 +301,13 @@ class MavLink:
                     self.on_tlog_error(self.tlog_error)
 
     # ------------------------------------------------------------------ receive
-    def receive(self, max_datagrams: int = 10000, until_tick: bool = False, budget: float = 0.005) -> list[Any]:
-        """Drain what the socket holds now, without blocking.
+    def receive(self, max_datagrams: int = 10000, budget: float = 0.005) -> list[Any]:
+        """Drain what the socket holds now, without blocking, up to the vehicle's next SYSTEM_TIME.
 
-        With ``until_tick`` (the vehicle clock) the drain stops after the datagram that brought an
-        accepted SYSTEM_TIME (the end of a tick, DESIGN §3), or after ``budget`` s of wall time, so
-        that frames arriving behind a tick (a flood of foreign frames, say) do not hold the step that
-        tick is for; what is left waits in the socket for the next call. Without it (the wall clock)
-        everything queued is read, so that a step never acts on a sample older than the newest.
+        The drain stops after the datagram that brought an accepted SYSTEM_TIME (the end of a tick,
+        DESIGN §3), or after ``budget`` s of wall time, so that frames arriving behind a tick (a flood
+        of foreign frames, say) do not hold the step that tick is for; what is left waits in the
+        socket for the next call.
 
         Returns
         -------
@@ -326,7 +324,7 @@ class MavLink:
         fast = self._is_udp and self.signing_key is None and mav.buf_len() == 0
         sock = conn.port if self._is_udp else None
         addr: tuple[str, int] | None = None
-        give_up = self.clock() + budget if until_tick else math.inf
+        give_up = self.clock() + budget
         for _ in range(max_datagrams):
             try:
                 if sock is not None:
@@ -373,8 +371,8 @@ class MavLink:
         return out
 
     def _drain_done(self, out: list[Any], n0: int, give_up: float) -> bool:
-        """Until a tick: the datagram just read brought its SYSTEM_TIME (``out[n0:]``), or time is up."""
-        return give_up != math.inf and (any(m._type == "SYSTEM_TIME" for m in out[n0:]) or self.clock() >= give_up)
+        """The datagram just read brought a tick's SYSTEM_TIME (``out[n0:]``), or the drain's time is up."""
+        return any(m._type == "SYSTEM_TIME" for m in out[n0:]) or self.clock() >= give_up
 
     def _reset_parser(self) -> None:
         mav = self.conn.mav

@@ -175,7 +175,7 @@ class TickSource:
                 # already queued and step once at the newest (their samples are ingested in order).
                 while self.catch_up:
                     if not self.inbox.has("SYSTEM_TIME"):
-                        self.inbox.fill(until_tick=True)   # a drain stops at each tick: read on
+                        self.inbox.fill()   # a drain stops at each tick: read on to the newest
                         if not self.inbox.has("SYSTEM_TIME"):
                             break
                     newer = self.inbox.process_until_tick()
@@ -190,4 +190,4 @@ class TickSource:
                 return None, False
             service()
             self.inbox.link.wait_readable(min(0.02, give_up - now))
-            self.inbox.fill(until_tick=True)
+            self.inbox.fill()

@@ -61,7 +61,7 @@ class Session:
             link.heartbeat(now)
             link.service(now)
             link.wait_readable(min(0.02, give_up - now))
-            self.inbox.fill(until_tick=self.tick_bound)
+            self.inbox.fill()
             if not self.tick_bound:
                 # before the first tick is answered nothing is tick-bound: take it all in
                 self.inbox.process_all()

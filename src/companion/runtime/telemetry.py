@@ -181,10 +181,9 @@ class Inbox:
         self.clock = clock
         self.queue: deque[tuple[float, Any]] = deque()
 
-    def fill(self, until_tick: bool = False) -> None:
-        """Receive into the queue; ``until_tick``: stop at the vehicle's next SYSTEM_TIME (vehicle clock)."""
+    def fill(self) -> None:
         now = self.clock()
-        for msg in self.link.receive(until_tick=until_tick):
+        for msg in self.link.receive():
             self.queue.append((now, msg))
 
     def has(self, kind: str) -> bool:
