@@ -79,33 +79,6 @@ def test_heartbeat_is_an_onboard_controller(pair):
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 191)
 
 
-def test_a_drain_stops_at_the_vehicles_system_time(pair):
-    """Frames queued behind a tick's SYSTEM_TIME (a flood) wait for the next receive(), not the tick."""
-    link, vehicle, port = pair
-    pump(link, lambda got: got)
-    stranger = Vehicle(port, sysid=7, compid=1)   # a third party's frames: foreign
-    try:
-        for _ in range(20):
-            stranger.heartbeat()
-        vehicle.conn.mav.system_time_send(0, 1234)
-        for _ in range(30):
-            stranger.heartbeat()
-        vehicle.heartbeat()
-        time.sleep(0.2)   # all of it in the socket's queue
-        first = link.receive()
-        assert [m.get_type() for m in first] == ["SYSTEM_TIME"]
-        assert link.counters.rx_foreign == 20
-        rest = pump(link, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
-        assert [m.get_type() for m in rest] == ["HEARTBEAT"] and link.counters.rx_foreign == 50
-        for _ in range(5):
-            stranger.heartbeat()
-        time.sleep(0.2)
-        link.receive(budget=0.0)   # out of time after the first datagram
-        assert link.counters.rx_foreign == 51
-    finally:
-        stranger.close()
-
-
 def test_unanswered_command_is_retried_with_confirmation_then_times_out(pair):
     link, vehicle, _ = pair
     pump(link, lambda got: got)

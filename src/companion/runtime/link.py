@@ -301,13 +301,8 @@ class MavLink:
                     self.on_tlog_error(self.tlog_error)
 
     # ------------------------------------------------------------------ receive
-    def receive(self, max_datagrams: int = 10000, budget: float = 0.005) -> list[Any]:
-        """Drain what the socket holds now, without blocking, up to the vehicle's next SYSTEM_TIME.
-
-        The drain stops after the datagram that brought an accepted SYSTEM_TIME (the end of a tick,
-        DESIGN §3), or after ``budget`` s of wall time, so that frames arriving behind a tick (a flood
-        of foreign frames, say) do not hold the step that tick is for; what is left waits in the
-        socket for the next call.
+    def receive(self, max_datagrams: int = 10000) -> list[Any]:
+        """Drain what the socket holds now, without blocking.
 
         Returns
         -------
@@ -324,7 +319,6 @@ class MavLink:
         fast = self._is_udp and self.signing_key is None and mav.buf_len() == 0
         sock = conn.port if self._is_udp else None
         addr: tuple[str, int] | None = None
-        give_up = self.clock() + budget
         for _ in range(max_datagrams):
             try:
                 if sock is not None:
@@ -338,14 +332,11 @@ class MavLink:
                 break
             if not data:
                 break
-            n0 = len(out)
             if fast:
                 msgs = fast_decode_all(data)
                 if msgs is not None:
                     for msg in msgs:
                         self._accept(msg, out, addr)
-                    if self._drain_done(out, n0, give_up):
-                        break
                     continue
             try:
                 msg = mav.parse_char(data)
@@ -356,23 +347,15 @@ class MavLink:
             except Exception:  # robust parsing returns BAD_DATA; anything else is also just bad bytes
                 self.counters.rx_bad += 1
                 self._reset_parser()
-                if self._drain_done(out, n0, give_up):
-                    break
                 continue
             if self._is_udp and mav.buf_len() > 0:
                 # A datagram holds whole frames: a partial one left over is garbage and must not
                 # swallow the next datagram's frames.
                 self.counters.rx_bad += 1
                 self._reset_parser()
-            if self._drain_done(out, n0, give_up):
-                break
         if out:
             self.last_rx = self.clock()
         return out
-
-    def _drain_done(self, out: list[Any], n0: int, give_up: float) -> bool:
-        """The datagram just read brought a tick's SYSTEM_TIME (``out[n0:]``), or the drain's time is up."""
-        return any(m._type == "SYSTEM_TIME" for m in out[n0:]) or self.clock() >= give_up
 
     def _reset_parser(self) -> None:
         mav = self.conn.mav

@@ -173,11 +173,7 @@ class TickSource:
                     return tick, True
                 # Not in lockstep the vehicle does not wait: when we fell behind, take in the ticks
                 # already queued and step once at the newest (their samples are ingested in order).
-                while self.catch_up:
-                    if not self.inbox.has("SYSTEM_TIME"):
-                        self.inbox.fill()   # a drain stops at each tick: read on to the newest
-                        if not self.inbox.has("SYSTEM_TIME"):
-                            break
+                while self.catch_up and self.inbox.has("SYSTEM_TIME"):
                     newer = self.inbox.process_until_tick()
                     if newer is None or newer <= tick:
                         break
