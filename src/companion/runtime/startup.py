@@ -191,8 +191,16 @@ def request_streams(session: Session, dialect: AutopilotDialect, rate_hz: float,
     return checks, chosen
 
 
-def read_params(session: Session, names: list[str], tries: int = 2, wait: float = 0.5) -> dict[str, float]:
-    """PARAM_REQUEST_READ each name (``tries`` times, ``wait`` s each); the values that came back."""
+def read_params(session: Session, names: list[str], tries: int | None = None,
+                wait: float | None = None) -> dict[str, float]:
+    """PARAM_REQUEST_READ each name (``tries`` times, ``wait`` s each); the values that came back.
+
+    By default a read is tried as a command is (the link's timeout, its retries plus one), so that a
+    link stalled for longer than one wait does not make a parameter look missing.
+    """
+    link = session.link
+    tries = tries if tries is not None else int(getattr(link, "command_retries", 1)) + 1
+    wait = wait if wait is not None else float(getattr(link, "command_timeout", 0.5))
     tel = session.tel
     for name in names:
         for _ in range(tries):
