@@ -376,14 +376,23 @@ def test_message_intervals_take_effect(client: Client) -> None:
 def test_a_stream_asked_for_while_time_stands_still_comes_in_the_resent_tick(client: Client) -> None:
     # A companion starting up asks for its streams while lockstep time stands at 0: the resent tick
     # carries what a streaming autopilot would send meanwhile (else a stream the t = 0 tick skipped
-    # would never come before the first answer). Armed, a resend is the tick as it was.
+    # would never come before the first answer). A resend sooner, or armed, is the tick as it was.
     with SimBridge(client.port, "--lockstep", "--autopilot", "px4_ideal") as sim:
         assert "LOCAL_POSITION_NED" in client.next_tick().order
+        def resent_until(cond: Callable[[Any], bool]) -> Any:
+            # resent every 0.1 s; after 0.5 s unanswered (the fallback timeout: nobody at work on this
+            # tick) a resend is the standing tick, with every stream that is on
+            for _ in range(30):
+                tick = client.next_tick(allow_repeat=True)
+                if cond(tick):
+                    return tick
+            raise AssertionError("no such resend within 3 s")
+
         assert client.command(511, 32, -1).result == ACCEPTED           # LOCAL_POSITION_NED off
-        assert "LOCAL_POSITION_NED" not in client.next_tick(allow_repeat=True).order
+        resent_until(lambda t: "LOCAL_POSITION_NED" not in t.order)
         assert client.command(511, 32, 20000).result == ACCEPTED
-        tick = client.next_tick(allow_repeat=True)
-        assert tick.time_boot_ms == 0 and "LOCAL_POSITION_NED" in tick.order
+        tick = resent_until(lambda t: "LOCAL_POSITION_NED" in t.order)
+        assert tick.time_boot_ms == 0
         assert tick.msgs["LOCAL_POSITION_NED"].time_boot_ms == 0
         assert sim.stop() == 0
 

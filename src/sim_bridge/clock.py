@@ -102,6 +102,7 @@ class LockstepGate:
         self.resends = 0
         self.answers = 0
         self._sent_at = 0.0
+        self._first_sent_at = 0.0
         self._waiting_since = 0.0
 
     def tick_sent(self, tick_ms: int, now: float) -> None:
@@ -109,7 +110,12 @@ class LockstepGate:
         self.tick_ms = tick_ms
         self.answered = False
         self._sent_at = now
+        self._first_sent_at = now
         self._waiting_since = now
+
+    def unanswered_for(self, now: float) -> float:
+        """Wall seconds since the current tick first went out, while it is unanswered (0 once answered)."""
+        return 0.0 if self.answered else now - self._first_sent_at
 
     def resend_due(self, now: float) -> bool:
         """Whether the unanswered current tick should be sent again now."""

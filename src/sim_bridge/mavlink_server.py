@@ -222,8 +222,10 @@ class MavlinkServer:
                         break
                     continue
                 if gate.resend_due(now):
-                    if not armed:
-                        # time stands still, disarmed: resend what an autopilot streaming meanwhile sends
+                    if not armed and gate.unanswered_for(now) >= gate.fallback_timeout - 1e-9:
+                        # time stands still, disarmed, nobody answering (a companion starting up, or none):
+                        # resend what an autopilot streaming meanwhile sends. A lost answer's resend, the
+                        # companion still at work, stays the tick as it was (the run is the unfaulted one).
                         self._bundles = self._encode_tick(self.sim.standing_tick(self._tick))
                     self._send_tick()
                     gate.resent(now)

@@ -321,7 +321,8 @@ class Simulator:
                     landed_state=self.autopilot.landed_state(self.landed), truth=row, earlier_attitudes=earlier)
 
     def standing_tick(self, tick: Tick) -> Tick:
-        """``tick`` as resent while time stands still, disarmed, waiting for an answer.
+        """``tick`` as resent while time stands still, disarmed, with no answer for the lockstep fallback
+        timeout (the server's rule: a lost answer's resend, the companion still at work, is the tick itself).
 
         A real autopilot streams all the while a companion starts up; in lockstep time stands still
         until the next answer (at 0 before the first flight, or where a flight ended), so one tick is
