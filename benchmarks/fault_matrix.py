@@ -774,9 +774,17 @@ def _rows() -> list[Row]:
         add("second-1/1", "a second 1/1 from another address", w, "scenario", out,
             "pinned address stays; the other's frames foreign, warned once; nothing sent to it",
             second_vehicle_ignored, action=second_vehicle)
-        add("rate-under-min", "ATTITUDE asked down to 10 Hz on the companion's link", w, "scenario", out,
-            "warning, rate asked for again; under min_sample_rate for 1 s: hold, exit 3",
-            rate_warned_and_asked_again, action=slow_attitude)
+        if out == "motors":
+            # as the NaN row: 10 Hz leaves 0.1 s gaps, and the motors rule (no fresh attitude for 0.05 s:
+            # stop the motor commands, the vehicle holds, exit 4) acts before a 1 s rate window can
+            add("rate-under-min", "ATTITUDE asked down to 10 Hz on the companion's link", w, "scenario", out,
+                "warning, rate asked for again; under min_sample_rate for 1 s: hold, exit 3 (or, by the "
+                "motors rule, hold and exit 4)",
+                either(rate_warned_and_asked_again, vehicle_hold_then(2 * MOTOR_TIMEOUT, 4)), action=slow_attitude)
+        else:
+            add("rate-under-min", "ATTITUDE asked down to 10 Hz on the companion's link", w, "scenario", out,
+                "warning, rate asked for again; under min_sample_rate for 1 s: hold, exit 3",
+                rate_warned_and_asked_again, action=slow_attitude)
         hold_after = MOTOR_TIMEOUT if out == "motors" else OFFBOARD_LOSS
         add("companion-SIGKILL", "companion SIGKILL", w, "scenario", out,
             f"vehicle failsafe after {hold_after:g} s", vehicle_hold_then(hold_after, -9), action=kill_companion,
