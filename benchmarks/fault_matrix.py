@@ -329,6 +329,16 @@ def lockstep_unchanged(o: Outcome) -> str:
     return ""
 
 
+def lockstep_loss_flies_on(o: Outcome) -> str:
+    """Loss in lockstep: with no fallback, the unfaulted flight row for row; a fallback (five exchanges
+    lost in a row, or the machine stalled for 0.5 s) makes the run real time for a while, which DESIGN §7
+    allows ("flies on, slower"): then exit 0 within the end-to-end bounds."""
+    if o.code == 0 and o.fallbacks:
+        o.extra["flight log"] = f"not comparable ({o.fallbacks} fallbacks)"
+        return flies_on(1.0)(o)
+    return lockstep_unchanged(o)
+
+
 def no_stale_setpoints(base: Callable[[Outcome], str]) -> Callable[[Outcome], str]:
     """``base``, and no setpoint after SIGCONT computed from data older than the stop (DESIGN §7)."""
     def check(o: Outcome) -> str:
@@ -804,7 +814,7 @@ def _rows() -> list[Row]:
         # lockstep: loss flies on (slower), a stall under 0.5 s changes nothing, a longer one is the fallback
         ls = "lockstep"
         add("loss5", "packet loss 5% each direction", ls, "flight", out,
-            "flies on (slower); with no fallback the flight is the unfaulted one", lockstep_unchanged,
+            "flies on (slower); with no fallback the flight is the unfaulted one", lockstep_loss_flies_on,
             down=Faults(loss=0.05), up=Faults(loss=0.05))
         add("loss20", "packet loss 20% each direction", ls, "flight", out, "flies on (slower)", flies_on(1.0),
             down=Faults(loss=0.2), up=Faults(loss=0.2))
