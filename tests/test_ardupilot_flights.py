@@ -186,10 +186,12 @@ def test_companion_killed_the_ardupilot_vehicle_levels_after_guid_timeout(tmp_pa
     assert abs(last_p) > 0.02, "the kill did not land in the roll step's rise (no rate to carry on)"
     during = [i for i in after if tr["t"][i] < t_last + guid_timeout - period]
     assert max(abs(tr["p"][i] - last_p) for i in during[len(during) // 5:]) < 0.01  # the last rate, held
-    turned = next((i for i in after if tr["p"][i] * last_p < 0), None)
-    assert turned is not None, "the vehicle never turned back from the last rate: no GUID_TIMEOUT"
+    # the roll rate leaves the held rate when GUID_TIMEOUT ends (how soon it reverses depends on where
+    # the kill left the vehicle; leaving the held rate does not)
+    turned = next((i for i in after[len(during) // 5:] if abs(tr["p"][i] - last_p) > 0.01), None)
+    assert turned is not None, "the vehicle never left the last rate: no GUID_TIMEOUT"
     t_turn = tr["t"][turned] - t_last
-    print(f"[ardupilot SIGKILL] last rate setpoint p {last_p:.3f} rad/s flown on; the roll rate reverses "
+    print(f"[ardupilot SIGKILL] last rate setpoint p {last_p:.3f} rad/s flown on; the roll rate leaves it "
           f"{t_turn:.3f} s (sim) after the last answer (GUID_TIMEOUT {guid_timeout:g} s)")
     assert guid_timeout - period - 1e-6 <= t_turn <= guid_timeout + 0.1  # + the loop's 18 ms delay
     # then level and holding altitude by itself (ArduPilot's angle P 4.5 1/s levels it within ~1 s)
