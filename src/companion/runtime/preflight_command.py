@@ -13,13 +13,13 @@ import signal
 import sys
 from typing import Any
 
-from companion.config import load_config
+from companion.config import load_config, parse_override_items
 from companion.core.design import validate
 from companion.runtime import EXIT_INTERRUPTED
 from companion.runtime.link import LinkIds, MavLink, read_signing_key
 from companion.runtime.outcome import FlightAbort
 from companion.runtime.preflight import PreflightSettings, format_table, run_checks, verdict
-from companion.runtime.run_command import DEFAULT_URL, parse_overrides, positive_flag
+from companion.runtime.run_command import DEFAULT_URL, positive_flag
 from companion.runtime.session import Session
 from companion.runtime.telemetry import Telemetry
 
@@ -57,7 +57,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of `companion preflight`; returns the exit status."""
-    overrides = parse_overrides(args.set)
+    overrides = parse_override_items(args.set)
     labels = {key: "--set" for key in overrides}
     if args.output is not None:
         overrides["controller.output"], labels["controller.output"] = args.output, "--output"

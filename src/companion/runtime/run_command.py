@@ -12,9 +12,7 @@ import signal
 import sys
 from typing import Any
 
-import yaml
-
-from companion.config import Config, ConfigError, load_config
+from companion.config import Config, ConfigError, load_config, parse_override_items
 from companion.core.design import validate
 from companion.core.laws import build_runtime_law
 from companion.runtime.flight import Flight, FlightResult, RunSettings
@@ -81,20 +79,6 @@ def add_flight_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress lines, only the summary")
 
 
-def parse_overrides(items: list[str], flag: str = "--set") -> dict[str, Any]:
-    """``KEY=VALUE`` strings to a dict of dotted keys and YAML-parsed values (ConfigError when malformed)."""
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(flag, item, "expected KEY=VALUE")
-        try:
-            out[key.strip()] = yaml.safe_load(value)
-        except yaml.YAMLError:
-            raise ConfigError(flag, key, f"value {value!r} is not valid YAML") from None
-    return out
-
-
 def positive_flag(value: float | None, flag: str) -> None:
     if value is not None and (not math.isfinite(value) or value <= 0):
         raise ConfigError("command line", flag, f"must be a positive number, got {value:g}")
@@ -105,7 +89,7 @@ def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bo
 
     ``fly_scenario`` False: only the identification, then the landing (`companion identify`).
     """
-    overrides = parse_overrides(args.set)
+    overrides = parse_override_items(args.set)
     labels = {key: "--set" for key in overrides}
     if args.output is not None:
         overrides["controller.output"] = args.output
