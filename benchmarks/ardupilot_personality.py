@@ -28,12 +28,9 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import socket
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -48,8 +45,8 @@ from companion.config import (
 )
 from companion.metrics import compute_metrics
 from companion.runtime.flight_log import read_csv
+from flight_pair import fly_pair
 
-ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
 STEPS_SCENARIO = Path(__file__).with_name("design5_steps.yaml")
 SCENARIOS: dict[str, Path | None] = {"steps": STEPS_SCENARIO, "bundled": None}
 
@@ -109,23 +106,15 @@ def fly(directory: Path, name: str, sim_path: Path, model: dict[str, Any], rate:
     """One lockstep flight; returns max deviations (deg, m), exit code, fallbacks and wall time."""
     port = _free_udp_port()
     truth, log = directory / f"{name}.truth.csv", directory / f"{name}.csv"
-    sim = subprocess.Popen([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--config", str(sim_path),
-                            "--mavlink", f"udpout:127.0.0.1:{port}", "--truth-log", str(truth)],
-                           env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    sim_cmd = [sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--config", str(sim_path),
+               "--mavlink", f"udpout:127.0.0.1:{port}", "--truth-log", str(truth)]
     cmd = [sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}", "--arm",
            "--output", "rates", "--rate", f"{rate:g}", "--set-params", "--log", str(log), "--quiet"]
     if scenario is not None:
         cmd += ["--scenario", str(scenario)]
     for s in companion_overrides(model):
         cmd += ["--set", s]
-    start = time.monotonic()
-    try:
-        comp = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=900)
-    finally:
-        if sim.poll() is None:
-            sim.send_signal(2)
-        _, sim_err = sim.communicate(timeout=60)
-    wall = time.monotonic() - start
+    comp, sim_err, wall = fly_pair(sim_cmd, cmd, 900)
     controller = load_config(None, sections=("controller",)).controller
     m = compute_metrics(read_csv(log), read_csv(truth), controller)
     dev = {ch: m.channels[ch]["max_ref_deviation"] for ch in ("roll", "pitch", "yaw", "z")}

@@ -25,20 +25,17 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import socket
-import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 from companion.config import load_config
 from companion.log_metrics import LogFigures, figures_table, judge_flight
 from companion.runtime.flight_log import read_csv
+from flight_pair import fly_pair
 
 SIH_CONFIG = Path(__file__).resolve().parents[1] / "src" / "companion" / "data" / "sih_vehicle.yaml"
-ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
 
 #: The real PX4 v1.16 SITL with SIH, four flights (issue 11): (low, high) per figure.
 REAL_PX4 = {"roll": (1.0, 1.9), "pitch": (0.8, 1.2), "yaw": (3.1, 3.8), "yaw_wander": (4.8, 13.6),
@@ -99,22 +96,11 @@ def fly(kind: str, directory: Path, clock: str, seed: int, guard: float = 300.0,
     if clock == "lockstep":
         comp_cmd += ["--set", "controller.link.link_loss_timeout=5.0"]
     comp_cmd += todays_formula()
-    sim = subprocess.Popen(sim_cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    start = time.monotonic()
-    try:
-        comp = subprocess.run(comp_cmd, env=ENV, capture_output=True, text=True, timeout=guard)
-    finally:
-        if sim.poll() is None:
-            sim.send_signal(2)
-        try:
-            sim.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.communicate()
+    comp, _, wall = fly_pair(sim_cmd, comp_cmd, guard)
     if comp.returncode != 0:
         print(f"[{kind}] companion exited {comp.returncode}: {comp.stderr.strip().splitlines()[-1:]}",
               file=sys.stderr)
-    return comp.returncode, log, time.monotonic() - start
+    return comp.returncode, log, wall
 
 
 def figure_values(f: LogFigures) -> dict[str, float]:

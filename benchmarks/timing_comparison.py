@@ -43,9 +43,9 @@ from companion.config import load_config, read_config_tree
 from companion.log_metrics import judge_flight
 from companion.metrics import compute_metrics
 from companion.runtime.flight_log import read_csv
+from flight_pair import ENV, fly_pair
 
 SIH_CONFIG = Path(__file__).resolve().parents[1] / "src" / "companion" / "data" / "sih_vehicle.yaml"
-ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
 
 #: name -> (lockstep, companion flags)
 VARIANTS: dict[str, tuple[bool, list[str]]] = {
@@ -88,22 +88,11 @@ def fly(name: str, directory: Path, seed: int, config: Path, extra: list[str] = 
                 *flags, *extra]
     if nice is not None:  # as the systemd unit runs the companion (Nice=-10); the simulator alike
         sim_cmd, comp_cmd = ["nice", "-n", str(nice), *sim_cmd], ["nice", "-n", str(nice), *comp_cmd]
-    sim = subprocess.Popen(sim_cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    start = time.monotonic()
-    try:
-        comp = subprocess.run(comp_cmd, env=ENV, capture_output=True, text=True, timeout=guard)
-    finally:
-        if sim.poll() is None:
-            sim.send_signal(2)
-        try:
-            sim.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.communicate()
+    comp, _, wall = fly_pair(sim_cmd, comp_cmd, guard)
     if comp.returncode != 0:
         print(f"[{name} seed {seed}] companion exited {comp.returncode}: "
               f"{comp.stderr.strip().splitlines()[-1:]}", file=sys.stderr)
-    return comp.returncode, log, truth, time.monotonic() - start
+    return comp.returncode, log, truth, wall
 
 
 def figures(log: Path, truth: Path) -> dict[str, float]:
