@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 
@@ -15,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion.core.angles import wrap_pi
 from companion.runtime.autopilots.px4 import Px4
 from companion.runtime.flight_log import CsvWriter, flight_columns, log_paths, read_csv
-from companion.runtime.loop import FixedRateScheduler, LoopStats, TickSource
+from companion.runtime.loop import QUIET_INTERVAL, FixedRateScheduler, LoopStats, TickSource
 from companion.runtime.telemetry import Inbox, Telemetry
 
 
@@ -167,6 +168,24 @@ def test_ticks_stop_at_system_time_and_flag_resends():
     assert tel.attitude.values[0] == pytest.approx(0.2)
     assert ticks.next_tick(1.0, lambda: None) == (8, True)  # a resend of the answered tick
     assert ticks.next_tick(0.05, lambda: None) == (None, False)  # timeout (wall)
+
+
+def test_a_quiet_wait_repeats_the_last_answer_until_a_tick_comes():
+    """In lockstep, no tick for QUIET_INTERVAL after an answer: the answer goes again, every interval."""
+    clock = FakeClock()
+    link = FakeLink(clock)
+    inbox = Inbox(link, Telemetry(), clock)  # type: ignore[arg-type]
+    ticks = TickSource(inbox, clock)
+    nudges: list[float] = []
+    start = clock.t
+    assert ticks.next_tick(0.1, lambda: None, lambda: nudges.append(clock.t - start)) == (None, False)
+    assert len(nudges) == 4                                # at 0.02, 0.04, 0.06, 0.08 s of the 0.1 s wait
+    assert nudges[0] == pytest.approx(QUIET_INTERVAL, abs=1e-3)
+    assert all(b - a == pytest.approx(QUIET_INTERVAL, abs=1e-3) for a, b in itertools.pairwise(nudges))
+    link.queue = [msg("SYSTEM_TIME", time_unix_usec=0, time_boot_ms=4)]
+    nudges.clear()
+    assert ticks.next_tick(0.1, lambda: None, lambda: nudges.append(clock.t)) == (4, False)
+    assert nudges == []                                    # a tick at once: nothing repeated
 
 
 def test_wrap_pi():

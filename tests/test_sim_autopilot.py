@@ -271,6 +271,26 @@ def test_lockstep_gate() -> None:
     assert not g.resend_due(20.0) and not g.fallback_due(20.0, armed=True)
 
 
+def test_lockstep_gate_resends_when_the_companion_repeats_its_answer() -> None:
+    """The answer to tick k arriving again while k+1 waits asks for k+1 at once (at most once per
+    prompt interval); nothing else does."""
+    g = LockstepGate(0.1, 0.5, prompt_interval=0.01)
+    g.tick_sent(40, now=10.0)
+    assert not g.is_repeat_of_previous(36)                 # the first tick has no previous one
+    assert g.answer(40)
+    g.tick_sent(44, now=10.001)
+    assert g.is_repeat_of_previous(40) and not g.is_repeat_of_previous(36) and not g.is_repeat_of_previous(44)
+    assert not g.prompt_due(10.005)                        # just sent: a repeat crossing it on the way
+    assert g.prompt_due(10.011)
+    g.prompted(10.011)
+    assert g.prompted_resends == 1 and not g.prompt_due(10.015) and g.prompt_due(10.021)
+    assert not g.resend_due(10.101) and g.resend_due(10.111)  # the 0.1 s resend counts from the last send
+    assert g.fallback_due(10.501, armed=True)              # the fallback counts from the first send
+    assert g.answer(44) and not g.is_repeat_of_previous(40)  # answered: no more prompts
+    g.tick_sent(0, now=11.0)                               # a restart: the clock went back
+    assert not g.is_repeat_of_previous(44)
+
+
 # ------------------------------------------------------------------ the in-process simulator
 
 

@@ -45,7 +45,8 @@ tcp:HOST:PORT, or a serial device: DEVICE,BAUD or serial:DEVICE:BAUD (e.g. /dev/
 The first link is the control link until setpoints come on another; stream rates are per link.
 
 Clocks: real time by default (--speed scales it); --lockstep advances one control period per answer
-(a setpoint carrying the tick's time), resends an unanswered tick every 0.1 s and falls back to real
+(a setpoint carrying the tick's time), resends an unanswered tick every 0.1 s, or at once when the
+companion repeats its answer to the tick before (it did not get this one), and falls back to real
 time after 0.5 s without an answer while armed. All message times are time since boot.
 
 Output: like a daemon, sim-bridge writes only to stderr: one line when it starts (links, autopilot,
@@ -206,7 +207,8 @@ def _main(argv: Sequence[str] | None) -> int:
             truth.close()
         server.close()
     c = server.counters
-    print(f"sim-bridge: stopped at t={sim.t:.3f} s; ticks {c.ticks}, resends {c.tick_resends}, "
+    print(f"sim-bridge: stopped at t={sim.t:.3f} s; ticks {c.ticks}, resends {c.tick_resends} "
+          f"(+{c.tick_resends_prompted} asked for), "
           f"lockstep fallbacks {c.lockstep_fallbacks}, malformed {c.malformed}, "
           f"unsigned {c.unsigned_rejected}, unaddressed {c.unaddressed}, "
           f"rejected setpoints {sim.autopilot.counters.rejected_setpoints}, "

@@ -84,29 +84,44 @@ class LockstepGate:
         Wall seconds between resends of an unanswered tick (0.1 s by default).
     fallback_timeout : float
         Wall seconds without an answer, while armed, before falling back to real-time pacing.
+    prompt_interval : float
+        Least wall seconds between sends of the current tick when the companion asks for it again
+        (:meth:`prompt_due`).
 
     Notes
     -----
     The fallback timer counts only time spent armed and waiting: it restarts when a tick is sent,
     when the vehicle arms and whenever a command is handled, because a companion on the vehicle clock
     sends a command and waits for its acknowledgement before it answers the current tick.
+
+    A companion that answered tick k and hears no tick k+1 sends its answer to k again; arriving
+    while k+1 waits for its answer, that repeat says k+1 was lost on the way (or its answer was), and
+    the tick is resent at once rather than at the next 0.1 s resend. Under 20 % loss each way a
+    round trip fails 36 % of the time, so five tries in the 0.5 s to the fallback are too few (about
+    one fallback per 160 ticks); at one try per prompt interval there are about twenty.
     """
 
-    def __init__(self, resend_interval: float, fallback_timeout: float) -> None:
+    def __init__(self, resend_interval: float, fallback_timeout: float,
+                 prompt_interval: float = 0.01) -> None:
         self.resend_interval = resend_interval
         self.fallback_timeout = fallback_timeout
+        self.prompt_interval = prompt_interval
         self.tick_ms: int | None = None
         self.answered = False
         self.in_fallback = False
         self.fallbacks = 0
         self.resends = 0
+        self.prompted_resends = 0
         self.answers = 0
+        self._previous_ms: int | None = None
         self._sent_at = 0.0
         self._first_sent_at = 0.0
         self._waiting_since = 0.0
 
     def tick_sent(self, tick_ms: int, now: float) -> None:
         """A new tick with time ``tick_ms`` (simulation ms) went out at wall time ``now``."""
+        # (a clock that went back, a restart, has no previous tick)
+        self._previous_ms = self.tick_ms if self.tick_ms is not None and self.tick_ms < tick_ms else None
         self.tick_ms = tick_ms
         self.answered = False
         self._sent_at = now
@@ -124,6 +139,19 @@ class LockstepGate:
     def resent(self, now: float) -> None:
         """The current tick was sent again at ``now``."""
         self.resends += 1
+        self._sent_at = now
+
+    def is_repeat_of_previous(self, tick_ms: int) -> bool:
+        """Whether an answer carrying ``tick_ms`` repeats the answer to the tick before the current one."""
+        return self._previous_ms is not None and tick_ms == self._previous_ms and not self.answered
+
+    def prompt_due(self, now: float) -> bool:
+        """Whether a repeated answer to the previous tick should make the current tick go out now."""
+        return not self.answered and now - self._sent_at >= self.prompt_interval - 1e-9
+
+    def prompted(self, now: float) -> None:
+        """The current tick was sent again at ``now`` because the companion repeated its last answer."""
+        self.prompted_resends += 1
         self._sent_at = now
 
     def next_resend(self) -> float:

@@ -10,7 +10,8 @@ personality (system 1, component 1) per DESIGN §3:
 - on the wall clock: HEARTBEAT and SYS_STATUS (1 Hz per link), COMMAND_ACKs addressed to the sender,
   STATUSTEXT, PARAM_VALUE, AUTOPILOT_VERSION, HOME_POSITION;
 - the clock: real-time pacing on absolute deadlines (with a speed factor), or lockstep (advance one
-  period per answer, resend the tick every 0.1 s wall, fall back to real-time pacing after 0.5 s without
+  period per answer, resend the tick every 0.1 s wall (at once when the companion repeats its answer to
+  the tick before), fall back to real-time pacing after 0.5 s without
   an answer while armed, resume when answers return).
 
 Links (:mod:`sim_bridge.transport`): UDP, a TCP server (one client at a time, reconnects accepted), a
@@ -95,6 +96,7 @@ class ServerCounters:
 
     ticks: int = 0
     tick_resends: int = 0
+    tick_resends_prompted: int = 0   # resent at once because the companion repeated its last answer
     malformed: int = 0            # bytes or frames that did not parse (CRC, length, prefix)
     unsigned_rejected: int = 0    # frames refused by signing (unsigned, another key, old timestamp)
     unaddressed: int = 0          # frames addressed to another system or component
@@ -222,12 +224,7 @@ class MavlinkServer:
                         break
                     continue
                 if gate.resend_due(now):
-                    if not armed and gate.unanswered_for(now) >= gate.fallback_timeout - 1e-9:
-                        # time stands still, disarmed, nobody answering (a companion starting up, or none):
-                        # resend what an autopilot streaming meanwhile sends. A lost answer's resend, the
-                        # companion still at work, stays the tick as it was (the run is the unfaulted one).
-                        self._bundles = self._encode_tick(self.sim.standing_tick(self._tick))
-                    self._send_tick()
+                    self._resend_tick(now, armed)
                     gate.resent(now)
                     self.counters.tick_resends += 1
                 if gate.fallback_due(now, armed):
@@ -269,6 +266,15 @@ class MavlinkServer:
         # Logged after sending: in lockstep the controller works on the tick meanwhile.
         if self.truth_log is not None:
             self.truth_log.write(tick.truth)
+
+    def _resend_tick(self, now: float, armed: bool) -> None:
+        """Send the current, unanswered tick again."""
+        if not armed and self.gate.unanswered_for(now) >= self.gate.fallback_timeout - 1e-9:
+            # time stands still, disarmed, nobody answering (a companion starting up, or none):
+            # resend what an autopilot streaming meanwhile sends. A lost answer's resend, the
+            # companion still at work, stays the tick as it was (the run is the unfaulted one).
+            self._bundles = self._encode_tick(self.sim.standing_tick(self._tick))
+        self._send_tick()
 
     def _send_tick(self) -> None:
         t = self.sim.t
@@ -595,6 +601,8 @@ class MavlinkServer:
         if not self._setpoint_allowed(src):
             return
         self._take_control(link)
+        if self._repeated_answer(msg.time_boot_ms):
+            return
         rejected = self.sim.autopilot.counters.rejected_setpoints
         self.sim.attitude_target(msg.type_mask, (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
                                  msg.thrust)
@@ -610,9 +618,27 @@ class MavlinkServer:
         if not self._setpoint_allowed(src):
             return
         self._take_control(link)
+        answer = self.lockstep and msg.flags & 1 and msg.time_usec % 1000 == 0
+        if answer and self._repeated_answer(msg.time_usec // 1000):
+            return
         self.sim.motor_setpoint(msg.controls[:4])
-        if self.lockstep and msg.flags & 1 and msg.time_usec % 1000 == 0:
+        if answer:
             self._answer(msg.time_usec // 1000)
+
+    def _repeated_answer(self, tick_ms: int) -> bool:
+        """A lockstep answer to the tick before the current one: the companion did not get the
+        current tick (or its answer was lost), so send the tick again now; the setpoint it carries
+        was flown in its own period and is not applied again (arriving after the current tick's
+        answer, reordered, it would replace it)."""
+        gate = self.gate
+        if not self.lockstep or gate.in_fallback or not gate.is_repeat_of_previous(tick_ms):
+            return False
+        now = self.now()
+        if gate.prompt_due(now):
+            self._resend_tick(now, self.sim.autopilot.armed)
+            gate.prompted(now)
+            self.counters.tick_resends_prompted += 1
+        return True
 
     def _answer(self, tick_ms: int) -> None:
         gate = self.gate

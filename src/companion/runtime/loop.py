@@ -204,6 +204,13 @@ class SampleScheduler:
         return lateness, got
 
 
+#: Wall seconds without a new tick after which a lockstep companion sends its last answer again.
+#: A lockstep simulator that gets the answer to the tick before its current one resends the current
+#: tick at once (sim_bridge.clock.LockstepGate), so a tick or answer lost on the way costs this long,
+#: not the simulator's 0.1 s resend; a healthy round trip on one machine is well under 1 ms.
+QUIET_INTERVAL = 0.02
+
+
 class TickSource:
     """Vehicle-clock ticks: wait for the next SYSTEM_TIME end marker (DESIGN §3 "Lockstep")."""
 
@@ -214,18 +221,23 @@ class TickSource:
         self.catch_up = False   # True when the vehicle does not wait for answers (no lockstep)
         self.caught_up = 0      # ticks skipped to catch up
 
-    def next_tick(self, timeout: float, service: Callable[[], None]) -> tuple[int | None, bool]:
+    def next_tick(self, timeout: float, service: Callable[[], None],
+                  on_quiet: Callable[[], None] | None = None) -> tuple[int | None, bool]:
         """Wait up to ``timeout`` s of wall time for a tick.
 
         A wait that wakes past its deadline gives up without reading the socket again: what queued
         while this process was stopped (SIGSTOP) is old, and no setpoint is computed from it (DESIGN §7).
+        ``on_quiet`` (lockstep: send the last answer again) is called every :data:`QUIET_INTERVAL` s
+        of the wait without a tick.
 
         Returns
         -------
         (tick_ms, duplicate)
             ``tick_ms`` None on timeout; ``duplicate`` True for a resent tick already answered.
         """
-        give_up = self.clock() + timeout
+        start = self.clock()
+        give_up = start + timeout
+        quiet_at = start + QUIET_INTERVAL
         while True:
             tick = self.inbox.process_until_tick()
             if tick is not None:
@@ -244,6 +256,10 @@ class TickSource:
             now = self.clock()
             if now >= give_up:
                 return None, False
+            if on_quiet is not None and now >= quiet_at:
+                on_quiet()
+                quiet_at = now + QUIET_INTERVAL
             service()
-            self.inbox.link.wait_readable(min(0.02, give_up - now))
+            wake = give_up if on_quiet is None else min(give_up, quiet_at)
+            self.inbox.link.wait_readable(max(0.0, min(0.02, wake - now)))
             self.inbox.fill()

@@ -1,7 +1,9 @@
 """The vehicle-clock driver (DESIGN §3 "Lockstep"): one step per tick, dt from the tick times.
 
 Commands are sent and their acknowledgements awaited before the tick is answered, so a lockstep
-run is deterministic; a tick resent by the simulator gets the same answer again without a step.
+run is deterministic; a tick resent by the simulator gets the same answer again without a step, and
+in lockstep the last answer is sent again when no new tick comes for ``QUIET_INTERVAL`` (the
+simulator then resends its tick at once).
 """
 
 from __future__ import annotations
@@ -27,8 +29,10 @@ def run_vehicle_clock(flight: Flight) -> None:
     t_prev: float | None = None
     last_start: float | None = None
     timeout = flight.s.link_loss_timeout
+    # In lockstep, a tick or an answer lost on the way is asked for again by repeating the answer.
+    nudge = flight.resend_answer if session.tel.lockstep else None
     while True:
-        tick, dup = ticks.next_tick(timeout, session.service)
+        tick, dup = ticks.next_tick(timeout, session.service, nudge)
         now = flight.clock()
         if tick is None:
             raise no_tick(timeout)
