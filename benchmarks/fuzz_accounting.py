@@ -397,7 +397,7 @@ COUNTER_NAMES: dict[str, dict[str, tuple[tuple[str, ...], tuple[str, ...]]]] = {
             "unaddressed": (("unaddressed",), ()), "foreign_setpoint": (("foreign_setpoints",), ()),
             "foreign_command": ((), ("foreign_command",)),
             "setpoint": (("autopilot.rate_setpoints", "autopilot.motor_setpoints",
-                          "autopilot.rejected_setpoints"), ()),
+                          "autopilot.rejected_setpoints", "repeated_answers"), ()),
             "command": (("commands",), ()), "param": (("param_requests",), ()), "ignored": (("ignored",), ()),
             "handler_error": ((), ("handler_error_", "command_error_"))},
 }

@@ -97,6 +97,7 @@ class ServerCounters:
     ticks: int = 0
     tick_resends: int = 0
     tick_resends_prompted: int = 0   # resent at once because the companion repeated its last answer
+    repeated_answers: int = 0     # setpoints repeating the answer to the tick before (not applied again)
     malformed: int = 0            # bytes or frames that did not parse (CRC, length, prefix)
     unsigned_rejected: int = 0    # frames refused by signing (unsigned, another key, old timestamp)
     unaddressed: int = 0          # frames addressed to another system or component
@@ -296,13 +297,18 @@ class MavlinkServer:
             # may send an older one than the tick's).
             return round((sample.t - boot) * 1000.0)
 
+        def this_boot(sample: Any) -> Any:
+            # a sample taken before a restart (published late, on the autopilot's grid) is of the
+            # previous boot: its time since this boot would be negative, which no uint32 field holds
+            return sample if sample is not None and sample.t >= boot - 1e-9 else None
+
         earlier = [mavlink.MAVLink_attitude_message(ms_of(e), e.roll, e.pitch, e.yaw, e.p, e.q, e.r)
-                   for e in getattr(tick, "earlier_attitudes", ())]
+                   for e in getattr(tick, "earlier_attitudes", ()) if this_boot(e) is not None]
         att = None
-        a = tick.attitude
+        a = this_boot(tick.attitude)
         if a is not None:
             att = mavlink.MAVLink_attitude_message(ms_of(a), a.roll, a.pitch, a.yaw, a.p, a.q, a.r)
-        pos = tick.position
+        pos = this_boot(tick.position)
         position: dict[int, Any] = {}
         if pos is not None:
             pms = ms_of(pos)
@@ -633,6 +639,7 @@ class MavlinkServer:
         gate = self.gate
         if not self.lockstep or gate.in_fallback or not gate.is_repeat_of_previous(tick_ms):
             return False
+        self.counters.repeated_answers += 1
         now = self.now()
         if gate.prompt_due(now):
             self._resend_tick(now, self.sim.autopilot.armed)
