@@ -206,8 +206,8 @@ def test_attitude_error_is_the_small_rotation_to_the_setpoint():
 
 
 @pytest.mark.parametrize("output", ["motors", "rates"])
-def test_output_stage_is_the_hgos_own_output_stage(paper_config, output):
-    """The laws' OutputStage gives what the HGO's inline output stage gives, for the HGO's own U."""
+def test_the_hgo_flies_through_the_shared_output_stage(paper_config, output):
+    """A fresh OutputStage, given the HGO's own U, gives what the HGO sent: nothing between law and output."""
     from companion.core.observer import bound_estimate
     from companion.core.output_stage import OutputStage
 

@@ -85,4 +85,4 @@ def test_compensation_keeps_the_yaw_step_on_the_reference(cfg):
 
 def test_compensation_is_off_in_rates_output(cfg):
     c = dataclasses.replace(cfg.controller, output="rates", rotor_reaction_compensation=True)
-    assert AttitudeController(cfg.vehicle, c).reaction is None
+    assert AttitudeController(cfg.vehicle, c).stage.reaction is None

@@ -28,7 +28,6 @@ from companion.config import ControllerConfig, RateLoopModel, VehicleConfig
 from companion.core.angles import wrap_pi
 from companion.core.design import build_design
 from companion.core.disturbance import ModelFollowingIntegral, saturate
-from companion.core.mixer import Mixer
 from companion.core.model import POSITION_STATES
 from companion.core.observer import (
     ChannelObserver,
@@ -37,13 +36,8 @@ from companion.core.observer import (
     double_integrator_channel,
     rate_loop_channel,
 )
+from companion.core.output_stage import ControlOutput, OutputStage
 from companion.core.rate_output import RateOutput
-from companion.core.yaw_reaction import RotorReactionCompensation
-
-MOTOR_SATURATION_NAMES = ("sat1", "sat2", "sat3", "sat4")
-RATE_SATURATION_NAMES = ("sat_p", "sat_q", "sat_r", "sat_thrust")
-# tilt compensation never divides by less than this (cos 60°): beyond, more thrust would not help
-MIN_TILT_COSINE = 0.5
 
 
 @dataclass(frozen=True)
@@ -66,43 +60,6 @@ class Measurement:
     body_rates: tuple[float, float, float] | None = None
 
 
-@dataclass(frozen=True)
-class ControlOutput:
-    """One step's result.
-
-    Attributes
-    ----------
-    u : ndarray, shape (4,)
-        Applied [U1 (N), U2, U3, U4 (N·m)] after output saturation.
-    motors : ndarray, shape (4,), or None
-        Motor commands Ω/Ω_max ∈ [0, 1] in rotor order (motors output).
-    rates : ndarray, shape (3,), or None
-        Body-rate setpoint [p q r] (rad/s, FRD) (rates output).
-    thrust : float or None
-        Collective thrust fraction ∈ [0, 1] (rates output).
-    saturated : tuple of 4 bool
-        Saturation flags, named by ``saturation_names``.
-    saturation_names : tuple of 4 str
-    estimate : ndarray, shape (8,)
-        The observer's estimate x̂ = [φ φ̇ θ θ̇ ψ ψ̇ z ż] (before the anti-peaking bounds).
-    demand : ndarray, shape (4,)
-        What the law asked for, [U1 (N), U2, U3, U4 (N·m)], before output saturation.
-    correction : ndarray, shape (4,), or None
-        The disturbance-rejection accelerations the law added (rad/s²; m/s² along z down), or None
-        without disturbance rejection (``controller.disturbance``).
-    """
-
-    u: np.ndarray
-    motors: np.ndarray | None
-    rates: np.ndarray | None
-    thrust: float | None
-    saturated: tuple[bool, bool, bool, bool]
-    saturation_names: tuple[str, str, str, str]
-    estimate: np.ndarray
-    demand: np.ndarray
-    correction: np.ndarray | None = None
-
-
 class AttitudeController:
     """HGO + reference-model state feedback for roll, pitch, yaw and altitude.
 
@@ -118,13 +75,9 @@ class AttitudeController:
         self.design = build_design(vehicle, controller)
         self.output = controller.output
         self.bounds = controller.estimate_bounds
-        self.tilt_compensation = controller.tilt_compensation
-        self.weight = vehicle.mass * vehicle.gravity
-        self.mixer = Mixer(vehicle)
-        self.reaction = (RotorReactionCompensation(vehicle, self.mixer)
-                         if controller.rotor_reaction_compensation and controller.output == "motors" else None)
-        self.rate_output = RateOutput(vehicle, controller)
-        self.hover_thrust = controller.hover_thrust
+        # hover trim, tilt compensation, mixer or rate setpoint: shared with the comparison laws; the
+        # HGO's rate output carries the full rate-loop model (Smith axes), which only this law flies
+        self.stage = OutputStage(vehicle, controller, RateOutput(vehicle, controller))
         dist = controller.disturbance
         #: disturbance rejection of this output: none, extended_observer or integral
         self.disturbance = dist.rates if self.output == "rates" else dist.motors
@@ -138,8 +91,30 @@ class AttitudeController:
         # K_x and K_r are sparse (each input sees its own channel): keep (gain, index) pairs only
         self._K = [[(float(k), j) for j, k in enumerate(row) if k != 0.0] for row in self.design.K_x]
         self._Kr = [[(float(k), j) for j, k in enumerate(row) if k != 0.0] for row in self.design.K_r]
-        self.saturation_names = MOTOR_SATURATION_NAMES if self.output == "motors" else RATE_SATURATION_NAMES
         self.reset()
+
+    @property
+    def rate_output(self) -> RateOutput:
+        """The rates output's setpoint and rate-loop model (the output stage's)."""
+        return self.stage.rate_output
+
+    @rate_output.setter
+    def rate_output(self, value: RateOutput) -> None:
+        self.stage.rate_output = value
+
+    @property
+    def saturation_names(self) -> tuple[str, str, str, str]:
+        """Names of the output's four saturation flags (flight-log columns)."""
+        return self.stage.saturation_names  # type: ignore[return-value]
+
+    @property
+    def hover_thrust(self) -> float:
+        """Thrust fraction that holds m·g (rates output); the runtime may set it (MPC_THR_HOVER, measured)."""
+        return self.stage.hover_thrust
+
+    @hover_thrust.setter
+    def hover_thrust(self, value: float) -> None:
+        self.stage.hover_thrust = value
 
     @property
     def preview_horizons(self) -> tuple[float, float, float, float]:
@@ -217,22 +192,14 @@ class AttitudeController:
         self.rate_output.reset()
         if self.integral is not None:
             self.integral.reset()
-        if self.reaction is not None:
-            self.reaction.reset()
+        self.stage.reset()
         self._phi0 = [0.0, 0.0, 0.0, 0.0]
         self._inputs = [(0.0, 0.0)] * 4  # per-channel observer inputs (ChannelObserver)
         self._latest_yaw: float | None = None
         self._latest_z: float | None = None
 
     def _neutral(self, dt: float) -> ControlOutput:
-        if self.reaction is not None:
-            self.reaction.advance((0.0, 0.0, 0.0, 0.0), dt)  # the motors are stopped
-        x = np.array(self.observer.x)
-        motors = self.output == "motors"
-        return ControlOutput(u=np.zeros(4), motors=np.zeros(4) if motors else None,
-                             rates=None if motors else np.zeros(3), thrust=None if motors else 0.0,
-                             saturated=(False,) * 4, saturation_names=self.saturation_names,  # type: ignore[arg-type]
-                             estimate=x, demand=np.zeros(4))
+        return self.stage.neutral(dt, self.observer.x)
 
     def law(self, x_bounded: Sequence[float], command: Sequence[float]) -> list[float]:
         """u = −K_x·x + K_r·r on the model input [δU1 U2 U3 U4], with the yaw error wrapped.
@@ -316,37 +283,15 @@ class AttitudeController:
             for (b, j), a in zip(self._b, correction, strict=True):
                 u[j] += a / b
         du1, u2, u3, u4 = u
-        tilt_cos = max(math.cos(xb[0]) * math.cos(xb[2]), MIN_TILT_COSINE)
-        u1 = self.weight + du1
-        if self.tilt_compensation:
-            u1 /= tilt_cos
-        demand = np.array((u1, u2, u3, u4))
-        delayed = None
-        if self.output == "motors":
-            if self.reaction is not None:
-                mix, speeds, yaw_total = self.reaction.allocate((u1, u2, u3, u4), dt)
-                self.reaction.advance(speeds, dt)
-                applied = (mix.applied[0], mix.applied[1], mix.applied[2], yaw_total)
-                omega_max = self.mixer.omega_max
-                motors = np.array([v / omega_max for v in speeds])
-            else:
-                mix = self.mixer.allocate((u1, u2, u3, u4))
-                applied = mix.applied
-                motors = np.array(self.mixer.motor_commands(mix.omega_squared))
-            out = ControlOutput(u=np.array(applied), motors=motors, rates=None, thrust=None, saturated=mix.saturated,
-                                saturation_names=self.saturation_names, estimate=np.array(obs.x), demand=demand,
-                                correction=None if correction is None else np.array(correction))
-        else:
-            sp = self.rate_output.setpoint((u1, u2, u3, u4), xb[0], xb[2], (xb[1], xb[3], xb[5]),
-                                           self.hover_thrust, (x_law[1], x_law[3], x_law[5]), rate_override)
-            applied = sp.implied
-            delayed = sp.delayed
-            out = ControlOutput(u=np.array(applied), motors=None, rates=np.array(sp.rates), thrust=sp.thrust,
-                                saturated=sp.saturated, saturation_names=self.saturation_names,
-                                estimate=np.array(obs.x), demand=demand,
-                                correction=None if correction is None else np.array(correction))
+        u1, tilt_cos = self.stage.collective(du1, xb[0], xb[2])
+        out = self.stage.apply((u1, u2, u3, u4), xb[0], xb[2], (xb[1], xb[3], xb[5]), dt, obs.x,
+                               law_rates=(x_law[1], x_law[3], x_law[5]), rate_override=rate_override,
+                               correction=correction)
+        applied = out.u
+        delayed = self.stage.last_delayed
         # the vertical acceleration the applied thrust gives is g − U1·cos φ·cos θ / m
-        phi0 = [applied[0] * tilt_cos - self.weight, applied[1], applied[2], applied[3]]
+        phi0 = [float(applied[0]) * tilt_cos - self.stage.weight, float(applied[1]), float(applied[2]),
+                float(applied[3])]
         self._phi0 = phi0
         if isinstance(obs, ChannelObserver):
             inputs = [(phi0[j], phi0[j]) for _, j in self._b]

@@ -10,10 +10,9 @@ It also owns the hover trim (m·g) and the optional tilt compensation of U1, so 
 the same collective. What it actually applied comes back with the output, for a nominal-model
 observer.
 
-It is the HGO's output stage (:class:`companion.core.controller.AttitudeController`, steps 4–5) as a
-class of its own, for the comparison laws; the HGO keeps its inline copy for now, so that the HGO's
-own changes (rate-loop model with delay) merge without touching this module. The same arithmetic in
-the same order: a test checks that both give the same output.
+The HGO (:class:`companion.core.controller.AttitudeController`, steps 4–5) and the comparison laws
+(:mod:`companion.core.laws`) share it; the HGO passes its own rate output, whose rate-loop model has
+the delay forms (Smith axes) that only the HGO's observer and prediction can drive.
 """
 
 from __future__ import annotations
@@ -21,14 +20,57 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from companion.config import ControllerConfig, VehicleConfig
-from companion.core.controller import MIN_TILT_COSINE, MOTOR_SATURATION_NAMES, RATE_SATURATION_NAMES, ControlOutput
 from companion.core.mixer import Mixer
 from companion.core.rate_output import RateOutput
 from companion.core.yaw_reaction import RotorReactionCompensation
+
+MOTOR_SATURATION_NAMES = ("sat1", "sat2", "sat3", "sat4")
+RATE_SATURATION_NAMES = ("sat_p", "sat_q", "sat_r", "sat_thrust")
+# tilt compensation never divides by less than this (cos 60°): beyond, more thrust would not help
+MIN_TILT_COSINE = 0.5
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """One step's result.
+
+    Attributes
+    ----------
+    u : ndarray, shape (4,)
+        Applied [U1 (N), U2, U3, U4 (N·m)] after output saturation.
+    motors : ndarray, shape (4,), or None
+        Motor commands Ω/Ω_max ∈ [0, 1] in rotor order (motors output).
+    rates : ndarray, shape (3,), or None
+        Body-rate setpoint [p q r] (rad/s, FRD) (rates output).
+    thrust : float or None
+        Collective thrust fraction ∈ [0, 1] (rates output).
+    saturated : tuple of 4 bool
+        Saturation flags, named by ``saturation_names``.
+    saturation_names : tuple of 4 str
+    estimate : ndarray, shape (8,)
+        The observer's estimate x̂ = [φ φ̇ θ θ̇ ψ ψ̇ z ż] (before the anti-peaking bounds).
+    demand : ndarray, shape (4,)
+        What the law asked for, [U1 (N), U2, U3, U4 (N·m)], before output saturation.
+    correction : ndarray, shape (4,), or None
+        The disturbance-rejection accelerations the law added (rad/s²; m/s² along z down), or None
+        without disturbance rejection (``controller.disturbance``).
+    """
+
+    u: np.ndarray
+    motors: np.ndarray | None
+    rates: np.ndarray | None
+    thrust: float | None
+    saturated: tuple[bool, bool, bool, bool]
+    saturation_names: tuple[str, str, str, str]
+    estimate: np.ndarray
+    demand: np.ndarray
+    correction: np.ndarray | None = None
+
 
 
 class OutputStage:
@@ -40,15 +82,22 @@ class OutputStage:
     controller : ControllerConfig
         ``output``, ``tilt_compensation``, ``rotor_reaction_compensation``, ``hover_thrust``, the
         rate-loop model and the envelope.
+    rate_output : RateOutput, optional
+        The rates output's setpoint stage; by default one with the rate-loop model's lag only (one
+        effective gain per axis), as the comparison laws fly it.
 
     Attributes
     ----------
     hover_thrust : float
         Thrust fraction that holds m·g (rates output); the runtime may replace it with the
         vehicle's MPC_THR_HOVER or a measured value.
+    last_delayed : list or None
+        The rates output's last per-axis delayed inputs for the observer (``RateSetpoint.delayed``);
+        None in the motors output.
     """
 
-    def __init__(self, vehicle: VehicleConfig, controller: ControllerConfig) -> None:
+    def __init__(self, vehicle: VehicleConfig, controller: ControllerConfig,
+                 rate_output: RateOutput | None = None) -> None:
         self.output = controller.output
         self.tilt_compensation = controller.tilt_compensation
         self.weight = vehicle.mass * vehicle.gravity
@@ -57,11 +106,14 @@ class OutputStage:
                          if controller.rotor_reaction_compensation and controller.output == "motors" else None)
         # the comparison laws have no delay model: their torque goes through one effective gain per axis
         # (the Smith form needs the law run on the predicted state, which only the HGO law does)
-        model = controller.rate_loop_model
-        lag_only = dataclasses.replace(model, compensation=dataclasses.replace(
-            model.compensation, roll="effective_gain", pitch="effective_gain", yaw="effective_gain"))
-        self.rate_output = RateOutput(vehicle, dataclasses.replace(controller, rate_loop_model=lag_only))
+        if rate_output is None:
+            model = controller.rate_loop_model
+            lag_only = dataclasses.replace(model, compensation=dataclasses.replace(
+                model.compensation, roll="effective_gain", pitch="effective_gain", yaw="effective_gain"))
+            rate_output = RateOutput(vehicle, dataclasses.replace(controller, rate_loop_model=lag_only))
+        self.rate_output = rate_output
         self.hover_thrust = controller.hover_thrust
+        self.last_delayed: list | None = None
         self.saturation_names = MOTOR_SATURATION_NAMES if self.output == "motors" else RATE_SATURATION_NAMES
 
     def reset(self) -> None:
@@ -96,7 +148,9 @@ class OutputStage:
         return u1, tilt_cos
 
     def apply(self, U: Sequence[float], roll: float, pitch: float, euler_rates: Sequence[float], dt: float,
-              estimate: Sequence[float]) -> ControlOutput:
+              estimate: Sequence[float], law_rates: Sequence[float] | None = None,
+              rate_override: Sequence[float | None] | None = None,
+              correction: Sequence[float] | None = None) -> ControlOutput:
         """The output for U = [U1 (N), U2, U3, U4 (N·m)].
 
         Parameters
@@ -110,12 +164,21 @@ class OutputStage:
         dt : float
             Control period (s), for the modelled rotor speeds.
         estimate : sequence of 8 float
-            The state the law used, carried in the output.
+            The estimate, carried in the output.
+        law_rates : sequence of 3 float, optional
+            Rates output: the [φ̇ θ̇ ψ̇] (rad/s) the law ran on, predicted one delay ahead for the
+            ``smith`` axes (default ``euler_rates``).
+        rate_override : sequence of 3 (float or None), optional
+            Rates output: body rates (rad/s) sent instead of the law's on the axes given.
+        correction : sequence of 4 float, optional
+            The disturbance-rejection accelerations the law added, carried in the output.
         """
         u1, u2, u3, u4 = U
         demand = np.array((u1, u2, u3, u4))
         x = np.array(estimate, dtype=float)
+        corr = None if correction is None else np.array(correction)
         if self.output == "motors":
+            self.last_delayed = None
             if self.reaction is not None:
                 mix, speeds, yaw_total = self.reaction.allocate((u1, u2, u3, u4), dt)
                 self.reaction.advance(speeds, dt)
@@ -127,8 +190,10 @@ class OutputStage:
                 applied = mix.applied
                 motors = np.array(self.mixer.motor_commands(mix.omega_squared))
             return ControlOutput(u=np.array(applied), motors=motors, rates=None, thrust=None, saturated=mix.saturated,
-                                 saturation_names=self.saturation_names, estimate=x, demand=demand)
-        sp = self.rate_output.setpoint((u1, u2, u3, u4), roll, pitch, euler_rates, self.hover_thrust)
+                                 saturation_names=self.saturation_names, estimate=x, demand=demand, correction=corr)
+        sp = self.rate_output.setpoint((u1, u2, u3, u4), roll, pitch, euler_rates, self.hover_thrust, law_rates,
+                                       rate_override)
+        self.last_delayed = sp.delayed
         return ControlOutput(u=np.array(sp.implied), motors=None, rates=np.array(sp.rates), thrust=sp.thrust,
                              saturated=sp.saturated, saturation_names=self.saturation_names,
-                             estimate=x, demand=demand)
+                             estimate=x, demand=demand, correction=corr)
