@@ -334,3 +334,50 @@ def test_a_log_that_cannot_be_written_is_said_once_and_flying_goes_on(tmp_path):
         writer.write([k * 0.1, 1.0])  # ENOSPC at the first flush, then nothing more is tried
     writer.close()
     assert len(said) == 1 and writer.rows == 0 and writer.error is not None
+
+
+def test_requests_whose_acknowledgements_are_lost_are_taken_from_the_heartbeat():
+    """On a lossy link the vehicle's heartbeat on the change can come before the acknowledgement, or
+    instead of it (all copies lost): OFFBOARD, armed and AUTO.LAND shown since the request count as
+    taken. Before, a land request's heartbeat read as "left OFFBOARD" (exit 4, fault matrix 20 % loss)
+    and a lost arm acknowledgement as a refusal (exit 1, the vehicle left armed)."""
+    session, seq, notes = make_sequence([ScenarioPhase(load_scenario(None), 1.0)])
+    link, tel = session.link, session.tel
+    seq.advance(0.0)
+    seq.advance(0.5)
+    assert seq.state == WAIT_CONTROL
+    session.wall = 100.2
+    heartbeat(tel, OFFBOARD, False, 100.1)           # OFFBOARD shown, no acknowledgement yet
+    seq.advance(0.6)
+    assert seq.state == WAIT_ARM and "OFFBOARD shown by the heartbeat" in notes[-2]
+    link.sent[-1].result = CommandTransaction.TIMEOUT  # every acknowledgement of the arm lost
+    session.wall = 100.4
+    heartbeat(tel, OFFBOARD, True, 100.3)
+    seq.advance(0.7)
+    assert seq.state == AIRBORNE and any("armed, as the heartbeat shows" in n for n in notes)
+    seq.advance(1.7)
+    assert seq.state == WAIT_LAND
+    session.wall = 100.6
+    heartbeat(tel, LAND, True, 100.5)                # the vehicle lands: its heartbeat before the ACK
+    seq.advance(1.8)
+    assert seq.state == LANDING and "AUTO.LAND shown by the heartbeat" in notes[-1]
+
+
+def test_a_refusal_is_not_overridden_by_the_heartbeat():
+    """A heartbeat from before the request, or a request refused, is no acceptance."""
+    session, seq, _ = make_sequence([ScenarioPhase(load_scenario(None), 1.0)])
+    link, tel = session.link, session.tel
+    heartbeat(tel, OFFBOARD, False, 99.0)            # OFFBOARD before the request (PX4 after a flight)
+    seq.advance(0.0)
+    seq.advance(0.5)
+    seq.advance(0.6)
+    assert seq.state == WAIT_CONTROL
+    ack(link.sent[-1], 100.1)
+    seq.advance(0.7)
+    assert seq.state == WAIT_ARM
+    session.wall = 100.4
+    heartbeat(tel, OFFBOARD, True, 100.3)
+    ack(link.sent[-1], 100.35, result=1)             # TEMPORARILY_REJECTED
+    with pytest.raises(FlightAbort) as stop:
+        seq.advance(0.8)
+    assert "refused to arm (TEMPORARILY_REJECTED)" in stop.value.reason

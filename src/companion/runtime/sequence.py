@@ -68,6 +68,7 @@ class FlightSequence:
         self.arm_ack_at: float | None = None
         self.land_ack_at: float | None = None
         self.disarm_sent_at: float | None = None   # wall time the disarm request went out
+        self.request_sent_at: float | None = None  # wall time the current control/arm/land request went out
         self.yaw0 = 0.0
         self.z0 = 0.0
 
@@ -102,6 +103,19 @@ class FlightSequence:
         """True when a heartbeat newer than the event at wall time ``when`` has been processed."""
         return when is not None and self.session.tel.heartbeat_received > when
 
+    def _shown_by_heartbeat(self, tr: CommandTransaction | None, mode: str, armed: bool) -> bool:
+        """The current request ``tr``, not yet acknowledged (or its acknowledgements all lost), is
+        shown taken by a heartbeat sent since: the vehicle in ``mode`` (and armed, if ``armed``).
+
+        The vehicle's heartbeat on a mode change or an arm can come before the acknowledgement, and
+        on a lossy link the acknowledgement may never come: then what the vehicle shows it is doing
+        is the answer. A refusal is never overridden; the request's own retries still run.
+        """
+        tel = self.session.tel
+        unanswered = tr is not None and (not tr.done or tr.result == CommandTransaction.TIMEOUT)
+        return (unanswered and self._heartbeat_after(self.request_sent_at) and tel.mode_name == mode
+                and (tel.armed or not armed))
+
     def _check_control(self) -> None:
         check_in_control(self.session.tel, self.dialect.control_mode,
                          max(self.control_ack_at or 0.0, self.arm_ack_at or 0.0),
@@ -130,6 +144,7 @@ class FlightSequence:
         return True
 
     def _request_land(self, t: float, why: str) -> None:
+        self.request_sent_at = self.session.clock()
         self.tr = self.dialect.request_land(self.session.link)
         self.state = WAIT_LAND
         self.t_land = t
@@ -150,19 +165,28 @@ class FlightSequence:
                 raise FlightAbort(EXIT_INTERRUPTED, "interrupted before takeoff")
             if t - self.t_first >= self.s.preflight_time:
                 self.on_streaming_done(t)
+                self.request_sent_at = session.clock()
                 self.tr = dialect.request_control(link)
                 self.state = WAIT_CONTROL
                 self.note(f"t={t:.3f} s: streaming setpoints; requesting {dialect.control_mode}")
         elif st == WAIT_CONTROL:
             tr = self.tr
-            if tr is not None and tr.done:
+            taken = False
+            if self._shown_by_heartbeat(tr, dialect.control_mode, armed=False):
+                assert tr is not None
+                self.control_ack_at, taken = tel.heartbeat_received - 1e-9, True
+                self.note(f"t={t:.3f} s: {dialect.control_mode} shown by the heartbeat (acknowledgement: "
+                          f"{tr.outcome()})")
+            elif tr is not None and tr.done:
                 if not tr.accepted:
                     raise FlightAbort(EXIT_START, f"vehicle refused {dialect.control_mode} ({tr.result_name})")
-                self.control_ack_at = tr.acked_at
+                self.control_ack_at, taken = tr.acked_at, True
                 self.note(f"t={t:.3f} s: {dialect.control_mode} accepted")
+            if taken:
                 if stop:
                     raise FlightAbort(EXIT_INTERRUPTED, "interrupted before takeoff", hold=True)
                 if self.s.arm:
+                    self.request_sent_at = session.clock()
                     self.tr = link.arm(True)
                     self.state = WAIT_ARM
                     self.note(f"t={t:.3f} s: arming")
@@ -171,7 +195,12 @@ class FlightSequence:
                     self.note("waiting for the vehicle to be armed (use --arm to arm it from here)")
         elif st == WAIT_ARM:
             tr = self.tr
-            if tr is not None and tr.done:
+            if self._shown_by_heartbeat(tr, dialect.control_mode, armed=True):
+                assert tr is not None
+                self.arm_ack_at = tel.heartbeat_received - 1e-9
+                self.note(f"t={t:.3f} s: armed, as the heartbeat shows (acknowledgement: {tr.outcome()})")
+                self._armed(t)
+            elif tr is not None and tr.done:
                 if not tr.accepted:
                     raise FlightAbort(EXIT_START, f"vehicle refused to arm ({tr.result_name})", hold=True)
                 self.arm_ack_at = tr.acked_at
@@ -190,7 +219,13 @@ class FlightSequence:
                 self._request_land(t, f"{self.phase.name} done")
         elif st == WAIT_LAND:
             tr = self.tr
-            if tr is None or not tr.done:
+            if self._shown_by_heartbeat(tr, dialect.land_mode, armed=True):
+                assert tr is not None
+                self.land_ack_at = tel.heartbeat_received - 1e-9
+                self.state = LANDING
+                self.note(f"t={t:.3f} s: {dialect.land_mode} shown by the heartbeat (acknowledgement: "
+                          f"{tr.outcome()}); waiting for touchdown and disarm")
+            elif tr is None or not tr.done:
                 self._check_control()  # still ours until the vehicle accepts the land request
             elif tr.accepted:
                 self.land_ack_at = tr.acked_at
