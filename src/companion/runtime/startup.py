@@ -364,11 +364,11 @@ def check_motor_setpoints(session: Session, dialect: AutopilotDialect) -> Check:
     got = read_params(session, [MOTOR_SETPOINT_PARAM])
     if got.get(MOTOR_SETPOINT_PARAM) == 1.0:
         return Check("motors", PASS, f"the vehicle takes motor setpoints ({MOTOR_SETPOINT_PARAM} 1)")
-    seen = (f"{MOTOR_SETPOINT_PARAM} is {got[MOTOR_SETPOINT_PARAM]:g}" if MOTOR_SETPOINT_PARAM in got
-            else f"no {MOTOR_SETPOINT_PARAM} parameter")
-    return Check("motors", FAIL, f"--output motors: the vehicle does not say it takes motor setpoints ({seen}: "
-                                 "not our simulator); a real PX4/ArduPilot takes no motor setpoints; "
-                                 "use --output rates")
+    seen = (f"{MOTOR_SETPOINT_PARAM} is {got[MOTOR_SETPOINT_PARAM]:g}: not our simulator"
+            if MOTOR_SETPOINT_PARAM in got
+            else f"no answer for {MOTOR_SETPOINT_PARAM}: not our simulator, or a link losing every answer")
+    return Check("motors", FAIL, f"--output motors: the vehicle does not say it takes motor setpoints ({seen}); "
+                                 "a real PX4/ArduPilot takes no motor setpoints; use --output rates")
 
 
 def check_signing(session: Session) -> Check:
