@@ -41,7 +41,13 @@ from companion.runtime.loop import LoopStats, TickSource
 from companion.runtime.measurements import MeasurementTracker
 from companion.runtime.outcome import FlightAbort, FlightResult, RunSettings
 from companion.runtime.phases import FlightPhase, ScenarioPhase
-from companion.runtime.safety import SampleRateWatch, check_attitude_fresh, check_envelope, check_not_restarted
+from companion.runtime.safety import (
+    SampleRateWatch,
+    check_attitude_fresh,
+    check_envelope,
+    check_link_alive,
+    check_not_restarted,
+)
 from companion.runtime.sequence import AIRBORNE, DONE, LANDING, PREFLIGHT, FlightSequence
 from companion.runtime.session import Session
 from companion.runtime.startup import (
@@ -434,6 +440,9 @@ class Flight:
         seq = self.seq
         assert seq is not None
         out = self._control(t, dt, now)
+        # A process stopped (SIGSTOP) or descheduled between reading and sending sends nothing computed
+        # from what it read before (DESIGN §7): the link-loss check again, on the clock of the send.
+        check_link_alive(self.link.last_rx, self.clock(), self.s.link_loss_timeout)
         self._send(out, t, tick_ms)
         # On the vehicle clock the log ends at touchdown: the disarm is seen in a wall-clock heartbeat,
         # and rows up to it would make two lockstep runs differ.
