@@ -68,10 +68,31 @@ def in_process(argv: list[str]) -> tuple[int, str, str]:
 
 
 def statuses(report: dict[str, Any]) -> dict[str, str]:
-    """Item -> status; the step cost's "this computer is busy" WARN (its wall p99 over a period, which
-    other jobs on a loaded test machine cause) counts as PASS: the CPU-cost verdicts stay."""
-    return {c["item"]: "PASS" if c["item"] == "step cost" and c["status"] == "WARN"
-            and "this computer is busy" in c["detail"] else c["status"] for c in report["checks"]}
+    """Item -> status; a step cost WARN counts as PASS: on a loaded test machine other jobs raise the
+    step's wall p99 ("busy") and even its CPU p99 ("little room", 13 times the quiet figure once);
+    the verdicts themselves are tested on given costs (test_step_cost_verdicts)."""
+    return {c["item"]: "PASS" if c["item"] == "step cost" and c["status"] == "WARN" else c["status"]
+            for c in report["checks"]}
+
+
+def test_step_cost_verdicts():
+    """Against a 4 ms period: CPU median ≥ half of it FAIL, CPU p99 ≥ a quarter WARN, wall p99 ≥ the
+    period WARN (busy), else PASS."""
+    from companion.runtime.preflight import step_cost_verdict
+    from companion.runtime.startup import FAIL, PASS, WARN
+    from companion.runtime.step_cost import StepCost
+
+    def verdict(cpu_median: float, cpu_p99: float, wall_p99: float) -> tuple[str, str]:
+        c = step_cost_verdict(StepCost(3000, cpu_median, cpu_p99, cpu_median, wall_p99, wall_p99), "rates", 250.0)
+        return c.status, c.detail
+
+    assert verdict(40e-6, 80e-6, 80e-6)[0] == PASS
+    assert verdict(2.0e-3, 2.5e-3, 2.5e-3)[0] == FAIL and "cannot run the loop at 250 Hz" in verdict(
+        2.0e-3, 2.5e-3, 2.5e-3)[1]
+    status, text = verdict(40e-6, 1.0e-3, 1.0e-3)
+    assert status == WARN and "little room" in text
+    status, text = verdict(40e-6, 80e-6, 4.1e-3)
+    assert status == WARN and "busy" in text
 
 
 def detail(report: dict[str, Any], item: str) -> str:

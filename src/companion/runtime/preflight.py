@@ -42,7 +42,7 @@ from companion.runtime.startup import (
     sample_rate_check,
     vehicle_clock_rate,
 )
-from companion.runtime.step_cost import measure_step_cost
+from companion.runtime.step_cost import StepCost, measure_step_cost
 from companion.runtime.telemetry import ALTITUDE_MESSAGE_IDS, ALTITUDE_MESSAGES
 from companion.runtime.timing import choose_timing
 
@@ -134,7 +134,12 @@ def clock_check(session: Session) -> Check:
 
 def step_cost_check(config: Config, output: str, rate_hz: float) -> Check:
     """The control step's cost (CPU time) against the loop period; a busy computer shows in its wall p99."""
-    cost = measure_step_cost(config, output)
+    return step_cost_verdict(measure_step_cost(config, output), output, rate_hz)
+
+
+def step_cost_verdict(cost: StepCost, output: str, rate_hz: float) -> Check:
+    """FAIL when the CPU median takes half the period, WARN when the CPU p99 takes a quarter of it
+    ("little room") or the wall p99 a whole period ("busy"), else PASS."""
     period = 1.0 / rate_hz
     text = (f"control step ({output} output, {cost.steps} steps): CPU median {cost.cpu_median * 1e6:.0f} us, "
             f"p99 {cost.cpu_p99 * 1e6:.0f} us ({100 * cost.cpu_median / period:.1f} % / "
