@@ -10,11 +10,16 @@ the runtime's sequence in lockstep, float32 on the wire) and prints a Markdown t
   gain −30 %) for the formula flown before, the paper's law with the Smith form, and the default;
 - ``model``: the companion's rate-loop model wrong (gain ×0.7, ×1.3, delay ×0, ×2);
 - ``takeoff-floor``: how far behind the reference the 2 m takeoff step falls with full thrust from the
-  arming instant, the least deviation any controller can have there.
+  arming instant, the least deviation any controller can have there;
+- ``yaw-gain``: the default with the companion's yaw model gain scaled (×1, 0.8, 0.7, 0.625, 0.55), the
+  yaw held while roll and pitch fly against the yaw doublet.
 
 Columns: max |true − reference| (truth, DESIGN §3a) and the flight-log judge of issue 11 (measured
 angle against the reference restarted at the measured angle at each command change; takeoff; yaw held
-while roll and pitch fly). Personalities: ``px4_ideal`` (the bundled PID loop), ``ardupilot`` and
+while roll and pitch fly), and two parts of the log's yaw figure: over the yaw doublet alone (from the
+first yaw command change on) and the largest one-sample step of the measured yaw during the takeoff (on
+the calibrated PX4, EKF2's in-flight heading alignment at 1.5 m). ``--seeds`` flies each row with each
+simulator seed given. Personalities: ``px4_ideal`` (the bundled PID loop), ``ardupilot`` and
 ``px4_first_order`` (the simulator's first-order loop at DESIGN §5's and §5b's values, motor lag
 cancelled by setting it to zero), or ``--sim-config FILE`` (e.g. the calibrated PX4's
 sih_vehicle.yaml where it exists). ``--model`` sets the companion's model: ``bundled``, ``personality``
@@ -100,17 +105,56 @@ OPTIONS = {
 }
 
 
-def row(label: str, sim_file: str | None, sim_o: dict[str, Any], comp_o: dict[str, Any]) -> str:
-    sim = sim_config(sim_file, sim_o)
-    comp = load_config(None, overrides=comp_o)
-    try:
-        f = fly(sim, comp)
-    except Exception as exc:  # a physics termination is a result too
-        return f"| {label} | {type(exc).__name__}: {exc} |"
-    t = truth_figures(f, comp)
-    lg = log_figures(f.flight, comp.controller)
-    return (f"| {label} | {t['roll']:.3f} | {t['pitch']:.3f} | {t['yaw']:.3f} | {t['z']:.3f} | "
-            f"{lg['roll']:.3f} | {lg['pitch']:.3f} | {lg['yaw']:.3f} | {lg['z']:.3f} | {lg['yaw_hold']:.3f} |")
+def yaw_parts(flight: dict[str, Any], controller: Any) -> tuple[float, float]:
+    """The log's yaw figure in two parts, deg: over the yaw doublet alone, and the takeoff's heading step.
+
+    Returns
+    -------
+    doublet : float
+        max |measured yaw − reference| from the first yaw command change to the end (the judge's own
+        yaw rows, the takeoff left out).
+    heading_step : float
+        Largest |change| of the measured yaw between consecutive fresh samples before the first roll or
+        pitch command change (the takeoff): an estimator's heading reset shows as one such step.
+    """
+    import numpy as np
+
+    from companion.log_metrics import judge_flight
+
+    s = judge_flight(flight, controller).series
+    rows = np.array([p == "scenario" for p in flight["phase"]], dtype=bool)
+    cmd = np.asarray(flight["cmd_yaw"], dtype=float)[rows]
+    rp = np.column_stack([np.asarray(flight[f"cmd_{c}"], dtype=float)[rows] for c in ("roll", "pitch")])
+    yaw_moves = np.flatnonzero(np.diff(cmd) != 0.0)
+    rp_moves = np.flatnonzero(np.any(np.diff(rp, axis=0) != 0.0, axis=1))
+    dev = np.abs(s["dev_yaw"])
+    doublet = float(np.nanmax(dev[yaw_moves[0] + 1:])) if yaw_moves.size else float("nan")
+    end = rp_moves[0] + 1 if rp_moves.size else len(cmd)
+    y = s["meas_yaw"][:end]
+    y = y[np.isfinite(y)]
+    step = float(np.max(np.abs(np.diff(y)))) if y.size > 1 else float("nan")
+    return float(np.degrees(doublet)), float(np.degrees(step))
+
+
+def row(label: str, sim_file: str | None, sim_o: dict[str, Any], comp_o: dict[str, Any],
+        seeds: list[int | None] | None = None) -> str:
+    lines = []
+    for seed in seeds or [None]:
+        sim = sim_config(sim_file, sim_o)
+        comp = load_config(None, overrides=comp_o)
+        name = label if seed is None else f"{label}, seed {seed}"
+        try:
+            f = fly(sim, comp, seed=seed)
+        except Exception as exc:  # a physics termination is a result too
+            lines.append(f"| {name} | {type(exc).__name__}: {exc} |")
+            continue
+        t = truth_figures(f, comp)
+        lg = log_figures(f.flight, comp.controller)
+        doublet, step = yaw_parts(f.flight, comp.controller)
+        lines.append(f"| {name} | {t['roll']:.3f} | {t['pitch']:.3f} | {t['yaw']:.3f} | {t['z']:.3f} | "
+                     f"{lg['roll']:.3f} | {lg['pitch']:.3f} | {lg['yaw']:.3f} | {lg['z']:.3f} | "
+                     f"{lg['yaw_hold']:.3f} | {doublet:.3f} | {step:.3f} |")
+    return "\n".join(lines)
 
 
 def takeoff_floor(sim) -> float:
@@ -137,7 +181,9 @@ def takeoff_floor(sim) -> float:
 
 
 HEADER = ("| flight | roll ° | pitch ° | yaw ° | z m | log roll ° | log pitch ° | log yaw ° | log takeoff m | "
-          "log yaw hold ° |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+          "log yaw hold ° | log yaw doublet ° | takeoff heading step ° |\n"
+          "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+YAW_GAIN_FACTORS = (1.0, 0.8, 0.7, 0.625, 0.55)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -149,8 +195,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gain", type=float, nargs=3, metavar="K", help="companion model gains roll pitch yaw, 1/s")
     ap.add_argument("--delay", type=float, nargs=3, metavar="S", help="companion model delays roll pitch yaw, s")
     ap.add_argument("--study", default="disturbance",
-                    choices=["forms", "disturbance", "mismatch", "model", "takeoff-floor"])
+                    choices=["forms", "disturbance", "mismatch", "model", "takeoff-floor", "yaw-gain"])
+    ap.add_argument("--seeds", type=int, nargs="+", metavar="N",
+                    help="fly every row with each of these simulator seeds (default: the configuration's)")
     args = ap.parse_args(argv)
+    seeds: list[int | None] = list(args.seeds) if args.seeds else [None]
     sim_file = args.sim_config
     if sim_file is not None:
         sim_o: dict[str, Any] = {}
@@ -185,16 +234,24 @@ def main(argv: list[str] | None = None) -> int:
         for comp in ("effective_gain", "smith"):
             for pv in (False, True):
                 print(row(f"{comp}{' + preview' if pv else ''}", sim_file, sim_o,
-                          {**model, M + "compensation": comp, M + "preview": pv, D + "rates": "none"}), flush=True)
+                          {**model, M + "compensation": comp, M + "preview": pv, D + "rates": "none"}, seeds),
+                      flush=True)
     elif args.study == "disturbance":
         for comp, pv in (("effective_gain", False), ("smith", False), ("smith", True)):
             for dist in ("none", "extended_observer", "integral"):
                 print(row(f"{comp}{' + preview' if pv else ''}, {dist}", sim_file, sim_o,
-                          {**model, M + "compensation": comp, M + "preview": pv, D + "rates": dist}), flush=True)
+                          {**model, M + "compensation": comp, M + "preview": pv, D + "rates": dist}, seeds), flush=True)
     elif args.study == "mismatch":
         for cname, co in conditions(sim_file, sim_o).items():
             for oname in ("before", "smith+preview", "default"):
-                print(row(f"{cname}, {oname}", sim_file, {**sim_o, **co}, {**model, **OPTIONS[oname]}), flush=True)
+                print(row(f"{cname}, {oname}", sim_file, {**sim_o, **co}, {**model, **OPTIONS[oname]}, seeds),
+                      flush=True)
+    elif args.study == "yaw-gain":
+        base = load_config(None, overrides=model).controller.rate_loop_model
+        for factor in YAW_GAIN_FACTORS:
+            k = factor * base.gain.yaw
+            print(row(f"yaw model gain {k:.3g} 1/s (×{factor:g})", sim_file, sim_o, {**model, M + "gain.yaw": k},
+                      seeds), flush=True)
     else:
         base = load_config(None, overrides=model).controller.rate_loop_model
         g0, d0 = base.gain.as_tuple(), base.delay.as_tuple()
@@ -202,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
                                 "delay ×0": (1, 0), "delay ×2": (1, 2)}.items():
             wrong = companion_model([g * gs for g in g0], [d * ds for d in d0])
             for oname in ("before", "smith+preview", "default"):
-                print(row(f"{cname}, {oname}", sim_file, sim_o, {**wrong, **OPTIONS[oname]}), flush=True)
+                print(row(f"{cname}, {oname}", sim_file, sim_o, {**wrong, **OPTIONS[oname]}, seeds), flush=True)
     return 0
 
 
