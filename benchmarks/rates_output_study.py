@@ -45,6 +45,10 @@ M = "controller.rate_loop_model."
 D = "controller.disturbance."
 LOOPS = {"ardupilot": ((150.0, 150.0, 14.0), (0.018, 0.018, 0.12)),
          "px4_first_order": ((21.0, 21.0, 3.2), (0.04, 0.04, 0.12))}
+#: the companion's model with ``--model personality``: each loop's own values; the idealized PX4's PID
+#: loop its first-order fit (``benchmarks/identify_rate_loop.py --autopilot px4_ideal``), not the bundled
+#: model (which is the calibrated PX4's on the paper's vehicle)
+PERSONALITY_MODELS = {**LOOPS, "px4_ideal": ((30.3, 30.3, 21.4), (0.0195, 0.0195, 0.0013))}
 
 
 def first_order_loop(gain, delay) -> dict[str, Any]:
@@ -213,8 +217,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rates_output_study: {exc}", file=sys.stderr)
         return 2
     model: dict[str, Any] = {}
-    if args.model == "personality" and sim_file is None and args.personality in LOOPS:
-        model = companion_model(*LOOPS[args.personality])
+    if args.model == "personality" and sim_file is None:
+        model = companion_model(*PERSONALITY_MODELS[args.personality])
     elif args.model == "identify":
         _, _, fit = identification_flight(sim_config(sim_file, sim_o), load_config(None))
         model = companion_model(fit.gain, fit.delay)
