@@ -11,6 +11,7 @@ the runtime's sequence in lockstep, float32 on the wire) and prints a Markdown t
 - ``model``: the companion's rate-loop model wrong (gain ×0.7, ×1.3, delay ×0, ×2);
 - ``takeoff-floor``: how far behind the reference the 2 m takeoff step falls with full thrust from the
   arming instant, the least deviation any controller can have there;
+- ``default``: one row, the default (with ``--set``'s companion keys);
 - ``yaw-gain``: the default with the companion's yaw model gain scaled (×1, 0.8, 0.7, 0.625, 0.55), the
   yaw held while roll and pitch fly against the yaw doublet.
 
@@ -37,7 +38,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
-from companion.config import ConfigError, load_config
+from companion.config import ConfigError, load_config, parse_override_items
 from inprocess_flight import fly, identification_flight, log_figures, truth_figures
 
 AXES = ("roll", "pitch", "yaw")
@@ -199,7 +200,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gain", type=float, nargs=3, metavar="K", help="companion model gains roll pitch yaw, 1/s")
     ap.add_argument("--delay", type=float, nargs=3, metavar="S", help="companion model delays roll pitch yaw, s")
     ap.add_argument("--study", default="disturbance",
-                    choices=["forms", "disturbance", "mismatch", "model", "takeoff-floor", "yaw-gain"])
+                    choices=["forms", "disturbance", "mismatch", "model", "takeoff-floor", "yaw-gain", "default"])
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                    help="a companion configuration key for every row, e.g. "
+                         "controller.disturbance.observer_pole.yaw=20")
     ap.add_argument("--seeds", type=int, nargs="+", metavar="N",
                     help="fly every row with each of these simulator seeds (default: the configuration's)")
     args = ap.parse_args(argv)
@@ -228,6 +232,15 @@ def main(argv: list[str] | None = None) -> int:
         base = load_config(None).controller.rate_loop_model
         model = companion_model(args.gain or base.gain.as_tuple(), args.delay or base.delay.as_tuple())
         args.model = f"gain {args.gain or 'bundled'}, delay {args.delay or 'bundled'}"
+    try:
+        extra = parse_override_items(args.overrides)
+        load_config(None, overrides={**model, **extra})
+    except ConfigError as exc:
+        print(f"rates_output_study: {exc}", file=sys.stderr)
+        return 2
+    model.update(extra)
+    if extra:
+        args.model += ", " + " ".join(args.overrides)
     where = sim_file or args.personality
     if args.study == "takeoff-floor":
         print(f"takeoff floor against {where}: {takeoff_floor(sim_config(sim_file, sim_o)):.4f} m")
@@ -250,6 +263,8 @@ def main(argv: list[str] | None = None) -> int:
             for oname in ("before", "smith+preview", "default"):
                 print(row(f"{cname}, {oname}", sim_file, {**sim_o, **co}, {**model, **OPTIONS[oname]}, seeds),
                       flush=True)
+    elif args.study == "default":
+        print(row("default", sim_file, sim_o, model, seeds), flush=True)
     elif args.study == "yaw-gain":
         base = load_config(None, overrides=model).controller.rate_loop_model
         for factor in YAW_GAIN_FACTORS:
