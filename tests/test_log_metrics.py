@@ -111,3 +111,18 @@ def test_each_channel_is_judged_over_its_own_steps():
     assert 5.0 < math.degrees(f.max_deviation["roll"]) <= 10.0
     # z is judged from the takeoff (its own change at the first scenario row) to the roll step
     assert f.max_deviation["z"] > 1.0 and f.max_deviation["z"] == f.max_deviation_whole["z"]
+
+
+def test_a_log_without_an_altitude_before_the_takeoff_starts_the_reference_at_the_first_sample():
+    """The first scenario row without a fresh altitude (nothing measured before it): the reference
+    restarts at the first altitude that comes, not at the 2 m command (which judged the takeoff 2 m)."""
+    n = 1500
+    cmd = np.zeros((n, 4))
+    cmd[:, 3] = -2.0
+    xr = _reference(cmd, np.zeros(8))
+    meas = xr[:, [0, 2, 4, 6]]
+    log = _log(n, cmd, meas)
+    log["z_fresh"][0] = 0.0
+    log["meas_z"][0] = math.nan
+    f = judge_flight(log, load_config(None).controller)
+    assert f.max_deviation["z"] < 0.01   # the first sample, 4 ms in, is within a hair of the ground

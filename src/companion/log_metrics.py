@@ -157,6 +157,12 @@ def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConf
         # the held yaw on the same branch as the measurement it precedes
         held_all["yaw"] = hy + 2.0 * np.pi * np.round((cmd[:, 2] - hy) / (2.0 * np.pi))
     held = {ch: np.where(fresh[ch] & np.isfinite(meas[ch]), meas[ch], held_all[ch]) for ch in CHANNELS}
+    # where nothing was measured yet (a log that starts at the scenario, a slow altitude stream), the
+    # first sample that comes: restarting the reference at the command would judge a 2 m takeoff as 2 m
+    for ch in CHANNELS:
+        ok = fresh[ch] & np.isfinite(meas[ch])
+        ahead = _held(meas[ch][::-1], ok[::-1])[::-1]
+        held[ch] = np.where(np.isfinite(held[ch]), held[ch], ahead)
     # which channels' commands change at each row; at the first scenario row, against the row before
     # it in the log (the preflight's commands), all of them when there is none
     cmd_change = np.zeros((len(t), len(CHANNELS)), dtype=bool)
