@@ -36,7 +36,7 @@ from companion.core.observer import (
     double_integrator_channel,
     rate_loop_channel,
 )
-from companion.core.output_stage import ControlOutput, OutputStage
+from companion.core.output_stage import ControlOutput, OutputStage, StageOutputs
 from companion.core.rate_output import RateOutput
 
 
@@ -60,7 +60,7 @@ class Measurement:
     body_rates: tuple[float, float, float] | None = None
 
 
-class AttitudeController:
+class AttitudeController(StageOutputs):
     """HGO + reference-model state feedback for roll, pitch, yaw and altitude.
 
     Parameters
@@ -101,20 +101,6 @@ class AttitudeController:
     @rate_output.setter
     def rate_output(self, value: RateOutput) -> None:
         self.stage.rate_output = value
-
-    @property
-    def saturation_names(self) -> tuple[str, str, str, str]:
-        """Names of the output's four saturation flags (flight-log columns)."""
-        return self.stage.saturation_names  # type: ignore[return-value]
-
-    @property
-    def hover_thrust(self) -> float:
-        """Thrust fraction that holds m·g (rates output); the runtime may set it (MPC_THR_HOVER, measured)."""
-        return self.stage.hover_thrust
-
-    @hover_thrust.setter
-    def hover_thrust(self, value: float) -> None:
-        self.stage.hover_thrust = value
 
     @property
     def preview_horizons(self) -> tuple[float, float, float, float]:

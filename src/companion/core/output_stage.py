@@ -73,6 +73,28 @@ class ControlOutput:
 
 
 
+class StageOutputs:
+    """What a law that flies through ``self.stage`` (an :class:`OutputStage`) shows of it: the hover
+    thrust, which the runtime may set (the vehicle's MPC_THR_HOVER, or measured in the hover), and the
+    names of the four saturation flags (flight-log columns)."""
+
+    stage: OutputStage
+
+    @property
+    def hover_thrust(self) -> float:
+        """Thrust fraction that holds m·g (rates output)."""
+        return self.stage.hover_thrust
+
+    @hover_thrust.setter
+    def hover_thrust(self, value: float) -> None:
+        self.stage.hover_thrust = value
+
+    @property
+    def saturation_names(self) -> tuple[str, str, str, str]:
+        """Names of the output's four saturation flags."""
+        return self.stage.saturation_names  # type: ignore[return-value]
+
+
 class OutputStage:
     """Hover trim, tilt compensation and the configured output (mixer or rate setpoint).
 

@@ -35,7 +35,7 @@ from companion.config import ControllerConfig, VehicleConfig
 from companion.core.angles import wrap_pi
 from companion.core.controller import Measurement
 from companion.core.laws.finite_difference import DifferenceFilter
-from companion.core.output_stage import ControlOutput, OutputStage
+from companion.core.output_stage import ControlOutput, OutputStage, StageOutputs
 from companion.core.rate_output import body_to_euler_rates, euler_rates_to_body
 from companion.core.reference import ReferenceModel
 
@@ -127,7 +127,7 @@ def _lowpass_gain(corner_rad_s: float, dt: float) -> float:
     return 1.0 - math.exp(-corner_rad_s * dt)
 
 
-class CascadeLaw:
+class CascadeLaw(StageOutputs):
     """PX4-style cascade (see the module docstring); the same ``step()`` as the HGO's.
 
     Parameters
@@ -146,22 +146,12 @@ class CascadeLaw:
         self.gains = cascade_gains(vehicle)
         self.output = controller.output
         self.stage = OutputStage(vehicle, controller)
-        self.saturation_names = self.stage.saturation_names
         self.mass = vehicle.mass
         self.max_rate = controller.envelope.max_cmd_rate
         self.max_thrust = controller.envelope.max_thrust
         self.reference = ReferenceModel(controller)
         self.climb = DifferenceFilter(controller.finite_difference.corner)
         self.reset()
-
-    @property
-    def hover_thrust(self) -> float:
-        """Thrust fraction that holds m·g (rates output); settable, as the HGO's."""
-        return self.stage.hover_thrust
-
-    @hover_thrust.setter
-    def hover_thrust(self, value: float) -> None:
-        self.stage.hover_thrust = value
 
     def prepare(self, dt: float) -> None:
         """Discretize the reference model for period ``dt`` (s) now."""

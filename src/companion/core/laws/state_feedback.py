@@ -15,10 +15,10 @@ from companion.config import ControllerConfig, VehicleConfig
 from companion.core.angles import wrap_pi
 from companion.core.design import build_design
 from companion.core.observer import bound_estimate
-from companion.core.output_stage import ControlOutput, OutputStage
+from companion.core.output_stage import ControlOutput, OutputStage, StageOutputs
 
 
-class StateFeedbackLaw:
+class StateFeedbackLaw(StageOutputs):
     """K_x·x + K_r·r with the HGO's gains, on a state x = [φ φ̇ θ θ̇ ψ ψ̇ z ż] given by a subclass.
 
     Parameters
@@ -41,20 +41,10 @@ class StateFeedbackLaw:
         self.output = controller.output
         self.bounds = controller.estimate_bounds
         self.stage = OutputStage(vehicle, controller)
-        self.saturation_names = self.stage.saturation_names
         self._K = [[(float(k), j) for j, k in enumerate(row) if k != 0.0] for row in self.design.K_x]
         self._Kr = [[(float(k), j) for j, k in enumerate(row) if k != 0.0] for row in self.design.K_r]
         # latest measurement per channel [φ, θ, ψ (continuous), z] (None before the first)
         self.latest: list[float | None] = [None, None, None, None]
-
-    @property
-    def hover_thrust(self) -> float:
-        """Thrust fraction that holds m·g (rates output); settable, as the HGO's."""
-        return self.stage.hover_thrust
-
-    @hover_thrust.setter
-    def hover_thrust(self, value: float) -> None:
-        self.stage.hover_thrust = value
 
     def prepare(self, dt: float) -> None:
         """Nothing to discretize ahead: the laws' filters are closed-form."""
