@@ -79,6 +79,24 @@ def test_heartbeat_is_an_onboard_controller(pair):
     assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 191)
 
 
+def test_a_setpoint_whose_check_fails_just_before_the_write_is_not_sent(pair):
+    """The freshness check runs between encoding and the socket write: raising there sends nothing
+    (and leaves the sequence number alone); passing, the frame goes out as pymavlink's send would."""
+    link, vehicle, _ = pair
+    pump(link, lambda got: any(m.get_type() == "HEARTBEAT" for m in got))
+
+    def stale() -> None:
+        raise RuntimeError("stopped since the read")
+
+    seq = link.conn.mav.seq
+    with pytest.raises(RuntimeError):
+        link.send_rates(1000, (0.1, 0.0, 0.0), 0.4, before_write=stale)
+    assert link.conn.mav.seq == seq and vehicle.recv("SET_ATTITUDE_TARGET", timeout=0.3) is None
+    link.send_rates(1004, (0.2, 0.0, 0.0), 0.4, before_write=lambda: None)
+    got = vehicle.recv("SET_ATTITUDE_TARGET")
+    assert got.time_boot_ms == 1004 and got.get_seq() == seq and link.conn.mav.seq == (seq + 1) % 256
+
+
 def test_unanswered_command_is_retried_with_confirmation_then_times_out(pair):
     link, vehicle, _ = pair
     pump(link, lambda got: got)

@@ -440,9 +440,6 @@ class Flight:
         seq = self.seq
         assert seq is not None
         out = self._control(t, dt, now)
-        # A process stopped (SIGSTOP) or descheduled between reading and sending sends nothing computed
-        # from what it read before (DESIGN §7): the link-loss check again, on the clock of the send.
-        check_link_alive(self.link.last_rx, self.clock(), self.s.link_loss_timeout)
         self._send(out, t, tick_ms)
         # On the vehicle clock the log ends at touchdown: the disarm is seen in a wall-clock heartbeat,
         # and rows up to it would make two lockstep runs differ.
@@ -578,20 +575,27 @@ class Flight:
         if tick_ms is None and self.setpoint_ms is not None:
             tick_ms = self.setpoint_ms
         v = out.values
+        fresh = self._still_fresh
         if out.kind == "rates":
             ms = tick_ms if tick_ms is not None else round(t * 1000)
 
             def answer() -> None:
-                link.send_rates(ms, (v[0], v[1], v[2]), v[3])
+                link.send_rates(ms, (v[0], v[1], v[2]), v[3], fresh)
         else:
             usec = tick_ms * 1000 if tick_ms is not None else round(t * 1e6)  # µs
             armed = out.armed_flag
             lockstep = self.vehicle_clock
 
             def answer() -> None:
-                link.send_motors(usec, v, armed, lockstep)
+                link.send_motors(usec, v, armed, lockstep, fresh)
         answer()
         self.last_answer = answer
+
+    def _still_fresh(self) -> None:
+        """Exit 3 (nothing sent) when the link went quiet since this step read it: the process was
+        stopped (SIGSTOP) or descheduled between reading and sending, and a setpoint computed from
+        before must not go out after it resumes (DESIGN §7). Checked just before the socket write."""
+        check_link_alive(self.link.last_rx, self.clock(), self.s.link_loss_timeout)
 
     def resend_answer(self) -> None:
         """Send the last answer again (a lockstep simulator resent its tick)."""

@@ -500,12 +500,27 @@ class MavLink:
                 self.on_event(event)
 
     # ------------------------------------------------------------------ send
-    def send(self, msg: Any) -> None:
-        """Encode (and sign) one message and send it; errors of a dead socket are ignored."""
+    def send(self, msg: Any, before_write: Callable[[], None] | None = None) -> None:
+        """Encode (and sign) one message and send it; errors of a dead socket are ignored.
+
+        ``before_write`` runs after the frame is encoded and just before the socket write, and may raise
+        to send nothing: a setpoint's freshness is checked there, as late as the process can check it
+        (a SIGSTOP between a check and the write would send it from old data after SIGCONT).
+        """
         if self.conn is None:
             return
+        mav = self.conn.mav
         try:
-            self.conn.mav.send(msg)
+            if before_write is None:
+                mav.send(msg)
+            else:
+                # pymavlink's MAVLink.send, with the check between its encoding and its write
+                buf = msg.pack(mav)
+                before_write()
+                mav.file.write(buf)
+                mav.seq = (mav.seq + 1) % 256
+                mav.total_packets_sent += 1
+                mav.total_bytes_sent += len(buf)
         except OSError:
             return
         self.counters.tx_messages += 1
@@ -620,15 +635,18 @@ class MavLink:
             self.ids.vehicle_system_id, self.ids.vehicle_component_id, name.encode("ascii"), float(value),
             int(param_type)))
 
-    def send_rates(self, time_boot_ms: int, rates: tuple[float, float, float], thrust: float) -> None:
+    def send_rates(self, time_boot_ms: int, rates: tuple[float, float, float], thrust: float,
+                   before_write: Callable[[], None] | None = None) -> None:
         """SET_ATTITUDE_TARGET, type_mask 128 (ignore attitude): body rates rad/s FRD, thrust 0..1."""
         self.send(self.conn.mav.set_attitude_target_encode(
             int(time_boot_ms) & 0xFFFFFFFF, self.ids.vehicle_system_id, self.ids.vehicle_component_id,
-            128, (1.0, 0.0, 0.0, 0.0), float(rates[0]), float(rates[1]), float(rates[2]), float(thrust)))
+            128, (1.0, 0.0, 0.0, 0.0), float(rates[0]), float(rates[1]), float(rates[2]), float(thrust)),
+            before_write)
 
-    def send_motors(self, time_usec: int, motors: tuple[float, ...], armed: bool, lockstep: bool) -> None:
+    def send_motors(self, time_usec: int, motors: tuple[float, ...], armed: bool, lockstep: bool,
+                    before_write: Callable[[], None] | None = None) -> None:
         """HIL_ACTUATOR_CONTROLS: controls[0..3] = motors 0..1 in rotor order; flags bit 0 = lockstep."""
         controls = [float(m) for m in motors[:4]] + [0.0] * 12
         mode = (mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) if armed else 0
         self.send(self.conn.mav.hil_actuator_controls_encode(int(time_usec), controls, mode,
-                                                               1 if lockstep else 0))
+                                                               1 if lockstep else 0), before_write)
