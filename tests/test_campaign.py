@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import os
 import shutil
-import signal
 import socket
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -16,6 +16,9 @@ pytest.importorskip("dask.distributed", reason="the campaign extra (the test ext
 
 from companion.evaluation.campaign_spec import default_spec_path, draw, load_spec
 from companion.evaluation.campaign_store import finished_batches, read_rows
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+from flight_pair import fly_pair  # the simulator, the companion to its exit, the simulator stopped
 
 SHORT_YAML = """duration: 6.0
 segments:
@@ -103,17 +106,7 @@ def test_replay_in_process_and_over_mavlink_then_plot(campaign, tmp_path):
     port = str(free_udp_port())
     sim_cmd = [sys.executable, "-m", "sim_bridge.cli", *(a.replace("14540", port) for a in sim_cmd[1:])]
     run_cmd = [sys.executable, "-m", "companion.cli", *(a.replace("14540", port) for a in run_cmd[1:]), "--quiet"]
-    sim = subprocess.Popen(sim_cmd, env=ENV, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        flown = subprocess.run(run_cmd, env=ENV, capture_output=True, text=True, timeout=GUARD)
-    finally:
-        if sim.poll() is None:
-            sim.send_signal(signal.SIGINT)
-        try:
-            sim.communicate(timeout=30)
-        except subprocess.TimeoutExpired:
-            sim.kill()
-            sim.communicate()
+    flown, _sim_err, _wall = fly_pair(sim_cmd, run_cmd, GUARD)
     assert flown.returncode == 0, flown.stderr
     check = companion("campaign", "--out", str(out), "--replay", "2", "--mavlink-logs", str(folder / "flight.csv"),
                       str(folder / "truth.csv"))
