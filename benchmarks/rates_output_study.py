@@ -39,7 +39,8 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from companion.config import ConfigError, load_config, parse_override_items
-from inprocess_flight import fly, identification_flight, log_figures, truth_figures
+from companion.log_metrics import judge_flight
+from inprocess_flight import fly, identification_flight, judged_figures, truth_figures
 
 AXES = ("roll", "pitch", "yaw")
 M = "controller.rate_loop_model."
@@ -110,8 +111,10 @@ OPTIONS = {
 }
 
 
-def yaw_parts(flight: dict[str, Any], controller: Any) -> tuple[float, float]:
+def yaw_parts(flight: dict[str, Any], series: dict[str, Any]) -> tuple[float, float]:
     """The log's yaw figure in two parts, deg: over the yaw doublet alone, and the takeoff's heading step.
+
+    ``series`` is the judge's (:func:`companion.log_metrics.judge_flight` of ``flight``).
 
     Returns
     -------
@@ -124,9 +127,7 @@ def yaw_parts(flight: dict[str, Any], controller: Any) -> tuple[float, float]:
     """
     import numpy as np
 
-    from companion.log_metrics import judge_flight
-
-    s = judge_flight(flight, controller).series
+    s = series
     rows = np.array([p == "scenario" for p in flight["phase"]], dtype=bool)
     cmd = np.asarray(flight["cmd_yaw"], dtype=float)[rows]
     rp = np.column_stack([np.asarray(flight[f"cmd_{c}"], dtype=float)[rows] for c in ("roll", "pitch")])
@@ -154,8 +155,9 @@ def row(label: str, sim_file: str | None, sim_o: dict[str, Any], comp_o: dict[st
             lines.append(f"| {name} | {type(exc).__name__}: {exc} |")
             continue
         t = truth_figures(f, comp)
-        lg = log_figures(f.flight, comp.controller)
-        doublet, step = yaw_parts(f.flight, comp.controller)
+        judged = judge_flight(f.flight, comp.controller)   # once: the figures and the yaw's two parts
+        lg = judged_figures(judged)
+        doublet, step = yaw_parts(f.flight, judged.series)
         lines.append(f"| {name} | {t['roll']:.3f} | {t['pitch']:.3f} | {t['yaw']:.3f} | {t['z']:.3f} | "
                      f"{lg['roll']:.3f} | {lg['pitch']:.3f} | {lg['yaw']:.3f} | {lg['z']:.3f} | "
                      f"{lg['yaw_hold']:.3f} | {doublet:.3f} | {step:.3f} |")

@@ -221,7 +221,11 @@ def log_figures(flight: dict[str, Sequence[Any]], controller_config: Any) -> dic
     """
     from companion.log_metrics import judge_flight
 
-    f = judge_flight(flight, controller_config)
+    return judged_figures(judge_flight(flight, controller_config))
+
+
+def judged_figures(f: Any) -> dict[str, float]:
+    """:func:`log_figures` of a flight already judged (a :class:`companion.log_metrics.LogFigures`)."""
     out = {ch: math.degrees(f.max_deviation[ch]) for ch in ANGLES}
     out["z"] = f.max_deviation["z"]
     out["yaw_hold"] = math.degrees(f.yaw_wander)

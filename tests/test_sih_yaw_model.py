@@ -17,13 +17,14 @@ from pathlib import Path
 import pytest
 
 from companion.config import load_config
+from companion.log_metrics import judge_flight
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT / "tests"))
 
 import rates_output_study as study  # noqa: E402
-from inprocess_flight import fly, log_figures  # noqa: E402
+from inprocess_flight import fly, judged_figures  # noqa: E402
 
 SIH = ROOT / "src" / "companion" / "data" / "sih_vehicle.yaml"
 
@@ -32,8 +33,9 @@ def _fly(yaw_gain: float) -> tuple[dict[str, float], float, float]:
     sim = load_config(SIH)
     comp = load_config(None, overrides=study.companion_model((21.0, 21.0, yaw_gain), (0.04, 0.04, 0.12)))
     f = fly(sim, comp)
-    doublet, step = study.yaw_parts(f.flight, comp.controller)
-    return log_figures(f.flight, comp.controller), doublet, step
+    judged = judge_flight(f.flight, comp.controller)
+    doublet, step = study.yaw_parts(f.flight, judged.series)
+    return judged_figures(judged), doublet, step
 
 
 @pytest.fixture(scope="module")
