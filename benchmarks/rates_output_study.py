@@ -10,7 +10,8 @@ the runtime's sequence in lockstep, float32 on the wire) and prints a Markdown t
   gain −30 %) for the formula flown before, the paper's law with the Smith form, and the default;
 - ``model``: the companion's rate-loop model wrong (gain ×0.7, ×1.3, delay ×0, ×2);
 - ``takeoff-floor``: how far behind the reference the 2 m takeoff step falls with full thrust from the
-  arming instant, the least deviation any controller can have there;
+  arming instant (the rotors at rest), the least deviation any controller can have there, and the same
+  after a 1 s spool-up at 80 % of the hover thrust (``controller.spoolup``);
 - ``default``: one row, the default (with ``--set``'s companion keys);
 - ``yaw-gain``: the default with the companion's yaw model gain scaled (×1, 0.8, 0.7, 0.625, 0.55), the
   yaw held while roll and pitch fly against the yaw doublet.
@@ -67,6 +68,13 @@ def companion_model(gain, delay) -> dict[str, Any]:
         o[M + f"gain.{axis}"] = k
         o[M + f"delay.{axis}"] = tau
     return o
+
+
+#: The companion for PX4 SIH's quadrotor (sih_vehicle.yaml; docs/usage.md): the rate-loop model 21 / 21 /
+#: 2.0 1/s, 40 / 40 / 120 ms (docs/design.md, "The calibrated PX4") and a 1 s spool-up at 80 % of the
+#: hover thrust.
+SIH_COMPANION: dict[str, Any] = {**companion_model((21.0, 21.0, 2.0), (0.04, 0.04, 0.12)),
+                                 "controller.spoolup.duration": 1.0, "controller.spoolup.thrust": 0.8}
 
 
 def sim_config(sim_file: str | None, sim_o: dict[str, Any]):
@@ -164,8 +172,13 @@ def row(label: str, sim_file: str | None, sim_o: dict[str, Any], comp_o: dict[st
     return "\n".join(lines)
 
 
-def takeoff_floor(sim) -> float:
-    """Largest (reference − altitude) over the first 0.8 s of the takeoff step with full thrust from arming, m."""
+def takeoff_floor(sim, spoolup: tuple[float, float] = (0.0, 0.0)) -> float:
+    """Largest (reference − altitude) over the first 0.8 s of the 2 m takeoff step with full thrust, m.
+
+    ``spoolup``: (s, fraction of the vehicle's hover thrust) held after arming before the step, the
+    rotors turning and the vehicle on the ground (``controller.spoolup``); (0, 0): full thrust from the
+    arming instant, the rotors at rest.
+    """
     import numpy as np
 
     from companion.core.reference import ReferenceModel
@@ -176,6 +189,11 @@ def takeoff_floor(sim) -> float:
     s.rate_setpoint((0.0, 0.0, 0.0), 0.0)
     s.command(176, [1, 6, 0, 0, 0, 0, 0])
     s.command(400, [1, 0, 0, 0, 0, 0, 0])
+    duration, fraction = spoolup
+    for _ in range(round(duration / 0.004)):
+        s.sample_tick()
+        s.rate_setpoint((0.0, 0.0, 0.0), fraction * s.hover_thrust)
+        s.advance_period()
     ref = ReferenceModel(load_config(None).controller)
     ref.reset(np.zeros(8))
     worst = 0.0
@@ -245,7 +263,9 @@ def main(argv: list[str] | None = None) -> int:
         args.model += ", " + " ".join(args.overrides)
     where = sim_file or args.personality
     if args.study == "takeoff-floor":
-        print(f"takeoff floor against {where}: {takeoff_floor(sim_config(sim_file, sim_o)):.4f} m")
+        sim = sim_config(sim_file, sim_o)
+        print(f"takeoff floor against {where}: from rest {takeoff_floor(sim):.4f} m; after a 1 s spool-up at 80 % "
+              f"of the hover thrust {takeoff_floor(sim, (1.0, 0.8)):.4f} m")
         return 0
     print(f"{args.study} against {where}, companion model {args.model}; deg, m\n")
     print(HEADER)

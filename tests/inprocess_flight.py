@@ -4,8 +4,9 @@ Either output: rate setpoints (the setpoint columns logged) or motor commands.
 
 No sockets: :class:`sim_bridge.simulator.Simulator` takes the setpoints directly. The sequence follows
 the runtime's (DESIGN §3, runtime/flight.py): neutral setpoints for 0.5 s of preflight, OFFBOARD,
-arm, the scenario from the arming tick, the rate setpoint held on a tick without a fresh attitude;
-values cross "the wire" as float32. The hover thrust is the vehicle's (MPC_THR_HOVER). Flights end
+arm, the spool-up where configured (``controller.spoolup``), the scenario, the rate setpoint held on a
+tick without a fresh attitude; values cross "the wire" as float32. The hover thrust is the vehicle's
+(MPC_THR_HOVER). The log has the preflight's rows and the scenario's, as the runtime's; flights end
 with the scenario (no landing): the figures use scenario rows only.
 
 Two judges:
@@ -56,7 +57,8 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
         preview: bool | None = None, seed: int | None = None, rate_hz: float | None = None,
         on_step: Callable[[float, AttitudeController, Any], None] | None = None,
         rate_override: Callable[[float], Sequence[float | None]] | None = None,
-        hover_thrust: float | None = None, hold_without_attitude: bool = True) -> Flight:
+        hover_thrust: float | None = None, hold_without_attitude: bool = True,
+        log_preflight: bool = True) -> Flight:
     """Fly ``scenario`` (the bundled one by default) in process.
 
     Parameters
@@ -96,7 +98,9 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
     flight: dict[str, list[Any]] = {k: [] for k in names}
     truth: dict[str, list[Any]] = {}
     t_first: float | None = None
-    t0: float | None = None
+    t0: float | None = None       # the scenario's start
+    t_armed = 0.0
+    spool = comp.controller.spoolup
     yaw0 = z0 = 0.0
     yaw_cont: float | None = None
     last_att: tuple[float, float, float] | None = None
@@ -111,6 +115,20 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
             t_first = t
         dt = 1.0 / rate if t_prev is None else t - t_prev
         t_prev = t
+        # sequence (commands are applied while the tick's time is frozen, as in lockstep); as the
+        # runtime's, it moves before the tick's samples are taken: the heading and z at arming are the
+        # ones the last preflight row commands, so that only the altitude command changes at takeoff
+        if state == "preflight" and t - t_first >= PREFLIGHT:
+            sim.command(176, [1, 6, 0, 0, 0, 0, 0])
+            sim.command(400, [1, 0, 0, 0, 0, 0, 0])
+            state = "spoolup" if spool.duration > 0.0 else "scenario"
+            t_armed = t
+            yaw0 = last_att[2] if last_att else 0.0
+            z0 = last_z if last_z is not None else 0.0
+        if state == "spoolup" and t - t_armed >= spool.duration - 1e-9:
+            state = "scenario"
+        if state == "scenario" and t0 is None:
+            t0 = t
         att = tick.attitude
         att_fresh = att is not None
         if att is not None:
@@ -120,18 +138,14 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
         z = None
         if tick.position is not None and tick.send_local_position:
             z = last_z = f32(tick.position.z)
-        # sequence (commands are applied while the tick's time is frozen, as in lockstep)
-        if state == "preflight" and t - t_first >= PREFLIGHT:
-            sim.command(176, [1, 6, 0, 0, 0, 0, 0])
-            sim.command(400, [1, 0, 0, 0, 0, 0, 0])
-            state = "scenario"
-            t0 = t
-            yaw0 = last_att[2] if last_att else 0.0
-            z0 = last_z if last_z is not None else 0.0
         if state == "scenario" and t0 is not None and t - t0 >= scenario.duration - 1e-9:
             break
         active = state == "scenario"
-        if t0 is None:
+        ctrl.idle_thrust = spool.thrust if state == "spoolup" else 0.0
+        if state == "spoolup":
+            cmd = (0.0, 0.0, yaw0, z0)
+            ahead = None
+        elif t0 is None:
             cmd = (0.0, 0.0, yaw_cont or 0.0, last_z or 0.0)
             ahead = None
         else:
@@ -147,7 +161,7 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
             on_step(t, ctrl, out)
         motors = out.motors is not None
         if motors:  # the motors output: HIL_ACTUATOR_CONTROLS, never held open-loop
-            values = tuple(out.motors.tolist()) if active else (0.0, 0.0, 0.0, 0.0)
+            values = tuple(out.motors.tolist())   # zero, or the spool-up's, while not active
             sim.motor_setpoint(tuple(f32(v) for v in values))
             values = (math.nan,) * 4
         elif active:
@@ -156,13 +170,14 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
             if not att_fresh and hold_without_attitude:
                 values = last_sent
             last_sent = values
-        else:
-            values = (0.0, 0.0, 0.0, 0.0)
+        else:   # neutral: zero, or the spool-up's thrust
+            values = (0.0, 0.0, 0.0, float(out.thrust or 0.0))
         if not motors:
             sim.rate_setpoint(tuple(f32(v) for v in values[:3]), f32(values[3]))
-        if active:
-            row = (t, "scenario", *cmd, *(last_att or (math.nan,) * 3), last_z if last_z is not None else math.nan,
-                   *out.estimate.tolist(), *values, int(att_fresh), int(z is not None))
+        if state != "preflight" or log_preflight:
+            row = (t, state, *cmd, *(last_att or (math.nan,) * 3),
+                   last_z if last_z is not None else math.nan, *out.estimate.tolist(), *values, int(att_fresh),
+                   int(z is not None))
             for k, v in zip(names, row, strict=True):
                 flight[k].append(v)
             for k, v in tick.truth.items():
@@ -191,12 +206,13 @@ def identification_flight(sim_config: Config, companion_config: Config, *, seed:
         c, disturbance=dataclasses.replace(c.disturbance, rates="none")))
     f = fly(sim_config, safe, scenario=hover, seed=seed, preview=False,
             rate_override=lambda ts: doublet_rates(schedule, ts))
-    t = np.asarray(f.flight["t"], dtype=float)
+    rows = np.array([p == "scenario" for p in f.flight["phase"]], dtype=bool)
+    t = np.asarray(f.flight["t"], dtype=float)[rows]
     t = t - t[0]
-    fresh = np.asarray(f.flight["att_fresh"], dtype=bool)
-    angles = np.column_stack([np.where(fresh, np.asarray(f.flight[f"meas_{a}"], dtype=float), np.nan)
+    fresh = np.asarray(f.flight["att_fresh"], dtype=bool)[rows]
+    angles = np.column_stack([np.where(fresh, np.asarray(f.flight[f"meas_{a}"], dtype=float)[rows], np.nan)
                               for a in ANGLES])
-    sent = np.column_stack([np.asarray(f.flight[k], dtype=float) for k in ("rate_p", "rate_q", "rate_r")])
+    sent = np.column_stack([np.asarray(f.flight[k], dtype=float)[rows] for k in ("rate_p", "rate_q", "rate_r")])
     return f, schedule, fit_rate_loop(t, angles, sent, schedule, c)
 
 

@@ -484,6 +484,39 @@ def test_hover_thrust_is_measured_in_the_hover_when_asked(tmp_path):
     assert summary["hover_thrust"] == pytest.approx(0.372, abs=0.01)
 
 
+@pytest.mark.parametrize("output", ["rates", "motors"])
+def test_the_spoolup_spins_the_rotors_on_the_ground_before_the_takeoff(tmp_path, output):
+    """controller.spoolup: 1 s after arming at 80 % of the hover collective, no control, then the scenario."""
+    code, err, _, flight, tr = short_flight(tmp_path, output, "--duration", "3", *PATIENT_COMPANION,
+                                            "--set", "controller.spoolup={duration: 1.0, thrust: 0.8}",
+                                            sim_extra=PATIENT_SIM)
+    assert code == 0, err
+    phase = flight["phase"]
+    spool = [i for i, p in enumerate(phase) if p == "spoolup"]
+    scen = [i for i, p in enumerate(phase) if p == "scenario"]
+    assert spool and scen and phase[spool[0] - 1] == "preflight" and scen[0] == spool[-1] + 1
+    assert flight["t"][scen[0]] - flight["t"][spool[0]] == pytest.approx(1.0, abs=0.005)
+    last = spool[-1]
+    if output == "rates":
+        # the vehicle's MPC_THR_HOVER (0.372) × 0.8, no rate asked
+        assert flight["thrust"][last] == pytest.approx(0.8 * 0.372, abs=0.002)
+        assert [flight[k][last] for k in ("rate_p", "rate_q", "rate_r")] == [0.0, 0.0, 0.0]
+    else:
+        # equal rotors whose thrust is 0.8·m·g: Ω/Ω_max = sqrt(0.8) of the hover's
+        motors = [flight[f"motor{i}"][last] for i in range(1, 5)]
+        assert max(motors) - min(motors) < 1e-6 and motors[0] > 0.3
+    # on the ground with the rotors turning until the scenario's first row, then the takeoff
+    t_scen = flight["t"][scen[0]]
+    ground = [i for i, t in enumerate(tr["t"]) if flight["t"][spool[0]] + 0.5 <= t < t_scen]
+    assert ground and all(abs(tr["z"][i]) < 0.01 for i in ground)
+    assert all(tr["omega1"][i] > 100.0 for i in ground)
+    assert min(tr["z"]) < -0.5
+    # only the altitude command changes at the first scenario row (the judge's takeoff is z's step)
+    before, first = scen[0] - 1, scen[0]
+    assert [flight[f"cmd_{c}"][first] == flight[f"cmd_{c}"][before] for c in ("roll", "pitch", "yaw", "z")] == \
+        [True, True, True, False]
+
+
 @pytest.mark.parametrize("source", ["altitude", "global_position_int"])
 def test_other_altitude_sources_fly(tmp_path, source):
     # streams at the asked rate: the idealized PX4 (the calibrated one sends position at most every 8 ms)

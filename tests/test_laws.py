@@ -151,6 +151,28 @@ def test_inactive_law_is_neutral(paper_config, name):
     assert np.all(out.motors == 0.0)
 
 
+@pytest.mark.parametrize("output", ["motors", "rates"])
+@pytest.mark.parametrize("name", LAWS)
+def test_inactive_law_sends_the_spoolups_collective_and_no_torque(paper_config, name, output):
+    law = make(paper_config, name, output)
+    law.idle_thrust = 0.8
+    out = law.step(Measurement((0.2, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0)), (0.3, 0.0, 0.0, -2.0), DT, False)
+    weight = paper_config.vehicle.mass * paper_config.vehicle.gravity
+    assert out.u.tolist() == pytest.approx([0.8 * weight, 0.0, 0.0, 0.0])
+    if output == "rates":
+        assert out.thrust == pytest.approx(0.8 * law.hover_thrust)
+        assert np.all(out.rates == 0.0)
+    else:
+        v = paper_config.vehicle
+        # equal rotors whose thrust adds up to 0.8·m·g
+        omega = out.motors * v.omega_max
+        assert np.ptp(out.motors) < 1e-12
+        assert float(np.sum(v.thrust_coefficient * omega ** 2)) == pytest.approx(0.8 * weight)
+    law.idle_thrust = 0.0
+    out = law.step(Measurement((0.2, 0.0, 0.0), 0.0, (0.0, 0.0, 0.0)), (0.3, 0.0, 0.0, -2.0), DT, False)
+    assert out.u.tolist() == [0.0] * 4
+
+
 def test_true_rates_feeds_the_true_rates_to_k_x(paper_config):
     law = make(paper_config, "true_rates", rates=(1.0, 0.0, 0.0, 0.0))
     out = hover(law, steps=1)

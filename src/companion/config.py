@@ -493,6 +493,16 @@ class FiniteDifferenceConfig:
 
 
 @dataclass(frozen=True)
+class SpoolUpConfig:
+    """The spool-up between arming and the first airborne phase (PX4's COM_SPOOLUP_TIME, ArduPilot's
+    spool-up): the rotors brought open loop to a thrust that leaves the vehicle on the ground, so that
+    the takeoff starts from spinning rotors instead of from rest through the motor lag."""
+
+    duration: float = _num(ge=0.0, le=10.0, default=0.0)   # s; 0: the first phase starts at arming
+    thrust: float = _num(gt=0.0, lt=1.0, default=0.8)      # fraction of the hover collective (m·g)
+
+
+@dataclass(frozen=True)
 class LinkConfig:
     """MAVLink ids and timeouts of the companion's link."""
 
@@ -534,6 +544,8 @@ class ControllerConfig:
     link: LinkConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     # parameters of the finite_difference law (optional: the default when the key is left out)
     finite_difference: FiniteDifferenceConfig = FiniteDifferenceConfig()  # the loader fills in a missing key
+    # the spool-up after arming (optional: none when the key is left out)
+    spoolup: SpoolUpConfig = SpoolUpConfig()
 
 
 # --------------------------------------------------------------------------- sim

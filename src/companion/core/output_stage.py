@@ -90,6 +90,16 @@ class StageOutputs:
         self.stage.hover_thrust = value
 
     @property
+    def idle_thrust(self) -> float:
+        """Fraction of the hover collective (m·g) sent while not active: 0 stops the rotors; the
+        runtime's spool-up raises it between arming and the first airborne phase."""
+        return self.stage.idle_thrust
+
+    @idle_thrust.setter
+    def idle_thrust(self, value: float) -> None:
+        self.stage.idle_thrust = value
+
+    @property
     def saturation_names(self) -> tuple[str, str, str, str]:
         """Names of the output's four saturation flags."""
         return self.stage.saturation_names  # type: ignore[return-value]
@@ -135,6 +145,7 @@ class OutputStage:
             rate_output = RateOutput(vehicle, dataclasses.replace(controller, rate_loop_model=lag_only))
         self.rate_output = rate_output
         self.hover_thrust = controller.hover_thrust
+        self.idle_thrust = 0.0
         self.last_delayed: list | None = None
         self.saturation_names = MOTOR_SATURATION_NAMES if self.output == "motors" else RATE_SATURATION_NAMES
 
@@ -144,14 +155,27 @@ class OutputStage:
             self.reaction.reset()
 
     def neutral(self, dt: float, estimate: Sequence[float]) -> ControlOutput:
-        """Zero motors, or zero rates and thrust: what is sent while disarmed or not yet estimating."""
-        if self.reaction is not None:
-            self.reaction.advance((0.0, 0.0, 0.0, 0.0), dt)  # the motors are stopped
+        """What is sent while disarmed, on the ground or not yet estimating: no torque, and the collective
+        ``idle_thrust``·m·g (zero motors or zero thrust by default; the spool-up's thrust while spooling).
+        """
         motors = self.output == "motors"
-        return ControlOutput(u=np.zeros(4), motors=np.zeros(4) if motors else None,
-                             rates=None if motors else np.zeros(3), thrust=None if motors else 0.0,
+        u = np.zeros(4)
+        motor_cmd = np.zeros(4) if motors else None
+        thrust = None if motors else 0.0
+        if self.idle_thrust > 0.0:
+            u[0] = self.idle_thrust * self.weight
+            if motors:
+                mix = self.mixer.allocate((float(u[0]), 0.0, 0.0, 0.0))
+                motor_cmd = np.array(self.mixer.motor_commands(mix.omega_squared))
+            else:
+                thrust = self.idle_thrust * self.hover_thrust
+        if self.reaction is not None:
+            # the rotors as commanded (stopped, or at the spool-up's speed)
+            speeds = (0.0,) * 4 if motor_cmd is None else tuple(float(v) * self.mixer.omega_max for v in motor_cmd)
+            self.reaction.advance(speeds, dt)
+        return ControlOutput(u=u, motors=motor_cmd, rates=None if motors else np.zeros(3), thrust=thrust,
                              saturated=(False,) * 4, saturation_names=self.saturation_names,  # type: ignore[arg-type]
-                             estimate=np.array(estimate, dtype=float), demand=np.zeros(4))
+                             estimate=np.array(estimate, dtype=float), demand=u.copy())
 
     def collective(self, du1: float, roll: float, pitch: float) -> tuple[float, float]:
         """U1 (N) for a collective δU1 about hover trim, with the tilt compensation when configured.

@@ -40,7 +40,7 @@ from companion.runtime.link import MavLink
 from companion.runtime.loop import LoopStats, TickSource
 from companion.runtime.measurements import MeasurementTracker
 from companion.runtime.outcome import FlightAbort, FlightResult, RunSettings
-from companion.runtime.phases import FlightPhase, ScenarioPhase
+from companion.runtime.phases import FlightPhase, ScenarioPhase, SpoolUpPhase
 from companion.runtime.safety import (
     SampleRateWatch,
     check_attitude_fresh,
@@ -135,7 +135,10 @@ class Flight:
         self.printer = printer
         self.say = (lambda _msg: None) if settings.quiet else printer
         self.clock = clock
-        phases = [*(before_scenario or [])]
+        spool = cfg.controller.spoolup
+        #: the spool-up after arming (controller.spoolup), when configured
+        self.spoolup = SpoolUpPhase(spool.duration, spool.thrust) if spool.duration > 0.0 else None
+        phases: list[FlightPhase] = [*([self.spoolup] if self.spoolup is not None else []), *(before_scenario or [])]
         #: the in-flight identification of the rate loop (issue 7), when one is flown before the scenario
         self.identify: IdentifyPhase | None = next((p for p in phases if isinstance(p, IdentifyPhase)), None)
         if self.identify is not None:
@@ -478,7 +481,10 @@ class Flight:
         measurement, att_fresh, z_fresh = meas.take(self.tel, t, now, self.stats)
         flying = seq.flying
         airborne_est = seq.state == LANDING and self.tel.armed and not self.tel.landed
-        active = flying or airborne_est
+        # the spool-up flies no law: the rotors at its thrust, the observer held at the measurement
+        spooling = seq.state == AIRBORNE and seq.phase is self.spoolup
+        self.ctrl.idle_thrust = self.spoolup.thrust if spooling else 0.0
+        active = (flying and not spooling) or airborne_est
         cmd = seq.command(t, (0.0, 0.0, meas.yaw_cont or 0.0, meas.last_z or 0.0))
         if flying:
             check_envelope(cmd, meas.last_att, self.envelope)
@@ -489,7 +495,7 @@ class Flight:
             kwargs["command_ahead"] = tuple(seq.command(t + h, cmd)[i] for i, h in enumerate(horizons))
         # rates output: stale attitude holds the last setpoint (DESIGN §7); a period or three without a
         # sample (a PX4 delivering 207 of 250 Hz) is flown on the observer's prediction instead
-        hold = (flying and self.s.output == "rates" and not att_fresh and seq.state == AIRBORNE
+        hold = (flying and self.s.output == "rates" and not att_fresh and seq.state == AIRBORNE and not spooling
                 and meas.attitude_stale_for(t, now) > HOLD_AFTER_PERIODS * self.period + 1e-9)
         phase_now = seq.phase if seq.state == AIRBORNE else None
         override = None

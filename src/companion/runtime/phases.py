@@ -1,10 +1,10 @@
 """What the vehicle flies between arming and the land request: a list of phases, the scenario last.
 
 A phase commands [roll, pitch, yaw, z] (rad, rad, rad, m NED down) at loop time t and says when it is
-finished. The sequence flies ``before_scenario`` phases first (the slot for issue 7's in-flight
-identification of the rate loop), then the scenario. Every phase is given the heading and z at
-arming (the ground), so that the scenario's altitudes are above the ground and its yaw relative to
-the takeoff heading however long the phases before it flew.
+finished. The sequence flies the spool-up first where configured, then the ``before_scenario``
+phases (the slot for issue 7's in-flight identification of the rate loop), then the scenario. Every
+phase is given the heading and z at arming (the ground), so that the scenario's altitudes are above
+the ground and its yaw relative to the takeoff heading however long the phases before it flew.
 """
 
 from __future__ import annotations
@@ -54,6 +54,34 @@ class ScenarioPhase:
     def command(self, t: float) -> tuple[float, float, float, float]:
         assert self.t0 is not None
         return self.scenario.command_at(t - self.t0, self.yaw0, self.z0)
+
+    def finished(self, t: float) -> bool:
+        return self.t0 is not None and t - self.t0 >= self.duration - 1e-9
+
+
+class SpoolUpPhase:
+    """The spool-up (``controller.spoolup``): no control, the rotors brought to ``thrust``·m·g for
+    ``duration`` s, which leaves the vehicle on the ground; the commands are the heading and z at
+    arming. As PX4's COM_SPOOLUP_TIME and ArduPilot's spool-up: the takeoff step after it starts from
+    spinning rotors, not through the motor lag from rest."""
+
+    name = "spoolup"
+
+    def __init__(self, duration: float, thrust: float) -> None:
+        self.duration = duration
+        self.thrust = thrust
+        self.t0: float | None = None
+        self.yaw0 = 0.0
+        self.z0 = 0.0
+
+    def title(self) -> str:
+        return f"spool-up ({self.duration:g} s at {self.thrust:.0%} of the hover thrust)"
+
+    def start(self, t: float, yaw0: float, z0: float) -> None:
+        self.t0, self.yaw0, self.z0 = t, yaw0, z0
+
+    def command(self, t: float) -> tuple[float, float, float, float]:
+        return (0.0, 0.0, self.yaw0, self.z0)
 
     def finished(self, t: float) -> bool:
         return self.t0 is not None and t - self.t0 >= self.duration - 1e-9

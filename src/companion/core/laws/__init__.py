@@ -41,6 +41,7 @@ class ControlLaw(Protocol):
 
     saturation_names: tuple[str, str, str, str]
     hover_thrust: float
+    idle_thrust: float
 
     def step(self, meas: Measurement, command: Sequence[float], dt: float, active: bool) -> ControlOutput:
         """One control period: fresh samples, command [φ θ ψ z], period (s), active → the output."""

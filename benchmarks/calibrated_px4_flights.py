@@ -1,0 +1,105 @@
+"""Issue 11's table over real sockets: the rates output on the calibrated PX4, each option, each condition.
+
+``sim-bridge --config sih_vehicle.yaml --lockstep`` (PX4 v1.16's rate controller on SIH's quadrotor,
+ATTITUDE = EKF2's estimate) and ``companion run --output rates --clock vehicle`` as two processes over
+UDP on loopback, the bundled scenario, default noise; the companion set for the airframe
+(``rates_output_study.SIH_COMPANION``: rate-loop model 21 / 21 / 2.0 1/s, 40 / 40 / 120 ms, 1 s
+spool-up). Each flight is judged from its flight log alone (:mod:`companion.log_metrics`, as issue 11
+judges the real PX4) against the issue's bounds: roll and pitch 0.8°, yaw 1.0°, takeoff 0.1 m, yaw held
+1°; twice those under DESIGN §6's mismatch conditions (the simulator changed, the companion not).
+
+Options: the default (extended HGO), the paper's law alone (no disturbance rejection), the integral
+action. Run: ``python benchmarks/calibrated_px4_flights.py [--seed N ...] [--only-nominal]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import socket
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from companion.config import load_config
+from companion.log_metrics import LogFigures, judge_flight
+from companion.runtime.flight_log import read_csv
+from flight_pair import fly_pair
+from rates_output_study import SIH_COMPANION, D, conditions
+
+SIH = Path(__file__).resolve().parents[1] / "src" / "companion" / "data" / "sih_vehicle.yaml"
+OPTIONS: dict[str, dict[str, Any]] = {"default": {}, "paper's law": {D + "rates": "none"},
+                                      "integral": {D + "rates": "integral"}}
+#: issue 11: roll, pitch, yaw (deg), takeoff (m), yaw held (deg)
+BOUNDS = {"roll": 0.8, "pitch": 0.8, "yaw": 1.0, "z": 0.1, "yaw_hold": 1.0}
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def sets(values: dict[str, Any]) -> list[str]:
+    return [a for k, v in values.items() for a in ("--set", f"{k}={v}")]
+
+
+def fly(directory: Path, name: str, seed: int, sim_o: dict[str, Any], comp_o: dict[str, Any]) -> tuple[int, Path]:
+    port = free_udp_port()
+    log = directory / f"{name}.csv"
+    sim_cmd = [sys.executable, "-m", "sim_bridge.cli", "--config", str(SIH), "--lockstep", "--seed", str(seed),
+               "--mavlink", f"udpout:127.0.0.1:{port}", *sets(sim_o)]
+    # a patient wall-clock link guard: a busy machine stalling a process cannot end a lockstep flight
+    comp_cmd = [sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}", "--arm",
+                "--output", "rates", "--clock", "vehicle", "--log", str(log), "--quiet",
+                "--set", "controller.link.link_loss_timeout=5.0", *sets({**SIH_COMPANION, **comp_o})]
+    comp, _, _ = fly_pair(sim_cmd, comp_cmd, 600.0)
+    if comp.returncode != 0:
+        print(f"[{name}] companion exited {comp.returncode}: {comp.stderr.strip().splitlines()[-1:]}",
+              file=sys.stderr)
+    return comp.returncode, log
+
+
+def figures(f: LogFigures) -> dict[str, float]:
+    return {"roll": math.degrees(f.max_deviation["roll"]), "pitch": math.degrees(f.max_deviation["pitch"]),
+            "yaw": math.degrees(f.max_deviation["yaw"]), "z": f.max_deviation["z"],
+            "yaw_hold": math.degrees(f.yaw_wander), "yaw_whole": math.degrees(f.max_deviation_whole["yaw"])}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seed", type=int, nargs="+", default=[0], help="simulator seeds (default 0)")
+    ap.add_argument("--only-nominal", action="store_true", help="fly the nominal condition only")
+    ap.add_argument("--keep", default=None, help="directory to keep the flight logs in")
+    args = ap.parse_args(argv)
+    directory = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="calibrated_px4_"))
+    directory.mkdir(parents=True, exist_ok=True)
+    controller = load_config(None).controller
+    conds = conditions(str(SIH), {})
+    if args.only_nominal:
+        conds = {"nominal": conds["nominal"]}
+    print("| condition | option | seed | exit | roll ° | pitch ° | yaw ° | takeoff m | yaw held ° | "
+          "yaw, whole scenario ° | within the bounds |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    failed = 0
+    for cname, sim_o in conds.items():
+        factor = 1.0 if cname == "nominal" else 2.0
+        for oname, comp_o in OPTIONS.items():
+            for seed in args.seed:
+                name = f"{cname}_{oname}_{seed}".replace(" ", "_").replace("'", "").replace(",", "")
+                code, log = fly(directory, name, seed, sim_o, comp_o)
+                v = figures(judge_flight(read_csv(log), controller))
+                over = [k for k, b in BOUNDS.items() if not v[k] <= factor * b]
+                verdict = "yes" if code == 0 and not over else f"no ({', '.join(over) or f'exit {code}'})"
+                failed += int(oname == "default" and verdict != "yes")
+                print(f"| {cname} | {oname} | {seed} | {code} | {v['roll']:.3f} | {v['pitch']:.3f} | {v['yaw']:.3f} | "
+                      f"{v['z']:.3f} | {v['yaw_hold']:.3f} | {v['yaw_whole']:.3f} | {verdict} |", flush=True)
+    print(f"\nbounds ×1 nominal, ×2 under a mismatch condition; logs in {directory}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
