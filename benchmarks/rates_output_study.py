@@ -71,10 +71,11 @@ def companion_model(gain, delay) -> dict[str, Any]:
 
 
 #: The companion for PX4 SIH's quadrotor (sih_vehicle.yaml; docs/usage.md): the rate-loop model 21 / 21 /
-#: 2.0 1/s, 40 / 40 / 120 ms (docs/design.md, "The calibrated PX4") and a 1 s spool-up at 80 % of the
-#: hover thrust.
+#: 2.0 1/s, 40 / 40 / 120 ms (docs/design.md, "The calibrated PX4"), a 1 s spool-up at 80 % of the
+#: hover thrust, and the observer's ε scaled for angles noisier than the 0.001 rad it was designed for.
 SIH_COMPANION: dict[str, Any] = {**companion_model((21.0, 21.0, 2.0), (0.04, 0.04, 0.12)),
-                                 "controller.spoolup.duration": 1.0, "controller.spoolup.thrust": 0.8}
+                                 "controller.spoolup.duration": 1.0, "controller.spoolup.thrust": 0.8,
+                                 "controller.observer.design_noise": 0.001}
 
 
 def sim_config(sim_file: str | None, sim_o: dict[str, Any]):

@@ -4,7 +4,8 @@ Either output: rate setpoints (the setpoint columns logged) or motor commands.
 
 No sockets: :class:`sim_bridge.simulator.Simulator` takes the setpoints directly. The sequence follows
 the runtime's (DESIGN §3, runtime/flight.py): neutral setpoints for 0.5 s of preflight, OFFBOARD,
-arm, the spool-up where configured (``controller.spoolup``), the scenario, the rate setpoint held on a
+arm (with the observer's ε for the preflight's angle noise, ``controller.observer.design_noise``), the
+spool-up where configured (``controller.spoolup``), the scenario, the rate setpoint held on a
 tick without a fresh attitude; values cross "the wire" as float32. The hover thrust is the vehicle's
 (MPC_THR_HOVER). The log has the preflight's rows and the scenario's, as the runtime's; flights end
 with the scenario (no landing): the figures use scenario rows only.
@@ -29,6 +30,7 @@ import numpy as np
 
 from companion.config import Config
 from companion.core.controller import AttitudeController, Measurement
+from companion.core.observer_noise import angle_noise, epsilon_for_noise
 from companion.metrics import compute_metrics
 from companion.scenario import Scenario, load_scenario
 from sim_bridge.simulator import MSG_ALTITUDE, MSG_ATTITUDE, MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED, Simulator
@@ -100,6 +102,7 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
     t_first: float | None = None
     t0: float | None = None       # the scenario's start
     t_armed = 0.0
+    ground: tuple[list[float], list[float]] = ([], [])   # the preflight's roll and pitch samples
     spool = comp.controller.spoolup
     yaw0 = z0 = 0.0
     yaw_cont: float | None = None
@@ -119,6 +122,15 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
         # runtime's, it moves before the tick's samples are taken: the heading and z at arming are the
         # ones the last preflight row commands, so that only the altitude command changes at takeoff
         if state == "preflight" and t - t_first >= PREFLIGHT:
+            # the runtime's end of streaming: the observer's ε for the angle noise measured meanwhile
+            o = comp.controller.observer
+            eps = epsilon_for_noise(o.epsilon, o.design_noise, angle_noise(*ground))
+            if eps != o.epsilon:
+                comp = dataclasses.replace(comp, controller=dataclasses.replace(
+                    comp.controller, observer=dataclasses.replace(o, epsilon=eps)))
+                hover = ctrl.hover_thrust
+                ctrl = AttitudeController(comp.vehicle, comp.controller)
+                ctrl.hover_thrust = hover
             sim.command(176, [1, 6, 0, 0, 0, 0, 0])
             sim.command(400, [1, 0, 0, 0, 0, 0, 0])
             state = "spoolup" if spool.duration > 0.0 else "scenario"
@@ -138,6 +150,9 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
         z = None
         if tick.position is not None and tick.send_local_position:
             z = last_z = f32(tick.position.z)
+        if state == "preflight" and last_att is not None and att_fresh:
+            ground[0].append(last_att[0])
+            ground[1].append(last_att[1])
         if state == "scenario" and t0 is not None and t - t0 >= scenario.duration - 1e-9:
             break
         active = state == "scenario"

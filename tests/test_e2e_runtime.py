@@ -517,6 +517,22 @@ def test_the_spoolup_spins_the_rotors_on_the_ground_before_the_takeoff(tmp_path,
         [True, True, True, False]
 
 
+@pytest.mark.parametrize("noise", [0.001, 0.005])
+def test_the_observer_flies_the_epsilon_for_the_angle_noise_measured_on_the_ground(tmp_path, noise):
+    """controller.observer.design_noise 0.001 rad: ε 0.05 where the angles are that noisy, ε·√5 at 5×."""
+    sim_noise = ("--set", f"sim.sensors.attitude.noise_std={noise}")
+    code, err, summary, _, _ = short_flight(tmp_path, "rates", "--duration", "2", *PATIENT_COMPANION,
+                                            "--set", "controller.observer.design_noise=0.001",
+                                            sim_extra=(*PATIENT_SIM, *sim_noise))
+    assert code == 0, err
+    observer = summary["observer"]
+    assert observer["attitude_noise"] == pytest.approx(noise, rel=0.25)
+    if noise <= 0.001 * 1.25:
+        assert observer["epsilon"] <= 0.05 * math.sqrt(1.25) + 1e-12
+    else:
+        assert observer["epsilon"] == pytest.approx(0.05 * math.sqrt(5.0), rel=0.15)
+
+
 @pytest.mark.parametrize("source", ["altitude", "global_position_int"])
 def test_other_altitude_sources_fly(tmp_path, source):
     # streams at the asked rate: the idealized PX4 (the calibrated one sends position at most every 8 ms)

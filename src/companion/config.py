@@ -383,6 +383,9 @@ class ObserverConfig:
     alpha1: float = _positive()
     alpha2: float = _positive()
     nominal_model: bool = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    # rad: the angle noise ε was chosen for; where the preflight measures noisier angles, ε·√(σ/this) is
+    # flown (companion.core.observer_noise). 0 (the default when the key is left out): ε as configured
+    design_noise: float = _nonnegative(0.0)
 
 
 @dataclass(frozen=True)

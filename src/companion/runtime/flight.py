@@ -17,6 +17,7 @@ leaving the control mode exits 4 at once; the envelope aborts to hold with 5.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import signal
 import time
@@ -30,6 +31,7 @@ import numpy as np
 from companion.config import Config
 from companion.core.angles import wrap_pi
 from companion.core.laws import ControlLaw, build_runtime_law, prepare_law
+from companion.core.observer_noise import angle_noise, epsilon_for_noise
 from companion.core.reference import ReferenceModel
 from companion.runtime import EXIT_INTERRUPTED, EXIT_LINK, EXIT_LOG, EXIT_OK
 from companion.runtime.autopilots import AutopilotDialect
@@ -147,6 +149,12 @@ class Flight:
         # a law given is built so by the caller
         self.ctrl = law if law is not None else build_runtime_law(
             doublet_config(cfg) if self.identify is not None else cfg)
+        #: roll and pitch of the samples streamed in the preflight (the ground noise for the observer's ε),
+        #: None once it is measured
+        self.ground_angles: tuple[list[float], list[float]] | None = ([], [])
+        #: the observer's ε flown and the angle noise measured on the ground (rad), for the summary
+        self.observer_noise: dict[str, float | None] = {"epsilon": cfg.controller.observer.epsilon,
+                                                        "attitude_noise": None}
         self.identification: dict[str, Any] | None = None   # the summary's, once the fit is in
         # the scenario is known ahead: the rates output's HGO law may take each axis's command one delay
         # ahead (the comparison laws take the command as it is)
@@ -241,7 +249,7 @@ class Flight:
         self.vehicle_clock = vehicle_clock
         self.meas.vehicle_clock = vehicle_clock
         self.seq = FlightSequence(self.session, dialect, self.s, self.phases, self.meas, self.note,
-                                  on_streaming_done=self._check_rates)
+                                  on_streaming_done=self._streaming_done)
 
     def _wait_for_fit(self, done: Callable[[], bool]) -> None:
         """Vehicle clock: wait (pumping the link) for the identification's fit before this tick is answered."""
@@ -386,6 +394,39 @@ class Flight:
         # mid-flight, ATTITUDE is watched against what the vehicle delivers (DESIGN §7's 80 % rule)
         self.rate_watch.asked_hz = self.watched_rate
 
+    def _streaming_done(self, t: float) -> None:
+        """The preflight's neutral setpoints are streamed: check the rates, fit the observer to the noise."""
+        self._check_rates(t)
+        self._observer_for_noise()
+
+    def _observer_for_noise(self) -> None:
+        """Fly the HGO's ε for the angle noise measured on the ground (``controller.observer.design_noise``,
+        :mod:`companion.core.observer_noise`); said in a line and kept for the summary."""
+        angles, self.ground_angles = self.ground_angles, None
+        o = self.cfg.controller.observer
+        if angles is None or o.design_noise <= 0.0 or self.cfg.controller.law != "hgo":
+            return
+        sigma = angle_noise(*angles)
+        eps = epsilon_for_noise(o.epsilon, o.design_noise, sigma)
+        self.observer_noise = {"epsilon": eps, "attitude_noise": sigma if math.isfinite(sigma) else None}
+        if not math.isfinite(sigma):
+            self.note(f"observer: too few attitude samples on the ground to measure their noise; ε {eps:g}")
+            return
+        noise = f"attitude noise on the ground {sigma:.2g} rad ({math.degrees(sigma):.2g} deg)"
+        if eps == o.epsilon:
+            self.note(f"observer: {noise}, at most the {o.design_noise:g} rad it was designed for: ε {eps:g}")
+            return
+        self.cfg = dataclasses.replace(self.cfg, controller=dataclasses.replace(
+            self.cfg.controller, observer=dataclasses.replace(o, epsilon=eps)))
+        hover = self.ctrl.hover_thrust
+        self.ctrl = build_runtime_law(doublet_config(self.cfg) if self.identify is not None else self.cfg)
+        self.ctrl.hover_thrust = hover
+        if self.identify is not None:
+            self.identify.config, self.identify.controller = self.cfg, self.cfg.controller
+        self._warm_caches()   # on the ground, before arming: once
+        self.note(f"observer: {noise}, above the {o.design_noise:g} rad it was designed for: "
+                  f"ε {o.epsilon:g} -> {eps:.3g} (×√(σ/{o.design_noise:g}))")
+
     def _check_rates(self, t: float) -> None:
         """Warn when the telemetry came slower than asked over the preflight.
 
@@ -479,6 +520,9 @@ class Flight:
         assert seq is not None
         meas = self.meas
         measurement, att_fresh, z_fresh = meas.take(self.tel, t, now, self.stats)
+        if att_fresh and self.ground_angles is not None and seq.state == PREFLIGHT and meas.last_att is not None:
+            self.ground_angles[0].append(meas.last_att[0])
+            self.ground_angles[1].append(meas.last_att[1])
         flying = seq.flying
         airborne_est = seq.state == LANDING and self.tel.armed and not self.tel.landed
         # the spool-up flies no law: the rotors at its thrust, the observer held at the measurement

@@ -64,6 +64,7 @@ def build_summary(flight: Flight, code: int, reason: str) -> dict[str, Any]:
         "statustext": [f"{'' if t is None else f'{t:.3f} s '}{text}" for t, _sev, text in tel.statustext],
         "vehicle_events": flight.vehicle_events,
         "identification": flight.identification,
+        "observer": flight.observer_noise,
         "log": flight.log.status(),
         "events": flight.events,
     }

@@ -1,0 +1,58 @@
+"""The observer's ε for the measured angle noise: the HGO's speed traded against the noise it amplifies.
+
+The high-gain observer's estimation error is bounded by about k1·ε·M + k2·σ/ε (the model error M it
+must outrun, the measurement noise σ it differentiates; Khalil, *Nonlinear Systems*, §14.5, and
+Freidovich and Khalil's HGO papers): least at ε ∝ √σ. A design whose ε was chosen for an angle noise
+σ₀ (the configured ``controller.observer.design_noise``) is therefore flown, where the angles turn
+out noisier, with ε·√(σ/σ₀), and with the configured ε where they are as quiet or quieter. The
+noise is measured on the samples of a still vehicle (the preflight, on the ground): the spread of
+consecutive differences, which a slow drift of the estimate hardly touches. Pure: samples in, numbers
+out. Units: rad.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = ["angle_noise", "epsilon_for_noise"]
+
+#: Fewest samples per axis for a noise estimate (with fewer, the configured ε is flown).
+MIN_SAMPLES = 20
+
+
+def angle_noise(roll: Sequence[float], pitch: Sequence[float]) -> float:
+    """White-noise σ of the roll and pitch samples of a still vehicle, rad; NaN with too few samples.
+
+    From the first differences of consecutive samples (σ of a difference is √2·σ), leaving out those
+    beyond five robust standard deviations (the median absolute deviation ×1.4826), so that a single
+    jump (an estimator reset) does not count; roll and pitch pooled.
+
+    Parameters
+    ----------
+    roll, pitch : sequence of float
+        Consecutive ATTITUDE angles, rad, in the order they came.
+    """
+    diffs = [np.diff(np.asarray(a, dtype=float)) for a in (roll, pitch)]
+    diffs = [d[np.isfinite(d)] for d in diffs]
+    if min(d.size for d in diffs) < MIN_SAMPLES - 1:
+        return math.nan
+    d = np.concatenate(diffs)
+    centre = float(np.median(d))
+    spread = 1.4826 * float(np.median(np.abs(d - centre)))
+    # the standard deviation of the differences within 5 robust σ: as efficient as the plain one on
+    # Gaussian noise (the MAD alone is 37 % efficient: ±11 % on 0.5 s of samples), blind to a jump
+    kept = d[np.abs(d - centre) <= 5.0 * spread] if spread > 0.0 else d
+    return float(np.std(kept)) / math.sqrt(2.0)
+
+
+def epsilon_for_noise(epsilon: float, design_noise: float, measured: float) -> float:
+    """ε to fly: the configured ``epsilon`` scaled by √(measured/design_noise) where that is above 1.
+
+    ``design_noise`` ≤ 0 (the scaling off) or a ``measured`` NaN leave ``epsilon`` as configured.
+    """
+    if design_noise <= 0.0 or not math.isfinite(measured) or measured <= design_noise:
+        return epsilon
+    return epsilon * math.sqrt(measured / design_noise)
