@@ -28,9 +28,9 @@ from companion.config import load_config
 from companion.log_metrics import LogFigures, judge_flight
 from companion.runtime.flight_log import read_csv
 from flight_pair import fly_pair
-from rates_output_study import SIH_COMPANION, D, conditions
+from rates_output_study import SIH_COMPANION, SIH_FILE, D, conditions
 
-SIH = Path(__file__).resolve().parents[1] / "src" / "companion" / "data" / "sih_vehicle.yaml"
+SIH = SIH_FILE
 OPTIONS: dict[str, dict[str, Any]] = {"default": {}, "paper's law": {D + "rates": "none"},
                                       "integral": {D + "rates": "integral"}}
 #: issue 11: roll, pitch, yaw (deg), takeoff (m), yaw held (deg)

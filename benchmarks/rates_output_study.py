@@ -70,6 +70,7 @@ def companion_model(gain, delay) -> dict[str, Any]:
     return o
 
 
+SIH_FILE = Path(__file__).resolve().parents[1] / "src" / "companion" / "data" / "sih_vehicle.yaml"
 #: The companion for PX4 SIH's quadrotor (sih_vehicle.yaml; docs/usage.md): the rate-loop model 21 / 21 /
 #: 2.0 1/s, 40 / 40 / 120 ms (docs/design.md, "The calibrated PX4"), a 1 s spool-up at 80 % of the
 #: hover thrust, and the observer's ε scaled for angles noisier than the 0.001 rad it was designed for.
@@ -227,9 +228,13 @@ def main(argv: list[str] | None = None) -> int:
                          "controller.disturbance.observer_pole.yaw=20")
     ap.add_argument("--seeds", type=int, nargs="+", metavar="N",
                     help="fly every row with each of these simulator seeds (default: the configuration's)")
+    ap.add_argument("--sih", action="store_true",
+                    help="the calibrated PX4 on PX4 SIH's quadrotor (--sim-config sih_vehicle.yaml) with the "
+                         "companion set for it (SIH_COMPANION: rate-loop model 21/21/2.0 1/s, 40/40/120 ms, the "
+                         "1 s spool-up, the observer's ε for the measured noise); --gain, --delay, --set on top")
     args = ap.parse_args(argv)
     seeds: list[int | None] = list(args.seeds) if args.seeds else [None]
-    sim_file = args.sim_config
+    sim_file = str(SIH_FILE) if args.sih else args.sim_config
     if sim_file is not None:
         sim_o: dict[str, Any] = {}
     elif args.personality == "px4_ideal":
@@ -241,17 +246,19 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"rates_output_study: {exc}", file=sys.stderr)
         return 2
-    model: dict[str, Any] = {}
+    model: dict[str, Any] = dict(SIH_COMPANION) if args.sih else {}
+    if args.sih:
+        args.model = "SIH_COMPANION"
     if args.model == "personality" and sim_file is None:
         model = companion_model(*PERSONALITY_MODELS[args.personality])
     elif args.model == "identify":
         _, _, fit = identification_flight(sim_config(sim_file, sim_o), load_config(None))
-        model = companion_model(fit.gain, fit.delay)
+        model.update(companion_model(fit.gain, fit.delay))
         print("identified: " + "; ".join(f"{a.axis} k {a.gain:.3g} 1/s τ {a.delay * 1e3:.1f} ms "
                                          f"({'used' if a.accepted else 'refused: ' + a.reason})" for a in fit.axes))
     if args.gain or args.delay:
-        base = load_config(None).controller.rate_loop_model
-        model = companion_model(args.gain or base.gain.as_tuple(), args.delay or base.delay.as_tuple())
+        base = load_config(None, overrides=model).controller.rate_loop_model
+        model.update(companion_model(args.gain or base.gain.as_tuple(), args.delay or base.delay.as_tuple()))
         args.model = f"gain {args.gain or 'bundled'}, delay {args.delay or 'bundled'}"
     try:
         extra = parse_override_items(args.overrides)

@@ -3,8 +3,9 @@
 Judged from the flight log alone, as issue 11 judges the real PX4 (:mod:`companion.log_metrics`): roll
 and pitch within 0.8°, yaw within 1.0° of the reference model, the takeoff within 0.1 m, yaw held within
 1° of its command while roll and pitch fly. The companion's model for this airframe (docs/usage.md):
-rate loop 21 / 21 / 2.0 1/s, 40 / 40 / 120 ms, and a 1 s spool-up at 80 % of the hover thrust. Two of
-its choices are shown to matter: the step fit of the yaw loop (3.2 1/s) holds yaw more than 1° off, and
+rate loop 21 / 21 / 2.0 1/s, 40 / 40 / 120 ms, a 1 s spool-up at 80 % of the hover thrust, the
+observer's ε for the measured angle noise (``rates_output_study.SIH_COMPANION``). Two of its choices are
+shown to matter: the step fit of the yaw loop (3.2 1/s) holds yaw more than 1° off, and
 without the spool-up the takeoff starts through the 50 ms motor lag from rest and cannot come within
 0.1 m (docs/design.md, "The calibrated PX4"). In process (the runtime's lockstep sequence, its
 preflight rows logged; ~4 s per flight).
@@ -28,7 +29,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 import rates_output_study as study  # noqa: E402
 from inprocess_flight import fly, judged_figures  # noqa: E402
 
-SIH = ROOT / "src" / "companion" / "data" / "sih_vehicle.yaml"
+SIH = study.SIH_FILE
 
 
 def _fly(yaw_gain: float, spoolup: bool = True) -> tuple[dict[str, float], LogFigures, float, float]:

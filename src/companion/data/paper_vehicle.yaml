@@ -36,6 +36,10 @@ controller:
     alpha1: 8.0                  # α1 (paper): s² + 8s + 15 has roots −3, −5
     alpha2: 15.0                 # α2 (paper)
     nominal_model: true          # φ0 = u; false gives the linear HGO (φ0 = 0)
+    # rad: the ATTITUDE angle noise ε was chosen for. Where > 0, the companion measures the noise of the
+    # angles streamed in the preflight (on the ground) and, where they are noisier, flies ε·√(σ/design_noise)
+    # (the HGO's error k1·ε + k2·σ/ε is least at ε ∝ √σ). 0: ε as configured, whatever the noise.
+    design_noise: 0.0
   estimate_bounds:               # the compact set of the paper's anti-peaking saturation
     tilt: 1.0471975512           # rad (±60°) roll and pitch estimates
     angle_rate: 6.0              # rad/s, roll, pitch and yaw rate estimates
@@ -100,6 +104,10 @@ controller:
     # rate-loop model (gain and delay both too low) can make the cancellation do.
     bound: {roll: 3.0, pitch: 3.0, yaw: 1.5, altitude: 5.0}
   hover_thrust: 0.372            # m·g / (4·b·Ω_max²) for the paper's vehicle
+  # After arming, before the first phase: the rotors open loop at `thrust` × the hover collective for
+  # `duration` s, the vehicle left on the ground (PX4's COM_SPOOLUP_TIME is 1 s), so that the takeoff
+  # starts from turning rotors, not through the motor lag from rest. 0 s: the scenario starts at arming.
+  spoolup: {duration: 0.0, thrust: 0.8}
   tilt_compensation: true        # U1 / (cos φ cos θ): keeps altitude while tilted (not in the paper)
   # Motors output: the rotors' acceleration reaction J_z·Ω̇ is ~17× the drag-torque change of the
   # same speed change; counting it in the yaw allocation keeps yaw on the reference (not in the paper).
