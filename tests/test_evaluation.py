@@ -61,6 +61,24 @@ def test_every_law_flies_the_scenario_in_process(paper_config, short, law, outpu
     assert max(roll) > math.radians(7.0) and min(roll) < math.radians(-5.0)
 
 
+@pytest.mark.parametrize("output", ["motors", "rates"])
+def test_the_in_process_flight_spools_up_and_fits_epsilon_to_the_noise_as_the_runtime(paper_config, short, output):
+    model = with_values(paper_config, {"controller.output": output, "controller.spoolup.duration": 1.0,
+                                       "controller.observer.design_noise": 0.001})
+    sim = with_values(paper_config, {"sim.sensors.attitude.noise_std": 0.005})
+    record = fly(sim, model, short, 0, keep_truth=True)
+    assert record.completed, record.reason
+    phase = record.phase
+    spool = [i for i, p in enumerate(phase) if p == "spoolup"]
+    scen = [i for i, p in enumerate(phase) if p == "scenario"]
+    t = record.steps["t"]
+    assert spool and scen[0] == spool[-1] + 1 and t[scen[0]] - t[spool[0]] == pytest.approx(1.0, abs=0.005)
+    assert all(abs(record.truth["z"][i]) < 0.01 for i in spool)          # on the ground, rotors turning
+    assert record.truth["omega1"][spool[-1]] > 100.0
+    assert any("observer: ε 0.05 -> 0.1" in e for e in record.events)    # ε·√(σ/0.001), σ about 0.005
+    assert record.steps["meas_z"][scen[-1]] < -1.8
+
+
 def test_comparison_claims_on_the_short_scenario(paper_config, short):
     """DESIGN §6 expectations: the full-state ideal is at least as good as the HGO; the naive
     difference is worse than the HGO in rate error and in the noise reaching the motors."""

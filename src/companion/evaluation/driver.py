@@ -2,8 +2,9 @@
 
 The same sequence as ``companion run --arm`` on the vehicle clock against ``sim-bridge --lockstep``
 (:mod:`companion.runtime.flight`), without sockets: ATTITUDE and LOCAL_POSITION_NED at the loop rate
-(ALTITUDE and GLOBAL_POSITION_INT off), 0.5 s of neutral setpoints, OFFBOARD, arm, the scenario,
-AUTO.LAND, and ticks answered until the vehicle has disarmed itself. Each period the law's
+(ALTITUDE and GLOBAL_POSITION_INT off), 0.5 s of neutral setpoints, OFFBOARD, arm (with the HGO's ε
+for the angle noise measured meanwhile, where ``controller.observer.design_noise`` asks), the spool-up
+(``controller.spoolup``), the scenario, AUTO.LAND, and ticks answered until the vehicle has disarmed itself. Each period the law's
 ``step()`` gets the tick's samples (and, for ``cascade``, ATTITUDE's body rates; for ``true_rates``
 the truth's rates), and its setpoint goes to the simulator before the period is advanced, exactly
 where a lockstep answer would arrive. The runtime's safety checks that can fire in lockstep are
@@ -17,6 +18,7 @@ thrust parameter is, as PARAM_VALUE carries it), and nothing is written unless a
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from dataclasses import dataclass, field
@@ -29,6 +31,7 @@ from companion.config import Config, ConfigError
 from companion.core.angles import wrap_pi
 from companion.core.controller import Measurement
 from companion.core.laws import build_law, law_estimates, prepare_law
+from companion.core.observer_noise import angle_noise, epsilon_for_noise
 from companion.runtime.flight import HOLD_AFTER_PERIODS, MOTOR_STALE_LIMIT
 from companion.scenario import Scenario
 
@@ -206,6 +209,9 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
     att_fresh_t: float | None = None
     last_rates = (0.0, 0.0, 0.0, 0.0)
     yaw0 = z0 = 0.0
+    spool = c.spoolup
+    t_armed = 0.0
+    ground: tuple[list[float], list[float]] = ([], [])   # the preflight's roll and pitch samples
     outcome, reason = "landed", "scenario flown; landed and disarmed"
     t_prev: float | None = None
     while True:
@@ -230,6 +236,9 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
         pos = tick.position
         if tick.send_local_position and pos is not None:
             z = last_z = pos.z
+        if state == "preflight" and att is not None:
+            ground[0].append(att[0])
+            ground[1].append(att[1])
         # -- sequence (as Flight._sequence on the vehicle clock: commands resolve within the tick)
         if state == "preflight" and t - t_first >= PREFLIGHT_TIME - 1e-9:
             if not _ok(sim.command(CMD_DO_SET_MODE, PX4_OFFBOARD)):
@@ -238,10 +247,25 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
             if not _ok(sim.command(CMD_ARM, (1.0,))):
                 outcome, reason = "refused", "vehicle refused to arm"
                 break
-            state, t0 = "scenario", t
+            # as Flight at the end of streaming: the HGO's ε for the angle noise measured meanwhile
+            o = c.observer
+            eps = epsilon_for_noise(o.epsilon, o.design_noise, angle_noise(*ground))
+            if eps != o.epsilon and c.law == "hgo":
+                c = dataclasses.replace(c, observer=dataclasses.replace(o, epsilon=eps))
+                hover = law.hover_thrust
+                law = build_law(model.vehicle, c, true_rates=true_rates)
+                prepare_law(law, dt_nominal)
+                law.hover_thrust = hover
+                events.append(f"observer: ε {o.epsilon:g} -> {eps:.3g} for the angle noise on the ground")
+            state, t_armed = ("spoolup" if spool.duration > 0.0 else "scenario"), t
             yaw0 = last_att[2] if last_att is not None else 0.0
             z0 = last_z if last_z is not None else 0.0
-            events.append(f"t={t:.3f} s: armed; flying the scenario")
+            events.append(f"t={t:.3f} s: armed; flying the {'spool-up' if spool.duration > 0.0 else 'scenario'}")
+        if state == "spoolup" and t - t_armed >= spool.duration - 1e-9:
+            state = "scenario"
+            events.append(f"t={t:.3f} s: flying the scenario")
+        if state == "scenario" and t0 is None:
+            t0 = t
         elif state == "scenario":
             if autopilot.mode_name != "OFFBOARD" or not autopilot.armed:
                 outcome, reason = "failsafe", f"vehicle left OFFBOARD (now {autopilot.mode_name}) at t={t:.3f} s"
@@ -265,13 +289,16 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
                 reason = f"vehicle did not disarm within {LAND_TIMEOUT:g} s of the land request"
                 break
         # -- command
-        if t0 is None:
+        if state == "spoolup":
+            cmd = (0.0, 0.0, yaw0, z0)
+        elif t0 is None:
             cmd = (0.0, 0.0, yaw_cont or 0.0, last_z or 0.0)
         else:
             ts = min(t, t_land if t_land is not None else t) - t0
             cmd = scenario.command_at(ts, yaw0, z0)
         flying = state == "scenario"
         active = flying or (state == "landing" and autopilot.armed and not sim.landed)
+        law.idle_thrust = spool.thrust if state == "spoolup" else 0.0   # no law: the rotors at its thrust
         if flying:
             if max(abs(cmd[0]), abs(cmd[1])) > env.max_cmd_tilt + 1e-9:
                 outcome, reason = "envelope", f"commanded tilt beyond the envelope at t={t:.3f} s"
@@ -308,13 +335,18 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
                 sim.rate_setpoint(values[:3], values[3])
             elif att_fresh_t is not None and t - att_fresh_t <= MOTOR_STALE_LIMIT + 1e-9:
                 sim.motor_setpoint(values)
+        elif state == "spoolup":
+            if output == "rates":
+                sim.rate_setpoint(values[:3], values[3])
+            else:
+                sim.motor_setpoint(values)
         else:
             values = (0.0, 0.0, 0.0, 0.0)
             if output == "rates":
                 sim.rate_setpoint((0.0, 0.0, 0.0), 0.0)
             else:
                 sim.motor_setpoint(values)
-        phase = "preflight" if t0 is None else ("scenario" if flying else "land")
+        phase = state if state in ("preflight", "spoolup") else ("scenario" if flying else "land")
         est = out.estimate.tolist()
         u = out.u.tolist()
         la = last_att or (math.nan, math.nan, math.nan)
