@@ -247,8 +247,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"rates_output_study: {exc}", file=sys.stderr)
         return 2
     model: dict[str, Any] = dict(SIH_COMPANION) if args.sih else {}
-    if args.sih:
-        args.model = "SIH_COMPANION"
     if args.model == "personality" and sim_file is None:
         model = companion_model(*PERSONALITY_MODELS[args.personality])
     elif args.model == "identify":
@@ -260,6 +258,8 @@ def main(argv: list[str] | None = None) -> int:
         base = load_config(None, overrides=model).controller.rate_loop_model
         model.update(companion_model(args.gain or base.gain.as_tuple(), args.delay or base.delay.as_tuple()))
         args.model = f"gain {args.gain or 'bundled'}, delay {args.delay or 'bundled'}"
+    if args.sih:
+        args.model = f"SIH_COMPANION ({args.model})"
     try:
         extra = parse_override_items(args.overrides)
         load_config(None, overrides={**model, **extra})
