@@ -4,12 +4,12 @@ The same sequence as ``companion run --arm`` on the vehicle clock against ``sim-
 (:mod:`companion.runtime.flight`), without sockets: ATTITUDE and LOCAL_POSITION_NED at the loop rate
 (ALTITUDE and GLOBAL_POSITION_INT off), 0.5 s of neutral setpoints, OFFBOARD, arm (with the HGO's ε
 for the angle noise measured meanwhile, where ``controller.observer.design_noise`` asks), the spool-up
-(``controller.spoolup``), the scenario, AUTO.LAND, and ticks answered until the vehicle has disarmed itself. Each period the law's
-``step()`` gets the tick's samples (and, for ``cascade``, ATTITUDE's body rates; for ``true_rates``
-the truth's rates), and its setpoint goes to the simulator before the period is advanced, exactly
-where a lockstep answer would arrive. The runtime's safety checks that can fire in lockstep are
-here too: the envelope (commanded and measured tilt, exit 5 there), leaving OFFBOARD (exit 4),
-and the motors output stopping 0.05 s after the last fresh attitude.
+(``controller.spoolup``), the scenario, AUTO.LAND, and ticks answered until the vehicle has disarmed
+itself. Each period the law's ``step()`` gets the tick's samples (and, for ``cascade``, ATTITUDE's
+body rates; for ``true_rates`` the truth's rates), and its setpoint goes to the simulator before the
+period is advanced, exactly where a lockstep answer would arrive. The runtime's safety checks that
+can fire in lockstep are here too: the envelope (commanded and measured tilt, exit 5 there), leaving
+OFFBOARD (exit 4), and the motors output stopping 0.05 s after the last fresh attitude.
 
 What differs from a flight over MAVLink: values are not rounded to float32 on the wire (the hover
 thrust parameter is, as PARAM_VALUE carries it), and nothing is written unless asked. The simulator
