@@ -2,7 +2,9 @@
 # 10040_sihsim_quadx), as DESIGN §5b gives it, for `sim-bridge --config sih_vehicle.yaml`: the vehicle
 # the real PX4 was flown with, so that the same companion flight can be flown against both.
 # SI units throughout. The companion keeps its own file (the paper's model): in the rates output its
-# mass and inertia cancel out of the setpoint; the rate loop and the hover thrust do not.
+# mass and inertia cancel out of the setpoint; the rate loop and the hover thrust do not. The companion's
+# settings for this airframe (its rate-loop model, a spool-up, the observer's ε for the angle noise) are
+# `--set` flags: docs/simulator.md, "The companion set for the SIH airframe".
 
 vehicle:
   mass: 1.0                      # kg, SIH_MASS
