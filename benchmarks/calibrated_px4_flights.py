@@ -30,7 +30,6 @@ from companion.runtime.flight_log import read_csv
 from flight_pair import fly_pair
 from rates_output_study import SIH_COMPANION, SIH_FILE, D, conditions
 
-SIH = SIH_FILE
 OPTIONS: dict[str, dict[str, Any]] = {"default": {}, "paper's law": {D + "rates": "none"},
                                       "integral": {D + "rates": "integral"}}
 #: issue 11: roll, pitch, yaw (deg), takeoff (m), yaw held (deg)
@@ -50,7 +49,7 @@ def sets(values: dict[str, Any]) -> list[str]:
 def fly(directory: Path, name: str, seed: int, sim_o: dict[str, Any], comp_o: dict[str, Any]) -> tuple[int, Path]:
     port = free_udp_port()
     log = directory / f"{name}.csv"
-    sim_cmd = [sys.executable, "-m", "sim_bridge.cli", "--config", str(SIH), "--lockstep", "--seed", str(seed),
+    sim_cmd = [sys.executable, "-m", "sim_bridge.cli", "--config", str(SIH_FILE), "--lockstep", "--seed", str(seed),
                "--mavlink", f"udpout:127.0.0.1:{port}", *sets(sim_o)]
     # a patient wall-clock link guard: a busy machine stalling a process cannot end a lockstep flight
     comp_cmd = [sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}", "--arm",
@@ -78,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     directory = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="calibrated_px4_"))
     directory.mkdir(parents=True, exist_ok=True)
     controller = load_config(None).controller
-    conds = conditions(str(SIH), {})
+    conds = conditions(str(SIH_FILE), {})
     if args.only_nominal:
         conds = {"nominal": conds["nominal"]}
     print("| condition | option | seed | exit | roll ° | pitch ° | yaw ° | takeoff m | yaw held ° | "

@@ -30,7 +30,7 @@ import numpy as np
 
 from companion.config import Config
 from companion.core.controller import AttitudeController, Measurement
-from companion.core.observer_noise import angle_noise, epsilon_for_noise
+from companion.core.observer_noise import fitted_to_noise
 from companion.metrics import compute_metrics
 from companion.scenario import Scenario, load_scenario
 from sim_bridge.simulator import MSG_ALTITUDE, MSG_ATTITUDE, MSG_GLOBAL_POSITION_INT, MSG_LOCAL_POSITION_NED, Simulator
@@ -123,11 +123,9 @@ def fly(sim_config: Config, companion_config: Config | None = None, *, scenario:
         # ones the last preflight row commands, so that only the altitude command changes at takeoff
         if state == "preflight" and t - t_first >= PREFLIGHT:
             # the runtime's end of streaming: the observer's ε for the angle noise measured meanwhile
-            o = comp.controller.observer
-            eps = epsilon_for_noise(o.epsilon, o.design_noise, angle_noise(*ground))
-            if eps != o.epsilon:
-                comp = dataclasses.replace(comp, controller=dataclasses.replace(
-                    comp.controller, observer=dataclasses.replace(o, epsilon=eps)))
+            fitted, _ = fitted_to_noise(comp.controller, *ground)
+            if fitted is not comp.controller:
+                comp = dataclasses.replace(comp, controller=fitted)
                 hover = ctrl.hover_thrust
                 ctrl = AttitudeController(comp.vehicle, comp.controller)
                 ctrl.hover_thrust = hover

@@ -29,11 +29,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 import rates_output_study as study  # noqa: E402
 from inprocess_flight import fly, judged_figures  # noqa: E402
 
-SIH = study.SIH_FILE
-
 
 def _fly(yaw_gain: float, spoolup: bool = True) -> tuple[dict[str, float], LogFigures, float, float]:
-    sim = load_config(SIH)
+    sim = load_config(study.SIH_FILE)
     overrides = {**study.SIH_COMPANION, study.M + "gain.yaw": yaw_gain}
     if not spoolup:
         overrides["controller.spoolup.duration"] = 0.0

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from companion.core.observer_noise import angle_noise, epsilon_for_noise
+from companion.core.observer_noise import angle_noise, epsilon_for_noise, fitted_to_noise
 
 
 @pytest.mark.parametrize("sigma", [0.0005, 0.001, 0.005])
@@ -41,3 +42,16 @@ def test_epsilon_grows_with_the_square_root_of_the_noise_above_the_design():
     for measured in (0.001, 0.0002, 0.0, math.nan):
         assert epsilon_for_noise(0.05, 0.001, measured) == 0.05
     assert epsilon_for_noise(0.05, 0.0, 0.01) == 0.05
+
+
+def test_the_controller_is_fitted_to_the_noise_only_where_it_is_noisier_than_designed(paper_config):
+    rng = np.random.default_rng(3)
+    c = dataclasses.replace(paper_config.controller,
+                            observer=dataclasses.replace(paper_config.controller.observer, design_noise=0.001))
+    quiet = [0.0005 * rng.standard_normal(120) for _ in range(2)]   # quieter than designed for
+    same, sigma = fitted_to_noise(c, *quiet)
+    assert same is c and sigma == pytest.approx(0.0005, rel=0.15)
+    noisy = [0.005 * rng.standard_normal(120) for _ in range(2)]
+    fitted, sigma = fitted_to_noise(c, *noisy)
+    assert fitted.observer.epsilon == pytest.approx(0.05 * math.sqrt(sigma / 0.001))
+    assert dataclasses.replace(fitted, observer=c.observer) == c   # nothing else changed

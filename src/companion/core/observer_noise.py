@@ -12,12 +12,15 @@ out. Units: rad.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["angle_noise", "epsilon_for_noise"]
+from companion.config import ControllerConfig
+
+__all__ = ["angle_noise", "epsilon_for_noise", "fitted_to_noise"]
 
 #: Fewest samples per axis for a noise estimate (with fewer, the configured ε is flown).
 MIN_SAMPLES = 20
@@ -56,3 +59,23 @@ def epsilon_for_noise(epsilon: float, design_noise: float, measured: float) -> f
     if design_noise <= 0.0 or not math.isfinite(measured) or measured <= design_noise:
         return epsilon
     return epsilon * math.sqrt(measured / design_noise)
+
+
+def fitted_to_noise(controller: ControllerConfig, roll: Sequence[float], pitch: Sequence[float]
+                    ) -> tuple[ControllerConfig, float]:
+    """``controller`` with the observer's ε for the noise of these still samples, and that noise.
+
+    Returns
+    -------
+    controller : ControllerConfig
+        ``controller`` itself where ε stays as configured (``design_noise`` 0, quiet angles, too few
+        samples), else a copy with ``observer.epsilon`` from :func:`epsilon_for_noise`.
+    noise : float
+        :func:`angle_noise` of the samples, rad (NaN with too few).
+    """
+    o = controller.observer
+    noise = angle_noise(roll, pitch)
+    eps = epsilon_for_noise(o.epsilon, o.design_noise, noise)
+    if eps == o.epsilon:
+        return controller, noise
+    return dataclasses.replace(controller, observer=dataclasses.replace(o, epsilon=eps)), noise

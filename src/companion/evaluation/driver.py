@@ -18,7 +18,6 @@ thrust parameter is, as PARAM_VALUE carries it), and nothing is written unless a
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import struct
 from dataclasses import dataclass, field
@@ -31,7 +30,7 @@ from companion.config import Config, ConfigError
 from companion.core.angles import wrap_pi
 from companion.core.controller import Measurement
 from companion.core.laws import build_law, law_estimates, prepare_law
-from companion.core.observer_noise import angle_noise, epsilon_for_noise
+from companion.core.observer_noise import fitted_to_noise
 from companion.runtime.flight import HOLD_AFTER_PERIODS, MOTOR_STALE_LIMIT
 from companion.scenario import Scenario
 
@@ -248,15 +247,15 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
                 outcome, reason = "refused", "vehicle refused to arm"
                 break
             # as Flight at the end of streaming: the HGO's ε for the angle noise measured meanwhile
-            o = c.observer
-            eps = epsilon_for_noise(o.epsilon, o.design_noise, angle_noise(*ground))
-            if eps != o.epsilon and c.law == "hgo":
-                c = dataclasses.replace(c, observer=dataclasses.replace(o, epsilon=eps))
+            fitted, _ = fitted_to_noise(c, *ground)
+            if fitted is not c and c.law == "hgo":
+                events.append(f"observer: ε {c.observer.epsilon:g} -> {fitted.observer.epsilon:.3g} for the "
+                              "angle noise on the ground")
+                c = fitted
                 hover = law.hover_thrust
                 law = build_law(model.vehicle, c, true_rates=true_rates)
                 prepare_law(law, dt_nominal)
                 law.hover_thrust = hover
-                events.append(f"observer: ε {o.epsilon:g} -> {eps:.3g} for the angle noise on the ground")
             state, t_armed = ("spoolup" if spool.duration > 0.0 else "scenario"), t
             yaw0 = last_att[2] if last_att is not None else 0.0
             z0 = last_z if last_z is not None else 0.0

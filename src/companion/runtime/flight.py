@@ -31,7 +31,7 @@ import numpy as np
 from companion.config import Config
 from companion.core.angles import wrap_pi
 from companion.core.laws import ControlLaw, build_runtime_law, prepare_law
-from companion.core.observer_noise import angle_noise, epsilon_for_noise
+from companion.core.observer_noise import fitted_to_noise
 from companion.core.reference import ReferenceModel
 from companion.runtime import EXIT_INTERRUPTED, EXIT_LINK, EXIT_LOG, EXIT_OK
 from companion.runtime.autopilots import AutopilotDialect
@@ -406,8 +406,8 @@ class Flight:
         o = self.cfg.controller.observer
         if angles is None or o.design_noise <= 0.0 or self.cfg.controller.law != "hgo":
             return
-        sigma = angle_noise(*angles)
-        eps = epsilon_for_noise(o.epsilon, o.design_noise, sigma)
+        controller, sigma = fitted_to_noise(self.cfg.controller, *angles)
+        eps = controller.observer.epsilon
         self.observer_noise = {"epsilon": eps, "attitude_noise": sigma if math.isfinite(sigma) else None}
         if not math.isfinite(sigma):
             self.note(f"observer: too few attitude samples on the ground to measure their noise; ε {eps:g}")
@@ -416,8 +416,7 @@ class Flight:
         if eps == o.epsilon:
             self.note(f"observer: {noise}, at most the {o.design_noise:g} rad it was designed for: ε {eps:g}")
             return
-        self.cfg = dataclasses.replace(self.cfg, controller=dataclasses.replace(
-            self.cfg.controller, observer=dataclasses.replace(o, epsilon=eps)))
+        self.cfg = dataclasses.replace(self.cfg, controller=controller)
         hover = self.ctrl.hover_thrust
         self.ctrl = build_runtime_law(doublet_config(self.cfg) if self.identify is not None else self.cfg)
         self.ctrl.hover_thrust = hover

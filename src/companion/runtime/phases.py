@@ -33,33 +33,42 @@ class FlightPhase(Protocol):
         """True once the phase is over at loop time ``t`` (s)."""
 
 
-class ScenarioPhase:
-    """The scenario (DESIGN §3a), flown for ``duration`` s from its start."""
+class TimedPhase:
+    """A phase flown for ``duration`` s from its start, given the heading (rad) and z (m NED) at arming."""
 
-    name = "scenario"
+    name = ""
 
-    def __init__(self, scenario: Scenario, duration: float) -> None:
-        self.scenario = scenario
+    def __init__(self, duration: float) -> None:
         self.duration = duration
         self.t0: float | None = None
         self.yaw0 = 0.0
         self.z0 = 0.0
 
-    def title(self) -> str:
-        return f"scenario ({self.duration:g} s)"
-
     def start(self, t: float, yaw0: float, z0: float) -> None:
         self.t0, self.yaw0, self.z0 = t, yaw0, z0
-
-    def command(self, t: float) -> tuple[float, float, float, float]:
-        assert self.t0 is not None
-        return self.scenario.command_at(t - self.t0, self.yaw0, self.z0)
 
     def finished(self, t: float) -> bool:
         return self.t0 is not None and t - self.t0 >= self.duration - 1e-9
 
 
-class SpoolUpPhase:
+class ScenarioPhase(TimedPhase):
+    """The scenario (DESIGN §3a), flown for ``duration`` s from its start."""
+
+    name = "scenario"
+
+    def __init__(self, scenario: Scenario, duration: float) -> None:
+        super().__init__(duration)
+        self.scenario = scenario
+
+    def title(self) -> str:
+        return f"scenario ({self.duration:g} s)"
+
+    def command(self, t: float) -> tuple[float, float, float, float]:
+        assert self.t0 is not None
+        return self.scenario.command_at(t - self.t0, self.yaw0, self.z0)
+
+
+class SpoolUpPhase(TimedPhase):
     """The spool-up (``controller.spoolup``): no control, the rotors brought to ``thrust``·m·g for
     ``duration`` s, which leaves the vehicle on the ground; the commands are the heading and z at
     arming. As PX4's COM_SPOOLUP_TIME and ArduPilot's spool-up: the takeoff step after it starts from
@@ -68,23 +77,14 @@ class SpoolUpPhase:
     name = "spoolup"
 
     def __init__(self, duration: float, thrust: float) -> None:
-        self.duration = duration
+        super().__init__(duration)
         self.thrust = thrust
-        self.t0: float | None = None
-        self.yaw0 = 0.0
-        self.z0 = 0.0
 
     def title(self) -> str:
         return f"spool-up ({self.duration:g} s at {self.thrust:.0%} of the hover thrust)"
 
-    def start(self, t: float, yaw0: float, z0: float) -> None:
-        self.t0, self.yaw0, self.z0 = t, yaw0, z0
-
     def command(self, t: float) -> tuple[float, float, float, float]:
         return (0.0, 0.0, self.yaw0, self.z0)
-
-    def finished(self, t: float) -> bool:
-        return self.t0 is not None and t - self.t0 >= self.duration - 1e-9
 
 
 def heading_text(yaw0: float, z0: float) -> str:
