@@ -12,6 +12,7 @@ import sys
 from collections.abc import Sequence
 
 from companion import __version__
+from companion.cli_flags import Parser, parse_with_subcommand_usage
 from companion.config import ConfigError
 
 # subcommand -> (module, one-line help)
@@ -32,6 +33,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "campaign": ("companion.evaluation.campaign_command",
                  "Monte Carlo robustness campaign of seeded in-process flights on Dask, with a report"),
     "plot": ("companion.evaluation.plot_command", "the demo's figures from any flight log (and its truth log)"),
+    "config": ("companion.config_command",
+               "list the bundled files (configurations, autopilot profiles, scenario, campaign spec) that "
+               "--config, --autopilot, --scenario and --spec take by name; print where one is, or copy it to edit"),
 }
 
 EXIT_USAGE = 2
@@ -39,8 +43,8 @@ EXIT_INTERRUPTED = 130  # DESIGN §3a; Ctrl-C outside a flight (a flight handles
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every subcommand registered."""
-    parser = argparse.ArgumentParser(
+    """The top-level parser with every subcommand registered (no prefix matching anywhere)."""
+    parser = Parser(
         prog="companion",
         description="HGO attitude companion: the paper's high-gain observer and reference-model "
                     "controller, flying a quadrotor over MAVLink.")
@@ -55,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
             raise
         p = sub.add_parser(name, help=help_text, description=help_text[0].upper() + help_text[1:] + ".")
         module.configure_parser(p)
-        p.set_defaults(_run=module.run)
+        p.set_defaults(_run=module.run, _parser=p)
     return parser
 
 
@@ -64,7 +68,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     command: str | None = None  # known once the arguments are parsed
     try:
         parser = build_parser()
-        args = parser.parse_args(argv)
+        args = parse_with_subcommand_usage(parser, argv)
         command = args.command
         if getattr(args, "_run", None) is None:
             parser.print_help(sys.stderr)

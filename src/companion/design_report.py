@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.cli_flags import add_set_flag, config_overrides
 from companion.config import ControllerConfig, VehicleConfig, load_config
 from companion.core.controller import rates_output_design
 from companion.core.design import (
@@ -30,6 +31,7 @@ STEP_DEG = 10.0  # the paper's attitude steps
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="configuration YAML (default: the bundled paper vehicle)")
     parser.add_argument("--rate", metavar="HZ", type=float, help="loop rate in Hz (overrides controller.loop_rate_hz)")
+    add_set_flag(parser, "the vehicle or controller section")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
 
 
@@ -176,9 +178,11 @@ def _rates_output_lines(r: dict[str, Any]) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    overrides = {"controller.loop_rate_hz": args.rate} if args.rate is not None else None
+    overrides, labels = config_overrides(args.set)
+    if args.rate is not None:
+        overrides["controller.loop_rate_hz"], labels["controller.loop_rate_hz"] = args.rate, "--rate"
     config = load_config(args.config, sections=("vehicle", "controller"), overrides=overrides,
-                         override_labels={"controller.loop_rate_hz": "--rate"})
+                         override_labels=labels)
     for warning in validate(config, flight=False):
         print(f"companion design: warning: {warning}", file=sys.stderr)
     design = build_design(config.vehicle, config.controller)

@@ -17,6 +17,7 @@ import signal
 import sys
 from collections.abc import Sequence
 
+from companion.cli_flags import Parser
 from companion.config import ConfigError, autopilot_profiles, load_config, parse_override_items
 from sim_bridge import __version__
 
@@ -73,7 +74,7 @@ exit status: 0 done or interrupted (logs complete), 1 could not start (port, dev
 """
 
 
-class _Parser(argparse.ArgumentParser):
+class _Parser(Parser):   # no prefix matching: a near-miss is an error
     def error(self, message: str) -> None:  # one line, status 2, no usage dump
         print(f"sim-bridge: error: {message}", file=sys.stderr)
         sys.exit(EXIT_USAGE)

@@ -593,7 +593,7 @@ def _stall_spec(text: str) -> tuple[str, float, float]:
 def build_parser() -> argparse.ArgumentParser:
     """The ``mavlink-fault-proxy`` argument parser."""
     p = _Parser(prog="mavlink-fault-proxy", description=_DESCRIPTION, epilog=_EPILOG,
-                formatter_class=argparse.RawDescriptionHelpFormatter)
+                formatter_class=argparse.RawDescriptionHelpFormatter, allow_abbrev=False)  # a near-miss is an error
     p.add_argument("--listen", type=_address, default=("127.0.0.1", 14560), metavar="HOST:PORT",
                    help="where the vehicle sends (default 127.0.0.1:14560)")
     p.add_argument("--forward", type=_address, default=("127.0.0.1", 14540), metavar="HOST:PORT",

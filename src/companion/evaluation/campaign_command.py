@@ -1,8 +1,8 @@
 """`companion campaign`: a Monte Carlo robustness campaign of seeded in-process flights on Dask.
 
-    companion campaign [--flights N] [--spec FILE] [--scheduler ADDRESS] [--out DIR] [--resume]
-    companion campaign --out DIR --replay ID [--mavlink-logs FLIGHT TRUTH]
-    companion campaign --sweep epsilon,loop_rate [--out DIR]
+    companion campaign [--flights N] [--spec FILE] [--scheduler ADDRESS] [--out-dir DIR] [--resume]
+    companion campaign --out-dir DIR --replay ID [--mavlink-logs FLIGHT TRUTH]
+    companion campaign --sweep epsilon,loop_rate [--out-dir DIR]
 
 Each flight draws the vehicle, sensors, environment and (rates output) rate loop from the spec
 (:mod:`companion.evaluation.campaign_spec`, the bundled DESIGN §6 default), flies the scenario in
@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
+import io
 import json
 import math
 import signal
@@ -29,9 +30,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from companion.cli_flags import add_jobs, add_out_dir, add_quiet, add_set_flag, config_overrides
 from companion.config import Config, ConfigError, load_config
 from companion.evaluation.campaign_spec import CampaignSpec, load_spec
 from companion.evaluation.config_edit import config_tree
+from companion.output_paths import check_output_dir, create_output_dir
 from companion.scenario import load_scenario
 
 EXIT_DIFFERS = 1
@@ -57,14 +60,15 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         "before the draws (default: bundled)")
     parser.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. "
                         "tcp://10.0.0.5:8786 (default: a LocalCluster on this machine)")
-    parser.add_argument("--workers", type=int, metavar="N", help="LocalCluster worker processes (default: the cores)")
+    add_set_flag(parser, "the configuration (kept in campaign.json: --resume flies with the same)")
+    add_jobs(parser, "LocalCluster worker processes", old="--workers")
     parser.add_argument("--output", choices=("rates", "motors"), help="the companion's output (default: the spec's)")
-    parser.add_argument("--out", metavar="DIR", default="campaign_out", help="output folder (default ./campaign_out)")
-    parser.add_argument("--resume", action="store_true", help="continue the campaign in --out: fly only the "
+    add_out_dir(parser, "campaign_out", old="--out")
+    parser.add_argument("--resume", action="store_true", help="continue the campaign in --out-dir: fly only the "
                         "batches that have no part file")
-    parser.add_argument("--report", action="store_true", help="write the report of the flights in --out as they "
-                        "are (a partial campaign too) without flying any")
-    parser.add_argument("--replay", type=int, metavar="ID", help="fly flight ID of the campaign in --out again in "
+    parser.add_argument("--report", action="store_true", help="write the report of the flights in --out-dir as "
+                        "they are (a partial campaign too) without flying any")
+    parser.add_argument("--replay", type=int, metavar="ID", help="fly flight ID of the campaign in --out-dir again in "
                         "process, compare with its row, and write the files that fly it over MAVLink")
     parser.add_argument("--mavlink-logs", nargs=2, metavar=("FLIGHT", "TRUTH"),
                         help="with --replay: the flight and truth logs of that flight flown over MAVLink; "
@@ -72,6 +76,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sweep", metavar="AXES", help="instead of a campaign: the ε × loop-rate sweep "
                         "(AXES must be epsilon,loop_rate)")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
+    add_quiet(parser, "no progress bar (the report and the files are still printed)")
 
 
 def _config_digest(cfg: Config) -> str:
@@ -87,15 +92,6 @@ def _need_extra() -> None:
                           f"{exc.name} is not installed: pip install 'hgo-companion[campaign]'") from None
 
 
-def _out_dir(path: str) -> Path:
-    out = Path(path)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(str(out), "--out", f"cannot create: {exc.strerror or exc}") from None
-    return out
-
-
 def _load(args: argparse.Namespace, manifest: dict[str, Any] | None) -> tuple[CampaignSpec, Config, Any, str | None]:
     """Spec, configuration and scenario: from the flags, or from the manifest of --out."""
     spec_path = args.spec
@@ -109,16 +105,23 @@ def _load(args: argparse.Namespace, manifest: dict[str, Any] | None) -> tuple[Ca
     output = args.output if args.output is not None else (manifest or {}).get("output")
     if output is not None and output != spec.output:
         spec = dataclasses.replace(spec, output=output)
-    base = load_config(config_path)
+    base = load_config(config_path, **_set_overrides(args, manifest))
     scenario = load_scenario(spec.scenario)
     if manifest is not None:
         if spec.digest != manifest["spec_digest"]:
-            raise ConfigError(spec.source, "spec", f"differs from the one the campaign in {args.out} was flown with "
-                              f"({manifest['spec']}); a campaign continues only with the same spec")
+            raise ConfigError(spec.source, "spec", f"differs from the one the campaign in {args.out_dir} was flown "
+                              f"with ({manifest['spec']}); a campaign continues only with the same spec")
         if _config_digest(base) != manifest["config_digest"]:
             raise ConfigError(config_path or "bundled configuration", "--config",
-                              f"differs from the configuration the campaign in {args.out} was flown with")
+                              f"differs from the configuration the campaign in {args.out_dir} was flown with"
+                              + (" (and its --set)" if (manifest or {}).get("set") else ""))
     return spec, base, scenario, spec.scenario
+
+
+def _set_overrides(args: argparse.Namespace, manifest: dict[str, Any] | None) -> dict[str, Any]:
+    """load_config's overrides from ``--set``; without any, those campaign.json keeps (the campaign's own)."""
+    overrides, labels = config_overrides(args.set or (manifest or {}).get("set", []))
+    return {"overrides": overrides, "override_labels": labels}
 
 
 def _interrupt(signum: int, _frame: Any) -> None:
@@ -142,10 +145,10 @@ def run(args: argparse.Namespace) -> int:
 def _run_report(args: argparse.Namespace) -> int:
     from companion.evaluation import campaign_store as store
 
-    out = Path(args.out)
+    out = Path(args.out_dir)
     manifest = store.read_manifest(out)
     if manifest is None:
-        raise ConfigError(str(out), "--out", "holds no campaign (no campaign.json) to report on")
+        raise ConfigError(str(out), "--out-dir", "holds no campaign (no campaign.json) to report on")
     spec, base, _, scenario_path = _load(args, manifest)
     _need_extra()
     rows = store.read_rows(out)
@@ -162,11 +165,12 @@ def _run_report(args: argparse.Namespace) -> int:
 def _run_campaign(args: argparse.Namespace) -> int:
     from companion.evaluation import campaign_store as store
 
-    out = _out_dir(args.out)
+    out = check_output_dir(args.out_dir, "--out-dir")   # created once everything is checked
     manifest = store.read_manifest(out)
     done = store.finished_batches(out)
     if done and not args.resume:
-        raise ConfigError(str(out), "--out", "already holds a campaign: --resume to finish it, or another --out")
+        raise ConfigError(str(out), "--out-dir", "already holds a campaign: --resume to finish it, or another "
+                          "--out-dir")
     if args.resume and manifest is None:
         raise ConfigError(str(out), "--resume", "holds no campaign to resume (no campaign.json)")
     if not args.resume:
@@ -178,32 +182,38 @@ def _run_campaign(args: argparse.Namespace) -> int:
     if manifest is not None and flights != manifest["flights"]:
         raise ConfigError("--flights", "N", f"the campaign in {out} has {manifest['flights']} flights; --resume "
                           "continues it with the same number")
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError("--workers", "N", f"must be at least 1, got {args.workers}")
+    if args.jobs is not None and args.jobs < 1:
+        raise ConfigError("--jobs", "N", f"must be at least 1, got {args.jobs}")
     _need_extra()
-    store.write_manifest(out, {"spec": str(Path(spec.source).resolve()), "spec_digest": spec.digest,
-                               "config": str(Path(args.config).resolve()) if args.config else
-                               (manifest["config"] if manifest else None),
-                               "config_digest": _config_digest(base), "flights": flights,
-                               "batch_size": spec.batch_size, "law": spec.law, "output": spec.output,
-                               "seed": spec.seed})
-    removed = store.clean_temporary(out)
+    from companion.evaluation.campaign_run import Progress, open_client, run_batches
+
     all_batches = store.batches(flights, spec.batch_size)
     already = sum(len(all_batches[k]) for k in store.finished_batches(out) if k < len(all_batches))
+    # a scheduler that cannot be reached is an error before anything is written (no campaign.json left behind)
+    client, cluster = open_client(args.scheduler, args.jobs) if already < flights else (None, None)
+    try:
+        create_output_dir(out, "--out-dir")
+        store.write_manifest(out, {"spec": str(Path(spec.source).resolve()), "spec_digest": spec.digest,
+                                   "config": str(Path(args.config).resolve()) if args.config else
+                                   (manifest["config"] if manifest else None),
+                                   "config_digest": _config_digest(base), "flights": flights,
+                                   "batch_size": spec.batch_size, "law": spec.law, "output": spec.output,
+                                   "seed": spec.seed, "set": list(args.set or (manifest or {}).get("set", []))})
+    except BaseException:
+        _close(client, cluster)
+        raise
+    removed = store.clean_temporary(out)
     print(f"campaign: {flights} flights of {spec.source} (seed {spec.seed}, law {spec.law}, output {spec.output}) "
           f"in batches of {spec.batch_size}; {already} already flown"
           + (f"; removed {removed} half-written part files" if removed else ""), flush=True)
-    from companion.evaluation.campaign_run import Progress, open_client, run_batches
-
     wall = None
     workers = None
-    if already < flights:
-        client, cluster = open_client(args.scheduler, args.workers)
+    if client is not None:
         try:
             workers = len(client.scheduler_info()["workers"])
             where = args.scheduler or "a LocalCluster"
             print(f"campaign: {workers} Dask workers on {where}", flush=True)
-            progress = Progress(flights, already)
+            progress = Progress(flights, already, stream=io.StringIO() if args.quiet else sys.stderr)
             start = time.monotonic()
             try:
                 run_batches(client, spec, base, scenario, flights, out, on_done=progress.update)
@@ -222,14 +232,19 @@ def _run_campaign(args: argparse.Namespace) -> int:
             wall = time.monotonic() - start
             progress.close()
         finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+            _close(client, cluster)
         print(f"campaign: {flights - already} flights in {wall:.0f} s ({(flights - already) / wall * 60:.1f} "
               f"flights/min on {workers} workers, {(flights - already) / wall * 60 / max(workers, 1):.1f} per worker)")
     rows = store.read_rows(out)
     _report(out, rows, spec, base, scenario_path, wall if already == 0 else None, workers, args.no_plots)
     return 0
+
+
+def _close(client: Any, cluster: Any) -> None:
+    if client is not None:
+        client.close()
+    if cluster is not None:
+        cluster.close()
 
 
 def _report(out: Path, rows: list[dict[str, Any]], spec: CampaignSpec, base: Config, scenario_path: str | None,
@@ -272,10 +287,10 @@ _COMPARED = (("max_ref_roll", "angle"), ("max_ref_pitch", "angle"), ("max_ref_ya
 def _run_replay(args: argparse.Namespace) -> int:
     from companion.evaluation import campaign_store as store
 
-    out = Path(args.out)
+    out = Path(args.out_dir)
     manifest = store.read_manifest(out)
     if manifest is None:
-        raise ConfigError(str(out), "--out", "holds no campaign (no campaign.json) to replay a flight of")
+        raise ConfigError(str(out), "--out-dir", "holds no campaign (no campaign.json) to replay a flight of")
     spec, base, scenario, scenario_path = _load(args, manifest)
     fid = args.replay
     if not 0 <= fid < manifest["flights"]:
@@ -353,9 +368,9 @@ def _run_sweep(args: argparse.Namespace) -> int:
     if args.replay is not None or args.resume:
         raise ConfigError("--sweep", "--replay/--resume", "a sweep is flown whole; leave --replay and --resume out "
                           "(--report redraws it from its sweep.csv)")
-    out = _out_dir(args.out)
+    out = check_output_dir(args.out_dir, "--out-dir")
     spec = load_spec(args.spec)
-    base = load_config(args.config)
+    base = load_config(args.config, **_set_overrides(args, None))
     scenario = load_scenario(spec.scenario)
     _need_extra()
     from companion.evaluation.campaign_run import Progress, open_client
@@ -369,13 +384,13 @@ def _run_sweep(args: argparse.Namespace) -> int:
     cells = [c for c in grid() if c[2] in outputs]
     print(f"sweep: ε {', '.join(f'{e:g}' for e in EPSILONS)} × loop rate {', '.join(f'{r:g}' for r in LOOP_RATES)} Hz "
           f"× outputs {', '.join(outputs)}: {len(cells)} flights, seed {spec.seed}", flush=True)
-    client, cluster = open_client(args.scheduler, args.workers)
+    client, cluster = open_client(args.scheduler, args.jobs)
     rows: list[dict[str, Any]] = []
     try:
         from dask.distributed import as_completed
         base_f, scen_f = client.scatter([base, scenario], broadcast=True)
         futures = [client.submit(fly_cells, base_f, scen_f, [c], spec.seed, pure=False) for c in cells]
-        progress = Progress(len(cells), 0)
+        progress = Progress(len(cells), 0, stream=io.StringIO() if args.quiet else sys.stderr)
         start = time.monotonic()
         try:
             for fut in as_completed(futures):
@@ -393,6 +408,7 @@ def _run_sweep(args: argparse.Namespace) -> int:
             cluster.close()
     rows.sort(key=lambda r: (r["output"], r["loop_rate_hz"], r["epsilon"]))
     from companion.evaluation.compare import write_csv
+    create_output_dir(out, "--out-dir")   # only now: a sweep that did not fly leaves no folder
     write_csv(out / "sweep.csv", rows)
     return _sweep_summary(args, out, rows, outputs, f"sweep: {len(rows)} flights in {wall:.0f} s")
 

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.cli_flags import config_overrides
 from companion.config import Config, load_config
 from companion.evaluation.conditions import CONDITIONS, simulator_config
 from companion.evaluation.config_edit import with_values
@@ -57,11 +58,13 @@ class CompareTask:
     config_path: str | None
     scenario_path: str | None
     keep_series: bool
+    overrides: tuple[str, ...] = ()   # --set KEY=VALUE items on top of config_path
 
 
 @functools.lru_cache(maxsize=4)
-def _base(config_path: str | None) -> Config:
-    return load_config(config_path)
+def _base(config_path: str | None, overrides: tuple[str, ...] = ()) -> Config:
+    items, labels = config_overrides(overrides)
+    return load_config(config_path, overrides=items, override_labels=labels)
 
 
 @functools.lru_cache(maxsize=4)
@@ -84,7 +87,7 @@ def summarize(m: dict[str, Any], estimates: Sequence[bool]) -> dict[str, Any]:
 
 def run_task(task: CompareTask) -> dict[str, Any]:
     """Fly one comparison flight; its metrics, keys and (with ``keep_series``) the roll series."""
-    base = _base(task.config_path)
+    base = _base(task.config_path, task.overrides)
     model = with_values(base, {"controller.law": task.law, "controller.output": task.output})
     sim = simulator_config(CONDITIONS[task.condition], base, model, task.output)
     record = fly(sim, model, _scenario(task.scenario_path), task.seed, keep_truth=False)
@@ -99,8 +102,8 @@ def run_task(task: CompareTask) -> dict[str, Any]:
 
 
 def plan(conditions: Iterable[str], seeds: int, laws: Iterable[str] | None, config_path: str | None,
-         scenario_path: str | None) -> list[CompareTask]:
-    """Every flight of the comparison, in a fixed order."""
+         scenario_path: str | None, overrides: tuple[str, ...] = ()) -> list[CompareTask]:
+    """Every flight of the comparison, in a fixed order (``overrides``: ``--set`` items on the configuration)."""
     wanted_laws = set(laws) if laws is not None else None
     tasks = []
     for cond in conditions:
@@ -109,7 +112,8 @@ def plan(conditions: Iterable[str], seeds: int, laws: Iterable[str] | None, conf
             if output not in c.outputs or (wanted_laws is not None and law not in wanted_laws):
                 continue
             for seed in range(seeds):
-                tasks.append(CompareTask(law, output, cond, seed, config_path, scenario_path, keep_series=seed == 0))
+                tasks.append(CompareTask(law, output, cond, seed, config_path, scenario_path,
+                                         keep_series=seed == 0, overrides=overrides))
     return tasks
 
 

@@ -11,8 +11,8 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
+from companion.cli_flags import add_jobs, add_out_dir, add_quiet, add_set_flag, config_overrides, help_text
 from companion.config import ConfigError, load_config
 from companion.core.laws import CascadeLaw
 from companion.evaluation.compare import (
@@ -26,6 +26,7 @@ from companion.evaluation.compare import (
     write_csv,
 )
 from companion.evaluation.conditions import CONDITIONS
+from companion.output_paths import check_output_dir, create_output_dir
 from companion.scenario import load_scenario
 
 
@@ -36,10 +37,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "Fly the bundled scenario in process with every law (hgo, true_rates, finite_difference, cascade; "
         "hgo and cascade also on the rates output) under every condition of DESIGN §6, with the same "
         "simulator seeds for every law, and write the table (CSV, Markdown) and the roll-doublet overlay.")
-    parser.add_argument("--out", metavar="DIR", default="compare_out", help="output folder (default ./compare_out)")
+    add_out_dir(parser, "compare_out", old="--out")
     parser.add_argument("--conditions", metavar="NAME", nargs="+", default=list(CONDITIONS),
-                        help="conditions to fly (default all): " + ", ".join(
-                            f"{c.name} ({c.title})" for c in CONDITIONS.values()))
+                        help=help_text("conditions to fly (default all): " + ", ".join(
+                            f"{c.name} ({c.title})" for c in CONDITIONS.values())))
     parser.add_argument("--laws", metavar="LAW", nargs="+", default=None,
                         help="laws to fly (default all): " + ", ".join(laws))
     parser.add_argument("--seeds", type=int, metavar="N", default=3,
@@ -47,9 +48,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE", help="the companion's configuration; the simulator starts "
                         "from the same file before each condition's change (default: bundled)")
     parser.add_argument("--scenario", metavar="FILE", help="scenario YAML (default: the bundled one)")
-    parser.add_argument("--jobs", type=int, metavar="N", default=None,
-                        help="worker processes (default: the cores available)")
+    add_set_flag(parser)
+    add_jobs(parser)
     parser.add_argument("--no-plots", action="store_true", help="skip the overlay figure")
+    add_quiet(parser, "no progress line (the table and the files are still printed)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -67,28 +69,29 @@ def run(args: argparse.Namespace) -> int:
     jobs = default_jobs() if args.jobs is None else args.jobs
     if jobs < 1:
         raise ConfigError("--jobs", "N", f"must be at least 1, got {jobs}")
-    cfg = load_config(args.config)  # configuration errors before anything flies
+    check_output_dir(args.out_dir, "--out-dir")
+    overrides, labels = config_overrides(args.set)
+    cfg = load_config(args.config, overrides=overrides, override_labels=labels)  # errors before anything flies
     load_scenario(args.scenario)
-    out = Path(args.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(str(out), "--out", f"cannot create: {exc.strerror or exc}") from None
+    out = create_output_dir(args.out_dir, "--out-dir")
     print("\n".join(CascadeLaw(cfg.vehicle, cfg.controller).describe()))
     print(f"finite_difference: backward difference, first-order low-pass at "
           f"{cfg.controller.finite_difference.corner:g} rad/s")
-    tasks = plan(args.conditions, args.seeds, args.laws, args.config, args.scenario)
+    tasks = plan(args.conditions, args.seeds, args.laws, args.config, args.scenario, tuple(args.set))
     print(f"compare: {len(tasks)} flights ({len(args.conditions)} conditions, seeds 0..{args.seeds - 1}) "
           f"on {jobs} worker process{'es' if jobs > 1 else ''}", flush=True)
     start = time.monotonic()
 
     def progress(done: int, total: int) -> None:
+        if args.quiet:
+            return
         rate = done / max(time.monotonic() - start, 1e-9)
         sys.stderr.write(f"\rcompare: {done}/{total} flights, {rate * 60:.1f} flights/min")
         sys.stderr.flush()
 
     rows = run_all(tasks, jobs, progress)
-    sys.stderr.write("\n")
+    if not args.quiet:
+        sys.stderr.write("\n")
     aggs = aggregate(rows)
     write_csv(out / "compare_flights.csv", rows)
     write_csv(out / "compare_table.csv", aggs)

@@ -1,4 +1,4 @@
-"""`companion plot LOG [--truth TRUTH] [--out DIR]`: the demo's figures from any flight log.
+"""`companion plot LOG [--truth TRUTH] [--out-dir DIR]`: the demo's figures from any flight log.
 
 With the simulator's truth log (``sim-bridge --truth-log``, or a replay's), the figures are the demo's:
 command, reference model and true response; the rate estimate against the true rate; the estimate's
@@ -17,8 +17,10 @@ from typing import Any
 
 import numpy as np
 
+from companion.cli_flags import add_out_dir, add_set_flag, config_overrides
 from companion.config import ConfigError, load_config
 from companion.metrics import CHANNELS, FlightMetrics, compute_metrics
+from companion.output_paths import check_output_dir, create_output_dir
 
 _REQUIRED = ("t", "phase", "cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_z", "est_roll", "est_roll_rate",
              "est_pitch", "est_pitch_rate", "est_yaw", "est_yaw_rate", "est_z", "est_z_rate")
@@ -31,9 +33,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="flight log (companion run --log FLIGHT.csv, or a demo's flight_X.csv)")
     parser.add_argument("--truth", metavar="TRUTH", help="the simulator's truth log of the same flight "
                         "(sim-bridge --truth-log): truth-based figures")
-    parser.add_argument("--out", metavar="DIR", default=None, help="output folder (default: beside LOG)")
+    add_out_dir(parser, None, old="--out")
     parser.add_argument("--config", metavar="FILE", help="the companion's configuration, for the reference model "
                         "(default: bundled)")
+    add_set_flag(parser, "the vehicle or controller section")
     parser.add_argument("--label", metavar="NAME", help="names the figures (default: LOG's file name)")
 
 
@@ -75,15 +78,13 @@ def log_only_metrics(flight: dict[str, list[Any]]) -> FlightMetrics:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of `companion plot`; 0 when the figures were written, 1 without matplotlib."""
+    out_dir = args.out_dir or Path(args.log).resolve().parent
+    check_output_dir(out_dir, "--out-dir")
     flight = _read(args.log, "LOG", _REQUIRED)
     if len(flight["t"]) < 2:
         raise ConfigError(args.log, "LOG", "fewer than two rows: nothing to plot")
-    cfg = load_config(args.config, sections=("vehicle", "controller"))
-    out = Path(args.out) if args.out else Path(args.log).resolve().parent
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(str(out), "--out", f"cannot create: {exc.strerror or exc}") from None
+    overrides, labels = config_overrides(args.set)
+    cfg = load_config(args.config, sections=("vehicle", "controller"), overrides=overrides, override_labels=labels)
     label = args.label or Path(args.log).stem
     if args.truth:
         truth = _read(args.truth, "--truth", _TRUTH_REQUIRED)
@@ -96,6 +97,7 @@ def run(args: argparse.Namespace) -> int:
         m = log_only_metrics(flight)
         what = "from the log alone: measurement for the truth, the companion's reference"
     from companion.evaluation.plots import PlotsUnavailable, flight_figures
+    out = create_output_dir(out_dir, "--out-dir")
     try:
         names = flight_figures(m, label, out, estimate_label="estimate")
     except PlotsUnavailable as exc:

@@ -37,13 +37,18 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.config import SECTIONS, Config, ConfigError, load_config
+from companion.cli_flags import add_out_dir, add_quiet, add_set_flag, config_overrides
+from companion.config import SECTIONS, Config, load_config
 from companion.core.design import validate
 from companion.metrics import compute_metrics, metrics_table
+from companion.output_paths import check_output_dir, create_output_dir
 from companion.runtime import EXIT_INTERRUPTED, EXIT_START, EXIT_USAGE
 from companion.runtime.flight_log import log_paths, read_csv, strict_json
+from companion.runtime.run_command import positive_flag
 from companion.scenario import load_scenario
 
+SIMULATOR_SECTIONS = ("vehicle", "autopilot", "sim")         # what sim-bridge reads
+COMPANION_SECTIONS = ("vehicle", "autopilot", "controller")  # what companion run reads
 SIM_STOP_TIMEOUT = 30.0   # s for the simulator to stop after SIGINT before it is killed
 _PR_SET_PDEATHSIG = 1     # Linux prctl: a signal for the child when its parent dies
 
@@ -54,10 +59,12 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scenario", metavar="FILE", help="scenario YAML (default: the bundled one)")
     parser.add_argument("--output", choices=("motors", "rates", "both"), default="both",
                         help="which output to fly (default both, one flight each)")
-    parser.add_argument("--out-dir", metavar="DIR", default="demo_out", help="output folder (default ./demo_out)")
+    add_out_dir(parser, "demo_out")
     parser.add_argument("--seed", type=int, metavar="N", help="simulator noise seed")
+    parser.add_argument("--rate", type=float, metavar="HZ", help="loop rate, Hz (default: the configuration's)")
+    add_set_flag(parser, "the configuration, for both programs (each takes the sections it reads)")
     parser.add_argument("--no-plots", action="store_true", help="skip the figures")
-    parser.add_argument("--quiet", action="store_true", help="no progress lines from the companion")
+    add_quiet(parser, "no progress lines from the companion")
 
 
 def check_inputs(args: argparse.Namespace) -> Config:
@@ -73,10 +80,15 @@ def check_inputs(args: argparse.Namespace) -> Config:
     ------
     ConfigError
         Naming the file (or flag) and the key: any section, the loop rate (also against
-        ``sim.physics_rate_hz``), ``--seed``, the scenario.
+        ``sim.physics_rate_hz``), ``--seed``, ``--rate``, ``--set``, the scenario, ``--out-dir``.
     """
-    overrides = {} if args.seed is None else {"sim.seed": args.seed}
-    cfg = load_config(args.config, sections=SECTIONS, overrides=overrides, override_labels={"sim.seed": "--seed"})
+    check_output_dir(args.out_dir, "--out-dir")
+    positive_flag(args.rate, "--rate")
+    overrides, labels = config_overrides(args.set)
+    for key, flag, value in (("sim.seed", "--seed", args.seed), ("controller.loop_rate_hz", "--rate", args.rate)):
+        if value is not None:
+            overrides[key], labels[key] = value, flag
+    cfg = load_config(args.config, sections=SECTIONS, overrides=overrides, override_labels=labels)
     for warning in validate(cfg):   # a rate the simulator would refuse is an error here
         print(f"companion demo: warning: {warning}", file=sys.stderr)
     load_scenario(args.scenario)
@@ -130,7 +142,15 @@ def _run_args(args: argparse.Namespace, port: int, output: str, log: Path) -> ar
         argv += ["--scenario", args.scenario]
     if args.quiet:
         argv.append("--quiet")
-    return parser.parse_args(argv)
+    if args.rate is not None:
+        argv += ["--rate", repr(args.rate)]
+    return parser.parse_args(argv + _set_items(args.set, COMPANION_SECTIONS))
+
+
+def _set_items(items: list[str], sections: tuple[str, ...]) -> list[str]:
+    """``--set`` flags for one program: the items whose key is in a section it reads (each reads its own)."""
+    return [flag for item in items if item.split("=", 1)[0].strip().split(".", 1)[0] in sections
+            for flag in ("--set", item)]
 
 
 def _last_line(path: Path) -> str:
@@ -186,6 +206,7 @@ def fly_one(args: argparse.Namespace, output: str, out_dir: Path, cfg: Config, i
         cmd += ["--config", args.config]
     if args.seed is not None:
         cmd += ["--seed", str(args.seed)]
+    cmd += _set_items(args.set, SIMULATOR_SECTIONS)
     died = threading.Event()
 
     def printer(line: str) -> None:
@@ -264,12 +285,8 @@ def save_plots(flight: dict[str, list[Any]], truth: dict[str, list[Any]], cfg: C
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of `companion demo`: the first non-zero exit status of its flights, else 0."""
-    out_dir = Path(args.out_dir)
     cfg = check_inputs(args)   # ConfigError (exit 2) before anything is created or started
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ConfigError(str(out_dir), "--out-dir", f"cannot create: {exc.strerror or exc}") from None
+    out_dir = create_output_dir(args.out_dir, "--out-dir")
     outputs = ("motors", "rates") if args.output == "both" else (args.output,)
     summary: dict[str, Any] = {"scenario": args.scenario or "bundled", "config": args.config or "bundled",
                                "outputs": {}}

@@ -10,13 +10,15 @@ import argparse
 import math
 import signal
 import sys
+from pathlib import Path
 from typing import Any
 
 from companion.config import Config, ConfigError, load_config, parse_override_items
 from companion.core.design import validate
 from companion.core.laws import build_runtime_law
+from companion.output_paths import check_output_file
 from companion.runtime.flight import Flight, FlightResult, RunSettings
-from companion.runtime.flight_log import FlightLog, snippet_path
+from companion.runtime.flight_log import FlightLog, log_paths, snippet_path
 from companion.runtime.identify import SWAP_SETTLE, IdentifyPhase, doublet_config
 from companion.runtime.link import LinkIds, MavLink, read_signing_key
 from companion.scenario import Scenario, load_scenario
@@ -89,6 +91,9 @@ def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bo
 
     ``fly_scenario`` False: only the identification, then the landing (`companion identify`).
     """
+    identifying = getattr(args, "identify", False) or not fly_scenario
+    for flag, path in output_files(args, identifying):   # before the configuration, the link, any file
+        check_output_file(path, flag)
     overrides = parse_override_items(args.set)
     labels = {key: "--set" for key in overrides}
     if args.output is not None:
@@ -107,7 +112,6 @@ def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bo
     c = cfg.controller
     rate = c.loop_rate_hz  # a whole number of ms per period: validate() above refuses any other
     scenario = load_scenario(args.scenario)
-    identifying = getattr(args, "identify", False) or not fly_scenario
     before = [identify_phase(args, cfg, scenario, fly_scenario)] if identifying else []   # refused before any socket
     key = read_signing_key(args.signing_key) if args.signing_key else None
     settings = RunSettings(
@@ -131,6 +135,22 @@ def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bo
     return Flight(settings, cfg, scenario, link, log,
                   printer=printer or (lambda line: print(line, file=sys.stderr, flush=True)), law=law,
                   before_scenario=before, fly_scenario=fly_scenario)
+
+
+def output_files(args: argparse.Namespace, identifying: bool) -> list[tuple[str, Path]]:
+    """(flag, path) of every file a flight writes: the log's three, the tlog, the identified model's snippet."""
+    files: list[tuple[str, Path]] = []
+    if args.log:
+        files += [("--log", p) for p in log_paths(args.log)]
+    if args.tlog:
+        files.append(("--tlog", Path(args.tlog)))
+    if identifying:
+        out = getattr(args, "out", None)   # companion identify --out; run --identify: beside --log
+        if out:
+            files.append(("--out", Path(out)))
+        elif args.log:
+            files.append(("--log", snippet_path(args.log)))
+    return files
 
 
 def identify_phase(args: argparse.Namespace, cfg: Config, scenario: Scenario,
