@@ -64,6 +64,14 @@ def add_alias(parser: argparse.ArgumentParser, action: argparse.Action, old: str
                         metavar=action.metavar, store=None if takes_value else action.const)
 
 
+def add_config_flag(parser: argparse.ArgumentParser, what: str = "configuration YAML") -> argparse.Action:
+    """``--config FILE``: a configuration file, or a bundled one by name (``--config sih_vehicle``)."""
+    return parser.add_argument(
+        "--config", metavar="FILE",
+        help=f"{what}: a file, or a bundled configuration by name (sih_vehicle; `companion config list`); "
+             "default: the bundled paper vehicle")
+
+
 def add_set_flag(parser: argparse.ArgumentParser, reads: str = "the configuration") -> argparse.Action:
     """``--set KEY=VALUE`` (repeatable; VALUE is YAML): a configuration key overridden after the file."""
     return parser.add_argument(

@@ -948,12 +948,64 @@ def autopilot_profile_path(name: str) -> Path:
     return Path(str(resources.files("companion") / "data" / AUTOPILOT_PROFILE_DIR / f"{name}.yaml"))
 
 
+#: Bundled files in data/ that are not configurations (every other data/*.yaml is one), by kind.
+_BUNDLED_OTHER = {"scenario": ("default_scenario",), "campaign spec": ("campaign_default",)}
+
+
+def bundled_files() -> dict[str, dict[str, Path]]:
+    """Every bundled file a flag takes by name, per kind and name (``companion config list``).
+
+    Returns
+    -------
+    dict
+        ``{"configuration": {"paper_vehicle": Path, "sih_vehicle": Path}, "autopilot profile": {"px4": ...},
+        "scenario": {...}, "campaign spec": {...}}``, names sorted.
+    """
+    data = Path(str(resources.files("companion") / "data"))
+    files: dict[str, dict[str, Path]] = {"configuration": {}, **{kind: {} for kind in _BUNDLED_OTHER}}
+    for f in sorted(data.glob("*.yaml")):
+        kind = next((k for k, names in _BUNDLED_OTHER.items() if f.stem in names), "configuration")
+        files[kind][f.stem] = f
+    files["autopilot profile"] = {name: autopilot_profile_path(name) for name in autopilot_profiles()}
+    return files
+
+
+def resolve_input_file(value: str | Path, kind: str = "configuration") -> Path:
+    """The file a flag names: the path as given, or for a bare name that is no file here the bundled file.
+
+    ``--config sih_vehicle`` reads the bundled ``sih_vehicle.yaml`` unless a file ``sih_vehicle`` exists
+    in the current folder (a path, or a name with a suffix, is always a path).
+
+    Parameters
+    ----------
+    value : str or Path
+        What the flag was given.
+    kind : str
+        Which bundled files a name may mean: a key of :func:`bundled_files`.
+
+    Raises
+    ------
+    ConfigError
+        No such file (naming the bundled files of that kind).
+    """
+    p = Path(value)
+    if p.exists():
+        return p
+    names = bundled_files()[kind]
+    if p.name == str(value) and not p.suffix and p.name in names:
+        return names[p.name]
+    hint = (f"; the bundled {p.name} is named {p.stem}, without {p.suffix}" if p.name == str(value) and
+            p.stem in names else f"; bundled {kind} files by name: {', '.join(names)} (companion config list)")
+    raise ConfigError(str(value), "file", "no such file" + hint)
+
+
 def read_config_tree(path: str | Path | None = None) -> dict[str, Any]:
     """A configuration file as plain data, its ``autopilot: NAME`` reference expanded.
 
-    For tools and tests that write an edited copy of a file (None reads the bundled one).
+    For tools and tests that write an edited copy of a file (None reads the bundled one; a bundled
+    file's name reads it, as :func:`resolve_input_file`).
     """
-    file = Path(path) if path is not None else bundled_config_path()
+    file = resolve_input_file(path) if path is not None else bundled_config_path()
     tree = _read_yaml(file, str(file))
     if "autopilot" in tree:
         tree["autopilot"], _ = resolve_autopilot_section(tree["autopilot"], str(file))
@@ -1061,7 +1113,8 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
     Parameters
     ----------
     path : str or Path, optional
-        YAML file to read. None reads the bundled paper vehicle.
+        YAML file to read, or a bundled configuration's name (``sih_vehicle``, see
+        :func:`resolve_input_file`). None reads the bundled paper vehicle.
     sections : iterable of str
         The sections this program needs. They are taken from the file when it has them and
         validated strictly; the others (and sections the file leaves out) come from the bundled file.
@@ -1092,6 +1145,8 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
             raise ValueError(f"unknown section {name!r}")
     bundled_path = bundled_config_path()
     bundled = _read_yaml(bundled_path, str(bundled_path))
+    if path is not None:
+        path = resolve_input_file(path)
     label = str(path) if path is not None else str(bundled_path)
     user = _read_yaml(Path(path), label) if path is not None else bundled
     for name in user:

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.cli_flags import add_set_flag, config_overrides
+from companion.cli_flags import add_config_flag, add_set_flag, config_overrides
 from companion.config import ControllerConfig, VehicleConfig, load_config
 from companion.core.controller import rates_output_design
 from companion.core.design import (
@@ -29,7 +29,7 @@ STEP_DEG = 10.0  # the paper's attitude steps
 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="FILE", help="configuration YAML (default: the bundled paper vehicle)")
+    add_config_flag(parser)
     parser.add_argument("--rate", metavar="HZ", type=float, help="loop rate in Hz (overrides controller.loop_rate_hz)")
     add_set_flag(parser, "the vehicle or controller section")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the report")

@@ -27,7 +27,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from companion.config import ConfigError, read_yaml_document
+from companion.config import ConfigError, read_yaml_document, resolve_input_file
 
 CHANNELS: tuple[str, ...] = ("roll", "pitch", "yaw", "altitude")
 KINDS: tuple[str, ...] = ("step", "ramp")
@@ -218,7 +218,7 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     ConfigError
         Unreadable file, invalid YAML or an invalid entry, naming the file and key.
     """
-    p = Path(path) if path is not None else default_scenario_path()
+    p = resolve_input_file(path, "scenario") if path is not None else default_scenario_path()
     label = str(p)
     data = read_yaml_document(p, label)
     return parse_scenario(data, label)

@@ -2,7 +2,8 @@
 
 Exit status (DESIGN §3a): 0 at the end of ``--duration`` or on SIGINT/SIGTERM (the normal stop, logs
 complete); 1 could not start (a port or device that cannot be opened, a truth log that cannot be
-written); 2 usage or configuration error (one line naming the flag, file or key); 5 physics
+opened although its path passed the check); 2 usage or configuration error (one line naming the flag,
+file or key; also a ``--truth-log`` whose folder does not exist or cannot be written); 5 physics
 termination (NaN, over-speed, fly-away), with the reason on stderr.
 """
 
@@ -17,8 +18,9 @@ import signal
 import sys
 from collections.abc import Sequence
 
-from companion.cli_flags import Parser
+from companion.cli_flags import Parser, add_config_flag
 from companion.config import ConfigError, autopilot_profiles, load_config, parse_override_items
+from companion.output_paths import check_output_file
 from sim_bridge import __version__
 
 DEFAULT_URL = "udpout:127.0.0.1:14540"
@@ -85,9 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="sim-bridge", description=_DESCRIPTION, epilog=_EPILOG,
                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    p.add_argument("--config", metavar="FILE",
-                   help="YAML configuration (vehicle, autopilot, sim sections); default: the bundled "
-                        "paper vehicle")
+    add_config_flag(p, "YAML configuration (vehicle, autopilot, sim sections)")
     p.add_argument("--autopilot", metavar="NAME",
                    help="bundled autopilot profile to play instead of the configuration's autopilot "
                         f"section: {', '.join(autopilot_profiles())} (default: the file's; the bundled "
@@ -151,6 +151,8 @@ def _main(argv: Sequence[str] | None) -> int:
         except ValueError as exc:
             return _usage(f"--mavlink: {exc}")
     try:
+        if args.truth_log:
+            check_output_file(args.truth_log, "--truth-log")   # before the configuration, any socket or file
         overrides = parse_override_items(args.set)
         labels = dict.fromkeys(overrides, "--set")
         if args.seed is not None:

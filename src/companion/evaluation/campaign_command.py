@@ -30,8 +30,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.cli_flags import add_jobs, add_out_dir, add_quiet, add_set_flag, config_overrides
-from companion.config import Config, ConfigError, load_config
+from companion.cli_flags import add_config_flag, add_jobs, add_out_dir, add_quiet, add_set_flag, config_overrides
+from companion.config import Config, ConfigError, load_config, resolve_input_file
 from companion.evaluation.campaign_spec import CampaignSpec, load_spec
 from companion.evaluation.config_edit import config_tree
 from companion.output_paths import check_output_dir, create_output_dir
@@ -56,8 +56,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
         "percentiles, a Spearman sensitivity ranking and the worst flights with what reproduces each.")
     parser.add_argument("--flights", type=int, metavar="N", help="number of flights (default: the spec's)")
     parser.add_argument("--spec", metavar="FILE", help="campaign spec YAML (default: the bundled DESIGN §6 spec)")
-    parser.add_argument("--config", metavar="FILE", help="the companion's configuration, and the simulator's "
-                        "before the draws (default: bundled)")
+    add_config_flag(parser, "the companion's configuration, and the simulator's before the draws")
     parser.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. "
                         "tcp://10.0.0.5:8786 (default: a LocalCluster on this machine)")
     add_set_flag(parser, "the configuration (kept in campaign.json: --resume flies with the same)")
@@ -194,7 +193,7 @@ def _run_campaign(args: argparse.Namespace) -> int:
     try:
         create_output_dir(out, "--out-dir")
         store.write_manifest(out, {"spec": str(Path(spec.source).resolve()), "spec_digest": spec.digest,
-                                   "config": str(Path(args.config).resolve()) if args.config else
+                                   "config": str(resolve_input_file(args.config).resolve()) if args.config else
                                    (manifest["config"] if manifest else None),
                                    "config_digest": _config_digest(base), "flights": flights,
                                    "batch_size": spec.batch_size, "law": spec.law, "output": spec.output,

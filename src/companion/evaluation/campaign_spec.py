@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.config import Config, ConfigError, read_yaml_document
+from companion.config import Config, ConfigError, read_yaml_document, resolve_input_file
 from companion.evaluation.config_edit import with_values
 
 DEFAULT_SPEC = "campaign_default.yaml"
@@ -118,7 +118,7 @@ def load_spec(path: str | Path | None = None) -> CampaignSpec:
     ConfigError
         Naming the file and the key at fault.
     """
-    p = Path(path) if path is not None else default_spec_path()
+    p = resolve_input_file(path, "campaign spec") if path is not None else default_spec_path()
     src = str(p)
     data = read_yaml_document(p, src)
     if not isinstance(data, dict):

@@ -12,7 +12,15 @@ import argparse
 import sys
 import time
 
-from companion.cli_flags import add_jobs, add_out_dir, add_quiet, add_set_flag, config_overrides, help_text
+from companion.cli_flags import (
+    add_config_flag,
+    add_jobs,
+    add_out_dir,
+    add_quiet,
+    add_set_flag,
+    config_overrides,
+    help_text,
+)
 from companion.config import ConfigError, load_config
 from companion.core.laws import CascadeLaw
 from companion.evaluation.compare import (
@@ -45,8 +53,8 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="laws to fly (default all): " + ", ".join(laws))
     parser.add_argument("--seeds", type=int, metavar="N", default=3,
                         help="simulator seeds 0..N-1, the same for every law (default 3)")
-    parser.add_argument("--config", metavar="FILE", help="the companion's configuration; the simulator starts "
-                        "from the same file before each condition's change (default: bundled)")
+    add_config_flag(parser, "the companion's configuration; the simulator starts from the same file before each "
+                            "condition's change")
     parser.add_argument("--scenario", metavar="FILE", help="scenario YAML (default: the bundled one)")
     add_set_flag(parser)
     add_jobs(parser)

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.cli_flags import add_out_dir, add_set_flag, config_overrides
+from companion.cli_flags import add_config_flag, add_out_dir, add_set_flag, config_overrides
 from companion.config import ConfigError, load_config
 from companion.metrics import CHANNELS, FlightMetrics, compute_metrics
 from companion.output_paths import check_output_dir, create_output_dir
@@ -34,8 +34,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--truth", metavar="TRUTH", help="the simulator's truth log of the same flight "
                         "(sim-bridge --truth-log): truth-based figures")
     add_out_dir(parser, None, old="--out")
-    parser.add_argument("--config", metavar="FILE", help="the companion's configuration, for the reference model "
-                        "(default: bundled)")
+    add_config_flag(parser, "the companion's configuration, for the reference model")
     add_set_flag(parser, "the vehicle or controller section")
     parser.add_argument("--label", metavar="NAME", help="names the figures (default: LOG's file name)")
 

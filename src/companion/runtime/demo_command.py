@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from companion.cli_flags import add_out_dir, add_quiet, add_set_flag, config_overrides
+from companion.cli_flags import add_config_flag, add_out_dir, add_quiet, add_set_flag, config_overrides
 from companion.config import SECTIONS, Config, load_config
 from companion.core.design import validate
 from companion.metrics import compute_metrics, metrics_table
@@ -55,7 +55,7 @@ _PR_SET_PDEATHSIG = 1     # Linux prctl: a signal for the child when its parent 
 
 def configure_parser(parser: argparse.ArgumentParser) -> None:
     """Register the flags of `companion demo`."""
-    parser.add_argument("--config", metavar="FILE", help="configuration for both programs (default: bundled)")
+    add_config_flag(parser, "configuration for both programs")
     parser.add_argument("--scenario", metavar="FILE", help="scenario YAML (default: the bundled one)")
     parser.add_argument("--output", choices=("motors", "rates", "both"), default="both",
                         help="which output to fly (default both, one flight each)")
@@ -129,7 +129,7 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def _run_args(args: argparse.Namespace, port: int, output: str, log: Path) -> argparse.Namespace:
+def companion_args(args: argparse.Namespace, port: int, output: str, log: Path) -> argparse.Namespace:
     from companion.runtime import run_command
 
     parser = argparse.ArgumentParser()
@@ -151,6 +151,18 @@ def _set_items(items: list[str], sections: tuple[str, ...]) -> list[str]:
     """``--set`` flags for one program: the items whose key is in a section it reads (each reads its own)."""
     return [flag for item in items if item.split("=", 1)[0].strip().split(".", 1)[0] in sections
             for flag in ("--set", item)]
+
+
+def simulator_command(args: argparse.Namespace, port: int, truth: Path) -> list[str]:
+    """The ``sim-bridge --lockstep`` command line of one flight: the demo's --config, --seed and the --set
+    items of the sections the simulator reads."""
+    cmd = [sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--mavlink", f"udpout:127.0.0.1:{port}",
+           "--truth-log", str(truth)]
+    if args.config:
+        cmd += ["--config", args.config]
+    if args.seed is not None:
+        cmd += ["--seed", str(args.seed)]
+    return cmd + _set_items(args.set, SIMULATOR_SECTIONS)
 
 
 def _last_line(path: Path) -> str:
@@ -200,20 +212,14 @@ def fly_one(args: argparse.Namespace, output: str, out_dir: Path, cfg: Config, i
     log = out_dir / f"flight_{output}.csv"
     truth = out_dir / f"truth_{output}.csv"
     sim_log = out_dir / f"sim_{output}.log"
-    cmd = [sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--mavlink", f"udpout:127.0.0.1:{port}",
-           "--truth-log", str(truth)]
-    if args.config:
-        cmd += ["--config", args.config]
-    if args.seed is not None:
-        cmd += ["--seed", str(args.seed)]
-    cmd += _set_items(args.set, SIMULATOR_SECTIONS)
+    cmd = simulator_command(args, port, truth)
     died = threading.Event()
 
     def printer(line: str) -> None:
         if not died.is_set():   # the simulator's own line says why, below
             print(line, file=sys.stderr, flush=True)
 
-    flight = run_command.build_flight(_run_args(args, port, output, log), printer=printer)
+    flight = run_command.build_flight(companion_args(args, port, output, log), printer=printer)
     print(f"demo: {output}: sim-bridge --lockstep on udp {port}, companion on the vehicle clock", flush=True)
     env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
     done = threading.Event()

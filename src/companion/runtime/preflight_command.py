@@ -13,6 +13,7 @@ import signal
 import sys
 from typing import Any
 
+from companion.cli_flags import add_config_flag
 from companion.config import load_config, parse_override_items
 from companion.core.design import validate
 from companion.runtime import EXIT_INTERRUPTED
@@ -36,7 +37,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="as `companion run --connect` (default " + DEFAULT_URL + ")")
     parser.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default="auto",
                         help="the autopilot's dialect; auto: from the heartbeat")
-    parser.add_argument("--config", metavar="FILE", help="configuration YAML (default: the bundled paper vehicle)")
+    add_config_flag(parser)
     parser.add_argument("--rate", type=float, metavar="HZ",
                         help="loop rate to check, Hz (default: the configuration's)")
     parser.add_argument("--output", choices=("rates", "motors"),

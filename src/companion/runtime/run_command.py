@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from companion.cli_flags import add_config_flag
 from companion.config import Config, ConfigError, load_config, parse_override_items
 from companion.core.design import validate
 from companion.core.laws import build_runtime_law
@@ -44,7 +45,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 def add_flight_flags(parser: argparse.ArgumentParser) -> None:
     """The flags `companion run` and `companion identify` share: connection, configuration, arming, output."""
-    parser.add_argument("--config", metavar="FILE", help="configuration YAML (default: the bundled paper vehicle)")
+    add_config_flag(parser)
     parser.add_argument("--connect", metavar="URL", default=DEFAULT_URL,
                         help="udpin:HOST:PORT (listen; default " + DEFAULT_URL + "), udpout:HOST:PORT, "
                              "tcp:HOST:PORT, tcpin:HOST:PORT, or a serial device DEVICE,BAUD "
