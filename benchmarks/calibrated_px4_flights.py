@@ -1,6 +1,6 @@
 """Issue 11's table over real sockets: the rates output on the calibrated PX4, each option, each condition.
 
-``sim-bridge --config sih_vehicle.yaml --lockstep`` (PX4 v1.16's rate controller on SIH's quadrotor,
+``sim-bridge --config sih_vehicle --lockstep`` (PX4 v1.16's rate controller on SIH's quadrotor,
 ATTITUDE = EKF2's estimate) and ``companion run --output rates --clock vehicle`` as two processes over
 UDP on loopback, the bundled scenario, default noise; the companion set for the airframe
 (``rates_output_study.SIH_COMPANION``: rate-loop model 21 / 21 / 2.0 1/s, 40 / 40 / 120 ms, 1 s

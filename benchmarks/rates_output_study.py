@@ -229,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=int, nargs="+", metavar="N",
                     help="fly every row with each of these simulator seeds (default: the configuration's)")
     ap.add_argument("--sih", action="store_true",
-                    help="the calibrated PX4 on PX4 SIH's quadrotor (--sim-config sih_vehicle.yaml) with the "
+                    help="the calibrated PX4 on PX4 SIH's quadrotor (--sim-config sih_vehicle) with the "
                          "companion set for it (SIH_COMPANION: rate-loop model 21/21/2.0 1/s, 40/40/120 ms, the "
                          "1 s spool-up, the observer's ε for the measured noise); --gain, --delay, --set on top")
     args = ap.parse_args(argv)

@@ -5,7 +5,7 @@ configuration (the paper's vehicle model, its rate model 30.3/30.3/21.4 1/s and 
 hover thrust from MPC_THR_HOVER, the rates output's formula of then: :func:`todays_formula`), the
 bundled scenario. The simulator plays:
 
-* ``calibrated``: ``sim-bridge --config sih_vehicle.yaml`` (PX4 SIH's quadrotor, the calibrated px4
+* ``calibrated``: ``sim-bridge --config sih_vehicle`` (PX4 SIH's quadrotor, the calibrated px4
   profile);
 * ``idealized``: ``sim-bridge`` with the bundled paper vehicle and ``--autopilot px4_ideal`` (the
   simulator before its calibration, the issue's right-hand column);

@@ -1,6 +1,6 @@
 """Timing against an autopilot that cannot deliver the asked rate (issue 11): which loop flies best.
 
-The calibrated PX4 (``sim-bridge --config sih_vehicle.yaml``: the SIH airframe and PX4 v1.16's stream
+The calibrated PX4 (``sim-bridge --config sih_vehicle``: the SIH airframe and PX4 v1.16's stream
 delivery, DESIGN §5b) ACCEPTS 250 Hz ATTITUDE and delivers about 207 Hz on a 4 ms grid. The bundled
 companion flight (rates output, bundled scenario) is flown with each way of pacing the loop:
 

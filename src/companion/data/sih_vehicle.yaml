@@ -1,5 +1,5 @@
 # PX4 SIH's default quadrotor X (PX4 v1.16, src/modules/simulation/simulator_sih, airframe
-# 10040_sihsim_quadx), as DESIGN §5b gives it, for `sim-bridge --config sih_vehicle.yaml`: the vehicle
+# 10040_sihsim_quadx), as DESIGN §5b gives it, for `sim-bridge --config sih_vehicle`: the vehicle
 # the real PX4 was flown with, so that the same companion flight can be flown against both.
 # SI units throughout. The companion keeps its own file (the paper's model): in the rates output its
 # mass and inertia cancel out of the setpoint; the rate loop and the hover thrust do not. The companion's
