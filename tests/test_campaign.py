@@ -50,8 +50,8 @@ def campaign(tmp_path_factory):
     spec = spec.replace("batch_size: 10", "batch_size: 2").replace("scenario: null", "scenario: short.yaml")
     (d / "spec.yaml").write_text(spec, encoding="utf-8")
     out = d / "out"
-    proc = companion("campaign", "--flights", "4", "--spec", str(d / "spec.yaml"), "--out", str(out),
-                     "--workers", "2")
+    proc = companion("campaign", "--flights", "4", "--spec", str(d / "spec.yaml"), "--out-dir", str(out),
+                     "--jobs", "2")
     return d, out, proc
 
 
@@ -84,9 +84,9 @@ def test_resume_flies_exactly_the_missing_batches_with_the_same_rows(campaign, t
     shutil.copytree(out, cut)
     (cut / "flights" / "part-00001.parquet").unlink()
     (cut / "flights" / "part-00001.parquet.tmp").write_bytes(b"half a file")  # as a killed run leaves it
-    again = companion("campaign", "--out", str(cut))
+    again = companion("campaign", "--out-dir", str(cut))
     assert again.returncode == 2 and "--resume" in again.stderr
-    resumed = companion("campaign", "--out", str(cut), "--resume", "--workers", "1")
+    resumed = companion("campaign", "--out-dir", str(cut), "--resume", "--jobs", "1")
     assert resumed.returncode == 0, resumed.stderr
     assert "2 already flown" in resumed.stdout
     assert read_rows(cut) == clean  # the re-flown batch has the same rows, bit for bit
@@ -96,7 +96,7 @@ def test_resume_flies_exactly_the_missing_batches_with_the_same_rows(campaign, t
 def test_replay_in_process_and_over_mavlink_then_plot(campaign, tmp_path):
     _, out, proc = campaign
     assert proc.returncode == 0, proc.stderr
-    replay = companion("campaign", "--out", str(out), "--replay", "2")
+    replay = companion("campaign", "--out-dir", str(out), "--replay", "2")
     assert replay.returncode == 0, replay.stderr
     assert "the same numbers as the campaign's row" in replay.stdout
     folder = out / "replay" / "flight_2"
@@ -108,19 +108,20 @@ def test_replay_in_process_and_over_mavlink_then_plot(campaign, tmp_path):
     run_cmd = [sys.executable, "-m", "companion.cli", *(a.replace("14540", port) for a in run_cmd[1:]), "--quiet"]
     flown, _sim_err, _wall = fly_pair(sim_cmd, run_cmd, GUARD)
     assert flown.returncode == 0, flown.stderr
-    check = companion("campaign", "--out", str(out), "--replay", "2", "--mavlink-logs", str(folder / "flight.csv"),
+    check = companion("campaign", "--out-dir", str(out), "--replay", "2", "--mavlink-logs", str(folder / "flight.csv"),
                       str(folder / "truth.csv"))
     assert check.returncode == 0, check.stdout + check.stderr
     assert "over MAVLink the same within the tolerance" in check.stdout
     # companion plot on that logged flight: truth-based, and from the log alone
     figs = tmp_path / "figs"
-    plotted = companion("plot", str(folder / "flight.csv"), "--truth", str(folder / "truth.csv"), "--out", str(figs))
+    plotted = companion("plot", str(folder / "flight.csv"), "--truth", str(folder / "truth.csv"),
+                        "--out-dir", str(figs))
     assert plotted.returncode == 0, plotted.stderr
     names = sorted(p.name for p in figs.iterdir())
     assert names == ["fig3_roll_flight.png", "fig4_pitch_flight.png", "fig5_yaw_flight.png",
                      "fig6_altitude_flight.png"]
     assert all((figs / n).stat().st_size > 10_000 for n in names)
-    alone = companion("plot", str(folder / "flight.csv"), "--out", str(tmp_path / "alone"), "--label", "log")
+    alone = companion("plot", str(folder / "flight.csv"), "--out-dir", str(tmp_path / "alone"), "--label", "log")
     assert alone.returncode == 0, alone.stderr
     assert len(list((tmp_path / "alone").glob("fig*_log.png"))) == 4
 
@@ -138,7 +139,7 @@ def test_plot_errors_are_one_line(tmp_path):
 def test_campaign_spec_errors_name_the_key(tmp_path):
     spec = default_spec_path().read_text(encoding="utf-8").replace("mass_scale:", "colour_scale:")
     (tmp_path / "spec.yaml").write_text(spec, encoding="utf-8")
-    proc = companion("campaign", "--spec", str(tmp_path / "spec.yaml"), "--out", str(tmp_path / "o"))
+    proc = companion("campaign", "--spec", str(tmp_path / "spec.yaml"), "--out-dir", str(tmp_path / "o"))
     assert proc.returncode == 2
     assert proc.stderr.startswith(f"companion campaign: error: {tmp_path / 'spec.yaml'}: parameters.colour_scale: "
                                   "unknown parameter")

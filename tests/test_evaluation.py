@@ -105,7 +105,7 @@ def test_compare_command_writes_the_table_and_the_overlay(tmp_path: Path):
     scenario = tmp_path / "short.yaml"
     scenario.write_text(SHORT_YAML, encoding="utf-8")
     out = tmp_path / "cmp"
-    proc = subprocess.run([sys.executable, "-m", "companion.cli", "compare", "--out", str(out), "--conditions",
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "compare", "--out-dir", str(out), "--conditions",
                            "nominal", "rate_gain", "--laws", "hgo", "--seeds", "1", "--jobs", "1",
                            "--scenario", str(scenario)], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
@@ -121,7 +121,7 @@ def test_compare_command_writes_the_table_and_the_overlay(tmp_path: Path):
 
 
 def test_compare_rejects_an_unknown_condition(tmp_path: Path):
-    proc = subprocess.run([sys.executable, "-m", "companion.cli", "compare", "--out", str(tmp_path),
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "compare", "--out-dir", str(tmp_path),
                            "--conditions", "windy"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
     assert proc.stderr.strip().splitlines() == [

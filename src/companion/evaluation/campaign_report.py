@@ -102,7 +102,7 @@ def replay_commands(folder: Path, flight_id: int, sim_seed: int, output: str, la
         f"companion run --config {f(str(folder / 'companion.yaml'))} --connect udpin:127.0.0.1:14540 --arm "
         f"--clock vehicle --output {output} --log {f(str(folder / 'flight.csv'))}"
         + ("" if law == "hgo" else f" --set controller.law={law}"),
-        f"companion campaign --out {f(str(out))} --replay {flight_id} --mavlink-logs "
+        f"companion campaign --out-dir {f(str(out))} --replay {flight_id} --mavlink-logs "
         f"{f(str(folder / 'flight.csv'))} {f(str(folder / 'truth.csv'))}",
     ]
 
@@ -192,7 +192,7 @@ def report_markdown(rows: Sequence[dict[str, Any]], spec: CampaignSpec, worst: S
         drawn = ", ".join(f"{p} {_fmt(r[p])}" for p in drawn_parameters(rows))
         lines.append(f"Drawn: {drawn}; simulator seed {r['sim_seed']}.")
         lines.append("")
-        lines.append(f"In process: `companion campaign --out OUT --replay {fid}`. Over MAVLink (lockstep), with "
+        lines.append(f"In process: `companion campaign --out-dir OUT --replay {fid}`. Over MAVLink (lockstep), with "
                      "the files written beside the report:")
         lines.append("")
         lines.append("```sh")
