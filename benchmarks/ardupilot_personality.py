@@ -40,6 +40,7 @@ from companion.config import (
     ControllerConfig,
     RateLoopModel,
     load_config,
+    parse_yaml,
     read_config_tree,
     resolve_autopilot_section,
 )
@@ -73,7 +74,7 @@ def sim_config(directory: Path, overrides: list[str], seed: int) -> Path:
         parts = key.split(".")
         for p in parts[:-1]:
             node = node[p]
-        node[parts[-1]] = yaml.safe_load(value)
+        node[parts[-1]] = parse_yaml(value)
     path = directory / "sim.yaml"
     path.write_text(yaml.safe_dump(tree))
     return path

@@ -32,10 +32,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import yaml
 from scipy.optimize import least_squares
 
-from companion.config import ConfigError, load_config
+from companion.config import ConfigError, load_config, parse_yaml
 from sim_bridge.vehicle import SimulatedVehicle
 
 AXES = ("roll", "pitch", "yaw")
@@ -249,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
             if not sep or not key:
                 print(f"identify_rate_loop: --set expects KEY=VALUE, got {item!r}", file=sys.stderr)
                 return 2
-            overrides[key] = yaml.safe_load(value)
+            overrides[key] = parse_yaml(value)
         cfg = load_config(args.config, sections=("vehicle", "autopilot", "sim"), autopilot_profile=args.autopilot,
                           overrides=overrides or None)
     except ConfigError as exc:

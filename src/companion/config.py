@@ -18,6 +18,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -808,6 +809,8 @@ def _build(tp: Any, raw: Any, source: str, key: str, meta: typing.Mapping[str, A
             raise ConfigError(source, key, f"must be true or false, got {raw!r}")
         return raw
     if tp is int:
+        if isinstance(raw, float) and raw.is_integer():
+            raw = int(raw)   # 1e3 is what a person writes for 1000
         if isinstance(raw, bool) or not isinstance(raw, int):
             raise ConfigError(source, key, f"must be an integer, got {raw!r}")
         _check_bounds(raw, meta, source, key)
@@ -995,6 +998,40 @@ def resolve_autopilot_section(raw: Any, label: str, key: str = "autopilot") -> t
     return data["autopilot"], str(path)
 
 
+class NumberLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading numbers as a person writes them: ``1e9``, ``2E-3``, ``+5e3`` are floats.
+
+    PyYAML follows YAML 1.1, whose floats need a dot in the mantissa and a sign in the exponent, so it
+    reads ``1e9`` as the string ``'1e9'``; YAML 1.2 (and every other reader) takes it as 1e9. Every YAML
+    file the project reads (configuration, scenario, campaign spec, ``--set`` values) goes through it.
+    """
+
+
+# the float rule of YAML 1.2 (the exponent's sign and the mantissa's dot optional); 1.1's others kept
+_YAML_FLOAT = re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+    |[-+]?\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+    |[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+\.[0-9_]*
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""", re.X)
+# a copy of the resolver lists (PyYAML's add_implicit_resolver would append to SafeLoader's own lists)
+NumberLoader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in rules if tag != "tag:yaml.org,2002:float"]
+    for first, rules in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+NumberLoader.add_implicit_resolver("tag:yaml.org,2002:float", _YAML_FLOAT, list("-+0123456789."))
+
+
+def parse_yaml(text: str) -> Any:
+    """One YAML document from ``text``, numbers read as :class:`NumberLoader` reads them.
+
+    Raises
+    ------
+    yaml.YAMLError
+        Not valid YAML.
+    """
+    return yaml.load(text, Loader=NumberLoader)   # a SafeLoader: no arbitrary objects
+
+
 def read_yaml_document(path: Path, label: str) -> Any:
     """Parse one YAML file; unreadable files and invalid YAML raise ConfigError naming ``label``."""
     try:
@@ -1004,7 +1041,7 @@ def read_yaml_document(path: Path, label: str) -> Any:
     except OSError as exc:
         raise ConfigError(label, "file", f"cannot read: {exc.strerror or exc}") from None
     try:
-        return yaml.safe_load(text)
+        return parse_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else "file"
@@ -1036,7 +1073,7 @@ def parse_override_items(items: typing.Iterable[str], flag: str = "--set") -> di
         if not sep or not key.strip():
             raise ConfigError(flag, item, "expected KEY=VALUE")
         try:
-            out[key.strip()] = yaml.safe_load(value)
+            out[key.strip()] = parse_yaml(value)
         except yaml.YAMLError:
             raise ConfigError(flag, key, f"value {value!r} is not valid YAML") from None
     return out

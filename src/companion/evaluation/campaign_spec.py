@@ -101,6 +101,8 @@ def default_spec_path() -> Path:
 
 
 def _number(raw: Any, source: str, key: str, *, integer: bool = False, positive: bool = False) -> float:
+    if integer and isinstance(raw, float) and raw.is_integer():
+        raw = int(raw)   # 1e3 is what a person writes for 1000
     if isinstance(raw, bool) or not isinstance(raw, (int, float)) or (integer and not isinstance(raw, int)):
         raise ConfigError(source, key, f"must be {'an integer' if integer else 'a number'}, got {raw!r}")
     if not math.isfinite(raw):
