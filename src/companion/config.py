@@ -408,6 +408,9 @@ class Envelope:
     max_cmd_rate: float = _positive()
     max_thrust: float = _num(gt=0.0, le=1.0)
     max_meas_tilt: float = _num(gt=0.0, lt=math.pi / 2)
+    # m up from the takeoff point a scenario may command (optional: 120 m, the usual ceiling for small
+    # drones, when the key is left out); scenarios beyond it are refused before anything flies
+    max_altitude: float = _positive(default=120.0)
 
 
 #: How the rates output accounts for the rate loop's delay (DESIGN §3a, docs/design.md).

@@ -22,12 +22,13 @@ it and is then cut short by the landing).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from companion.config import ConfigError, read_yaml_document
+from companion.config import ConfigError, Envelope, read_yaml_document
 
 CHANNELS: tuple[str, ...] = ("roll", "pitch", "yaw", "altitude")
 KINDS: tuple[str, ...] = ("step", "ramp")
@@ -125,7 +126,8 @@ def _number(raw: Any, source: str, key: str) -> float:
     return float(raw)
 
 
-def parse_scenario(data: Any, source: str = "<memory>") -> Scenario:
+def parse_scenario(data: Any, source: str = "<memory>", envelope: Envelope | None = None,
+                   envelope_source: str | Callable[[str], str] = "configuration") -> Scenario:
     """Validate the parsed YAML of a scenario.
 
     Parameters
@@ -134,6 +136,11 @@ def parse_scenario(data: Any, source: str = "<memory>") -> Scenario:
         The mapping read from the file (``duration`` and ``segments``).
     source : str
         Name of the file, for error messages.
+    envelope : Envelope, optional
+        When given, every command the scenario gives must lie within it (:func:`check_envelope`).
+    envelope_source : str or callable
+        Where the envelope came from (a configuration file, ``--set``), for error messages
+        (see :func:`check_envelope`).
 
     Raises
     ------
@@ -202,7 +209,60 @@ def parse_scenario(data: Any, source: str = "<memory>") -> Scenario:
             raise ConfigError(source, f"segments[{index}].at",
                               f"overlaps the previous {seg.channel} ramp (ends at {end:g} s)")
         last_end[seg.channel] = seg.at + seg.over
-    return Scenario(segments=tuple(seg for _, seg in ordered), duration=duration, source=source)
+    scenario = Scenario(segments=tuple(seg for _, seg in ordered), duration=duration, source=source)
+    if envelope is not None:
+        check_envelope(scenario, envelope, envelope_source, [index for index, _ in ordered])
+    return scenario
+
+
+def check_envelope(scenario: Scenario, envelope: Envelope,
+                   envelope_source: str | Callable[[str], str] = "configuration",
+                   indices: list[int] | None = None) -> None:
+    """Refuse a scenario whose commands leave the companion's envelope (a flight would abort, exit 5).
+
+    Roll and pitch targets against ``max_cmd_tilt`` (rad, each angle on its own, as the runtime's
+    check), altitude targets against ``max_altitude`` (m up from the takeoff point), and the angle
+    ramps' rates (rad/s, from the value the channel has at the ramp's start) against ``max_cmd_rate``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    envelope : Envelope
+        ``controller.envelope``.
+    envelope_source : str or callable
+        Where the envelope came from, for the message: a name, or a function of the dotted key
+        (:meth:`companion.config.Config.source_of`, so that a ``--set`` is named as such).
+    indices : list of int, optional
+        The file's index of each of ``scenario.segments`` (they are sorted by time), for the key named.
+
+    Raises
+    ------
+    ConfigError
+        Naming the scenario file, the segment (``segments[2].to``) and the limit with its value.
+    """
+    def limit(name: str) -> str:
+        dotted = f"controller.envelope.{name}"
+        origin = envelope_source(dotted) if callable(envelope_source) else envelope_source
+        return f"{origin}: {dotted}"
+
+    for n, seg in enumerate(scenario.segments):
+        key = f"segments[{indices[n] if indices is not None else n}]"
+        if seg.channel in ("roll", "pitch") and abs(seg.to) > envelope.max_cmd_tilt + 1e-9:
+            raise ConfigError(scenario.source, f"{key}.to",
+                              f"{seg.channel} {math.degrees(seg.to):g} deg is beyond the envelope's "
+                              f"max_cmd_tilt, {math.degrees(envelope.max_cmd_tilt):.1f} deg ({limit('max_cmd_tilt')})")
+        if seg.channel == "altitude" and seg.to > envelope.max_altitude + 1e-9:
+            raise ConfigError(scenario.source, f"{key}.to",
+                              f"altitude {seg.to:g} m up is beyond the envelope's max_altitude, "
+                              f"{envelope.max_altitude:g} m ({limit('max_altitude')})")
+        if seg.kind == "ramp" and seg.channel != "altitude":
+            start = scenario.channel_value(seg.channel, seg.at - 1e-9) if seg.at > 0.0 else 0.0
+            rate = abs(seg.to - start) / seg.over
+            if rate > envelope.max_cmd_rate + 1e-9:
+                raise ConfigError(scenario.source, f"{key}.over",
+                                  f"the {seg.channel} ramp turns at {math.degrees(rate):g} deg/s, beyond the "
+                                  f"envelope's max_cmd_rate, {math.degrees(envelope.max_cmd_rate):.0f} deg/s "
+                                  f"({limit('max_cmd_rate')})")
 
 
 def default_scenario_path() -> Path:
@@ -210,8 +270,12 @@ def default_scenario_path() -> Path:
     return Path(str(resources.files("companion") / "data" / DEFAULT_SCENARIO))
 
 
-def load_scenario(path: str | Path | None = None) -> Scenario:
+def load_scenario(path: str | Path | None = None, envelope: Envelope | None = None,
+                  envelope_source: str | Callable[[str], str] = "configuration") -> Scenario:
     """Read and validate a scenario file; None reads the bundled default.
+
+    With ``envelope`` (``controller.envelope``), a command beyond it is refused (:func:`check_envelope`);
+    ``envelope_source`` names where the envelope came from.
 
     Raises
     ------
@@ -221,4 +285,4 @@ def load_scenario(path: str | Path | None = None) -> Scenario:
     p = Path(path) if path is not None else default_scenario_path()
     label = str(p)
     data = read_yaml_document(p, label)
-    return parse_scenario(data, label)
+    return parse_scenario(data, label, envelope, envelope_source)

@@ -110,7 +110,7 @@ def _load(args: argparse.Namespace, manifest: dict[str, Any] | None) -> tuple[Ca
     if output is not None and output != spec.output:
         spec = dataclasses.replace(spec, output=output)
     base = load_config(config_path)
-    scenario = load_scenario(spec.scenario)
+    scenario = load_scenario(spec.scenario, base.controller.envelope, base.source_of)
     if manifest is not None:
         if spec.digest != manifest["spec_digest"]:
             raise ConfigError(spec.source, "spec", f"differs from the one the campaign in {args.out} was flown with "

@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     if jobs < 1:
         raise ConfigError("--jobs", "N", f"must be at least 1, got {jobs}")
     cfg = load_config(args.config)  # configuration errors before anything flies
-    load_scenario(args.scenario)
+    load_scenario(args.scenario, cfg.controller.envelope, cfg.source_of)
     out = Path(args.out)
     try:
         out.mkdir(parents=True, exist_ok=True)

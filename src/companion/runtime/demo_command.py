@@ -79,7 +79,7 @@ def check_inputs(args: argparse.Namespace) -> Config:
     cfg = load_config(args.config, sections=SECTIONS, overrides=overrides, override_labels={"sim.seed": "--seed"})
     for warning in validate(cfg):   # a rate the simulator would refuse is an error here
         print(f"companion demo: warning: {warning}", file=sys.stderr)
-    load_scenario(args.scenario)
+    load_scenario(args.scenario, cfg.controller.envelope, cfg.source_of)
     return cfg
 
 

@@ -106,7 +106,8 @@ def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bo
         print(f"companion {'run' if fly_scenario else 'identify'}: warning: {warning}", file=sys.stderr)
     c = cfg.controller
     rate = c.loop_rate_hz  # a whole number of ms per period: validate() above refuses any other
-    scenario = load_scenario(args.scenario)
+    # a command beyond the envelope is refused here, before any socket (it would abort the flight, exit 5)
+    scenario = load_scenario(args.scenario, c.envelope, cfg.source_of)
     identifying = getattr(args, "identify", False) or not fly_scenario
     before = [identify_phase(args, cfg, scenario, fly_scenario)] if identifying else []   # refused before any socket
     key = read_signing_key(args.signing_key) if args.signing_key else None
