@@ -73,7 +73,7 @@ def test_second_sigint_on_the_wall_clock_holds_and_exits_at_once(tmp_path):
     try:
         wait_for_scenario_time(log, 3.0, comp)
         comp.send_signal(signal.SIGINT)
-        time.sleep(0.3)
+        time.sleep(0.8)   # a second request counts from 0.5 s after the first (issue 17 item 2)
         comp.send_signal(signal.SIGINT)
         _out, err = comp.communicate(timeout=30)
         time.sleep(0.5)

@@ -67,6 +67,13 @@ from sim_bridge.truth_log import TruthLog
 
 MSG_SET_MODE = 11
 
+#: PX4 streams ATTITUDE_TARGET (#83) on its onboard link at 10 Hz: in offboard body-rate control its
+#: body rates are the rate setpoint the vehicle flies (vehicle_rates_setpoint), a copy of the last
+#: SET_ATTITUDE_TARGET taken, whoever sent it. A companion compares them with what it sent.
+ATTITUDE_TARGET_INTERVAL = 0.1   # s of simulation time
+#: s of simulation time within which control-link switches count as one contest (one line a second)
+CONTEST_WINDOW = 1.0
+
 #: Home of the local frame for GLOBAL_POSITION_INT (PX4 SITL's default, Zürich), deg and m AMSL.
 HOME_LAT_DEG = 47.397742
 HOME_LON_DEG = 8.545594
@@ -110,6 +117,7 @@ class ServerCounters:
     lockstep_fallbacks: int = 0
     lockstep_resumes: int = 0
     control_link_changes: int = 0
+    attitude_targets: int = 0     # ATTITUDE_TARGET sent (PX4: the rate setpoint flown, 10 Hz per link)
     restarts: int = 0
     extra: dict[str, int] = field(default_factory=dict)
 
@@ -182,6 +190,14 @@ class MavlinkServer:
         self._boots = sim.boots
         self._boot_unix = time.time()
         self._logged: set[str] = set()
+        # ATTITUDE_TARGET: the body rates of the last rate setpoint taken, as received (PX4 copies
+        # them unchanged), and each link's next due time (simulation s)
+        self._rates_flown: tuple[float, float, float] | None = None
+        self._target_due = [0.0 for _ in self.links]
+        # control-link switches: time of the last one and of the last line said, switches not yet said
+        self._switch_t: float | None = None
+        self._switch_said_t = -math.inf
+        self._switches_unsaid = 0
         sim.on_period_change = self._period_changed
 
     def _default_intervals(self) -> dict[int, float | None]:
@@ -321,6 +337,7 @@ class MavlinkServer:
                     pms * 1000, HOME_ALT_M + h, HOME_ALT_M + h, h, h, h, h)
             if MSG_GLOBAL_POSITION_INT in have:
                 position[MSG_GLOBAL_POSITION_INT] = self._global_position(pms, pos, a)
+        target = self._attitude_target(ms)
         tail = [mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, tick.landed_state),
                 mavlink.MAVLink_system_time_message(int(self._boot_unix * 1e6) + ms * 1000, ms)]
         due = {MSG_LOCAL_POSITION_NED: tick.send_local_position, MSG_ALTITUDE: tick.send_altitude,
@@ -329,9 +346,14 @@ class MavlinkServer:
                    + tail)
         t, tol = tick.t, 0.25 * self.sim.physics_dt
         bundles = []
-        for lk in self.links:
+        for i, lk in enumerate(self.links):
+            extra: list[Any] = []
+            if target is not None and t >= self._target_due[i] - tol:
+                self._target_due[i] = t + ATTITUDE_TARGET_INTERVAL
+                self.counters.attitude_targets += 1
+                extra = [target]
             if lk is self.control:
-                bundles.append(control)
+                bundles.append(control[:-2] + extra + control[-2:])
                 continue
             own: list[Any] = []
             st = lk.streams
@@ -342,8 +364,21 @@ class MavlinkServer:
                 if st.ready(mid, t, tol):
                     st.consume(mid, t, tol)
                     own.append(m)
+            own += extra
             bundles.append(own + tail if own else [])
         return bundles
+
+    def _attitude_target(self, ms: int) -> Any:
+        """PX4's ATTITUDE_TARGET while it flies an offboard rate setpoint (None otherwise, or ArduPilot).
+
+        type_mask 128 (the attitude is not the target), q identity, the body rates as taken; PX4 fills
+        thrust from its last attitude setpoint, which offboard rate control does not update: 0 here.
+        """
+        ap = self.sim.autopilot
+        if self._rates_flown is None or ap.personality != "px4" or not (ap.armed and ap.in_control_mode()):
+            return None
+        p, q, r = self._rates_flown
+        return mavlink.MAVLink_attitude_target_message(ms, 128, (1.0, 0.0, 0.0, 0.0), p, q, r, 0.0)
 
     def _global_position(self, ms: int, pos: Any, att: Any) -> Any:
         ap = self.sim.autopilot
@@ -597,8 +632,25 @@ class MavlinkServer:
                 sim.set_message_interval(mid, 0)   # ATTITUDE cannot be off on the control link
                 link.streams.intervals[mid] = link.streams.defaults[mid]
         self.counters.control_link_changes += 1
+        self._said_switch(t, link)
+
+    def _said_switch(self, t: float, link: Link) -> None:
+        """One line per change of owner; while setpoints come on two links at once (a contested control
+        link, switching at every setpoint) one line a second at most, with the count of switches."""
+        contested = self._switch_t is not None and t - self._switch_t < CONTEST_WINDOW
+        self._switch_t = t
+        if contested and t - self._switch_said_t < CONTEST_WINDOW:
+            self._switches_unsaid += 1
+            return
+        self._switch_said_t = t
+        n, self._switches_unsaid = self._switches_unsaid + 1, 0
+        if contested:
+            self._note(f"t={t:.3f} s: control link contested: setpoints come on more than one link; {n} "
+                       f"switch{'es' if n > 1 else ''} since the last line, now {link.url} (one line a second "
+                       "at most while it lasts)")
+            return
         self._note(f"t={t:.3f} s: setpoints now come on {link.url}: it is the control link (its "
-                   f"ATTITUDE interval, {sim.control_period * 1e3:g} ms, is the control period)")
+                   f"ATTITUDE interval, {self.sim.control_period * 1e3:g} ms, is the control period)")
 
     def _on_attitude_target(self, link: Link, msg: Any, src: tuple[int, int]) -> None:
         if not self._addressed(msg.target_system, msg.target_component):
@@ -610,10 +662,13 @@ class MavlinkServer:
         if self._repeated_answer(msg.time_boot_ms):
             return
         rejected = self.sim.autopilot.counters.rejected_setpoints
-        self.sim.attitude_target(msg.type_mask, (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
-                                 msg.thrust)
-        if self.sim.autopilot.counters.rejected_setpoints > rejected and msg.type_mask != 128:
-            self.counters.unsupported_setpoints += 1
+        rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
+        self.sim.attitude_target(msg.type_mask, rates, msg.thrust)
+        if self.sim.autopilot.counters.rejected_setpoints > rejected:
+            if msg.type_mask != 128:
+                self.counters.unsupported_setpoints += 1
+        elif msg.type_mask == 128:
+            self._rates_flown = rates
         if self.lockstep:
             # Even a rejected setpoint answers the tick it names: the controller is alive, and the
             # vehicle's own failsafes deal with what it sends.

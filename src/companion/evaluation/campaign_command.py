@@ -83,8 +83,9 @@ def _need_extra() -> None:
         import dask.distributed  # noqa: F401
         import pyarrow  # noqa: F401
     except ImportError as exc:
-        raise ConfigError("companion campaign", "campaign extra",
-                          f"{exc.name} is not installed: pip install 'hgo-companion[campaign]'") from None
+        # one line: companion campaign: error: campaign extra: dask is not installed (pip install ...)
+        raise ConfigError("campaign extra", f"{(exc.name or 'dask').split('.')[0]} is not installed",
+                          "pip install 'hgo-companion[campaign]'") from None
 
 
 def _out_dir(path: str) -> Path:

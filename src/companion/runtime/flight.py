@@ -33,7 +33,7 @@ from companion.core.angles import wrap_pi
 from companion.core.laws import ControlLaw, build_runtime_law, prepare_law
 from companion.core.observer_noise import fitted_to_noise
 from companion.core.reference import ReferenceModel
-from companion.runtime import EXIT_INTERRUPTED, EXIT_LINK, EXIT_LOG, EXIT_OK
+from companion.runtime import EXIT_INTERRUPTED, EXIT_LINK, EXIT_LOG, EXIT_MODE, EXIT_OK, EXIT_START
 from companion.runtime.autopilots import AutopilotDialect
 from companion.runtime.flight_log import FlightLog
 from companion.runtime.frames import VehicleEvent
@@ -45,6 +45,7 @@ from companion.runtime.outcome import FlightAbort, FlightResult, RunSettings
 from companion.runtime.phases import FlightPhase, ScenarioPhase, SpoolUpPhase
 from companion.runtime.safety import (
     SampleRateWatch,
+    SetpointOwnerWatch,
     check_attitude_fresh,
     check_envelope,
     check_link_alive,
@@ -82,9 +83,12 @@ FIT_WAIT = 30.0             # s (wall) the vehicle clock waits for the identific
 HOLD_AFTER_PERIODS = 3.0
 HOVER_MEASURE_WINDOW = (4.0, 7.5)  # s of scenario time: the hover after the takeoff step settles
 _NAN8 = [math.nan] * 8
+#: EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE) in words
+LANDED_STATE_WORDS = {1: "on the ground", 2: "in the air", 3: "taking off", 4: "landing"}
 _NAN3 = (math.nan, math.nan, math.nan)
 MAX_SKIP = 12  # periods a late wall-clock step may cover with a pre-computed discretization
 DELIVERY_SPAN = 1.0  # s of wall time over which start-up measures ATTITUDE's delivery (wall clock)
+SECOND_REQUEST_GAP = 0.5  # s (wall): a stop signal sooner after the one before is the same request
 
 
 def _finite(x: float) -> float | None:
@@ -193,6 +197,9 @@ class Flight:
         log.on_error = self._log_failed
         link.on_tlog_error = log.report_error
         self.rate_watch = SampleRateWatch(settings.rate_hz, settings.min_sample_rate)
+        self._stop_requested_at = -math.inf   # wall time of the stop request counted last, s
+        #: the rate setpoints sent, against the vehicle's echo of what it flies (another source: exit 4)
+        self.owner_watch = SetpointOwnerWatch()
         self.t_last_step: float | None = None
         self.altitude_source = settings.altitude_source   # resolved at start-up when "auto"
         # the wall-clock loop's timing (timing.py), chosen at start-up from the delivery measured
@@ -347,6 +354,8 @@ class Flight:
         choice = choose_clock(session, s.clock)
         self.prepare(dialect, choice.vehicle_clock)
         tel = self.tel
+        if tel.armed and not s.take_over:
+            raise FlightAbort(EXIT_START, self._already_armed_text())
         self.note(f"vehicle found: {dialect.title}, mode {tel.mode_name}, "
                   f"{'armed' if tel.armed else 'disarmed'}, {choice.pace_text}; running on the "
                   f"{'vehicle' if self.vehicle_clock else 'wall'} clock at {s.rate_hz:g} Hz, output {s.output}")
@@ -365,8 +374,13 @@ class Flight:
             self.events.append(f"warning: {text}")
             self.printer(f"{self.command}: warning: {text}")  # said with --quiet too: the link cannot carry it
         self.meas.altitude_interval = round(1e6 / s.rate_hz) * 1e-6
-        for check in check_params(session, dialect.param_rules(self.cfg.controller, s.output), s.set_params):
-            self._require(check, say_pass=check.item != dialect.hover_param)
+        param_checks = check_params(session, dialect.param_rules(self.cfg.controller, s.output), s.set_params)
+        for check in param_checks:
+            if not check.failed:
+                self._require(check, say_pass=check.item != dialect.hover_param)
+        refused = [check for check in param_checks if check.failed]
+        if refused:   # every parameter at fault in one line, as preflight lists them
+            raise FlightAbort(refused[0].code, "; ".join(check.detail for check in refused))
         if s.output == "rates":
             h = hover_thrust(session, dialect, s.hover_source, self.ctrl.hover_thrust)
             if h.value is not None:
@@ -381,6 +395,34 @@ class Flight:
             if self.vehicle_clock:
                 # lockstep stays deterministic: the phase ends at the same tick however long the fit takes
                 self.identify.wait_for = lambda done: self._wait_for_fit(done)
+
+    def _already_armed_text(self) -> str:
+        """The refusal of a vehicle found armed, naming what was seen (before anything is sent)."""
+        tel = self.tel
+        # EXTENDED_SYS_STATE may come slower than the heartbeat (PX4: 5 Hz on the onboard link)
+        self.session.wait(lambda: tel.landed_state is not None, 1.0)
+        where = LANDED_STATE_WORDS.get(tel.landed_state, "its landed state not reported")
+        assert self.dialect is not None
+        return (f"the vehicle is already armed (mode {tel.mode_name}, {where}): another companion, a pilot or a "
+                f"mission is flying it; refusing to take it over and sending it nothing (--take-over flies it "
+                f"from where it is)")
+
+    def _check_setpoint_owner(self) -> None:
+        """Exit 4 (hold) when the vehicle flies rate setpoints the companion did not send (rates output,
+        an autopilot that echoes them: PX4's ATTITUDE_TARGET). Echoes before the airborne phases are
+        only drained: the vehicle is not ours to watch yet."""
+        targets = self.tel.rate_targets
+        seq = self.seq
+        watching = (seq is not None and seq.state == AIRBORNE and self.s.output == "rates"
+                    and self.dialect is not None and self.dialect.echoes_rate_setpoint)
+        while targets:
+            _, rates = targets.popleft()
+            if watching and self.owner_watch.echoed(rates):
+                text = (f"another source is sending setpoints: the vehicle flies body rates we did not send "
+                        f"(ATTITUDE_TARGET {rates[0]:.3f}/{rates[1]:.3f}/{rates[2]:.3f} rad/s, "
+                        f"{self.owner_watch.misses} times in a row); stopped commanding")
+                self.note(f"warning: {text}; asking for {self.dialect.hold_mode}")
+                raise FlightAbort(EXIT_MODE, text, hold=True)
 
     def _choose_timing(self, granted_at: float) -> None:
         """Measure ATTITUDE's delivery since its rate was granted (at least DELIVERY_SPAN s), choose the timing."""
@@ -472,6 +514,7 @@ class Flight:
         if session.stop_requests >= 2:  # both clocks: hold and exit at once
             raise FlightAbort(EXIT_INTERRUPTED, "interrupted twice", hold=True)
         check_not_restarted(self.tel)
+        self._check_setpoint_owner()
         self.t_last_step = t
         self.link.heartbeat(now)
         self.link.service(now)
@@ -630,6 +673,7 @@ class Flight:
 
             def answer() -> None:
                 link.send_rates(ms, (v[0], v[1], v[2]), v[3], fresh)
+            self.owner_watch.sent((v[0], v[1], v[2]))
         else:
             usec = tick_ms * 1000 if tick_ms is not None else round(t * 1e6)  # µs
             armed = out.armed_flag
@@ -668,10 +712,21 @@ class Flight:
         self.note(f"hold ({self.dialect.hold_mode}) requested: {tr.outcome(waited)}")
 
     def request_stop(self, signum: int, _frame: Any = None) -> None:
-        """Signal handler: the first SIGINT/SIGTERM lands the vehicle, the second holds and exits."""
+        """Signal handler: the first SIGINT/SIGTERM lands the vehicle, the second holds and exits.
+
+        A signal within :data:`SECOND_REQUEST_GAP` s (wall) of the request before is the same request:
+        a wrapper that forwards Ctrl-C to the process group (``timeout --foreground``, some service
+        managers) delivers one Ctrl-C twice, microseconds apart; a person takes longer.
+        """
         session = self.session
-        session.stop_requests += 1
         name = signal.Signals(signum).name
+        now = self.clock()
+        if session.stop_requests and now - self._stop_requested_at < SECOND_REQUEST_GAP:
+            self.say(f"companion: {name} received {now - self._stop_requested_at:.3f} s after the one before: "
+                     f"the same request (a second one counts from {SECOND_REQUEST_GAP:g} s on)")
+            return
+        self._stop_requested_at = now
+        session.stop_requests += 1
         airborne = self.seq is not None and not self.seq.on_ground
         first = session.stop_requests == 1
         self.say(f"companion: {name} received"

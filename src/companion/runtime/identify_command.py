@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import signal
 
-from companion.runtime.run_command import DEFAULT_IDENTIFY_ALTITUDE, add_flight_flags, build_flight, format_summary
+from companion.runtime.run_command import DEFAULT_IDENTIFY_ALTITUDE, add_flight_flags, build_flight, print_summary
 
 DEFAULT_OUT = "rate_loop_model.yaml"
 
@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    print(format_summary(result), flush=True)
+    print_summary(flight, result)
     ident = result.summary.get("identification") or {}
     if ident.get("snippet"):
         print(ident["snippet"], end="", flush=True)

@@ -32,6 +32,7 @@ class RunSettings:
     set_params: bool = False         # set the dialect's parameters the flight needs (else refuse)
     timing: str = "fixed"            # wall clock: fixed | sample (timing.py)
     snippet_path: str | None = None  # identification: where the controller.rate_loop_model snippet goes
+    take_over: bool = False          # fly a vehicle found already armed (else refuse, exit 1)
     quiet: bool = False
 
 

@@ -60,6 +60,10 @@ def add_flight_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log", metavar="FILE", help="flight log CSV (plus FILE.timing.csv, FILE.summary.json)")
     parser.add_argument("--tlog", metavar="FILE", help="raw MAVLink stream in .tlog format")
     parser.add_argument("--arm", action="store_true", help="arm the vehicle (otherwise wait until it is armed)")
+    parser.add_argument("--take-over", action="store_true",
+                        help="fly a vehicle that is already armed (flown by another companion, a pilot or a "
+                             "mission, maybe in the air): the scenario then starts where the vehicle is. "
+                             "Without it such a vehicle is refused (exit 1) and no command is sent")
     parser.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (64 hex characters)")
     parser.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default="auto",
                         help="the autopilot's dialect (modes, hold, parameters); auto: from the heartbeat's "
@@ -114,7 +118,7 @@ def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bo
     settings = RunSettings(
         url=args.connect, output=c.output, rate_hz=rate, clock=args.clock, duration=args.duration,
         arm=args.arm, hover_source=args.hover_thrust, autopilot=args.autopilot, set_params=args.set_params,
-        timing=args.timing,
+        timing=args.timing, take_over=getattr(args, "take_over", False),
         heartbeat_timeout=args.heartbeat_timeout if args.heartbeat_timeout is not None else c.link.heartbeat_timeout,
         link_loss_timeout=c.link.link_loss_timeout, min_sample_rate=c.link.min_sample_rate,
         altitude_source=c.link.altitude_source, quiet=args.quiet,
@@ -194,7 +198,7 @@ def format_summary(result: FlightResult) -> str:
                 lines.append(f"{name:8s} {math.degrees(mx):11.3f} deg {math.degrees(rms):9.3f} deg")
     lines += identification_lines(s.get("identification"))
     loop = s.get("loop", {})
-    if loop:
+    if loop and loop.get("steps"):   # nothing to say of a loop that never ran (a start-up failure)
         comp = loop.get("compute", {})
         jit = loop.get("period_jitter", {})
         text = (f"loop: {loop.get('steps')} steps on the {loop.get('clock')} clock, overruns "
@@ -227,5 +231,12 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    print(format_summary(result), flush=True)
+    print_summary(flight, result)
     return result.code
+
+
+def print_summary(flight: Flight, result: FlightResult) -> None:
+    """The summary table on stdout, for a run whose loop ran; a start-up failure is its one exit line
+    (on stderr, printed by the flight), not twice."""
+    if flight.session.loop_started:
+        print(format_summary(result), flush=True)

@@ -8,6 +8,8 @@ envelope: hold, 5. No fresh attitude, or no telemetry, for the link-loss timeout
 from __future__ import annotations
 
 import math
+import struct
+from collections import Counter, deque
 
 from companion.config import Envelope
 from companion.runtime import EXIT_ENVELOPE, EXIT_LINK, EXIT_MODE
@@ -83,6 +85,59 @@ class SampleRateWatch:
             return rate if warn else None
         self.low = False
         return None
+
+
+class SetpointOwnerWatch:
+    """Another source sending setpoints to the vehicle the companion flies (issue 17 item 1).
+
+    A vehicle that echoes the rate setpoint it flies (PX4's ATTITUDE_TARGET: a copy of the newest
+    SET_ATTITUDE_TARGET taken, whoever sent it) shows a second sender: an echo whose body rates are
+    none of the companion's newest ``keep`` setpoints, compared as float32 (what the wire carries),
+    comes from elsewhere. ``misses`` such echoes in a row end the flight. Counted in setpoints, not
+    seconds: on the vehicle clock a tick may wait for a command's answer for seconds of wall time.
+
+    Parameters
+    ----------
+    keep : int
+        Setpoints remembered (256: a quarter of a second at 1 kHz; an echo is a few periods old).
+    misses : int
+        Foreign echoes in a row that make a verdict (PX4 echoes at 10 Hz: 0.2 s).
+    """
+
+    def __init__(self, keep: int = 256, misses: int = 2) -> None:
+        self.keep = keep
+        self.misses = misses
+        self._order: deque[tuple[float, float, float]] = deque()
+        self._count: Counter[tuple[float, float, float]] = Counter()
+        self.foreign_in_row = 0
+        self.echoes = 0
+        self.foreign = 0
+
+    @staticmethod
+    def wire(rates: tuple[float, float, float]) -> tuple[float, float, float]:
+        """Body rates as SET_ATTITUDE_TARGET carries them (float32), rad/s."""
+        return struct.unpack("<3f", struct.pack("<3f", *rates))  # type: ignore[return-value]
+
+    def sent(self, rates: tuple[float, float, float]) -> None:
+        """A rate setpoint sent (rad/s, FRD)."""
+        key = self.wire(rates)
+        self._order.append(key)
+        self._count[key] += 1
+        if len(self._order) > self.keep:
+            old = self._order.popleft()
+            self._count[old] -= 1
+            if not self._count[old]:
+                del self._count[old]
+
+    def echoed(self, rates: tuple[float, float, float]) -> bool:
+        """An echo of the setpoint flown (rad/s); True once ``misses`` in a row were none of ours."""
+        self.echoes += 1
+        if self.wire(rates) in self._count:
+            self.foreign_in_row = 0
+            return False
+        self.foreign += 1
+        self.foreign_in_row += 1
+        return self.foreign_in_row >= self.misses
 
 
 def check_not_restarted(tel: Telemetry) -> None:

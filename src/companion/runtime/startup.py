@@ -63,8 +63,19 @@ def open_link(session: Session, url: str) -> Check:
     except LinkError as exc:
         return Check("link", FAIL, f"could not open the link: {exc}")
     ids = link.ids
-    return Check("link", PASS, f"listening on {url}; waiting for the vehicle's heartbeat "
+    return Check("link", PASS, f"{opened_text(link.endpoint.kind, url)}; waiting for the vehicle's heartbeat "
                                f"(system {ids.vehicle_system_id}, component {ids.vehicle_component_id})")
+
+
+def opened_text(kind: str, url: str) -> str:
+    """What an opened link is doing, in words: a server listens, a client has connected or sends first."""
+    if kind in ("udpin", "tcpin"):
+        return f"listening on {url}"
+    if kind == "tcp":
+        return f"connected to {url}"
+    if kind == "serial":
+        return f"opened {url}"
+    return f"sending to {url}"    # udpout, udpbcast: our heartbeat goes first
 
 
 def await_heartbeat(session: Session, url: str, timeout: float) -> Check:

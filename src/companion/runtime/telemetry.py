@@ -76,6 +76,9 @@ class Telemetry:
     # SYSTEM_TIME's UTC clock against ours: vehicle time_unix_usec − our time.time() at receipt, s
     # (None until a SYSTEM_TIME with the vehicle's UTC clock set arrives)
     unix_offset: float | None = None
+    # ATTITUDE_TARGET's body rates (rad/s) with their wall receive time (s), not yet looked at
+    rate_targets: deque[tuple[float, tuple[float, float, float]]] = field(
+        default_factory=lambda: deque(maxlen=64))
 
     @property
     def armed(self) -> bool:
@@ -158,6 +161,8 @@ class Telemetry:
             self.signed = bool(getattr(msg._header, "incompat_flags", 0) & 1)  # MAVLINK_IFLAG_SIGNED
         elif kind == "EXTENDED_SYS_STATE":
             self.landed_state = int(msg.landed_state)
+        elif kind == "ATTITUDE_TARGET":
+            self.rate_targets.append((now, (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)))
         elif kind == "SYSTEM_TIME":
             self._time(msg.time_boot_ms, now)
             if msg.time_unix_usec > 0:

@@ -67,6 +67,9 @@ class AutopilotDialect(ABC):
     thrust_is_collective: ClassVar[bool] = True
     # both autopilots disarm by themselves after landing, and refuse a plain disarm in flight
     disarms_after_landing: ClassVar[bool] = True
+    # True when ATTITUDE_TARGET's body rates are the rate setpoint flown, a copy of the newest one
+    # taken from whoever sent it (PX4): rates the companion never sent show another source
+    echoes_rate_setpoint: ClassVar[bool] = False
 
     # ------------------------------------------------------------------ modes
     @abstractmethod

@@ -59,6 +59,9 @@ class Px4(AutopilotDialect):
     hold_mode = "AUTO.LOITER"
     land_mode = "AUTO.LAND"
     hover_param = "MPC_THR_HOVER"
+    # ATTITUDE_TARGET (10 Hz on the onboard link): its body rates are vehicle_rates_setpoint, in
+    # offboard rate control the newest SET_ATTITUDE_TARGET's (PX4 src/modules/mavlink/streams/ATTITUDE_TARGET.hpp)
+    echoes_rate_setpoint = True
 
     def mode_name(self, custom_mode: int) -> str:
         return px4_mode_name(custom_mode)
