@@ -194,10 +194,12 @@ class MavlinkServer:
         # them unchanged), and each link's next due time (simulation s)
         self._rates_flown: tuple[float, float, float] | None = None
         self._target_due = [0.0 for _ in self.links]
-        # control-link switches: time of the last one and of the last line said, switches not yet said
+        # control-link switches: time of the last one and of the last line said, switches not yet said,
+        # and whether setpoints come on more than one link (switches within CONTEST_WINDOW)
         self._switch_t: float | None = None
         self._switch_said_t = -math.inf
         self._switches_unsaid = 0
+        self._contested = False
         sim.on_period_change = self._period_changed
 
     def _default_intervals(self) -> dict[int, float | None]:
@@ -262,12 +264,14 @@ class MavlinkServer:
                     continue
                 wake = min(self.pacer.deadline(), self._next_heartbeat())
             self._poll(max(0.0, wake - self.now()))
+        self._contest_lines(self.sim.t, final=True)
 
     # ------------------------------------------------------------------ ticks
 
     def _advance(self, now: float) -> bool:
         """One control period of physics, then the next tick; True when the run is over."""
         self.sim.advance_period()
+        self._contest_lines(self.sim.t)
         self._flush_statustext()
         self._heartbeat_on_change()
         self._new_tick(self.now())
@@ -636,21 +640,38 @@ class MavlinkServer:
 
     def _said_switch(self, t: float, link: Link) -> None:
         """One line per change of owner; while setpoints come on two links at once (a contested control
-        link, switching at every setpoint) one line a second at most, with the count of switches."""
+        link, switching at every setpoint) one line when it starts, then a line a second at most with
+        the count of switches, and one when it ends (:meth:`_contest_lines`)."""
         contested = self._switch_t is not None and t - self._switch_t < CONTEST_WINDOW
         self._switch_t = t
-        if contested and t - self._switch_said_t < CONTEST_WINDOW:
+        if contested and self._contested:
             self._switches_unsaid += 1
+            self._contest_lines(t)
             return
         self._switch_said_t = t
-        n, self._switches_unsaid = self._switches_unsaid + 1, 0
         if contested:
-            self._note(f"t={t:.3f} s: control link contested: setpoints come on more than one link; {n} "
-                       f"switch{'es' if n > 1 else ''} since the last line, now {link.url} (one line a second "
-                       "at most while it lasts)")
+            self._contested = True
+            self._note(f"t={t:.3f} s: control link contested: setpoints come on more than one link, now on "
+                       f"{link.url}; its switches are counted and said once a second at most")
             return
         self._note(f"t={t:.3f} s: setpoints now come on {link.url}: it is the control link (its "
                    f"ATTITUDE interval, {self.sim.control_period * 1e3:g} ms, is the control period)")
+
+    def _contest_lines(self, t: float, final: bool = False) -> None:
+        """While the control link is contested: the switches not yet said, once a second; the end of it."""
+        if not self._contested:
+            return
+        over = final or (self._switch_t is not None and t - self._switch_t >= CONTEST_WINDOW)
+        if not over and t - self._switch_said_t < CONTEST_WINDOW:
+            return
+        n, self._switches_unsaid = self._switches_unsaid, 0
+        since, self._switch_said_t = self._switch_said_t, t
+        if over:
+            self._contested = False
+        if n or over:
+            self._note(f"t={t:.3f} s: control link contested: {n} switch{'' if n == 1 else 'es'} since "
+                       f"t={since:.3f} s, now on {self.control.url}"
+                       + ("; the contest is over" if over else ""))
 
     def _on_attitude_target(self, link: Link, msg: Any, src: tuple[int, int]) -> None:
         if not self._addressed(msg.target_system, msg.target_component):

@@ -420,7 +420,8 @@ class Flight:
             if watching and self.owner_watch.echoed(rates):
                 text = (f"another source is sending setpoints: the vehicle flies body rates we did not send "
                         f"(ATTITUDE_TARGET {rates[0]:.3f}/{rates[1]:.3f}/{rates[2]:.3f} rad/s, "
-                        f"{self.owner_watch.misses} times in a row); stopped commanding")
+                        f"{sum(self.owner_watch.recent)} of the newest {len(self.owner_watch.recent)} echoes); "
+                        "stopped commanding")
                 self.note(f"warning: {text}; asking for {self.dialect.hold_mode}")
                 raise FlightAbort(EXIT_MODE, text, hold=True)
 

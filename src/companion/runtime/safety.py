@@ -93,7 +93,8 @@ class SetpointOwnerWatch:
     A vehicle that echoes the rate setpoint it flies (PX4's ATTITUDE_TARGET: a copy of the newest
     SET_ATTITUDE_TARGET taken, whoever sent it) shows a second sender: an echo whose body rates are
     none of the companion's newest ``keep`` setpoints, compared as float32 (what the wire carries),
-    comes from elsewhere. ``misses`` such echoes in a row end the flight. Counted in setpoints, not
+    comes from elsewhere. ``misses`` such echoes among the newest ``window`` end the flight (two
+    senders' setpoints alternate in what the vehicle flies). Counted in setpoints and echoes, not
     seconds: on the vehicle clock a tick may wait for a command's answer for seconds of wall time.
 
     Parameters
@@ -101,15 +102,17 @@ class SetpointOwnerWatch:
     keep : int
         Setpoints remembered (256: a quarter of a second at 1 kHz; an echo is a few periods old).
     misses : int
-        Foreign echoes in a row that make a verdict (PX4 echoes at 10 Hz: 0.2 s).
+        Foreign echoes that make a verdict.
+    window : int
+        Among this many newest echoes (PX4 echoes at 10 Hz: a second).
     """
 
-    def __init__(self, keep: int = 256, misses: int = 2) -> None:
+    def __init__(self, keep: int = 256, misses: int = 2, window: int = 10) -> None:
         self.keep = keep
         self.misses = misses
         self._order: deque[tuple[float, float, float]] = deque()
         self._count: Counter[tuple[float, float, float]] = Counter()
-        self.foreign_in_row = 0
+        self.recent: deque[bool] = deque(maxlen=window)   # foreign or not, newest echoes
         self.echoes = 0
         self.foreign = 0
 
@@ -130,14 +133,12 @@ class SetpointOwnerWatch:
                 del self._count[old]
 
     def echoed(self, rates: tuple[float, float, float]) -> bool:
-        """An echo of the setpoint flown (rad/s); True once ``misses`` in a row were none of ours."""
+        """An echo of the setpoint flown (rad/s); True once ``misses`` of the newest ``window`` were none of ours."""
         self.echoes += 1
-        if self.wire(rates) in self._count:
-            self.foreign_in_row = 0
-            return False
-        self.foreign += 1
-        self.foreign_in_row += 1
-        return self.foreign_in_row >= self.misses
+        foreign = self.wire(rates) not in self._count
+        self.recent.append(foreign)
+        self.foreign += foreign
+        return sum(self.recent) >= self.misses
 
 
 def check_not_restarted(tel: Telemetry) -> None:
