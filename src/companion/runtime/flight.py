@@ -55,6 +55,7 @@ from companion.runtime.sequence import AIRBORNE, DONE, LANDING, PREFLIGHT, Fligh
 from companion.runtime.session import Session
 from companion.runtime.startup import (
     ATTITUDE_MSG_ID,
+    SET_PARAMS_HINT,
     WARN,
     Check,
     await_heartbeat,
@@ -380,7 +381,10 @@ class Flight:
                 self._require(check, say_pass=check.item != dialect.hover_param)
         refused = [check for check in param_checks if check.failed]
         if refused:   # every parameter at fault in one line, as preflight lists them
-            raise FlightAbort(refused[0].code, "; ".join(check.detail for check in refused))
+            text = "; ".join(check.detail.removesuffix(SET_PARAMS_HINT) for check in refused)
+            if all(check.detail.endswith(SET_PARAMS_HINT) for check in refused):   # the fix said once
+                text += SET_PARAMS_HINT.replace("set it", "set them") if len(refused) > 1 else SET_PARAMS_HINT
+            raise FlightAbort(refused[0].code, text)
         if s.output == "rates":
             h = hover_thrust(session, dialect, s.hover_source, self.ctrl.hover_thrust)
             if h.value is not None:

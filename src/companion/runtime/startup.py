@@ -26,6 +26,8 @@ from companion.runtime.telemetry import ALTITUDE_MESSAGE_IDS, ALTITUDE_MESSAGES
 from companion.runtime.timing import Delivery, delivery_from_arrivals
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
+#: how a parameter refused is fixed (the end of its FAIL line)
+SET_PARAMS_HINT = "; set it on the vehicle, or run with --set-params"
 ATTITUDE_MSG_ID = 30
 
 
@@ -299,7 +301,7 @@ def check_params(session: Session, rules: list[ParamRule], set_params: bool) -> 
             continue
         if not set_params or rule.fix is None:
             checks.append(Check(rule.name, FAIL, f"{rule.name} is {value:g}, the flight needs {rule.wanted_text}: "
-                                                 f"{rule.why}; set it on the vehicle, or run with --set-params"))
+                                                 f"{rule.why}{SET_PARAMS_HINT}"))
             continue
         wanted = rule.fix(value)
         del tel.params[rule.name]
