@@ -87,8 +87,9 @@ def _need_extra() -> None:
         import dask.distributed  # noqa: F401
         import pyarrow  # noqa: F401
     except ImportError as exc:
-        raise ConfigError("companion campaign", "campaign extra",
-                          f"{exc.name} is not installed: pip install 'hgo-companion[campaign]'") from None
+        # one line: companion campaign: error: campaign extra: dask is not installed (pip install ...)
+        raise ConfigError("campaign extra", f"{(exc.name or 'dask').split('.')[0]} is not installed",
+                          "pip install 'hgo-companion[campaign]'") from None
 
 
 def _load(args: argparse.Namespace, manifest: dict[str, Any] | None) -> tuple[CampaignSpec, Config, Any, str | None]:
@@ -105,7 +106,7 @@ def _load(args: argparse.Namespace, manifest: dict[str, Any] | None) -> tuple[Ca
     if output is not None and output != spec.output:
         spec = dataclasses.replace(spec, output=output)
     base = load_config(config_path, **_set_overrides(args, manifest))
-    scenario = load_scenario(spec.scenario)
+    scenario = load_scenario(spec.scenario, base.controller.envelope, base.source_of)
     if manifest is not None:
         if spec.digest != manifest["spec_digest"]:
             raise ConfigError(spec.source, "spec", f"differs from the one the campaign in {args.out_dir} was flown "

@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
     check_output_dir(args.out_dir, "--out-dir")
     overrides, labels = config_overrides(args.set)
     cfg = load_config(args.config, overrides=overrides, override_labels=labels)  # errors before anything flies
-    load_scenario(args.scenario)
+    load_scenario(args.scenario, cfg.controller.envelope, cfg.source_of)
     out = create_output_dir(args.out_dir, "--out-dir")
     print("\n".join(CascadeLaw(cfg.vehicle, cfg.controller).describe()))
     print(f"finite_difference: backward difference, first-order low-pass at "

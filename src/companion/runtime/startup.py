@@ -26,6 +26,8 @@ from companion.runtime.telemetry import ALTITUDE_MESSAGE_IDS, ALTITUDE_MESSAGES
 from companion.runtime.timing import Delivery, delivery_from_arrivals
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
+#: how a parameter refused is fixed (the end of its FAIL line)
+SET_PARAMS_HINT = "; set it on the vehicle, or run with --set-params"
 ATTITUDE_MSG_ID = 30
 
 
@@ -63,8 +65,19 @@ def open_link(session: Session, url: str) -> Check:
     except LinkError as exc:
         return Check("link", FAIL, f"could not open the link: {exc}")
     ids = link.ids
-    return Check("link", PASS, f"listening on {url}; waiting for the vehicle's heartbeat "
+    return Check("link", PASS, f"{opened_text(link.endpoint.kind, url)}; waiting for the vehicle's heartbeat "
                                f"(system {ids.vehicle_system_id}, component {ids.vehicle_component_id})")
+
+
+def opened_text(kind: str, url: str) -> str:
+    """What an opened link is doing, in words: a server listens, a client has connected or sends first."""
+    if kind in ("udpin", "tcpin"):
+        return f"listening on {url}"
+    if kind == "tcp":
+        return f"connected to {url}"
+    if kind == "serial":
+        return f"opened {url}"
+    return f"sending to {url}"    # udpout, udpbcast: our heartbeat goes first
 
 
 def await_heartbeat(session: Session, url: str, timeout: float) -> Check:
@@ -288,7 +301,7 @@ def check_params(session: Session, rules: list[ParamRule], set_params: bool) -> 
             continue
         if not set_params or rule.fix is None:
             checks.append(Check(rule.name, FAIL, f"{rule.name} is {value:g}, the flight needs {rule.wanted_text}: "
-                                                 f"{rule.why}; set it on the vehicle, or run with --set-params"))
+                                                 f"{rule.why}{SET_PARAMS_HINT}"))
             continue
         wanted = rule.fix(value)
         del tel.params[rule.name]
