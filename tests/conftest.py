@@ -36,3 +36,11 @@ def write_config(tmp_path: Path, bundled_tree: dict[str, Any]) -> Callable[..., 
         return path
 
     return write
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    # the loopback kit's plugin: the entry point registers it when the package is installed; from
+    # PYTHONPATH=src this does (once, either way)
+    from companion.testing.pytest_plugin import register
+
+    register(config)

@@ -63,10 +63,19 @@ def _latency(sim: Config, model: Config) -> Config:
 
 
 def _rate_gain(sim: Config, model: Config) -> Config:
-    g = model.controller.rate_loop_model.gain
-    return with_values(sim, {"autopilot.rate_loop.first_order.gain.roll": 0.7 * g.roll,
-                             "autopilot.rate_loop.first_order.gain.pitch": 0.7 * g.pitch,
-                             "autopilot.rate_loop.first_order.gain.yaw": 0.7 * g.yaw})
+    # the loop the simulator flies, whichever it is (for compare's rates flights the first-order loop
+    # set to the companion's model): first-order gains, the PID's gains, or PX4's MC_*RATE_K ×0.7
+    rl = sim.autopilot.rate_loop
+    values: dict[str, float] = {}
+    for axis in ("roll", "pitch", "yaw"):
+        if rl.type == "first_order":
+            values[f"autopilot.rate_loop.first_order.gain.{axis}"] = 0.7 * getattr(rl.first_order.gain, axis)
+        elif rl.type == "pid":
+            p = getattr(rl.pid, axis)
+            values.update({f"autopilot.rate_loop.pid.{axis}.{k}": 0.7 * getattr(p, k) for k in ("p", "i", "d")})
+        else:
+            values[f"autopilot.rate_loop.{rl.type}.{axis}.k"] = 0.7 * getattr(getattr(rl, rl.type), axis).k
+    return with_values(sim, values)
 
 
 CONDITIONS: dict[str, Condition] = {c.name: c for c in (
