@@ -24,9 +24,12 @@ from typing import Any
 import pytest
 import yaml
 
+from companion import testing
 from companion.config import load_config, read_config_tree
 from companion.metrics import compute_metrics, metrics_table
 from companion.runtime.flight_log import log_paths, read_csv
+from companion.testing import FlightResult, LoopbackFlight, ManagedProcess, SimBridgeProcess, free_udp_port
+from companion.testing import fly as kit_fly
 
 pytestmark = pytest.mark.e2e
 
@@ -39,12 +42,6 @@ BOUNDS = {"motors": (0.5, 1.0, 0.1, 0.05, 0.15), "rates": (1.0, 1.5, 0.1, 0.05, 
 IDEAL_RATES_BOUNDS = (0.25, 0.2, 0.1, 0.05, 0.15)
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def sim_cmd(port: int, truth: Path, *extra: str) -> list[str]:
     return [sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--mavlink", f"udpout:127.0.0.1:{port}",
             "--truth-log", str(truth), *extra]
@@ -55,55 +52,66 @@ def companion_cmd(port: int, output: str, log: Path, *extra: str) -> list[str]:
             "--output", output, "--log", str(log), "--quiet", *extra]
 
 
-def spawn(cmd: list[str]) -> subprocess.Popen:
-    """Start one of our programs as a separate OS process, output captured."""
-    return subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def spawn(cmd: list[str]) -> ManagedProcess:
+    """Start one of our programs as a separate OS process (the kit's), stdout and stderr kept apart."""
+    return ManagedProcess(cmd, separate=True)
 
 
-def reap(proc: subprocess.Popen) -> None:
+def reap(proc: ManagedProcess) -> None:
     """Kill a process that is still running (a failed test must not leave it behind)."""
-    if proc.poll() is None:
-        proc.kill()
-        proc.communicate()
+    proc.kill()
 
 
-def stop(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 30.0) -> tuple[int, str, str]:
-    """Stop a process we started (by its own handle) and collect its output."""
-    if proc.poll() is None:
-        proc.send_signal(sig)
-    try:
-        out, err = proc.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        out, err = proc.communicate()
-    return proc.returncode, out, err
+def stop(proc: ManagedProcess, sig: int = signal.SIGINT, timeout: float = 30.0) -> tuple[int, str, str]:
+    """Stop a process we started (signal, wait, kill) and collect its output."""
+    code = proc.stop(sig, timeout)
+    return code, proc.stdout(), proc.stderr()
 
 
 @dataclass
 class Flown:
-    code: int
-    stdout: str
-    stderr: str
-    sim_stderr: str
-    log: Path
+    """A flight of the kit (:func:`companion.testing.fly`) and its two logs as columns."""
+
+    result: FlightResult
     flight: dict[str, list[Any]]
     truth: dict[str, list[Any]]
-    summary: dict[str, Any]
-    wall: float
-    sim_time: float
+
+    @property
+    def code(self) -> int | None:
+        return self.result.companion.exit_code
+
+    @property
+    def stderr(self) -> str:
+        return self.result.companion.tail
+
+    @property
+    def log(self) -> Path:
+        return self.result.files["flight"]
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        return self.result.summary or {}
+
+    @property
+    def wall(self) -> float:
+        return self.result.wall_s
+
+    @property
+    def sim_time(self) -> float:
+        return self.result.sim_s
 
     @property
     def fallbacks(self) -> int:
-        m = re.search(r"lockstep fallbacks (\d+)", self.sim_stderr)
-        return int(m.group(1)) if m else -1
+        n = self.result.lockstep_fallbacks
+        return -1 if n is None else n
 
 
 #: Flights whose subject is not a timeout run with patient wall-clock guards: a lockstep run does not
 #: depend on wall time, but a machine starved for 0.5 s (load average 10 on 2 cores) would otherwise end
 #: it through the simulator's real-time fallback or the companion's link-loss timeout. The tests of
 #: those timeouts set their own.
-PATIENT_SIM = ("--set", "autopilot.lockstep_fallback_timeout=10")
-PATIENT_COMPANION = ("--set", "controller.link.link_loss_timeout=10")
+PATIENT_SIM = tuple(a for k, v in testing.PATIENT_SIM.items() for a in ("--set", f"{k}={v}"))
+PATIENT_COMPANION = tuple(a for k, v in testing.PATIENT_COMPANION.items() for a in ("--set", f"{k}={v}"))
 
 #: The rates-output figures of these tests are judged on the idealized PX4 (issues 7 and 11: "today
 #: 0.41°"); the calibrated PX4 (the default) is judged against the real one in tests/test_real_px4_flight.py.
@@ -124,24 +132,11 @@ def ideal_model(gain: float = 1.0, delay: float = 1.0) -> tuple[str, ...]:
 
 
 def fly(directory: Path, name: str, output: str, *extra: str) -> Flown:
-    """One lockstep flight of the bundled scenario; the simulator is stopped once the companion exits."""
-    port = free_udp_port()
-    truth = directory / f"{name}.truth.csv"
-    log = directory / f"{name}.csv"
-    sim = spawn(sim_cmd(port, truth, *PATIENT_SIM, *(IDEAL_PX4 if output == "rates" else ())))
-    try:
-        start = time.monotonic()
-        model = ideal_model() if output == "rates" else ()
-        comp = subprocess.run(companion_cmd(port, output, log, *PATIENT_COMPANION, *model, *extra), env=ENV,
-                              capture_output=True, text=True, timeout=GUARD)
-        wall = time.monotonic() - start
-    finally:
-        _, _, sim_err = stop(sim)
-    flight = read_csv(log)
-    summary = json.loads(log_paths(log)[2].read_text())
-    truth_cols = read_csv(truth)
-    return Flown(comp.returncode, comp.stdout, comp.stderr, sim_err, log, flight, truth_cols, summary, wall,
-                 float(truth_cols["t"][-1]))
+    """One lockstep flight of the bundled scenario (the kit's, with its patient guards)."""
+    model = ideal_model() if output == "rates" else ()
+    result = kit_fly(directory / name, output=output, personality="px4_ideal" if output == "rates" else None,
+                     companion_args=[*model, *extra], time_limit=GUARD)
+    return Flown(result, read_csv(result.files["flight"]), read_csv(result.files["truth"]))
 
 
 def report(name: str, flown: Flown, metrics: Any) -> None:
@@ -246,7 +241,7 @@ def test_the_same_lockstep_flight_twice_is_identical(flights):
 # --------------------------------------------------------------------------- failures
 
 
-def wait_for_scenario_time(log: Path, seconds: float, proc: subprocess.Popen, guard: float = 120.0) -> float:
+def wait_for_scenario_time(log: Path, seconds: float, proc: ManagedProcess, guard: float = 120.0) -> float:
     """Poll the flight log until its scenario rows reach ``seconds``; return the last row's t."""
     give_up = time.monotonic() + guard
     t0 = None
@@ -271,18 +266,12 @@ def wait_for_scenario_time(log: Path, seconds: float, proc: subprocess.Popen, gu
 
 @pytest.mark.parametrize("output", ["motors", "rates"])
 def test_companion_killed_the_vehicle_fails_safe(tmp_path, cfg, output):
-    port = free_udp_port()
-    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = spawn(sim_cmd(port, truth))
-    comp = spawn(companion_cmd(port, output, log))
-    try:
-        wait_for_scenario_time(log, 9.0, comp)  # in the +10° roll step
-        comp.kill()
-        comp.communicate(timeout=30)
+    with LoopbackFlight(tmp_path, output=output, patient=False, time_limit=GUARD) as f:
+        log, truth = f.files["flight"], f.files["truth"]
+        wait_for_scenario_time(log, 9.0, f.companion)  # in the +10° roll step
+        f.companion.kill()
         time.sleep(4.0)  # 0.5 s to the real-time fallback, then seconds of simulated hold
-    finally:
-        reap(comp)
-        _, _, _sim_err = stop(sim)
+        f.wait()
     flight, tr = read_csv(log), read_csv(truth)
     t_last = flight["t"][-1]  # the last tick the companion answered (rows are written as answered)
     after = [i for i, t in enumerate(tr["t"]) if t > t_last + 1e-9]
@@ -302,19 +291,16 @@ def test_companion_killed_the_vehicle_fails_safe(tmp_path, cfg, output):
 
 
 def test_simulator_killed_companion_exits_3_with_a_complete_log(tmp_path):
-    port = free_udp_port()
-    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = spawn(sim_cmd(port, truth))
-    comp = spawn(companion_cmd(port, "rates", log))
-    try:
-        wait_for_scenario_time(log, 3.0, comp)
-        sim.kill()
+    with LoopbackFlight(tmp_path, output="rates", patient=False, time_limit=GUARD) as f:
+        log = f.files["flight"]
+        wait_for_scenario_time(log, 3.0, f.companion)
+        f.simulator.kill()
         killed = time.monotonic()
-        out, err = comp.communicate(timeout=60)
+        f.companion.wait(timeout=60)
         latency = time.monotonic() - killed
-    finally:
-        reap(comp)
-        stop(sim, signal.SIGKILL)
+        result = f.wait()
+    comp, err, out = f.companion, f.companion.output(), f.companion.output()
+    assert result.companion.exit_code == 3
     print(f"\n[sim killed] companion exit {comp.returncode} {latency:.2f} s after the kill")
     assert comp.returncode == 3
     assert "link lost" in err
@@ -330,22 +316,20 @@ def test_vehicle_leaving_offboard_exits_4(tmp_path):
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
-    port, gcs_port = free_udp_port(), free_udp_port()
-    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
-    sim = spawn(sim_cmd(port, truth, "--mavlink", f"udpout:127.0.0.1:{gcs_port}"))
-    comp = spawn(companion_cmd(port, "motors", log))
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    gcs_port = gcs.port.getsockname()[1]   # bound before the simulator sends there: no race for it
     try:
-        assert gcs.wait_heartbeat(timeout=30) is not None
-        wait_for_scenario_time(log, 2.0, comp)
-        # a pilot takes over: the ground station switches the vehicle to hold
-        gcs.mav.command_long_send(1, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0)
-        _out, err = comp.communicate(timeout=60)
+        with LoopbackFlight(tmp_path, output="motors", patient=False, time_limit=GUARD,
+                            sim_args=["--mavlink", f"udpout:127.0.0.1:{gcs_port}"]) as f:
+            assert gcs.wait_heartbeat(timeout=30) is not None
+            wait_for_scenario_time(f.files["flight"], 2.0, f.companion)
+            # a pilot takes over: the ground station switches the vehicle to hold
+            gcs.mav.command_long_send(1, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0)
+            result = f.wait()
     finally:
-        reap(comp)
-        _, _, _sim_err = stop(sim)
         gcs.close()
-    assert comp.returncode == 4, err
+    err = f.companion.output()
+    assert result.companion.exit_code == 4, err
     assert "left OFFBOARD" in err and "AUTO.LOITER" in err
 
 
@@ -370,17 +354,9 @@ def test_busy_port_exits_1(tmp_path):
 
 def test_wall_clock_flight_against_a_real_time_simulator(tmp_path):
     """No lockstep: the companion picks its own fixed-rate loop and still flies, on the vehicle's time base."""
-    port = free_udp_port()
-    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    cmd = sim_cmd(port, truth)
-    cmd.remove("--lockstep")
-    sim = spawn(cmd)
-    try:
-        comp = subprocess.run(companion_cmd(port, "rates", log, "--duration", "2"), env=ENV,
-                              capture_output=True, text=True, timeout=GUARD)
-    finally:
-        stop(sim)
-    assert comp.returncode == 0, comp.stderr
+    result = kit_fly(tmp_path, output="rates", clock="wall", duration=2, time_limit=GUARD)
+    log, truth = result.files["flight"], result.files["truth"]
+    assert result.ok, result.describe()
     summary = json.loads(log_paths(log)[2].read_text())
     assert summary["clock"] == "wall"
     loop = summary["loop"]
@@ -400,18 +376,13 @@ def test_wall_clock_flight_against_a_real_time_simulator(tmp_path):
 
 
 def test_sigint_lands_and_exits_130(tmp_path):
-    port = free_udp_port()
-    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = spawn(sim_cmd(port, truth))
-    comp = spawn(companion_cmd(port, "rates", log))
-    try:
-        wait_for_scenario_time(log, 4.0, comp)
-        comp.send_signal(signal.SIGINT)
-        _out, err = comp.communicate(timeout=120)
-    finally:
-        reap(comp)
-        stop(sim)
-    assert comp.returncode == 130, err
+    with LoopbackFlight(tmp_path, output="rates", patient=False, time_limit=GUARD) as f:
+        log, truth = f.files["flight"], f.files["truth"]
+        wait_for_scenario_time(log, 4.0, f.companion)
+        f.companion.send_signal(signal.SIGINT)
+        f.companion.wait(timeout=120)
+        result = f.wait()
+    assert result.companion.exit_code == 130, result.companion.tail
     tr = read_csv(truth)
     modes = [m for i, m in enumerate(tr["mode"]) if i == 0 or m != tr["mode"][i - 1]]
     assert modes[-2:] == ["OFFBOARD", "AUTO.LAND"]  # handed back to the vehicle's own landing
@@ -421,18 +392,15 @@ def test_sigint_lands_and_exits_130(tmp_path):
 
 
 def test_measured_tilt_beyond_the_envelope_aborts_to_hold_with_5(tmp_path):
-    port = free_udp_port()
-    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = spawn(sim_cmd(port, truth))
-    try:
-        # the 10° roll step at 8 s goes beyond a 6° envelope
-        comp = subprocess.run(companion_cmd(port, "motors", log, "--set", "controller.envelope.max_meas_tilt=0.1"),
-                              env=ENV, capture_output=True, text=True, timeout=GUARD)
-        time.sleep(1.0)
-    finally:
-        stop(sim)
-    assert comp.returncode == 5, comp.stderr
-    assert "envelope" in comp.stderr
+    # the 10° roll step at 8 s goes beyond a 6° envelope
+    with LoopbackFlight(tmp_path, output="motors", patient=False, time_limit=GUARD,
+                        companion_set={"controller.envelope.max_meas_tilt": 0.1}) as f:
+        log, truth = f.files["flight"], f.files["truth"]
+        f.companion.wait(timeout=GUARD)
+        time.sleep(1.0)   # the simulator's real-time fallback shows the hold in the truth log
+        result = f.wait()
+    assert result.companion.exit_code == 5, result.companion.tail
+    assert "envelope" in f.companion.output()
     tr = read_csv(truth)
     assert tr["mode"][-1] == "AUTO.LOITER"
     flight = read_csv(log)
@@ -444,16 +412,14 @@ def test_signed_link_flies_and_an_unsigned_companion_is_refused(tmp_path):
     key = tmp_path / "key.hex"
     key.write_text("5f" * 32 + "\n")
     key.chmod(0o600)  # a key file others can read may be refused, as ssh refuses one
-    port = free_udp_port()
-    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = spawn(sim_cmd(port, truth, "--signing-key", str(key)))
-    try:
+    log = tmp_path / "f.csv"
+    with SimBridgeProcess(None, ["--lockstep", "--truth-log", str(tmp_path / "truth.csv"),
+                                 "--signing-key", str(key)]) as sim:
+        port = sim.port
         unsigned = subprocess.run(companion_cmd(port, "motors", tmp_path / "u.csv", "--duration", "1"),
                                   env=ENV, capture_output=True, text=True, timeout=GUARD)
         signed = subprocess.run(companion_cmd(port, "motors", log, "--duration", "1", "--signing-key", str(key)),
                                 env=ENV, capture_output=True, text=True, timeout=GUARD)
-    finally:
-        stop(sim)
     assert unsigned.returncode == 1 and "--signing-key" in unsigned.stderr
     assert signed.returncode == 0, signed.stderr
     summary = json.loads(log_paths(log)[2].read_text())
@@ -462,16 +428,11 @@ def test_signed_link_flies_and_an_unsigned_companion_is_refused(tmp_path):
 
 def short_flight(tmp_path, output: str, *extra: str, sim_extra: tuple[str, ...] = ()
                  ) -> tuple[int, str, dict, dict, dict]:
-    port = free_udp_port()
-    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = spawn(sim_cmd(port, truth, *sim_extra))
-    try:
-        comp = subprocess.run(companion_cmd(port, output, log, *extra), env=ENV, capture_output=True, text=True,
-                              timeout=GUARD)
-    finally:
-        stop(sim)
-    summary = json.loads(log_paths(log)[2].read_text())
-    return comp.returncode, comp.stderr, summary, read_csv(log), read_csv(truth)
+    result = kit_fly(tmp_path, output=output, patient=False, companion_args=extra, sim_args=sim_extra,
+                     time_limit=GUARD)
+    files = result.files
+    return (result.companion.exit_code, result.companion.tail, result.summary or {}, read_csv(files["flight"]),
+            read_csv(files["truth"]))
 
 
 def test_hover_thrust_is_measured_in_the_hover_when_asked(tmp_path):
@@ -547,8 +508,6 @@ def test_other_altitude_sources_fly(tmp_path, source):
 
 
 def test_faster_than_real_time_simulator_gets_the_vehicle_clock(tmp_path):
-    port = free_udp_port()
-    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
     # Off lockstep the simulator does not wait: at 4x a stall of the companion of 0.25 s of wall time
     # (a busy CI machine) would be a 1 s setpoint loss. A longer offboard-loss timeout keeps this test
     # about the clock choice, not about the machine's load.
@@ -556,15 +515,10 @@ def test_faster_than_real_time_simulator_gets_the_vehicle_clock(tmp_path):
     tree["autopilot"]["offboard_loss_timeout"] = 20.0
     relaxed = tmp_path / "relaxed.yaml"
     relaxed.write_text(yaml.safe_dump(tree), encoding="utf-8")
-    cmd = sim_cmd(port, truth, "--speed", "4", "--config", str(relaxed))
-    cmd.remove("--lockstep")
-    sim = spawn(cmd)
-    try:
-        comp = subprocess.run(companion_cmd(port, "rates", log, "--duration", "4"), env=ENV, capture_output=True,
-                              text=True, timeout=GUARD)
-    finally:
-        stop(sim)
-    assert comp.returncode == 0, comp.stderr
+    result = kit_fly(tmp_path / "fast", output="rates", clock="wall", sim_config=relaxed, duration=4,
+                     sim_args=["--speed", "4"], time_limit=GUARD)
+    log, truth = result.files["flight"], result.files["truth"]
+    assert result.companion.exit_code == 0, result.companion.tail
     summary = json.loads(log_paths(log)[2].read_text())
     assert summary["clock"] == "vehicle"
     rates = [float(m.group(1)) for e in summary["events"] if (m := re.search(r"([\d.]+)x real time", e))]
@@ -578,30 +532,26 @@ def test_without_arm_the_companion_waits_for_the_pilot_to_arm(tmp_path):
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
-    port, gcs_port = free_udp_port(), free_udp_port()
-    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
-    sim = spawn(sim_cmd(port, truth, "--mavlink", f"udpout:127.0.0.1:{gcs_port}"))
-    cmd = companion_cmd(port, "rates", log, "--duration", "2")
-    cmd.remove("--arm")
-    cmd.remove("--quiet")
-    comp = spawn(cmd)
+    gcs = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+    gcs_port = gcs.port.getsockname()[1]
     try:
-        give_up = time.monotonic() + 60
-        while time.monotonic() < give_up:  # the companion switches to OFFBOARD and waits, disarmed
-            hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
-            if hb is not None and (hb.custom_mode >> 16) & 0xFF == 6:
-                break
-        else:
-            raise AssertionError("never in OFFBOARD")
-        assert not (hb.base_mode & 128)
-        gcs.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # the pilot arms
-        _, err = comp.communicate(timeout=120)
+        with LoopbackFlight(tmp_path, output="rates", patient=False, arm=False, quiet=False, duration=2,
+                            time_limit=GUARD, sim_args=["--mavlink", f"udpout:127.0.0.1:{gcs_port}"]) as f:
+            log = f.files["flight"]
+            give_up = time.monotonic() + 60
+            while time.monotonic() < give_up:  # the companion switches to OFFBOARD and waits, disarmed
+                hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
+                if hb is not None and (hb.custom_mode >> 16) & 0xFF == 6:
+                    break
+            else:
+                raise AssertionError("never in OFFBOARD")
+            assert not (hb.base_mode & 128)
+            gcs.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # the pilot arms
+            result = f.wait()
     finally:
-        reap(comp)
-        stop(sim)
         gcs.close()
-    assert comp.returncode == 0, err
+    err = f.companion.output()
+    assert result.companion.exit_code == 0, err
     assert "waiting for the vehicle to be armed" in err
     assert "scenario" in read_csv(log)["phase"]
 
@@ -609,16 +559,10 @@ def test_without_arm_the_companion_waits_for_the_pilot_to_arm(tmp_path):
 @pytest.mark.parametrize("law", ["cascade", "finite_difference"])
 def test_comparison_laws_fly_over_mavlink(tmp_path, law):
     """`companion run --set controller.law=...`: the cascade on ATTITUDE's body rates, the naive law on angles."""
-    port = free_udp_port()
-    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = spawn(sim_cmd(port, truth, *PATIENT_SIM, *IDEAL_PX4))
-    try:
-        comp = subprocess.run(companion_cmd(port, "rates", log, "--duration", "14", "--set", f"controller.law={law}",
-                                            *PATIENT_COMPANION, *ideal_model()),
-                              env=ENV, capture_output=True, text=True, timeout=GUARD)
-    finally:
-        stop(sim)
-    assert comp.returncode == 0, comp.stderr
+    result = kit_fly(tmp_path, output="rates", personality="px4_ideal", duration=14, time_limit=GUARD,
+                     companion_set={"controller.law": law}, companion_args=ideal_model())
+    log, truth = result.files["flight"], result.files["truth"]
+    assert result.companion.exit_code == 0, result.companion.tail
     flight, truth_cols = read_csv(log), read_csv(truth)
     m = compute_metrics(flight, truth_cols, load_config().controller)
     # the takeoff and the roll doublet are flown: within a few degrees of the reference, 0.2 m of it

@@ -156,7 +156,12 @@ def _tail(text: str, lines: int = 8) -> str:
 
 
 class ManagedProcess:
-    """One of our programs as a separate OS process, its stdout and stderr in one log file.
+    """One of our programs as a separate OS process, its output in files (no pipe can fill up and block it).
+
+    Like :class:`subprocess.Popen` where tests need it (``pid``, ``poll``, ``wait``, ``send_signal``,
+    ``kill``, ``communicate``, ``returncode``), plus :meth:`stop` (signal, wait, kill) and the output
+    so far at any time. It runs in its own session (a terminal's Ctrl-C reaches only the test, which
+    stops it) and, on Linux, gets SIGTERM should the test process die.
 
     Parameters
     ----------
@@ -166,43 +171,84 @@ class ManagedProcess:
         File for the process's output; None keeps it in an anonymous temporary file.
     env : mapping, optional
         Extra environment variables (MAVLink 2 and unbuffered output are always set).
+    separate : bool
+        Keep stderr apart from stdout (in ``LOG.stderr``, or a second temporary file); by default both
+        go to one file, in the order written.
     """
 
-    def __init__(self, cmd: Sequence[str], log: Path | None = None, env: Mapping[str, str] | None = None) -> None:
+    def __init__(self, cmd: Sequence[str], log: Path | None = None, env: Mapping[str, str] | None = None, *,
+                 separate: bool = False) -> None:
         self.cmd = [str(c) for c in cmd]
         self.log = log
         self._out = open(log, "w+b") if log is not None else tempfile.TemporaryFile()
+        self._err = None
+        if separate:
+            self._err = open(log.with_name(log.name + ".stderr"), "w+b") if log is not None \
+                else tempfile.TemporaryFile()
         self.killed = False
         self.proc = subprocess.Popen(self.cmd, env={**os.environ, **_ENV, **(env or {})}, stdin=subprocess.DEVNULL,
-                                     stdout=self._out, stderr=subprocess.STDOUT, start_new_session=True,
-                                     preexec_fn=_die_with_parent)
+                                     stdout=self._out, stderr=self._err or subprocess.STDOUT,
+                                     start_new_session=True, preexec_fn=_die_with_parent)
 
     @property
     def pid(self) -> int:
         """The process id."""
         return self.proc.pid
 
+    @property
+    def returncode(self) -> int | None:
+        """The exit status once it has been waited for (negative: the signal that ended it)."""
+        return self.proc.returncode
+
     def poll(self) -> int | None:
         """The exit status, or None while running."""
         return self.proc.poll()
 
-    def output(self) -> str:
-        """Everything the process wrote so far (stdout and stderr)."""
-        self._out.flush()
-        self._out.seek(0)
-        text = self._out.read().decode("utf-8", errors="replace")
-        self._out.seek(0, os.SEEK_END)
+    def wait(self, timeout: float | None = None) -> int:
+        """Wait for the exit (:class:`subprocess.TimeoutExpired` after ``timeout`` s); the exit status."""
+        return self.proc.wait(timeout=timeout)
+
+    def send_signal(self, sig: int) -> None:
+        """Send ``sig`` if it still runs."""
+        if self.proc.poll() is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.send_signal(sig)
+
+    @staticmethod
+    def _read(f: Any) -> str:
+        if f is None or f.closed:
+            return ""
+        f.flush()
+        f.seek(0)
+        text = f.read().decode("utf-8", errors="replace")
+        f.seek(0, os.SEEK_END)
         return text
+
+    def stdout(self) -> str:
+        """What it wrote on stdout so far (and stderr, unless ``separate``)."""
+        return self._read(self._out)
+
+    def stderr(self) -> str:
+        """What it wrote on stderr so far (with ``separate``; else it is in :meth:`stdout`)."""
+        return self._read(self._err)
+
+    def output(self) -> str:
+        """Everything it wrote so far, stdout then stderr."""
+        return self._read(self._out) + self._read(self._err)
 
     def tail(self, lines: int = 8) -> str:
         """The last ``lines`` non-empty lines of its output."""
         return _tail(self.output(), lines)
 
+    def communicate(self, timeout: float | None = None) -> tuple[str, str]:
+        """Wait for the exit, as :meth:`subprocess.Popen.communicate`; (stdout, stderr) as text."""
+        self.proc.wait(timeout=timeout)
+        return self._read(self._out), self._read(self._err)
+
     def stop(self, sig: int = signal.SIGINT, grace: float = 30.0) -> int:
         """Signal the process (if running), wait up to ``grace`` s, then kill it; returns the exit status."""
         if self.proc.poll() is None:
-            with contextlib.suppress(ProcessLookupError):
-                self.proc.send_signal(sig)
+            self.send_signal(sig)
             try:
                 self.proc.wait(timeout=grace)
             except subprocess.TimeoutExpired:
@@ -219,9 +265,17 @@ class ManagedProcess:
         return int(self.proc.returncode)
 
     def close(self) -> None:
-        """Kill it if it still runs, and close its log file."""
+        """Kill it if it still runs, and close its files."""
         self.kill()
-        self._out.close()
+        for f in (self._out, self._err):
+            if f is not None:
+                f.close()
+
+    def __enter__(self) -> ManagedProcess:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.kill()
 
 
 def _module_cmd(module: str, args: Iterable[str]) -> list[str]:
@@ -261,17 +315,19 @@ class SimBridgeProcess(ManagedProcess):
         Any other link URL (``tcpin:127.0.0.1:5760``, a serial device).
     log : Path, optional
         File for its stderr (it writes nothing on stdout).
+    separate : bool
+        Keep stdout and stderr apart (:class:`ManagedProcess`).
     """
 
     def __init__(self, port: int | None = None, args: Sequence[str] = (), *, ports: Sequence[int] = (),
-                 links: Sequence[str] = (), log: Path | None = None) -> None:
+                 links: Sequence[str] = (), log: Path | None = None, separate: bool = False) -> None:
         self.port = free_udp_port() if port is None and not links and not ports else port
         cmd: list[str] = []
         for p in ([self.port] if self.port is not None else []) + list(ports):
             cmd += ["--mavlink", f"udpout:127.0.0.1:{p}"]
         for url in links:
             cmd += ["--mavlink", url]
-        super().__init__(_module_cmd("sim_bridge.cli", [*cmd, *args]), log)
+        super().__init__(_module_cmd("sim_bridge.cli", [*cmd, *args]), log, separate=separate)
 
     @property
     def url(self) -> str:
@@ -838,6 +894,11 @@ class LoopbackFlight:
         self._deadline = math.inf
         self._result: FlightResult | None = None
         self._notes: list[str] = []
+
+    @property
+    def files(self) -> dict[str, Path]:
+        """Where each file of the flight goes (``flight``, ``truth``, ...; see :attr:`FlightResult.files`)."""
+        return dict(self._plan.files)
 
     # ------------------------------------------------------------------ start
 
