@@ -18,6 +18,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -407,6 +408,9 @@ class Envelope:
     max_cmd_rate: float = _positive()
     max_thrust: float = _num(gt=0.0, le=1.0)
     max_meas_tilt: float = _num(gt=0.0, lt=math.pi / 2)
+    # m up from the takeoff point a scenario may command (optional: 120 m, the usual ceiling for small
+    # drones, when the key is left out); scenarios beyond it are refused before anything flies
+    max_altitude: float = _positive(default=120.0)
 
 
 #: How the rates output accounts for the rate loop's delay (DESIGN §3a, docs/design.md).
@@ -808,6 +812,8 @@ def _build(tp: Any, raw: Any, source: str, key: str, meta: typing.Mapping[str, A
             raise ConfigError(source, key, f"must be true or false, got {raw!r}")
         return raw
     if tp is int:
+        if isinstance(raw, float) and raw.is_integer():
+            raw = int(raw)   # 1e3 is what a person writes for 1000
         if isinstance(raw, bool) or not isinstance(raw, int):
             raise ConfigError(source, key, f"must be an integer, got {raw!r}")
         _check_bounds(raw, meta, source, key)
@@ -948,12 +954,64 @@ def autopilot_profile_path(name: str) -> Path:
     return Path(str(resources.files("companion") / "data" / AUTOPILOT_PROFILE_DIR / f"{name}.yaml"))
 
 
+#: Bundled files in data/ that are not configurations (every other data/*.yaml is one), by kind.
+_BUNDLED_OTHER = {"scenario": ("default_scenario",), "campaign spec": ("campaign_default",)}
+
+
+def bundled_files() -> dict[str, dict[str, Path]]:
+    """Every bundled file a flag takes by name, per kind and name (``companion config list``).
+
+    Returns
+    -------
+    dict
+        ``{"configuration": {"paper_vehicle": Path, "sih_vehicle": Path}, "autopilot profile": {"px4": ...},
+        "scenario": {...}, "campaign spec": {...}}``, names sorted.
+    """
+    data = Path(str(resources.files("companion") / "data"))
+    files: dict[str, dict[str, Path]] = {"configuration": {}, **{kind: {} for kind in _BUNDLED_OTHER}}
+    for f in sorted(data.glob("*.yaml")):
+        kind = next((k for k, names in _BUNDLED_OTHER.items() if f.stem in names), "configuration")
+        files[kind][f.stem] = f
+    files["autopilot profile"] = {name: autopilot_profile_path(name) for name in autopilot_profiles()}
+    return files
+
+
+def resolve_input_file(value: str | Path, kind: str = "configuration") -> Path:
+    """The file a flag names: the path as given, or for a bare name that is no file here the bundled file.
+
+    ``--config sih_vehicle`` reads the bundled ``sih_vehicle.yaml`` unless a file ``sih_vehicle`` exists
+    in the current folder (a path, or a name with a suffix, is always a path).
+
+    Parameters
+    ----------
+    value : str or Path
+        What the flag was given.
+    kind : str
+        Which bundled files a name may mean: a key of :func:`bundled_files`.
+
+    Raises
+    ------
+    ConfigError
+        No such file (naming the bundled files of that kind).
+    """
+    p = Path(value)
+    if p.exists():
+        return p
+    names = bundled_files()[kind]
+    if p.name == str(value) and not p.suffix and p.name in names:
+        return names[p.name]
+    hint = (f"; the bundled {p.name} is named {p.stem}, without {p.suffix}" if p.name == str(value) and
+            p.stem in names else f"; bundled {kind} files by name: {', '.join(names)} (companion config list)")
+    raise ConfigError(str(value), "file", "no such file" + hint)
+
+
 def read_config_tree(path: str | Path | None = None) -> dict[str, Any]:
     """A configuration file as plain data, its ``autopilot: NAME`` reference expanded.
 
-    For tools and tests that write an edited copy of a file (None reads the bundled one).
+    For tools and tests that write an edited copy of a file (None reads the bundled one; a bundled
+    file's name reads it, as :func:`resolve_input_file`).
     """
-    file = Path(path) if path is not None else bundled_config_path()
+    file = resolve_input_file(path) if path is not None else bundled_config_path()
     tree = _read_yaml(file, str(file))
     if "autopilot" in tree:
         tree["autopilot"], _ = resolve_autopilot_section(tree["autopilot"], str(file))
@@ -995,6 +1053,40 @@ def resolve_autopilot_section(raw: Any, label: str, key: str = "autopilot") -> t
     return data["autopilot"], str(path)
 
 
+class NumberLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, reading numbers as a person writes them: ``1e9``, ``2E-3``, ``+5e3`` are floats.
+
+    PyYAML follows YAML 1.1, whose floats need a dot in the mantissa and a sign in the exponent, so it
+    reads ``1e9`` as the string ``'1e9'``; YAML 1.2 (and every other reader) takes it as 1e9. Every YAML
+    file the project reads (configuration, scenario, campaign spec, ``--set`` values) goes through it.
+    """
+
+
+# the float rule of YAML 1.2 (the exponent's sign and the mantissa's dot optional); 1.1's others kept
+_YAML_FLOAT = re.compile(r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+    |[-+]?\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+    |[-+]?[0-9][0-9_]*(?::[0-5]?[0-9])+\.[0-9_]*
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""", re.X)
+# a copy of the resolver lists (PyYAML's add_implicit_resolver would append to SafeLoader's own lists)
+NumberLoader.yaml_implicit_resolvers = {
+    first: [(tag, rx) for tag, rx in rules if tag != "tag:yaml.org,2002:float"]
+    for first, rules in yaml.SafeLoader.yaml_implicit_resolvers.items()}
+NumberLoader.add_implicit_resolver("tag:yaml.org,2002:float", _YAML_FLOAT, list("-+0123456789."))
+
+
+def parse_yaml(text: str) -> Any:
+    """One YAML document from ``text``, numbers read as :class:`NumberLoader` reads them.
+
+    Raises
+    ------
+    yaml.YAMLError
+        Not valid YAML.
+    """
+    return yaml.load(text, Loader=NumberLoader)   # a SafeLoader: no arbitrary objects
+
+
 def read_yaml_document(path: Path, label: str) -> Any:
     """Parse one YAML file; unreadable files and invalid YAML raise ConfigError naming ``label``."""
     try:
@@ -1004,7 +1096,7 @@ def read_yaml_document(path: Path, label: str) -> Any:
     except OSError as exc:
         raise ConfigError(label, "file", f"cannot read: {exc.strerror or exc}") from None
     try:
-        return yaml.safe_load(text)
+        return parse_yaml(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}" if mark is not None else "file"
@@ -1036,7 +1128,7 @@ def parse_override_items(items: typing.Iterable[str], flag: str = "--set") -> di
         if not sep or not key.strip():
             raise ConfigError(flag, item, "expected KEY=VALUE")
         try:
-            out[key.strip()] = yaml.safe_load(value)
+            out[key.strip()] = parse_yaml(value)
         except yaml.YAMLError:
             raise ConfigError(flag, key, f"value {value!r} is not valid YAML") from None
     return out
@@ -1061,7 +1153,8 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
     Parameters
     ----------
     path : str or Path, optional
-        YAML file to read. None reads the bundled paper vehicle.
+        YAML file to read, or a bundled configuration's name (``sih_vehicle``, see
+        :func:`resolve_input_file`). None reads the bundled paper vehicle.
     sections : iterable of str
         The sections this program needs. They are taken from the file when it has them and
         validated strictly; the others (and sections the file leaves out) come from the bundled file.
@@ -1092,6 +1185,8 @@ def load_config(path: str | Path | None = None, *, sections: typing.Iterable[str
             raise ValueError(f"unknown section {name!r}")
     bundled_path = bundled_config_path()
     bundled = _read_yaml(bundled_path, str(bundled_path))
+    if path is not None:
+        path = resolve_input_file(path)
     label = str(path) if path is not None else str(bundled_path)
     user = _read_yaml(Path(path), label) if path is not None else bundled
     for name in user:

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.config import Config, ConfigError, read_yaml_document
+from companion.config import Config, ConfigError, read_yaml_document, resolve_input_file
 from companion.evaluation.config_edit import with_values
 
 DEFAULT_SPEC = "campaign_default.yaml"
@@ -101,6 +101,8 @@ def default_spec_path() -> Path:
 
 
 def _number(raw: Any, source: str, key: str, *, integer: bool = False, positive: bool = False) -> float:
+    if integer and isinstance(raw, float) and raw.is_integer():
+        raw = int(raw)   # 1e3 is what a person writes for 1000
     if isinstance(raw, bool) or not isinstance(raw, (int, float)) or (integer and not isinstance(raw, int)):
         raise ConfigError(source, key, f"must be {'an integer' if integer else 'a number'}, got {raw!r}")
     if not math.isfinite(raw):
@@ -118,7 +120,7 @@ def load_spec(path: str | Path | None = None) -> CampaignSpec:
     ConfigError
         Naming the file and the key at fault.
     """
-    p = Path(path) if path is not None else default_spec_path()
+    p = resolve_input_file(path, "campaign spec") if path is not None else default_spec_path()
     src = str(p)
     data = read_yaml_document(p, src)
     if not isinstance(data, dict):

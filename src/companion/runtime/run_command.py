@@ -10,13 +10,16 @@ import argparse
 import math
 import signal
 import sys
+from pathlib import Path
 from typing import Any
 
+from companion.cli_flags import add_config_flag
 from companion.config import Config, ConfigError, load_config, parse_override_items
 from companion.core.design import validate
 from companion.core.laws import build_runtime_law
+from companion.output_paths import check_output_file
 from companion.runtime.flight import Flight, FlightResult, RunSettings
-from companion.runtime.flight_log import FlightLog, snippet_path
+from companion.runtime.flight_log import FlightLog, log_paths, snippet_path
 from companion.runtime.identify import SWAP_SETTLE, IdentifyPhase, doublet_config
 from companion.runtime.link import LinkIds, MavLink, read_signing_key
 from companion.scenario import Scenario, load_scenario
@@ -42,7 +45,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 
 def add_flight_flags(parser: argparse.ArgumentParser) -> None:
     """The flags `companion run` and `companion identify` share: connection, configuration, arming, output."""
-    parser.add_argument("--config", metavar="FILE", help="configuration YAML (default: the bundled paper vehicle)")
+    add_config_flag(parser)
     parser.add_argument("--connect", metavar="URL", default=DEFAULT_URL,
                         help="udpin:HOST:PORT (listen; default " + DEFAULT_URL + "), udpout:HOST:PORT, "
                              "tcp:HOST:PORT, tcpin:HOST:PORT, or a serial device DEVICE,BAUD "
@@ -60,6 +63,10 @@ def add_flight_flags(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--log", metavar="FILE", help="flight log CSV (plus FILE.timing.csv, FILE.summary.json)")
     parser.add_argument("--tlog", metavar="FILE", help="raw MAVLink stream in .tlog format")
     parser.add_argument("--arm", action="store_true", help="arm the vehicle (otherwise wait until it is armed)")
+    parser.add_argument("--take-over", action="store_true",
+                        help="fly a vehicle that is already armed (flown by another companion, a pilot or a "
+                             "mission, maybe in the air): the scenario then starts where the vehicle is. "
+                             "Without it such a vehicle is refused (exit 1) and no command is sent")
     parser.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key file (64 hex characters)")
     parser.add_argument("--autopilot", choices=("auto", "px4", "ardupilot"), default="auto",
                         help="the autopilot's dialect (modes, hold, parameters); auto: from the heartbeat's "
@@ -89,6 +96,9 @@ def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bo
 
     ``fly_scenario`` False: only the identification, then the landing (`companion identify`).
     """
+    identifying = getattr(args, "identify", False) or not fly_scenario
+    for flag, path in output_files(args, identifying):   # before the configuration, the link, any file
+        check_output_file(path, flag)
     overrides = parse_override_items(args.set)
     labels = {key: "--set" for key in overrides}
     if args.output is not None:
@@ -106,14 +116,14 @@ def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bo
         print(f"companion {'run' if fly_scenario else 'identify'}: warning: {warning}", file=sys.stderr)
     c = cfg.controller
     rate = c.loop_rate_hz  # a whole number of ms per period: validate() above refuses any other
-    scenario = load_scenario(args.scenario)
-    identifying = getattr(args, "identify", False) or not fly_scenario
+    # a command beyond the envelope is refused here, before any socket (it would abort the flight, exit 5)
+    scenario = load_scenario(args.scenario, c.envelope, cfg.source_of)
     before = [identify_phase(args, cfg, scenario, fly_scenario)] if identifying else []   # refused before any socket
     key = read_signing_key(args.signing_key) if args.signing_key else None
     settings = RunSettings(
         url=args.connect, output=c.output, rate_hz=rate, clock=args.clock, duration=args.duration,
         arm=args.arm, hover_source=args.hover_thrust, autopilot=args.autopilot, set_params=args.set_params,
-        timing=args.timing,
+        timing=args.timing, take_over=getattr(args, "take_over", False),
         heartbeat_timeout=args.heartbeat_timeout if args.heartbeat_timeout is not None else c.link.heartbeat_timeout,
         link_loss_timeout=c.link.link_loss_timeout, min_sample_rate=c.link.min_sample_rate,
         altitude_source=c.link.altitude_source, quiet=args.quiet,
@@ -131,6 +141,22 @@ def build_flight(args: argparse.Namespace, printer: Any = None, fly_scenario: bo
     return Flight(settings, cfg, scenario, link, log,
                   printer=printer or (lambda line: print(line, file=sys.stderr, flush=True)), law=law,
                   before_scenario=before, fly_scenario=fly_scenario)
+
+
+def output_files(args: argparse.Namespace, identifying: bool) -> list[tuple[str, Path]]:
+    """(flag, path) of every file a flight writes: the log's three, the tlog, the identified model's snippet."""
+    files: list[tuple[str, Path]] = []
+    if args.log:
+        files += [("--log", p) for p in log_paths(args.log)]
+    if args.tlog:
+        files.append(("--tlog", Path(args.tlog)))
+    if identifying:
+        out = getattr(args, "out", None)   # companion identify --out; run --identify: beside --log
+        if out:
+            files.append(("--out", Path(out)))
+        elif args.log:
+            files.append(("--log", snippet_path(args.log)))
+    return files
 
 
 def identify_phase(args: argparse.Namespace, cfg: Config, scenario: Scenario,
@@ -193,7 +219,7 @@ def format_summary(result: FlightResult) -> str:
                 lines.append(f"{name:8s} {math.degrees(mx):11.3f} deg {math.degrees(rms):9.3f} deg")
     lines += identification_lines(s.get("identification"))
     loop = s.get("loop", {})
-    if loop:
+    if loop and loop.get("steps"):   # nothing to say of a loop that never ran (a start-up failure)
         comp = loop.get("compute", {})
         jit = loop.get("period_jitter", {})
         text = (f"loop: {loop.get('steps')} steps on the {loop.get('clock')} clock, overruns "
@@ -226,5 +252,12 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-    print(format_summary(result), flush=True)
+    print_summary(flight, result)
     return result.code
+
+
+def print_summary(flight: Flight, result: FlightResult) -> None:
+    """The summary table on stdout, for a run whose loop ran; a start-up failure is its one exit line
+    (on stderr, printed by the flight), not twice."""
+    if flight.session.loop_started:
+        print(format_summary(result), flush=True)

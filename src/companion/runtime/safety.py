@@ -8,6 +8,8 @@ envelope: hold, 5. No fresh attitude, or no telemetry, for the link-loss timeout
 from __future__ import annotations
 
 import math
+import struct
+from collections import Counter, deque
 
 from companion.config import Envelope
 from companion.runtime import EXIT_ENVELOPE, EXIT_LINK, EXIT_MODE
@@ -83,6 +85,60 @@ class SampleRateWatch:
             return rate if warn else None
         self.low = False
         return None
+
+
+class SetpointOwnerWatch:
+    """Another source sending setpoints to the vehicle the companion flies (issue 17 item 1).
+
+    A vehicle that echoes the rate setpoint it flies (PX4's ATTITUDE_TARGET: a copy of the newest
+    SET_ATTITUDE_TARGET taken, whoever sent it) shows a second sender: an echo whose body rates are
+    none of the companion's newest ``keep`` setpoints, compared as float32 (what the wire carries),
+    comes from elsewhere. ``misses`` such echoes among the newest ``window`` end the flight (two
+    senders' setpoints alternate in what the vehicle flies). Counted in setpoints and echoes, not
+    seconds: on the vehicle clock a tick may wait for a command's answer for seconds of wall time.
+
+    Parameters
+    ----------
+    keep : int
+        Setpoints remembered (256: a quarter of a second at 1 kHz; an echo is a few periods old).
+    misses : int
+        Foreign echoes that make a verdict.
+    window : int
+        Among this many newest echoes (PX4 echoes at 10 Hz: a second).
+    """
+
+    def __init__(self, keep: int = 256, misses: int = 2, window: int = 10) -> None:
+        self.keep = keep
+        self.misses = misses
+        self._order: deque[tuple[float, float, float]] = deque()
+        self._count: Counter[tuple[float, float, float]] = Counter()
+        self.recent: deque[bool] = deque(maxlen=window)   # foreign or not, newest echoes
+        self.echoes = 0
+        self.foreign = 0
+
+    @staticmethod
+    def wire(rates: tuple[float, float, float]) -> tuple[float, float, float]:
+        """Body rates as SET_ATTITUDE_TARGET carries them (float32), rad/s."""
+        return struct.unpack("<3f", struct.pack("<3f", *rates))  # type: ignore[return-value]
+
+    def sent(self, rates: tuple[float, float, float]) -> None:
+        """A rate setpoint sent (rad/s, FRD)."""
+        key = self.wire(rates)
+        self._order.append(key)
+        self._count[key] += 1
+        if len(self._order) > self.keep:
+            old = self._order.popleft()
+            self._count[old] -= 1
+            if not self._count[old]:
+                del self._count[old]
+
+    def echoed(self, rates: tuple[float, float, float]) -> bool:
+        """An echo of the setpoint flown (rad/s); True once ``misses`` of the newest ``window`` were none of ours."""
+        self.echoes += 1
+        foreign = self.wire(rates) not in self._count
+        self.recent.append(foreign)
+        self.foreign += foreign
+        return sum(self.recent) >= self.misses
 
 
 def check_not_restarted(tel: Telemetry) -> None:
