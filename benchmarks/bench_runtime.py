@@ -19,7 +19,6 @@ import argparse
 import json
 import os
 import select
-import socket
 import statistics
 import subprocess
 import sys
@@ -38,6 +37,7 @@ from companion.runtime.flight_log import FlightLog, log_paths
 from companion.runtime.link import LinkIds, MavLink
 from companion.runtime.sequence import AIRBORNE
 from companion.scenario import load_scenario
+from companion.testing import free_udp_port
 
 ENV = dict(os.environ, MAVLINK20="1")
 
@@ -114,12 +114,6 @@ def step_cost(output: str, steps: int, with_log: bool, bundled: bool = False) ->
 
 
 # --------------------------------------------------------------------------- 2. real time
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def scripted_vehicle(rate_hz: float, seconds: float, output: str) -> dict[str, float]:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import socket
 import sys
 import tempfile
 from pathlib import Path
@@ -27,6 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from companion.config import load_config
 from companion.log_metrics import LogFigures, judge_flight
 from companion.runtime.flight_log import read_csv
+from companion.testing import free_udp_port
 from flight_pair import fly_pair
 from rates_output_study import SIH_COMPANION, SIH_FILE, D, conditions
 
@@ -34,12 +34,6 @@ OPTIONS: dict[str, dict[str, Any]] = {"default": {}, "paper's law": {D + "rates"
                                       "integral": {D + "rates": "integral"}}
 #: issue 11: roll, pitch, yaw (deg), takeoff (m), yaw held (deg)
 BOUNDS = {"roll": 0.8, "pitch": 0.8, "yaw": 1.0, "z": 0.1, "yaw_hold": 1.0}
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def sets(values: dict[str, Any]) -> list[str]:

@@ -56,6 +56,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from companion.testing import free_udp_port
 from fuzz_accounting import (
     Accounting,
     Predictor,
@@ -98,12 +99,6 @@ __all__ = ["ALL_KINDS", "COMPANION", "READS", "SHORT_SCENARIO", "TARGETS", "VEHI
 ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
 #: Takeoff, one roll step and back, 10 s: the scenario of the short fuzzed flights and the fault matrix.
 SHORT_SCENARIO = Path(__file__).resolve().with_name("fault_scenario.yaml")
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def sim_counters(stderr: str) -> dict[str, int]:

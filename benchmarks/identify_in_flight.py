@@ -24,7 +24,6 @@ import concurrent.futures
 import json
 import math
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -35,6 +34,7 @@ from typing import Any
 from companion.config import load_config
 from companion.log_metrics import judge_flight
 from companion.runtime.flight_log import log_paths, read_csv
+from companion.testing import free_udp_port
 
 AXES = ("roll", "pitch", "yaw")
 DEFAULT_CASES = "21:0.04,3.2:0.12,30:0.02,8:0.06,21:0.04/3.2:0.12"
@@ -47,12 +47,6 @@ def parse_case(text: str) -> tuple[tuple[float, float, float], tuple[float, floa
     parts = [tuple(float(v) for v in p.split(":")) for p in text.split("/")]
     rp, yaw = parts[0], parts[-1]
     return (rp[0], rp[0], yaw[0]), (rp[1], rp[1], yaw[1])
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def model_flags(prefix: str, gains: tuple[float, ...], delays: tuple[float, ...]) -> list[str]:

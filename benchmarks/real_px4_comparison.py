@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import socket
 import sys
 import tempfile
 from pathlib import Path
@@ -33,6 +32,7 @@ from pathlib import Path
 from companion.config import load_config
 from companion.log_metrics import LogFigures, figures_table, judge_flight
 from companion.runtime.flight_log import read_csv
+from companion.testing import free_udp_port
 from flight_pair import fly_pair
 
 SIH_CONFIG = Path(__file__).resolve().parents[1] / "src" / "companion" / "data" / "sih_vehicle.yaml"
@@ -42,12 +42,6 @@ REAL_PX4 = {"roll": (1.0, 1.9), "pitch": (0.8, 1.2), "yaw": (3.1, 3.8), "yaw_wan
             "z": (0.10, 0.15), "attitude_rate_hz": (180.0, 210.0)}
 #: What the issue's comparison allows: within ±30 % of the real range.
 TOLERANCE = 0.30
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def sim_args(kind: str, sih_config: Path = SIH_CONFIG) -> list[str]:

@@ -27,7 +27,6 @@ import json
 import math
 import os
 import re
-import socket
 import statistics
 import subprocess
 import sys
@@ -43,6 +42,7 @@ from companion.config import load_config, read_config_tree
 from companion.log_metrics import judge_flight
 from companion.metrics import compute_metrics
 from companion.runtime.flight_log import read_csv
+from companion.testing import free_udp_port
 from flight_pair import ENV, fly_pair
 
 SIH_CONFIG = Path(__file__).resolve().parents[1] / "src" / "companion" / "data" / "sih_vehicle.yaml"
@@ -55,12 +55,6 @@ VARIANTS: dict[str, tuple[bool, list[str]]] = {
     "wall fixed 100": (False, ["--clock", "wall", "--timing", "fixed", "--rate", "100"]),
     "lockstep 100": (True, ["--clock", "vehicle", "--rate", "100"]),
 }
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def sim_config(directory: Path) -> Path:

@@ -23,53 +23,50 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink
 
+from companion.testing import ManagedProcess
+
 TICK_TYPES = frozenset({"ATTITUDE", "LOCAL_POSITION_NED", "ALTITUDE", "GLOBAL_POSITION_INT",
                         "EXTENDED_SYS_STATE"})
 GUARD = 30.0   # s of wall time before a wait gives up (a guard, not a measurement)
 
 
 class SimBridge:
-    """``python -m sim_bridge.cli`` as a separate OS process, sending to ``port``."""
+    """``python -m sim_bridge.cli`` as a separate OS process, sending to ``port`` (the loopback kit's
+    :class:`companion.testing.ManagedProcess`: output in files, stopped by signal then kill)."""
 
     def __init__(self, port: int | None, *args: str, ports: Sequence[int] = (),
                  links: Sequence[str] = ()) -> None:
         cmd = [sys.executable, "-m", "sim_bridge.cli"]
-        if port is not None:
-            cmd += ["--mavlink", f"udpout:127.0.0.1:{port}"]
-        for p in ports:
+        for p in ([port] if port is not None else []) + list(ports):
             cmd += ["--mavlink", f"udpout:127.0.0.1:{p}"]
         for url in links:   # any other link (tcpin:..., a serial device)
             cmd += ["--mavlink", url]
-        cmd += list(args)
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                     env=env)
-        self.stdout = ""
-        self.stderr = ""
+        self.proc = ManagedProcess([*cmd, *args], separate=True)
+
+    @property
+    def stdout(self) -> str:
+        return self.proc.stdout()
+
+    @property
+    def stderr(self) -> str:
+        return self.proc.stderr()
 
     def stop(self, sig: int = signal.SIGTERM) -> int:
-        """Signal the process (if still running), wait for it and collect its output."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        return self.wait()
+        """Signal the process (if still running), wait for it (killed after GUARD s); its exit status."""
+        return self.proc.stop(sig, GUARD)
 
     def wait(self, timeout: float = GUARD) -> int:
+        """Wait for the exit (killed after ``timeout`` s); its exit status."""
         try:
-            out, err = self.proc.communicate(timeout=timeout)
+            return self.proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
-            self.proc.kill()
-            out, err = self.proc.communicate()
-        self.stdout += out
-        self.stderr += err
-        return self.proc.returncode
+            return self.proc.kill()
 
     def __enter__(self) -> SimBridge:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-            self.proc.communicate()
+        self.proc.kill()
 
 
 @dataclass

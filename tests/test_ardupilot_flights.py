@@ -20,10 +20,10 @@ import json
 import math
 import os
 import re
+import signal
 import socket
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -32,20 +32,9 @@ import pytest
 from companion.config import load_config
 from companion.metrics import compute_metrics
 from companion.runtime.flight_log import log_paths, read_csv
-from test_e2e_runtime import (
-    ENV,
-    GUARD,
-    PATIENT_COMPANION,
-    PATIENT_SIM,
-    Flown,
-    check_bounds,
-    free_udp_port,
-    reap,
-    report,
-    spawn,
-    stop,
-    wait_for_scenario_time,
-)
+from companion.testing import LoopbackFlight, ManagedProcess
+from companion.testing import fly as kit_fly
+from test_e2e_runtime import ENV, GUARD, Flown, check_bounds, report, wait_for_scenario_time
 
 pytestmark = pytest.mark.e2e
 
@@ -70,26 +59,7 @@ def personality_model() -> tuple[str, ...]:
             "--set", f"controller.rate_loop_model.delay={mapping(loop.delay)}")
 
 
-def free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def wait_for_tcp_server(port: int, proc: subprocess.Popen, guard: float = 60.0) -> None:
-    """Until the simulator's TCP server accepts (then closes) a probe connection."""
-    give_up = time.monotonic() + guard
-    while time.monotonic() < give_up:
-        assert proc.poll() is None, "the simulator exited before serving TCP"
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=1).close()
-            return
-        except OSError:
-            time.sleep(0.1)
-    raise AssertionError(f"the simulator never served TCP on port {port}")
-
-
-def wait_for_truth_time(truth: Path, t_until: float, sim: subprocess.Popen, guard: float = 120.0) -> None:
+def wait_for_truth_time(truth: Path, t_until: float, sim: ManagedProcess, guard: float = 120.0) -> None:
     """Poll the truth log until its simulated time reaches ``t_until`` (s)."""
     give_up = time.monotonic() + guard
     while time.monotonic() < give_up:
@@ -104,30 +74,11 @@ def wait_for_truth_time(truth: Path, t_until: float, sim: subprocess.Popen, guar
 
 
 def fly_ardupilot(directory: Path, transport: str, *extra: str) -> Flown:
-    """One lockstep flight of the bundled scenario on the ArduPilot personality over ``transport``."""
-    truth, log = directory / f"{transport}.truth.csv", directory / f"{transport}.csv"
-    if transport == "udp":
-        port = free_udp_port()
-        served, connect = f"udpout:127.0.0.1:{port}", f"udpin:127.0.0.1:{port}"
-    else:
-        port = free_tcp_port()
-        served, connect = f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}"
-    sim = spawn([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--autopilot", "ardupilot",
-                 "--mavlink", served, "--truth-log", str(truth), *PATIENT_SIM])
-    try:
-        if transport == "tcp":
-            wait_for_tcp_server(port, sim)
-        start = time.monotonic()
-        comp = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--connect", connect, "--arm",
-                               "--output", "rates", "--set-params", "--log", str(log), "--quiet",
-                               *PATIENT_COMPANION, *personality_model(), *extra],
-                              env=ENV, capture_output=True, text=True, timeout=GUARD)
-        wall = time.monotonic() - start
-    finally:
-        _, _, sim_err = stop(sim)
-    truth_cols = read_csv(truth)
-    return Flown(comp.returncode, comp.stdout, comp.stderr, sim_err, log, read_csv(log),
-                 truth_cols, json.loads(log_paths(log)[2].read_text()), wall, float(truth_cols["t"][-1]))
+    """One lockstep flight of the bundled scenario on the ArduPilot personality over ``transport`` (the kit's:
+    ``--set-params`` for ArduPilot's flow, its patient guards)."""
+    result = kit_fly(directory / transport, output="rates", personality="ardupilot", transport=transport,
+                     companion_args=[*personality_model(), *extra], time_limit=GUARD)
+    return Flown(result, read_csv(result.files["flight"]), read_csv(result.files["truth"]))
 
 
 @pytest.mark.parametrize("transport", ["udp", "tcp"])
@@ -152,22 +103,16 @@ def test_ardupilot_personality_follows_the_reference_model(tmp_path, transport):
 
 
 def test_companion_killed_the_ardupilot_vehicle_levels_after_guid_timeout(tmp_path):
-    port = free_udp_port()
-    truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = spawn([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--autopilot", "ardupilot",
-                 "--mavlink", f"udpout:127.0.0.1:{port}", "--truth-log", str(truth)])
-    comp = spawn([sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}", "--arm",
-                  "--output", "rates", "--set-params", "--log", str(log), "--quiet", *personality_model()])
-    try:
-        wait_for_scenario_time(log, 9.0, comp)  # in the +10° roll step
-        comp.kill()
-        comp.communicate(timeout=30)
+    with LoopbackFlight(tmp_path, output="rates", personality="ardupilot", patient=False, time_limit=GUARD,
+                        companion_args=personality_model()) as f:
+        log, truth = f.files["flight"], f.files["truth"]
+        wait_for_scenario_time(log, 9.0, f.companion)  # in the +10° roll step
+        f.companion.kill()
         # 0.5 s of wall time to the real-time fallback, then GUID_TIMEOUT (1 s) and seconds of hold, in
         # simulated time (a busy machine runs the simulator slower than real time)
-        wait_for_truth_time(truth, read_csv(log)["t"][-1] + 4.5, sim)
-    finally:
-        reap(comp)
-        _, _, sim_err = stop(sim)
+        wait_for_truth_time(truth, read_csv(log)["t"][-1] + 4.5, f.simulator)
+        f.wait()
+    sim_err = f.simulator.output()
     flight, tr = read_csv(log), read_csv(truth)
     t_last = flight["t"][-1]  # the last tick the companion answered
     after = [i for i, t in enumerate(tr["t"]) if t > t_last + 1e-9]
@@ -234,7 +179,7 @@ def sitl_command(binary: str, defaults: str, extra_parm: Path) -> list[str]:
             "--home", "-35.363261,149.165230,584,353", "--defaults", f"{defaults},{extra_parm}"]
 
 
-def settle_sitl(port: int, proc: subprocess.Popen, seconds: float) -> None:
+def settle_sitl(port: int, proc: ManagedProcess, seconds: float) -> None:
     """Connect as a client (the SITL boots only once one has), see its heartbeat, wait ``seconds``.
 
     The SITL accepts the companion reconnecting afterwards (DESIGN §5).
@@ -276,10 +221,8 @@ def test_a_real_arducopter_sitl_flies_the_bundled_scenario(tmp_path):
     parm = tmp_path / "design5.parm"
     parm.write_text("".join(f"{k} {v}\n" for k, v in DESIGN5_PARAMS.items()))
     log = tmp_path / "sitl.csv"
-    with tempfile.TemporaryFile(mode="w+") as sitl_out:
-        # its own directory: the SITL writes eeprom.bin and logs/ where it runs
-        sitl = subprocess.Popen(sitl_command(SITL_BINARY, SITL_DEFAULTS, parm), cwd=tmp_path,
-                                stdout=sitl_out, stderr=subprocess.STDOUT, text=True)
+    # its own directory: the SITL writes eeprom.bin and logs/ where it runs
+    with ManagedProcess(sitl_command(SITL_BINARY, SITL_DEFAULTS, parm), tmp_path / "sitl.out", cwd=tmp_path) as sitl:
         try:
             settle_sitl(SITL_PORT, sitl, SITL_SETTLE)
             comp = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--connect",
@@ -287,9 +230,8 @@ def test_a_real_arducopter_sitl_flies_the_bundled_scenario(tmp_path):
                                    "--log", str(log), "--quiet", *personality_model()],
                                   env=ENV, capture_output=True, text=True, timeout=GUARD)
         finally:
-            stop(sitl, sig=15)
-            sitl_out.seek(0)
-            sitl_text = sitl_out.read()
+            sitl.stop(signal.SIGTERM)
+        sitl_text = sitl.output()
     assert comp.returncode == 0, f"{comp.stderr}\n--- SITL:\n{sitl_text[-2000:]}"
     summary = json.loads(log_paths(log)[2].read_text())
     events = " | ".join(summary["events"])

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -16,6 +15,7 @@ pytest.importorskip("dask.distributed", reason="the campaign extra (the test ext
 
 from companion.evaluation.campaign_spec import default_spec_path, draw, load_spec
 from companion.evaluation.campaign_store import finished_batches, read_rows
+from companion.testing import free_udp_port
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from flight_pair import fly_pair  # the simulator, the companion to its exit, the simulator stopped
@@ -33,12 +33,6 @@ GUARD = 300.0
 def companion(*args: str, timeout: float = GUARD) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "companion.cli", *args], capture_output=True, text=True,
                           timeout=timeout, env=ENV)
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @pytest.fixture(scope="module")

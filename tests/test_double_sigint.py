@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -19,18 +18,8 @@ from pathlib import Path
 import pytest
 
 from companion.runtime.flight_log import read_csv
-from test_e2e_runtime import (
-    ENV,
-    GUARD,
-    PATIENT_COMPANION,
-    PATIENT_SIM,
-    free_udp_port,
-    reap,
-    sim_cmd,
-    spawn,
-    stop,
-    wait_for_scenario_time,
-)
+from companion.testing import ManagedProcess, free_udp_port
+from test_e2e_runtime import GUARD, PATIENT_COMPANION, PATIENT_SIM, sim_cmd, wait_for_scenario_time
 
 pytestmark = pytest.mark.e2e
 
@@ -38,10 +27,9 @@ pytestmark = pytest.mark.e2e
 def test_two_sigints_within_half_a_second_land_and_disarm(tmp_path: Path) -> None:
     port = free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = spawn(sim_cmd(port, truth, *PATIENT_SIM))
-    comp = subprocess.Popen([sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
-                             "--arm", "--output", "rates", "--log", str(log), *PATIENT_COMPANION],
-                            env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sim = ManagedProcess(sim_cmd(port, truth, *PATIENT_SIM), separate=True)
+    comp = ManagedProcess([sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
+                           "--arm", "--output", "rates", "--log", str(log), *PATIENT_COMPANION], separate=True)
     try:
         wait_for_scenario_time(log, 3.0, comp)
         os.kill(comp.pid, signal.SIGINT)
@@ -49,8 +37,8 @@ def test_two_sigints_within_half_a_second_land_and_disarm(tmp_path: Path) -> Non
         os.kill(comp.pid, signal.SIGINT)
         _out, err = comp.communicate(timeout=GUARD)
     finally:
-        reap(comp)
-        stop(sim)
+        comp.kill()
+        sim.stop()
     assert "SIGINT received; landing" in err
     assert "s after the one before: the same request" in err, err   # the second did arrive, and was one
     assert "interrupted twice" not in err

@@ -8,22 +8,13 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 
 import pytest
 
 from companion.runtime.flight_log import log_paths, read_csv
-from test_e2e_runtime import (
-    ENV,
-    GUARD,
-    PATIENT_COMPANION,
-    PATIENT_SIM,
-    companion_cmd,
-    free_udp_port,
-    reap,
-    sim_cmd,
-    spawn,
-    stop,
-)
+from companion.testing import ManagedProcess, free_udp_port
+from test_e2e_runtime import ENV, GUARD, PATIENT_COMPANION, PATIENT_SIM, companion_cmd, sim_cmd
 
 pytestmark = pytest.mark.e2e
 
@@ -31,22 +22,23 @@ pytestmark = pytest.mark.e2e
 def test_a_second_simulator_on_the_port_is_foreign_and_said_once(tmp_path):
     port = free_udp_port()
     truth_a, truth_b, log = tmp_path / "a.csv", tmp_path / "b.csv", tmp_path / "f.csv"
-    sim_a = spawn(sim_cmd(port, truth_a, *PATIENT_SIM))
+    sim_a = ManagedProcess(sim_cmd(port, truth_a, *PATIENT_SIM), separate=True)
     cmd = companion_cmd(port, "motors", log, "--duration", "2", *PATIENT_COMPANION)
     cmd.remove("--quiet")
-    comp = spawn(cmd)
+    comp = ManagedProcess(cmd, separate=True)
     sim_b = None
     try:
-        for line in comp.stderr:  # the first simulator is pinned before the second starts
-            if "vehicle found" in line:
-                break
-        sim_b = spawn(sim_cmd(port, truth_b))
+        give_up = time.monotonic() + GUARD
+        while "vehicle found" not in comp.stderr():  # the first simulator is pinned before the second starts
+            assert comp.poll() is None and time.monotonic() < give_up, comp.stderr()
+            time.sleep(0.05)
+        sim_b = ManagedProcess(sim_cmd(port, truth_b), separate=True)
         _out, err = comp.communicate(timeout=GUARD)
     finally:
-        reap(comp)
-        stop(sim_a)
+        comp.kill()
+        sim_a.stop()
         if sim_b is not None:
-            stop(sim_b)
+            sim_b.stop()
     assert comp.returncode == 0, err
     summary = json.loads(log_paths(log)[2].read_text())
     assert summary["link"]["rx_foreign_address"] > 0

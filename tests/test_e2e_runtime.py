@@ -52,22 +52,6 @@ def companion_cmd(port: int, output: str, log: Path, *extra: str) -> list[str]:
             "--output", output, "--log", str(log), "--quiet", *extra]
 
 
-def spawn(cmd: list[str]) -> ManagedProcess:
-    """Start one of our programs as a separate OS process (the kit's), stdout and stderr kept apart."""
-    return ManagedProcess(cmd, separate=True)
-
-
-def reap(proc: ManagedProcess) -> None:
-    """Kill a process that is still running (a failed test must not leave it behind)."""
-    proc.kill()
-
-
-def stop(proc: ManagedProcess, sig: int = signal.SIGINT, timeout: float = 30.0) -> tuple[int, str, str]:
-    """Stop a process we started (signal, wait, kill) and collect its output."""
-    code = proc.stop(sig, timeout)
-    return code, proc.stdout(), proc.stderr()
-
-
 @dataclass
 class Flown:
     """A flight of the kit (:func:`companion.testing.fly`) and its two logs as columns."""

@@ -18,17 +18,8 @@ import yaml
 
 from companion.config import read_config_tree
 from companion.runtime.flight_log import log_paths, read_csv
-from test_e2e_runtime import (
-    ENV,
-    GUARD,
-    companion_cmd,
-    free_udp_port,
-    reap,
-    sim_cmd,
-    spawn,
-    stop,
-    wait_for_scenario_time,
-)
+from companion.testing import ManagedProcess, free_udp_port
+from test_e2e_runtime import ENV, GUARD, companion_cmd, sim_cmd, wait_for_scenario_time
 
 pytestmark = pytest.mark.e2e
 
@@ -50,7 +41,7 @@ def flight(tmp_path, output: str, *extra: str, sim_extra: tuple[str, ...] = (), 
     is frozen in lockstep until its real-time fallback, and flushes its truth log every 250 rows)."""
     port = free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = spawn(sim_cmd(port, truth, *sim_extra))
+    sim = ManagedProcess(sim_cmd(port, truth, *sim_extra), separate=True)
     try:
         comp = subprocess.run(companion_cmd(port, output, log, *extra), env=ENV, capture_output=True, text=True,
                               timeout=GUARD, preexec_fn=preexec)
@@ -58,7 +49,7 @@ def flight(tmp_path, output: str, *extra: str, sim_extra: tuple[str, ...] = (), 
         while linger and logged_rows(truth) < wanted and sim.poll() is None and time.monotonic() < deadline:
             time.sleep(0.1)
     finally:
-        stop(sim)
+        sim.stop()
     summary = json.loads(log_paths(log)[2].read_text())
     return comp, summary, log, truth
 
@@ -68,8 +59,8 @@ def test_second_sigint_on_the_wall_clock_holds_and_exits_at_once(tmp_path):
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
     cmd = sim_cmd(port, truth)
     cmd.remove("--lockstep")
-    sim = spawn(cmd)
-    comp = spawn(companion_cmd(port, "rates", log, "--clock", "wall"))
+    sim = ManagedProcess(cmd, separate=True)
+    comp = ManagedProcess(companion_cmd(port, "rates", log, "--clock", "wall"), separate=True)
     try:
         wait_for_scenario_time(log, 3.0, comp)
         comp.send_signal(signal.SIGINT)
@@ -78,8 +69,8 @@ def test_second_sigint_on_the_wall_clock_holds_and_exits_at_once(tmp_path):
         _out, err = comp.communicate(timeout=30)
         time.sleep(0.5)
     finally:
-        reap(comp)
-        stop(sim)
+        comp.kill()
+        sim.stop()
     assert comp.returncode == 130, err
     assert "interrupted twice" in err
     summary = json.loads(log_paths(log)[2].read_text())
@@ -97,8 +88,8 @@ def test_motors_output_against_a_vehicle_without_motor_setpoints_is_refused_befo
 
     port = free_udp_port()
     vehicle = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
-    comp = spawn([sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
-                  "--output", "motors", "--arm", "--clock", "wall"])
+    comp = ManagedProcess([sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
+                           "--output", "motors", "--arm", "--clock", "wall"], separate=True)
     commands = []
     try:
         give_up = time.monotonic() + 60
@@ -109,7 +100,7 @@ def test_motors_output_against_a_vehicle_without_motor_setpoints_is_refused_befo
                     commands.append(m.command)
         _out, err = comp.communicate(timeout=30)
     finally:
-        reap(comp)
+        comp.kill()
         vehicle.close()
     assert comp.returncode == 1
     assert "a real PX4/ArduPilot takes no motor setpoints; use --output rates" in err
@@ -175,8 +166,8 @@ def test_a_vehicle_restart_is_exit_4(tmp_path):
     port, gcs_port = free_udp_port(), free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
-    sim = spawn(sim_cmd(port, truth, "--mavlink", f"udpout:127.0.0.1:{gcs_port}"))
-    comp = spawn(companion_cmd(port, "rates", log))
+    sim = ManagedProcess(sim_cmd(port, truth, "--mavlink", f"udpout:127.0.0.1:{gcs_port}"), separate=True)
+    comp = ManagedProcess(companion_cmd(port, "rates", log), separate=True)
     try:
         assert gcs.wait_heartbeat(timeout=30) is not None
         wait_for_scenario_time(log, 2.0, comp)
@@ -184,8 +175,8 @@ def test_a_vehicle_restart_is_exit_4(tmp_path):
         gcs.mav.command_long_send(1, 1, 246, 0, 1, 0, 0, 0, 0, 20190226, 0)
         _out, err = comp.communicate(timeout=60)
     finally:
-        reap(comp)
-        stop(sim)
+        comp.kill()
+        sim.stop()
         gcs.close()
     assert comp.returncode == 4, err
     assert "vehicle restarted" in err

@@ -22,7 +22,8 @@ import yaml
 from companion.config import load_config
 from companion.log_metrics import judge_flight
 from companion.runtime.flight_log import log_paths, read_csv
-from test_e2e_runtime import ENV, GUARD, PATIENT_COMPANION, PATIENT_SIM, free_udp_port, sim_cmd, spawn, stop
+from companion.testing import ManagedProcess, free_udp_port
+from test_e2e_runtime import ENV, GUARD, PATIENT_COMPANION, PATIENT_SIM, sim_cmd
 
 pytestmark = pytest.mark.e2e
 
@@ -49,19 +50,19 @@ def companion_model(gain: float, delay: float) -> list[str]:
 
 
 def start_flights(directory: Path, loop: list[str], flights: dict[str, list[str]]
-                  ) -> dict[str, tuple[subprocess.Popen, subprocess.Popen]]:
+                  ) -> dict[str, tuple[ManagedProcess, ManagedProcess]]:
     """Start one simulator and one companion per flight (``companion`` + args, ``{port}``/``{log}`` filled in)."""
     running = {}
     for name, argv in flights.items():
         port = free_udp_port()
-        sim = spawn(sim_cmd(port, directory / f"{name}.truth.csv", *PATIENT_SIM, *loop))
+        sim = ManagedProcess(sim_cmd(port, directory / f"{name}.truth.csv", *PATIENT_SIM, *loop), separate=True)
         args = [a.format(port=port, log=directory / f"{name}.csv") for a in argv]
-        comp = spawn([sys.executable, "-m", "companion.cli", *args, *PATIENT_COMPANION])
+        comp = ManagedProcess([sys.executable, "-m", "companion.cli", *args, *PATIENT_COMPANION], separate=True)
         running[name] = (sim, comp)
     return running
 
 
-def finish(running: dict[str, tuple[subprocess.Popen, subprocess.Popen]]) -> dict[str, tuple[int, str, str]]:
+def finish(running: dict[str, tuple[ManagedProcess, ManagedProcess]]) -> dict[str, tuple[int, str, str]]:
     """Wait for each companion, then stop its simulator; (exit code, stdout, stderr) per flight."""
     out = {}
     try:
@@ -73,7 +74,7 @@ def finish(running: dict[str, tuple[subprocess.Popen, subprocess.Popen]]) -> dic
             if comp.poll() is None:
                 comp.kill()
                 comp.communicate()
-            stop(sim)
+            sim.stop()
     return out
 
 

@@ -21,7 +21,8 @@ import pytest
 
 from companion.cli import main
 from companion.runtime.flight_log import read_csv
-from test_e2e_runtime import ENV, free_udp_port, reap, stop
+from companion.testing import ManagedProcess, free_udp_port
+from test_e2e_runtime import ENV
 
 pytestmark = pytest.mark.e2e
 
@@ -36,7 +37,7 @@ class Sim:
         self.truth = directory / f"truth_{self.port}.csv"
         cmd = [sys.executable, "-m", "sim_bridge.cli", "--mavlink", f"udpout:127.0.0.1:{self.port}",
                "--truth-log", str(self.truth), *extra]
-        self.proc = subprocess.Popen(cmd, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        self.proc = ManagedProcess(cmd, separate=True)
 
     def preflight(self, *extra: str, process: bool = False) -> tuple[int, dict[str, Any], str]:
         """One `companion preflight --json`; (exit code, the JSON, stderr).
@@ -55,7 +56,8 @@ class Sim:
         return code, report, err
 
     def close(self) -> str:
-        _, _, err = stop(self.proc)
+        self.proc.stop()
+        err = self.proc.stderr()
         return err
 
 
@@ -118,7 +120,7 @@ def sims(tmp_path: Path) -> Iterator[Any]:
 
     yield start
     for sim in started:
-        reap(sim.proc)
+        sim.proc.kill()
 
 
 def test_signed_simulator_all_pass_and_nothing_is_changed(sims, key_file):

@@ -129,11 +129,12 @@ def test_an_unknown_autopilot_exits_1_naming_what_it_saw(tmp_path):
     import subprocess
     import sys
 
-    from test_e2e_runtime import free_udp_port, reap, spawn
+    from companion.testing import ManagedProcess, free_udp_port
 
     port = free_udp_port()
     vehicle = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
-    comp = spawn([sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}"])
+    comp = ManagedProcess([sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}"],
+                          separate=True)
     try:
         give_up = time.monotonic() + 60
         while comp.poll() is None and time.monotonic() < give_up:
@@ -143,7 +144,7 @@ def test_an_unknown_autopilot_exits_1_naming_what_it_saw(tmp_path):
     except subprocess.TimeoutExpired:
         err = ""
     finally:
-        reap(comp)
+        comp.kill()
         vehicle.close()
     assert comp.returncode == 1
     assert "autopilot GENERIC (0), which the companion does not speak" in err
@@ -160,18 +161,19 @@ def test_ardupilot_personality_flies_with_set_params_lands_and_disarms_itself(tm
     import subprocess
 
     from companion.runtime.flight_log import log_paths, read_csv
-    from test_e2e_runtime import ENV, GUARD, companion_cmd, free_udp_port, sim_cmd, spawn, stop
+    from companion.testing import ManagedProcess, free_udp_port
+    from test_e2e_runtime import ENV, GUARD, companion_cmd, sim_cmd
 
     port = free_udp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = spawn(sim_cmd(port, truth, "--autopilot", "ardupilot"))
+    sim = ManagedProcess(sim_cmd(port, truth, "--autopilot", "ardupilot"), separate=True)
     try:
         refused = subprocess.run(companion_cmd(port, "rates", tmp_path / "r.csv", "--duration", "2"), env=ENV,
                                  capture_output=True, text=True, timeout=GUARD)
         flown = subprocess.run(companion_cmd(port, "rates", log, "--duration", "4", "--set-params"), env=ENV,
                                capture_output=True, text=True, timeout=GUARD)
     finally:
-        stop(sim)
+        sim.stop()
     assert refused.returncode == 1 and "--set-params" in refused.stderr
     assert flown.returncode == 0, flown.stderr
     summary = json.loads(log_paths(log)[2].read_text())
@@ -192,14 +194,13 @@ def test_ardupilot_personality_over_tcp_like_the_sitl(tmp_path):
     import sys
 
     from companion.runtime.flight_log import log_paths, read_csv
-    from test_e2e_runtime import ENV, GUARD, spawn, stop
+    from companion.testing import ManagedProcess, free_tcp_port
+    from test_e2e_runtime import ENV, GUARD
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
+    port = free_tcp_port()
     truth, log = tmp_path / "truth.csv", tmp_path / "f.csv"
-    sim = spawn([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--autopilot", "ardupilot",
-                 "--mavlink", f"tcpin:127.0.0.1:{port}", "--truth-log", str(truth)])
+    sim = ManagedProcess([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--autopilot", "ardupilot",
+                          "--mavlink", f"tcpin:127.0.0.1:{port}", "--truth-log", str(truth)], separate=True)
     try:
         give_up = time.monotonic() + 60
         while time.monotonic() < give_up:  # the server is up once it accepts (then closes) a probe
@@ -212,7 +213,7 @@ def test_ardupilot_personality_over_tcp_like_the_sitl(tmp_path):
                                 "--arm", "--output", "rates", "--log", str(log), "--quiet", "--duration", "4",
                                 "--set-params"], env=ENV, capture_output=True, text=True, timeout=GUARD)
     finally:
-        stop(sim)
+        sim.stop()
     assert flown.returncode == 0, flown.stderr
     summary = json.loads(log_paths(log)[2].read_text())
     events = " | ".join(summary["events"])

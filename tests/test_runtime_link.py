@@ -16,14 +16,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion.config import ConfigError
 from companion.runtime.autopilots.px4 import px4_mode_name
 from companion.runtime.link import LinkError, LinkIds, MavLink, read_signing_key
+from companion.testing import free_udp_port
 
 GUARD = 10.0  # s, wall-clock guard against hangs only
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Vehicle:

@@ -11,10 +11,13 @@ tests/test_e2e_runtime.py.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -22,6 +25,7 @@ from companion.config import load_config
 from companion.metrics import compute_metrics
 from companion.runtime.bandwidth import companion_link_budget
 from companion.runtime.flight_log import log_paths, read_csv
+from companion.testing import ManagedProcess
 from null_modem import NullModem
 from test_e2e_runtime import (
     ENV,
@@ -29,17 +33,35 @@ from test_e2e_runtime import (
     IDEAL_PX4,
     PATIENT_COMPANION,
     PATIENT_SIM,
-    Flown,
     check_bounds,
     ideal_model,
     report,
-    spawn,
-    stop,
 )
 
 pytestmark = pytest.mark.e2e
 
 BAUD = 921_600
+
+
+@dataclass
+class Flown:
+    """A serial flight, as check_bounds and report read one (test_e2e_runtime.Flown's fields)."""
+
+    code: int
+    stdout: str
+    stderr: str
+    sim_stderr: str
+    log: Path
+    flight: dict[str, list[Any]]
+    truth: dict[str, list[Any]]
+    summary: dict[str, Any]
+    wall: float
+    sim_time: float
+
+    @property
+    def fallbacks(self) -> int:
+        m = re.search(r"lockstep fallbacks (\d+)", self.sim_stderr)
+        return int(m.group(1)) if m else -1
 
 
 def fly_serial(directory: Path, output: str, baud: int = BAUD, *extra: str) -> tuple[Flown, NullModem]:
@@ -49,8 +71,9 @@ def fly_serial(directory: Path, output: str, baud: int = BAUD, *extra: str) -> t
         vehicle_end, companion_end = cable.ends
         # the idealized PX4 delivers every stream at the asked rate, so the relayed bytes can be held to
         # the budget computed from those rates (the calibrated one leaves ATTITUDE out of ~17 % of ticks)
-        sim = spawn([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--mavlink", f"{vehicle_end},{baud}",
-                     "--truth-log", str(truth), *IDEAL_PX4, *PATIENT_SIM])
+        sim = ManagedProcess([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--mavlink",
+                              f"{vehicle_end},{baud}", "--truth-log", str(truth), *IDEAL_PX4, *PATIENT_SIM],
+                             separate=True)
         try:
             start = time.monotonic()
             comp = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--connect", f"{companion_end},{baud}",
@@ -59,7 +82,8 @@ def fly_serial(directory: Path, output: str, baud: int = BAUD, *extra: str) -> t
                                   env=ENV, capture_output=True, text=True, timeout=GUARD)
             wall = time.monotonic() - start
         finally:
-            _, _, sim_err = stop(sim)
+            sim.stop()
+        sim_err = sim.stderr()
         relayed = cable.counters
     truth_cols = read_csv(truth)
     flown = Flown(comp.returncode, comp.stdout, comp.stderr, sim_err, log, read_csv(log), truth_cols,

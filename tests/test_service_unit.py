@@ -22,8 +22,9 @@ from pathlib import Path
 import pytest
 
 from companion.runtime.flight_log import read_csv
+from companion.testing import ManagedProcess, free_udp_port
 from null_modem import NullModem
-from test_e2e_runtime import GUARD, free_udp_port, spawn, stop
+from test_e2e_runtime import GUARD
 
 pytestmark = pytest.mark.e2e
 
@@ -95,8 +96,9 @@ def test_the_service_flies_when_a_person_arms_and_sigterm_lands_it(tmp_path):
         env = service_env(tmp_path, f"{companion_end},921600", "--output rates")
         assert subprocess.run(service_command("ExecStartPre"), env=env, timeout=60).returncode == 0
         truth = tmp_path / "truth.csv"
-        sim = spawn([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--mavlink", f"{vehicle_end},921600",
-                     "--mavlink", f"udpout:127.0.0.1:{gcs_port}", "--signing-key", str(key), "--truth-log", str(truth)])
+        sim = ManagedProcess([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--mavlink",
+                              f"{vehicle_end},921600", "--mavlink", f"udpout:127.0.0.1:{gcs_port}", "--signing-key",
+                              str(key), "--truth-log", str(truth)], separate=True)
         gcs.setup_signing(bytes.fromhex("5e" * 32), sign_outgoing=True)
         service = subprocess.Popen(service_command("ExecStart"), env=env, stdout=subprocess.PIPE,
                                    stderr=subprocess.PIPE, text=True)
@@ -122,7 +124,7 @@ def test_the_service_flies_when_a_person_arms_and_sigterm_lands_it(tmp_path):
             if service.poll() is None:
                 service.kill()
                 service.communicate()
-            stop(sim)
+            sim.stop()
             gcs.close()
     assert service.returncode == 130, err          # SuccessExitStatus=130: a clean stop
     assert "SIGTERM received; landing" in err and "vehicle disarmed itself" in err

@@ -17,7 +17,8 @@ import sys
 
 from companion.runtime.outcome import FlightResult
 from companion.runtime.run_command import format_summary
-from test_e2e_runtime import ENV, GUARD, free_udp_port, sim_cmd, spawn, stop
+from companion.testing import ManagedProcess, free_udp_port
+from test_e2e_runtime import ENV, GUARD, sim_cmd
 
 
 def companion(*args: str) -> subprocess.CompletedProcess[str]:
@@ -54,11 +55,11 @@ def test_ardupilot_refusal_lists_every_parameter(tmp_path) -> None:
     """sim-bridge's ArduPilot boots with ArduCopter's defaults: GUID_OPTIONS 0, GUID_TIMEOUT 3,
     ATC_ANGLE_BOOST 1, each one the flight cannot fly with."""
     port = free_udp_port()
-    sim = spawn(sim_cmd(port, tmp_path / "truth.csv", "--autopilot", "ardupilot"))
+    sim = ManagedProcess(sim_cmd(port, tmp_path / "truth.csv", "--autopilot", "ardupilot"), separate=True)
     try:
         proc = companion("run", "--connect", f"udpin:127.0.0.1:{port}", "--output", "rates", "--quiet")
     finally:
-        stop(sim)
+        sim.stop()
     assert proc.returncode == 1, proc.stderr
     assert proc.stdout == ""
     lines = proc.stderr.strip().splitlines()

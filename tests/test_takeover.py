@@ -33,7 +33,8 @@ import pytest
 from pymavlink import mavutil
 
 from companion.runtime.flight_log import log_paths, read_csv
-from test_e2e_runtime import ENV, GUARD, PATIENT_COMPANION, PATIENT_SIM, free_udp_port
+from companion.testing import free_udp_port
+from test_e2e_runtime import ENV, GUARD, PATIENT_COMPANION, PATIENT_SIM
 
 pytestmark = pytest.mark.e2e
 

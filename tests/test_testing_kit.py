@@ -201,11 +201,14 @@ def test_a_users_session_fails_clearly_and_leaves_no_process_behind(tmp_path):
     """A pytest session of a user's file (the plugin from the source tree): one flight out of bounds,
     one interrupted by an exception, a bare simulator; afterwards no process the kit started is alive."""
     (tmp_path / "test_user.py").write_text(textwrap.dedent(INNER_TESTS))
+    # the plugin once, whether the package is installed (its entry point) or on PYTHONPATH only
+    (tmp_path / "conftest.py").write_text("from companion.testing.pytest_plugin import register\n\n\n"
+                                          "def pytest_configure(config):\n    register(config)\n")
     pids = tmp_path / "pids.json"
     src = str(Path(companion.__file__).resolve().parents[1])   # src/ here, site-packages when installed
     env = dict(os.environ, KIT_PIDS=str(pids), PYTHONPATH=os.pathsep.join([src, os.environ.get("PYTHONPATH", "")]))
-    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "companion.testing.pytest_plugin", "-p", "no:cacheprovider",
-           "--basetemp", str(tmp_path / "base"), "test_user.py"]
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "--basetemp", str(tmp_path / "base"),
+           "test_user.py"]
     run = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=900)
     out = run.stdout + run.stderr
     assert run.returncode == 1, out

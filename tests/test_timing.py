@@ -210,13 +210,13 @@ def test_a_wall_clock_flight_against_the_calibrated_px4_steps_per_sample(tmp_pat
     import sys
 
     from companion.runtime.flight_log import log_paths, read_csv
-    from test_e2e_runtime import ENV, free_udp_port, reap, stop
+    from companion.testing import ManagedProcess, free_udp_port
+    from test_e2e_runtime import ENV
 
     port = free_udp_port()
     log = tmp_path / "wall.csv"
-    sim = subprocess.Popen([sys.executable, "-m", "sim_bridge.cli", "--mavlink", f"udpout:127.0.0.1:{port}",
-                            "--set", "autopilot.offboard_loss_timeout=3.0"], env=ENV,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    sim = ManagedProcess([sys.executable, "-m", "sim_bridge.cli", "--mavlink", f"udpout:127.0.0.1:{port}",
+                          "--set", "autopilot.offboard_loss_timeout=3.0"], separate=True)
     try:
         comp = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
                                "--arm", "--clock", "wall", "--timing", "sample", "--duration", "1.5",
@@ -224,8 +224,8 @@ def test_a_wall_clock_flight_against_the_calibrated_px4_steps_per_sample(tmp_pat
                                "--set", "controller.link.link_loss_timeout=2.0"],
                               env=ENV, capture_output=True, text=True, timeout=120)
     finally:
-        stop(sim)
-        reap(sim)
+        sim.stop()
+        sim.kill()
     assert comp.returncode == 0, comp.stderr
     assert "timing: one step per ATTITUDE sample as it arrives (ATTITUDE at " in comp.stderr
     summary = json.loads(log_paths(log)[2].read_text())

@@ -174,21 +174,23 @@ class ManagedProcess:
     separate : bool
         Keep stderr apart from stdout (in ``LOG.stderr``, or a second temporary file); by default both
         go to one file, in the order written.
+    cwd : Path, optional
+        Its working directory (default: the test's).
     """
 
     def __init__(self, cmd: Sequence[str], log: Path | None = None, env: Mapping[str, str] | None = None, *,
-                 separate: bool = False) -> None:
+                 separate: bool = False, cwd: str | os.PathLike[str] | None = None) -> None:
         self.cmd = [str(c) for c in cmd]
         self.log = log
         self._out = open(log, "w+b") if log is not None else tempfile.TemporaryFile()
         self._err = None
+        self.err_log = log.with_name(log.name + ".stderr") if separate and log is not None else None
         if separate:
-            self._err = open(log.with_name(log.name + ".stderr"), "w+b") if log is not None \
-                else tempfile.TemporaryFile()
+            self._err = open(self.err_log, "w+b") if self.err_log is not None else tempfile.TemporaryFile()
         self.killed = False
         self.proc = subprocess.Popen(self.cmd, env={**os.environ, **_ENV, **(env or {})}, stdin=subprocess.DEVNULL,
                                      stdout=self._out, stderr=self._err or subprocess.STDOUT,
-                                     start_new_session=True, preexec_fn=_die_with_parent)
+                                     start_new_session=True, preexec_fn=_die_with_parent, cwd=cwd)
 
     @property
     def pid(self) -> int:
@@ -215,9 +217,9 @@ class ManagedProcess:
                 self.proc.send_signal(sig)
 
     @staticmethod
-    def _read(f: Any) -> str:
-        if f is None or f.closed:
-            return ""
+    def _read(f: Any, path: Path | None = None) -> str:
+        if f is None or f.closed:   # closed: still readable from its log file, if it had one
+            return path.read_text(encoding="utf-8", errors="replace") if path is not None and path.exists() else ""
         f.flush()
         f.seek(0)
         text = f.read().decode("utf-8", errors="replace")
@@ -226,15 +228,15 @@ class ManagedProcess:
 
     def stdout(self) -> str:
         """What it wrote on stdout so far (and stderr, unless ``separate``)."""
-        return self._read(self._out)
+        return self._read(self._out, self.log)
 
     def stderr(self) -> str:
         """What it wrote on stderr so far (with ``separate``; else it is in :meth:`stdout`)."""
-        return self._read(self._err)
+        return self._read(self._err, self.err_log)
 
     def output(self) -> str:
         """Everything it wrote so far, stdout then stderr."""
-        return self._read(self._out) + self._read(self._err)
+        return self._read(self._out, self.log) + self._read(self._err, self.err_log)
 
     def tail(self, lines: int = 8) -> str:
         """The last ``lines`` non-empty lines of its output."""
@@ -243,7 +245,7 @@ class ManagedProcess:
     def communicate(self, timeout: float | None = None) -> tuple[str, str]:
         """Wait for the exit, as :meth:`subprocess.Popen.communicate`; (stdout, stderr) as text."""
         self.proc.wait(timeout=timeout)
-        return self._read(self._out), self._read(self._err)
+        return self.stdout(), self.stderr()
 
     def stop(self, sig: int = signal.SIGINT, grace: float = 30.0) -> int:
         """Signal the process (if running), wait up to ``grace`` s, then kill it; returns the exit status."""
@@ -680,6 +682,7 @@ class _Plan:
     sim_args: list[str]
     companion_args: list[str]
     proxy_args: list[str] | None
+    transport: str
     controller: ControllerConfig
     time_limit: float
     stop_grace: float
@@ -721,8 +724,8 @@ def _plan(folder: str | os.PathLike[str] | None, *, config: str | os.PathLike[st
           sim_config: str | os.PathLike[str] | None, companion_set: Mapping[str, Any] | Sequence[str] | None,
           sim_set: Mapping[str, Any] | Sequence[str] | None, scenario: str | os.PathLike[str] | None,
           output: str, personality: str | os.PathLike[str] | None, seed: int | None, condition: str, clock: str,
-          faults: Mapping[str, float] | None, duration: float | None, rate: float | None, time_limit: float,
-          stop_grace: float, patient: bool, arm: bool, quiet: bool, companion_args: Sequence[str],
+          transport: str, faults: Mapping[str, float] | None, duration: float | None, rate: float | None,
+          time_limit: float, stop_grace: float, patient: bool, arm: bool, quiet: bool, companion_args: Sequence[str],
           sim_args: Sequence[str], name: str | None) -> _Plan:
     from companion.config import ConfigError, load_config, parse_override_items
 
@@ -730,6 +733,10 @@ def _plan(folder: str | os.PathLike[str] | None, *, config: str | os.PathLike[st
         raise LoopbackError(f"output: expected motors or rates, got {output!r}")
     if clock not in ("lockstep", "wall"):
         raise LoopbackError(f"clock: expected lockstep or wall, got {clock!r}")
+    if transport not in ("udp", "tcp"):
+        raise LoopbackError(f"transport: expected udp or tcp, got {transport!r}")
+    if transport == "tcp" and faults:
+        raise LoopbackError("faults: the fault proxy forwards UDP; use transport='udp' with faults")
     for label, v in (("time_limit", time_limit), ("stop_grace", stop_grace)):
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise LoopbackError(f"{label}: must be a positive number of seconds, got {v!r}")
@@ -800,7 +807,7 @@ def _plan(folder: str | os.PathLike[str] | None, *, config: str | os.PathLike[st
             proxy += [f"--{key.replace('_', '-')}", f"{float(value)!r}"]
         proxy += ["--seed", str(int(seed) if seed is not None else 0)]
         files["proxy_log"] = path / "proxy.log"
-    return _Plan(path, name or path.name, sim, comp, proxy, model.controller, float(time_limit),
+    return _Plan(path, name or path.name, sim, comp, proxy, transport, model.controller, float(time_limit),
                  float(stop_grace), files)
 
 
@@ -838,6 +845,9 @@ class LoopbackFlight:
         One of :data:`CONDITIONS` (DESIGN §6), applied to the simulator only.
     clock : {"lockstep", "wall"}
         Lockstep (deterministic, as fast as the machine allows) or real time.
+    transport : {"udp", "tcp"}
+        UDP (default: the simulator sends to the companion's ``udpin`` port) or TCP (the simulator
+        serves ``tcpin``, the companion connects, as to an ArduPilot SITL's SERIAL0).
     faults : mapping of str to float, optional
         ``mavlink-fault-proxy`` between the two: ``{"loss": 0.05, "delay": 0.01}``, per direction
         ``up_loss``, ``down_delay``; keys as the proxy's flags (loss, duplicate, reorder, corrupt,
@@ -875,13 +885,15 @@ class LoopbackFlight:
                  scenario: str | os.PathLike[str] | None = None, output: str = "motors",
                  personality: str | os.PathLike[str] | None = None, seed: int | None = None,
                  condition: str = "nominal",
-                 clock: str = "lockstep", faults: Mapping[str, float] | None = None, duration: float | None = None,
+                 clock: str = "lockstep", transport: str = "udp", faults: Mapping[str, float] | None = None,
+                 duration: float | None = None,
                  rate: float | None = None, time_limit: float = 600.0, stop_grace: float = 30.0,
                  patient: bool = True, arm: bool = True, quiet: bool = True, companion_args: Sequence[str] = (),
                  sim_args: Sequence[str] = (), name: str | None = None) -> None:
         self._plan = _plan(folder, config=config, sim_config=sim_config, companion_set=companion_set,
                            sim_set=sim_set, scenario=scenario, output=output, personality=personality, seed=seed,
-                           condition=condition, clock=clock, faults=faults, duration=duration, rate=rate,
+                           condition=condition, clock=clock, transport=transport, faults=faults,
+                           duration=duration, rate=rate,
                            time_limit=time_limit, stop_grace=stop_grace, patient=patient, arm=arm, quiet=quiet,
                            companion_args=companion_args, sim_args=sim_args, name=name)
         self.folder = self._plan.folder
@@ -920,15 +932,36 @@ class LoopbackFlight:
 
     def _launch(self) -> None:
         plan = self._plan
-        self.port = free_udp_port()
-        target = self._start_proxy(self.port) if plan.proxy_args is not None else self.port
-        self.simulator = ManagedProcess(_module_cmd("sim_bridge.cli", ["--mavlink", f"udpout:127.0.0.1:{target}",
-                                                                       *plan.sim_args]), plan.files["sim_log"])
+        if plan.transport == "tcp":
+            self.port = free_tcp_port()
+            served, connect = f"tcpin:127.0.0.1:{self.port}", f"tcp:127.0.0.1:{self.port}"
+        else:
+            self.port = free_udp_port()
+            target = self._start_proxy(self.port) if plan.proxy_args is not None else self.port
+            served, connect = f"udpout:127.0.0.1:{target}", f"udpin:127.0.0.1:{self.port}"
+        self.simulator = ManagedProcess(_module_cmd("sim_bridge.cli", ["--mavlink", served, *plan.sim_args]),
+                                        plan.files["sim_log"])
+        if plan.transport == "tcp":
+            self._wait_for_tcp_server(self.port)
         self.companion = ManagedProcess(_module_cmd("companion.cli", [*plan.companion_args[:1], "--connect",
-                                                                      f"udpin:127.0.0.1:{self.port}",
+                                                                      connect,
                                                                       *plan.companion_args[1:]]),
                                         plan.files["companion_log"])
         self.attempts += 1
+
+    def _wait_for_tcp_server(self, port: int) -> None:
+        """Until the simulator's TCP server accepts (then closes) a probe connection."""
+        sim = self.simulator
+        assert sim is not None
+        while time.monotonic() < self._deadline:
+            if sim.poll() is not None:
+                raise _StartError(f"sim-bridge exited (status {sim.poll()}) before serving TCP: {sim.tail(1)}")
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=1).close()
+                return
+            except OSError:
+                time.sleep(0.1)
+        raise _StartError(f"sim-bridge did not serve TCP on port {port} before the time limit")
 
     def _port_taken(self) -> bool:
         """The companion exited 1 because its port was taken between the probe and its bind."""
@@ -1119,8 +1152,8 @@ def fly(folder: str | os.PathLike[str] | None = None, **options: Any) -> FlightR
     **options
         Every keyword of :class:`LoopbackFlight`: ``config``, ``sim_config``, ``companion_set``,
         ``sim_set``, ``scenario``, ``output``, ``personality``, ``seed``, ``condition``, ``clock``,
-        ``faults``, ``duration``, ``rate``, ``time_limit``, ``stop_grace``, ``patient``, ``arm``, ``quiet``,
-        ``companion_args``, ``sim_args``, ``name``.
+        ``transport``, ``faults``, ``duration``, ``rate``, ``time_limit``, ``stop_grace``, ``patient``,
+        ``arm``, ``quiet``, ``companion_args``, ``sim_args``, ``name``.
 
     Returns
     -------
