@@ -587,6 +587,7 @@ def assert_within(result: FlightResult, bounds: Mapping[str, float], *, judge: s
     LoopbackError
         An unknown figure, channel or judge.
     """
+    __tracebackhide__ = True   # pytest shows the user's line and this message, not this function's body
     if judge not in _MAX_FIGURE:
         raise LoopbackError(f"judge: unknown judge {judge!r} (expected one of {', '.join(_MAX_FIGURE)})")
     known = set(figure_names())
