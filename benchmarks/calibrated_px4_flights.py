@@ -26,8 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from companion.config import load_config
 from companion.log_metrics import LogFigures, judge_flight
 from companion.runtime.flight_log import read_csv
-from companion.testing import free_udp_port
-from flight_pair import fly_pair
+from companion.testing import fly as kit_fly
 from rates_output_study import SIH_COMPANION, SIH_FILE, D, conditions
 
 OPTIONS: dict[str, dict[str, Any]] = {"default": {}, "paper's law": {D + "rates": "none"},
@@ -36,24 +35,16 @@ OPTIONS: dict[str, dict[str, Any]] = {"default": {}, "paper's law": {D + "rates"
 BOUNDS = {"roll": 0.8, "pitch": 0.8, "yaw": 1.0, "z": 0.1, "yaw_hold": 1.0}
 
 
-def sets(values: dict[str, Any]) -> list[str]:
-    return [a for k, v in values.items() for a in ("--set", f"{k}={v}")]
-
-
 def fly(directory: Path, name: str, seed: int, sim_o: dict[str, Any], comp_o: dict[str, Any]) -> tuple[int, Path]:
-    port = free_udp_port()
-    log = directory / f"{name}.csv"
-    sim_cmd = [sys.executable, "-m", "sim_bridge.cli", "--config", str(SIH_FILE), "--lockstep", "--seed", str(seed),
-               "--mavlink", f"udpout:127.0.0.1:{port}", *sets(sim_o)]
+    """One flight through the loopback kit (companion.testing.fly); the companion's exit code and its log."""
     # a patient wall-clock link guard: a busy machine stalling a process cannot end a lockstep flight
-    comp_cmd = [sys.executable, "-m", "companion.cli", "run", "--connect", f"udpin:127.0.0.1:{port}", "--arm",
-                "--output", "rates", "--clock", "vehicle", "--log", str(log), "--quiet",
-                "--set", "controller.link.link_loss_timeout=5.0", *sets({**SIH_COMPANION, **comp_o})]
-    comp, _, _ = fly_pair(sim_cmd, comp_cmd, 600.0)
-    if comp.returncode != 0:
-        print(f"[{name}] companion exited {comp.returncode}: {comp.stderr.strip().splitlines()[-1:]}",
-              file=sys.stderr)
-    return comp.returncode, log
+    result = kit_fly(directory / name, sim_config=SIH_FILE, output="rates", seed=seed, sim_set=sim_o,
+                     companion_set={"controller.link.link_loss_timeout": 5.0, **SIH_COMPANION, **comp_o},
+                     companion_args=["--clock", "vehicle"], patient=False, time_limit=600.0)
+    code = result.companion.exit_code
+    if code != 0:
+        print(f"[{name}] companion exited {code}: {result.companion.reason}", file=sys.stderr)
+    return (code if code is not None else -1), result.files["flight"]
 
 
 def figures(f: LogFigures) -> dict[str, float]:

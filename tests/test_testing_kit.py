@@ -92,6 +92,21 @@ def test_a_short_flight_through_the_fault_proxy_flies_and_counts_its_drops(tmp_p
     assert result.figures["truth.max_ref_deviation.z"] < 0.5   # it took off and followed the step
 
 
+def test_a_port_taken_before_the_companion_binds_it_is_flown_again_on_another(tmp_path, monkeypatch):
+    import socket
+
+    import companion.testing as kit
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:   # someone else's, between probe and bind
+        taken.bind(("127.0.0.1", 0))
+        ports, probe = iter([taken.getsockname()[1]]), kit.free_udp_port
+        monkeypatch.setattr(kit, "free_udp_port", lambda host="127.0.0.1": next(ports, None) or probe(host))
+        result = fly(tmp_path / "retry", output="motors", duration=1.0)
+    assert result.ok, result.describe()
+    assert result.attempts == 2
+    assert any("taken before the companion bound it" in n for n in result.notes), result.notes
+
+
 def synthetic(tmp_path: Path, **figures: float) -> FlightResult:
     """A result that flew, with the figures given (full names with ``_`` for ``.``)."""
     done = ProcessOutcome("companion", [], 1, 0, "scenario flown; landed and disarmed", False, None, "")
