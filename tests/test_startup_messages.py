@@ -72,7 +72,7 @@ def test_ardupilot_refusal_lists_every_parameter(tmp_path) -> None:
 
 def test_campaign_without_its_extra_one_prefix_and_the_install_command(tmp_path) -> None:
     code = ("import sys; sys.modules['dask'] = None; from companion.cli import main; "
-            f"sys.exit(main(['campaign', '--flights', '2', '--out', {str(tmp_path / 'c')!r}]))")
+            f"sys.exit(main(['campaign', '--flights', '2', '--out-dir', {str(tmp_path / 'c')!r}]))")
     proc = subprocess.run([sys.executable, "-c", code], env=ENV, capture_output=True, text=True, timeout=GUARD)
     assert proc.returncode == 2, proc.stderr
     assert proc.stderr.strip() == ("companion campaign: error: campaign extra: dask is not installed: "
