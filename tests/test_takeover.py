@@ -27,13 +27,13 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import pytest
 from pymavlink import mavutil
 
 from companion.runtime.flight_log import log_paths, read_csv
-from companion.testing import free_udp_port
+from companion.testing import ManagedProcess, free_udp_port
 from test_e2e_runtime import ENV, GUARD, PATIENT_COMPANION, PATIENT_SIM
 
 pytestmark = pytest.mark.e2e
@@ -43,24 +43,22 @@ HOVER = "duration: 600\nsegments:\n  - {at: 0, channel: altitude, kind: step, to
 
 
 class Processes:
-    """Our programs as separate OS processes, their output in files (read while they run)."""
+    """Our programs as separate OS processes (the loopback kit's), their output in files (read while they run)."""
 
     def __init__(self, folder: Path) -> None:
         self.folder = folder
-        self.procs: dict[str, tuple[subprocess.Popen[str], IO[str], IO[str]]] = {}
+        self.procs: dict[str, ManagedProcess] = {}
 
-    def start(self, name: str, args: list[str]) -> subprocess.Popen[str]:
-        out = open(self.folder / f"{name}.out", "w", encoding="utf-8")   # closed in finish()
-        err = open(self.folder / f"{name}.err", "w", encoding="utf-8")
-        proc = subprocess.Popen([sys.executable, "-m", *args], env=ENV, stdout=out, stderr=err, text=True)
-        self.procs[name] = (proc, out, err)
+    def start(self, name: str, args: list[str]) -> ManagedProcess:
+        proc = ManagedProcess([sys.executable, "-m", *args], self.folder / f"{name}.out", separate=True)
+        self.procs[name] = proc
         return proc
 
     def err(self, name: str) -> str:
-        return (self.folder / f"{name}.err").read_text(encoding="utf-8")
+        return self.procs[name].stderr()
 
     def out(self, name: str) -> str:
-        return (self.folder / f"{name}.out").read_text(encoding="utf-8")
+        return self.procs[name].stdout()
 
     def wait_for(self, what: Callable[[], bool], guard: float = GUARD) -> None:
         give_up = time.monotonic() + guard
@@ -69,26 +67,18 @@ class Processes:
             time.sleep(0.1)
 
     def finish(self, name: str, sig: int | None = None, guard: float = GUARD) -> int:
-        """Signal ``name`` (if given and still running), wait for it; its exit status."""
-        proc, out, err = self.procs[name]
-        if sig is not None and proc.poll() is None:
-            proc.send_signal(sig)
+        """Signal ``name`` (if given and still running), wait for it (killed after ``guard`` s); its exit status."""
+        proc = self.procs[name]
+        if sig is not None:
+            return proc.stop(sig, guard)
         try:
-            proc.wait(timeout=guard)
+            return proc.wait(timeout=guard)
         except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-        out.close()
-        err.close()
-        return proc.returncode
+            return proc.kill()
 
     def close(self) -> None:
-        for proc, out, err in self.procs.values():
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-            out.close()
-            err.close()
+        for proc in self.procs.values():
+            proc.close()
 
 
 def truth_last(path: Path) -> dict[str, str]:
