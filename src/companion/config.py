@@ -501,8 +501,26 @@ class SpoolUpConfig:
     spool-up): the rotors brought open loop to a thrust that leaves the vehicle on the ground, so that
     the takeoff starts from spinning rotors instead of from rest through the motor lag."""
 
-    duration: float = _num(ge=0.0, le=10.0, default=0.0)   # s; 0: the first phase starts at arming
+    duration: float = _num(ge=0.0, le=10.0, default=1.0)   # s; 0: none (the takeoff waits from arming)
     thrust: float = _num(gt=0.0, lt=1.0, default=0.8)      # fraction of the hover collective (m·g)
+    # read the length from the vehicle (PX4 COM_SPOOLUP_TIME, ArduPilot MOT_SPOOL_TIME) where it can be;
+    # ``duration`` where it cannot, or with false
+    from_vehicle: bool = True
+
+
+@dataclass(frozen=True)
+class TakeoffConfig:
+    """The wait for liftoff after the spool-up (:mod:`companion.core.takeoff`): the z reference and the
+    altitude channel's integrating states held, the collective rising open loop from the spool-up's
+    ``thrust`` at ``thrust_rate`` up to ``max_thrust`` (fractions of the hover collective m·g) until the
+    vehicle has risen ``liftoff_height`` m within ``liftoff_window`` s; after ``timeout`` s without
+    liftoff the next phase starts anyway (said). ``timeout`` 0: no wait."""
+
+    liftoff_height: float = _num(gt=0.0, le=1.0, default=0.03)   # m
+    liftoff_window: float = _num(gt=0.0, le=2.0, default=0.2)    # s
+    thrust_rate: float = _num(gt=0.0, default=0.25)              # per s
+    max_thrust: float = _num(ge=1.0, le=2.0, default=1.2)        # fraction of the hover collective
+    timeout: float = _num(ge=0.0, le=60.0, default=10.0)         # s
 
 
 @dataclass(frozen=True)
@@ -547,8 +565,10 @@ class ControllerConfig:
     link: LinkConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     # parameters of the finite_difference law (optional: the default when the key is left out)
     finite_difference: FiniteDifferenceConfig = FiniteDifferenceConfig()  # the loader fills in a missing key
-    # the spool-up after arming (optional: none when the key is left out)
+    # the spool-up after arming (optional: the default when the key is left out)
     spoolup: SpoolUpConfig = SpoolUpConfig()
+    # the wait for liftoff after it (optional: the default when the key is left out)
+    takeoff: TakeoffConfig = TakeoffConfig()
 
 
 # --------------------------------------------------------------------------- sim

@@ -19,7 +19,16 @@ reads the file).
   its command for seconds deviates from the restarted reference by about that much.
 * **Yaw wander**: the largest ``|meas_yaw − cmd_yaw|`` while roll and pitch fly their doublets, from
   the first roll or pitch command change to the next yaw command change (or the end), the yaw command
-  held meanwhile.
+  held meanwhile. **Yaw held** is the same from the first scenario row (the takeoff included).
+* **The takeoff is judged from liftoff**: where the vehicle is still on the ground at the first
+  scenario row (a companion that did not wait for liftoff, ArduCopter's 2.6 s on the ground after
+  arming), the altitude's reference starts at the liftoff seen in ``meas_z`` (the companion's own
+  rule, :class:`companion.core.takeoff.LiftoffDetector`, run from arming) and z is judged from there,
+  when the reference started at the first row was by then more than ``LATE_LIFTOFF`` ahead.
+  A companion that waits for liftoff starts the scenario at it (phase ``takeoff`` before it).
+* **Heading resets followed**: the flight log's ``heading_shift`` (rad, the sum of the estimator's heading
+  steps the companion followed by moving its yaw command) is taken out of ``cmd_yaw`` and ``meas_yaw``,
+  so that a followed reset is neither a command change nor a deviation. Logs without the column: 0.
 * **ATTITUDE received**: steps with a fresh attitude per second of scenario, and the share of steps
   without one.
 """
@@ -35,10 +44,14 @@ import numpy as np
 
 from companion.config import ControllerConfig
 from companion.core.reference import ReferenceModel
+from companion.core.takeoff import LiftoffDetector
 
 __all__ = ["LogFigures", "figures_table", "judge_flight"]
 
 CHANNELS = ("roll", "pitch", "yaw", "z")
+#: m the altitude's reference (started at the first scenario row) must be ahead of the measurement at
+#: liftoff for the takeoff to be judged from the liftoff: a vehicle held on the ground
+LATE_LIFTOFF = 0.05
 
 
 @dataclass
@@ -56,6 +69,12 @@ class LogFigures:
         rad; NaN when the scenario has no roll or pitch command change.
     wander_window : tuple of 2 float
         Scenario times (s from its first row) the wander was taken over.
+    yaw_held : float
+        rad: the largest ``|meas_yaw − cmd_yaw|`` from the first scenario row to the first yaw command
+        change (the takeoff, its heading reset and the roll and pitch doublets of the bundled scenario).
+    liftoff_t : float
+        s from the first scenario row at which the altitude's reference was started, where the vehicle
+        lifted off after the scenario began; NaN otherwise.
     attitude_rate_hz : float
         Steps with a fresh attitude per second.
     steps_without_attitude : float
@@ -73,6 +92,8 @@ class LogFigures:
     max_deviation_whole: dict[str, float] = field(default_factory=dict)
     yaw_wander: float = math.nan
     wander_window: tuple[float, float] = (math.nan, math.nan)
+    yaw_held: float = math.nan
+    liftoff_t: float = math.nan
     attitude_rate_hz: float = math.nan
     steps_without_attitude: float = math.nan
     steps: int = 0
@@ -111,6 +132,29 @@ def _own_steps(cmd_change: np.ndarray) -> np.ndarray:
     return own
 
 
+def _liftoff_row(flight: Mapping[str, Sequence[Any]], rows: np.ndarray, first_row: int) -> int | None:
+    """The scenario row (index among the scenario rows, > 0) at which the vehicle lifted off, when it
+    was still on the ground at the first one; None otherwise.
+
+    :class:`companion.core.takeoff.LiftoffDetector` (the companion's defaults) over ``meas_z`` from the
+    first row after the preflight (arming).
+    """
+    phase = flight["phase"]
+    start = next((k for k, p in enumerate(phase) if p != "preflight"), None)
+    if start is None or start > first_row:
+        return None
+    z = np.asarray(flight["meas_z"], dtype=float)
+    fresh = np.asarray(flight["z_fresh"], dtype=float) > 0.5
+    tt = np.asarray(flight["t"], dtype=float)
+    det = LiftoffDetector()
+    for k in range(start, len(phase)):
+        if fresh[k] and math.isfinite(z[k]) and det.update(float(tt[k]), float(z[k])):
+            if k <= first_row or not rows[k]:
+                return None        # lifted off before the scenario (or after it)
+            return int(np.count_nonzero(rows[:k]) - np.count_nonzero(rows[:first_row]))
+    return None
+
+
 def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConfig) -> LogFigures:
     """The log-only figures of one flight.
 
@@ -132,18 +176,28 @@ def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConf
     everything = np.ones(len(rows), dtype=bool)
     # the latest measurement at each row, from the whole log (the first scenario rows may have none)
     held_all = {}
+    shift_everywhere = (np.nan_to_num(np.asarray(flight["heading_shift"], dtype=float)) if "heading_shift" in flight
+                        else 0.0)
     for ch, flag in (("roll", "att_fresh"), ("pitch", "att_fresh"), ("yaw", "att_fresh"), ("z", "z_fresh")):
         m = _col(flight, f"meas_{ch}", everything)
+        if ch == "yaw":
+            m = m - shift_everywhere
         f = (_col(flight, flag, everything) > 0.5) & np.isfinite(m)
         held_all[ch] = _held(m, f)[rows]
     t = _col(flight, "t", rows)
     t = t - t[0]
+    # the heading resets the companion followed, taken out of the yaw command and measurement
+    shift_all = (np.nan_to_num(np.asarray(flight["heading_shift"], dtype=float)) if "heading_shift" in flight
+                 else np.zeros(len(rows)))
+    shift = shift_all[rows]
     out.duration = float(t[-1])
     cmd = np.column_stack([_col(flight, f"cmd_{ch}", rows) for ch in CHANNELS])
+    cmd[:, 2] -= shift
     att_fresh = _col(flight, "att_fresh", rows) > 0.5
     z_fresh = _col(flight, "z_fresh", rows) > 0.5
     fresh = {"roll": att_fresh, "pitch": att_fresh, "yaw": att_fresh, "z": z_fresh}
     meas = {ch: _col(flight, f"meas_{ch}", rows) for ch in CHANNELS}
+    meas["yaw"] = meas["yaw"] - shift
     # yaw on the command's (continuous) branch
     yaw_ok = att_fresh & np.isfinite(meas["yaw"])
     if yaw_ok.any():
@@ -170,6 +224,7 @@ def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConf
     first_row = int(np.argmax(rows))
     if first_row > 0:
         before = np.array([_col(flight, f"cmd_{ch}", everything)[first_row - 1] for ch in CHANNELS])
+        before[2] -= shift_all[first_row - 1]
         cmd_change[0] = cmd[0] != before
     else:
         cmd_change[0] = True
@@ -177,18 +232,37 @@ def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConf
     changed[0] = True
     changed[1:] = np.any(cmd_change[1:], axis=1)
     own = _own_steps(cmd_change)
-    ref = ReferenceModel(controller)
-    xr = np.full((len(t), 8), np.nan)
-    for k in range(len(t)):
-        if changed[k]:
-            x0 = np.zeros(8)
-            for i, ch in enumerate(CHANNELS):
-                v = held[ch][k]
-                x0[2 * i] = v if math.isfinite(v) else cmd[k, i]
-            ref.reset(x0)
-        xr[k] = ref.x
-        if k + 1 < len(t):
-            ref.step(cmd[k], float(t[k + 1] - t[k]))
+
+    def reference(lift: int | None) -> np.ndarray:
+        ref = ReferenceModel(controller)
+        xr = np.full((len(t), 8), np.nan)
+        for k in range(len(t)):
+            if changed[k] or k == lift:
+                x = ref.x.copy()
+                for i, ch in enumerate(CHANNELS):
+                    if changed[k] or i == 3:   # at liftoff only the altitude's reference restarts
+                        v = held[ch][k]
+                        x[2 * i], x[2 * i + 1] = (v if math.isfinite(v) else cmd[k, i]), 0.0
+                ref.reset(x)
+            if lift is not None and k < lift:
+                # on the ground: the altitude's reference waits at the measured ground
+                x = ref.x.copy()
+                v = held["z"][k]
+                x[6], x[7] = (v if math.isfinite(v) else x[6]), 0.0
+                ref.reset(x)
+            xr[k] = ref.x
+            if k + 1 < len(t):
+                ref.step(cmd[k], float(t[k + 1] - t[k]))
+        return xr
+
+    xr = reference(None)
+    # a late liftoff: the vehicle still on the ground while its reference had left (by LATE_LIFTOFF)
+    lift = _liftoff_row(flight, rows, first_row)
+    if lift is not None and abs(xr[lift, 6] - held["z"][lift]) > LATE_LIFTOFF:
+        out.liftoff_t = float(t[lift])
+        xr = reference(lift)
+    else:
+        lift = None
     series: dict[str, np.ndarray] = {"t": t}
     for i, ch in enumerate(CHANNELS):
         ok = fresh[ch] & np.isfinite(meas[ch])
@@ -198,6 +272,8 @@ def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConf
             dev[ok] = _wrap(dev[ok])
         out.max_deviation_whole[ch] = float(np.max(np.abs(dev[ok]))) if ok.any() else math.nan
         mine = ok & own[:, i] if own[:, i].any() else ok
+        if ch == "z" and lift is not None:
+            mine = mine & (np.arange(len(t)) >= lift)
         out.max_deviation[ch] = float(np.max(np.abs(dev[mine]))) if mine.any() else math.nan
         series[f"ref_{ch}"] = xr[:, 2 * i]
         series[f"meas_{ch}"] = np.where(ok, meas[ch], np.nan)
@@ -218,6 +294,13 @@ def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConf
         if win.any():
             out.yaw_wander = float(np.max(np.abs(_wrap(meas["yaw"][win] - cmd[win, 2]))))
             out.wander_window = (float(t[start]), float(t[end - 1]))
+    # yaw held from the first row to the first yaw command change
+    yaw_change = np.flatnonzero(cmd[1:, 2] != cmd[:-1, 2])
+    end = int(yaw_change[0]) + 1 if yaw_change.size else len(t)
+    held_rows = yaw_ok.copy()
+    held_rows[end:] = False
+    if held_rows.any():
+        out.yaw_held = float(np.max(np.abs(_wrap(meas["yaw"][held_rows] - cmd[held_rows, 2]))))
     out.attitude_rate_hz = float(att_fresh.sum() / out.duration) if out.duration > 0 else math.nan
     out.steps_without_attitude = float(1.0 - att_fresh.mean())
     return out
@@ -242,4 +325,5 @@ def figures_table(columns: Mapping[str, LogFigures]) -> str:
     row("steps without a fresh attitude", [f"{f.steps_without_attitude:.0%}" for f in figs])
     row("yaw over the whole scenario (deg)",
         [f"{math.degrees(f.max_deviation_whole.get('yaw', math.nan)):.2f}" for f in figs])
+    row("yaw held from the first scenario row (deg)", [f"{math.degrees(f.yaw_held):.2f}" for f in figs])
     return "\n".join(lines)

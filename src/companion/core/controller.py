@@ -172,6 +172,18 @@ class AttitudeController(StageOutputs):
                 inputs[ch] = (u, u)
         self._inputs = inputs
 
+    def shift_heading(self, step: float) -> None:
+        """Follow an estimator's heading reset: the yaw estimate (and the integral action's yaw
+        reference) moved by ``step`` (rad), as the measurement moves, so that the step is read neither
+        as a yaw rate nor as a yaw error (:mod:`companion.core.heading_reset`).
+
+        The caller moves its yaw command by the same step. The rate-loop model's history is in body
+        rates and holds no heading.
+        """
+        self.observer.x[4] += step
+        if self.integral is not None and self.integral.started:
+            self.integral.ref[4] += step
+
     def reset(self) -> None:
         """Forget the estimate and the last applied input."""
         self.observer.reset()

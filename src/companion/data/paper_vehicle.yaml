@@ -105,9 +105,15 @@ controller:
     bound: {roll: 3.0, pitch: 3.0, yaw: 1.5, altitude: 5.0}
   hover_thrust: 0.372            # m·g / (4·b·Ω_max²) for the paper's vehicle
   # After arming, before the first phase: the rotors open loop at `thrust` × the hover collective for
-  # `duration` s, the vehicle left on the ground (PX4's COM_SPOOLUP_TIME is 1 s), so that the takeoff
-  # starts from turning rotors, not through the motor lag from rest. 0 s: the scenario starts at arming.
-  spoolup: {duration: 0.0, thrust: 0.8}
+  # `duration` s, the vehicle left on the ground, so that the takeoff starts from turning rotors, not
+  # through the motor lag from rest. from_vehicle: the length is the vehicle's own where it reports one
+  # (PX4 COM_SPOOLUP_TIME, 1 s by default; ArduPilot MOT_SPOOL_TIME, 0.5 s), `duration` otherwise.
+  spoolup: {duration: 1.0, thrust: 0.8, from_vehicle: true}
+  # Then the wait for liftoff: z reference and altitude integrators held, the collective rising open
+  # loop from the spool-up's thrust at `thrust_rate` (per s) up to `max_thrust` (× the hover collective)
+  # until the vehicle has risen `liftoff_height` m within `liftoff_window` s (ArduCopter keeps it on the
+  # ground 2.6 s after arming, DESIGN §5); after `timeout` s the scenario starts anyway. timeout 0: no wait.
+  takeoff: {liftoff_height: 0.03, liftoff_window: 0.2, thrust_rate: 0.25, max_thrust: 1.2, timeout: 10.0}
   tilt_compensation: true        # U1 / (cos φ cos θ): keeps altitude while tilted (not in the paper)
   # Motors output: the rotors' acceleration reaction J_z·Ω̇ is ~17× the drag-torque change of the
   # same speed change; counting it in the yaw allocation keeps yaw on the reference (not in the paper).

@@ -42,7 +42,7 @@ from companion.runtime.link import MavLink
 from companion.runtime.loop import LoopStats, TickSource
 from companion.runtime.measurements import MeasurementTracker
 from companion.runtime.outcome import FlightAbort, FlightResult, RunSettings
-from companion.runtime.phases import FlightPhase, ScenarioPhase, SpoolUpPhase
+from companion.runtime.phases import FlightPhase, ScenarioPhase, SpoolUpPhase, TakeoffPhase
 from companion.runtime.safety import (
     SampleRateWatch,
     check_attitude_fresh,
@@ -64,6 +64,7 @@ from companion.runtime.startup import (
     hover_thrust,
     identify_autopilot,
     open_link,
+    read_params,
     request_streams,
     sample_rate_check,
     serial_budget_warnings,
@@ -75,6 +76,7 @@ from companion.scenario import Scenario
 
 __all__ = ["Flight", "FlightAbort", "FlightResult", "RunSettings"]
 
+ODOMETRY_MSG_ID = 331       # its reset_counter signals the estimator's resets (DESIGN §3, §5b)
 MOTOR_STALE_LIMIT = 0.05    # s without fresh attitude before motor commands stop (DESIGN §3)
 FIT_WAIT = 30.0             # s (wall) the vehicle clock waits for the identification's fit at most
 # rates output: periods without a fresh attitude flown on the observer's prediction before the last
@@ -138,9 +140,18 @@ class Flight:
         self.say = (lambda _msg: None) if settings.quiet else printer
         self.clock = clock
         spool = cfg.controller.spoolup
-        #: the spool-up after arming (controller.spoolup), when configured
+        #: the spool-up after arming (controller.spoolup), when configured; its length may come from the
+        #: vehicle at start-up (spoolup_from says where it came from)
         self.spoolup = SpoolUpPhase(spool.duration, spool.thrust) if spool.duration > 0.0 else None
-        phases: list[FlightPhase] = [*([self.spoolup] if self.spoolup is not None else []), *(before_scenario or [])]
+        self.spoolup_from = "config"
+        #: the wait for liftoff after it (controller.takeoff), unless its timeout is 0
+        takeoff = cfg.controller.takeoff
+        self.takeoff = TakeoffPhase(takeoff, spool.thrust) if takeoff.timeout > 0.0 else None
+        self.liftoff_t: float | None = None     # loop time the liftoff was seen
+        #: the heading resets followed (:mod:`companion.core.heading_reset`): their sum (rad), logged
+        self.heading_shift = 0.0
+        phases: list[FlightPhase] = [*([self.spoolup] if self.spoolup is not None else []),
+                                     *([self.takeoff] if self.takeoff is not None else []), *(before_scenario or [])]
         #: the in-flight identification of the rate loop (issue 7), when one is flown before the scenario
         self.identify: IdentifyPhase | None = next((p for p in phases if isinstance(p, IdentifyPhase)), None)
         if self.identify is not None:
@@ -367,6 +378,9 @@ class Flight:
         self.meas.altitude_interval = round(1e6 / s.rate_hz) * 1e-6
         for check in check_params(session, dialect.param_rules(self.cfg.controller, s.output), s.set_params):
             self._require(check, say_pass=check.item != dialect.hover_param)
+        self._spoolup_from_vehicle(dialect)
+        if dialect.heading_reset_rate_hz is not None:
+            self._watch_heading_resets(dialect.heading_reset_rate_hz)
         if s.output == "rates":
             h = hover_thrust(session, dialect, s.hover_source, self.ctrl.hover_thrust)
             if h.value is not None:
@@ -381,6 +395,31 @@ class Flight:
             if self.vehicle_clock:
                 # lockstep stays deterministic: the phase ends at the same tick however long the fit takes
                 self.identify.wait_for = lambda done: self._wait_for_fit(done)
+
+    def _spoolup_from_vehicle(self, dialect: AutopilotDialect) -> None:
+        """The spool-up's length from the vehicle's parameter (``controller.spoolup.from_vehicle``), said."""
+        spool = self.spoolup
+        if spool is None:
+            return
+        param = dialect.spoolup_param
+        if self.cfg.controller.spoolup.from_vehicle and param is not None:
+            got = read_params(self.session, [param]).get(param)
+            if got is not None and 0.0 <= got <= 10.0:
+                spool.duration, self.spoolup_from = float(got), param
+                self.note(f"spool-up {spool.duration:g} s, the vehicle's {param}")
+                return
+            self.note(f"spool-up {spool.duration:g} s from the configuration (no usable {param} from the vehicle)")
+            return
+        self.note(f"spool-up {spool.duration:g} s from the configuration")
+
+    def _watch_heading_resets(self, rate_hz: float) -> None:
+        """Ask for ODOMETRY, whose reset_counter signals the estimator's heading resets; a refusal is a warning."""
+        tr = self.session.command(self.link.set_message_interval(ODOMETRY_MSG_ID, round(1e6 / rate_hz)))
+        if tr.accepted:
+            self.note(f"ODOMETRY at {rate_hz:g} Hz: heading resets (its reset_counter) are followed")
+        else:
+            self.note(f"warning: ODOMETRY at {rate_hz:g} Hz not granted ({tr.outcome()}): heading resets of the "
+                      "vehicle's estimator would be flown out as yaw errors")
 
     def _choose_timing(self, granted_at: float) -> None:
         """Measure ATTITUDE's delivery since its rate was granted (at least DELIVERY_SPAN s), choose the timing."""
@@ -519,14 +558,28 @@ class Flight:
         assert seq is not None
         meas = self.meas
         measurement, att_fresh, z_fresh = meas.take(self.tel, t, now, self.stats)
+        step = self.tel.heading.take()
+        if step != 0.0:
+            self._follow_heading_reset(t, step)
         if att_fresh and self.ground_angles is not None and seq.state == PREFLIGHT and meas.last_att is not None:
             self.ground_angles[0].append(meas.last_att[0])
             self.ground_angles[1].append(meas.last_att[1])
         flying = seq.flying
         airborne_est = seq.state == LANDING and self.tel.armed and not self.tel.landed
-        # the spool-up flies no law: the rotors at its thrust, the observer held at the measurement
+        # the spool-up and the wait for liftoff fly no law: the rotors at their thrust, the observer held
+        # at the measurement (nothing integrates on the ground), the z reference at the ground
         spooling = seq.state == AIRBORNE and seq.phase is self.spoolup
-        self.ctrl.idle_thrust = self.spoolup.thrust if spooling else 0.0
+        waiting = seq.state == AIRBORNE and self.takeoff is not None and seq.phase is self.takeoff
+        if waiting:
+            assert self.takeoff is not None
+            if z_fresh and meas.last_z is not None and self.takeoff.altitude(t, meas.last_z):
+                self.liftoff_t = t
+                self.note(f"t={t:.3f} s: liftoff, z {meas.last_z:.3f} m (collective {self.takeoff.thrust(t):.0%} "
+                          "of the hover)")
+            self.ctrl.idle_thrust = self.takeoff.thrust(t)
+        else:
+            self.ctrl.idle_thrust = self.spoolup.thrust if spooling else 0.0
+        spooling = spooling or waiting
         active = (flying and not spooling) or airborne_est
         cmd = seq.command(t, (0.0, 0.0, meas.yaw_cont or 0.0, meas.last_z or 0.0))
         if flying:
@@ -595,9 +648,25 @@ class Flight:
             la = meas.last_att or _NAN3
             self._row = (t, phase,
                          [*cmd, la[0], la[1], la[2], meas.last_z if meas.last_z is not None else math.nan,
-                          *est.tolist(), ref_x[0], ref_x[2], ref_x[4], ref_x[6], *out.u.tolist(), *values],
+                          *est.tolist(), ref_x[0], ref_x[2], ref_x[4], ref_x[6], *out.u.tolist(), self.heading_shift,
+                          *values],
                          (att_fresh, z_fresh, *out.saturated, send.kind != "none", self.tel.landed))
         return send
+
+    def _follow_heading_reset(self, t: float, step: float) -> None:
+        """The vehicle's estimator reset its heading by ``step`` rad: the yaw command, the reference and
+        the observer's yaw move with the measurement, as PX4's own controllers do."""
+        self.heading_shift += step
+        seq = self.seq
+        if seq is not None and not seq.on_ground:
+            seq.shift_heading(step)
+        shift = getattr(self.ctrl, "shift_heading", None)
+        if shift is not None:
+            shift(step)
+        if self.ref_started:
+            self.ref.x[4] += step
+        self.note(f"t={t:.3f} s: the vehicle's estimator reset its heading by {math.degrees(step):+.2f} deg: "
+                  "yaw command and estimate moved with it")
 
     def _measure_hover(self, ts: float, values: tuple[float, ...], est: Any) -> None:
         lo, hi = HOVER_MEASURE_WINDOW

@@ -24,7 +24,7 @@ STATE_COLUMNS = ("t", "phase", "cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_z",
                  "meas_roll", "meas_pitch", "meas_yaw", "meas_z",
                  "est_roll", "est_roll_rate", "est_pitch", "est_pitch_rate", "est_yaw", "est_yaw_rate",
                  "est_z", "est_z_rate", "ref_roll", "ref_pitch", "ref_yaw", "ref_z",
-                 "u1", "u2", "u3", "u4")
+                 "u1", "u2", "u3", "u4", "heading_shift")
 OUTPUT_COLUMNS = {"motors": ("motor1", "motor2", "motor3", "motor4"),
                   "rates": ("rate_p", "rate_q", "rate_r", "thrust")}
 FLAG_HEAD_COLUMNS = ("att_fresh", "z_fresh")

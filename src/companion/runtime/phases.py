@@ -1,8 +1,8 @@
 """What the vehicle flies between arming and the land request: a list of phases, the scenario last.
 
 A phase commands [roll, pitch, yaw, z] (rad, rad, rad, m NED down) at loop time t and says when it is
-finished. The sequence flies the spool-up first where configured, then the ``before_scenario``
-phases (the slot for issue 7's in-flight identification of the rate loop), then the scenario. Every
+finished. The sequence flies the spool-up first where configured, then the wait for liftoff, then the
+``before_scenario`` phases (the slot for issue 7's in-flight identification of the rate loop), then the scenario. Every
 phase is given the heading and z at arming (the ground), so that the scenario's altitudes are above
 the ground and its yaw relative to the takeoff heading however long the phases before it flew.
 """
@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from typing import Protocol
 
+from companion.config import TakeoffConfig
+from companion.core.takeoff import LiftoffDetector, takeoff_thrust
 from companion.scenario import Scenario
 
 
@@ -85,6 +87,55 @@ class SpoolUpPhase(TimedPhase):
 
     def command(self, t: float) -> tuple[float, float, float, float]:
         return (0.0, 0.0, self.yaw0, self.z0)
+
+
+class TakeoffPhase(TimedPhase):
+    """The wait for liftoff (``controller.takeoff``, :mod:`companion.core.takeoff`): no control law, the
+    commands the heading and z at arming, the collective rising open loop from the spool-up's
+    ``start`` fraction of the hover collective at ``thrust_rate`` per s, bounded by ``max_thrust``;
+    finished at liftoff, seen in the measured altitude fed to :meth:`altitude`, or after ``timeout`` s.
+
+    Nothing integrates meanwhile (the observer is held at the measurement, the integral not started),
+    so the phase after it (the scenario's takeoff step) starts from the liftoff, not from a wound-up
+    altitude channel.
+    """
+
+    name = "takeoff"
+
+    def __init__(self, config: TakeoffConfig, start: float) -> None:
+        super().__init__(config.timeout)
+        self.config = config
+        self.start_thrust = start
+        self.detector = LiftoffDetector(config.liftoff_height, config.liftoff_window)
+
+    def title(self) -> str:
+        c = self.config
+        return (f"wait for liftoff (collective from {self.start_thrust:.0%} of the hover, rising "
+                f"{c.thrust_rate:.0%}/s up to {c.max_thrust:.0%}; at most {c.timeout:g} s)")
+
+    def start(self, t: float, yaw0: float, z0: float) -> None:
+        super().start(t, yaw0, z0)
+        self.detector.reset()
+
+    def command(self, t: float) -> tuple[float, float, float, float]:
+        return (0.0, 0.0, self.yaw0, self.z0)
+
+    def altitude(self, t: float, z: float) -> bool:
+        """A fresh altitude sample (loop time ``t`` s, ``z`` m NED); True once liftoff is seen."""
+        return self.detector.update(t, z)
+
+    @property
+    def lifted_off(self) -> bool:
+        return self.detector.liftoff is not None
+
+    def finished(self, t: float) -> bool:
+        return self.lifted_off or super().finished(t)
+
+    def thrust(self, t: float) -> float:
+        """The collective at loop time ``t``, as a fraction of the hover collective (m·g)."""
+        assert self.t0 is not None
+        c = self.config
+        return takeoff_thrust(t - self.t0, self.start_thrust, c.thrust_rate, c.max_thrust)
 
 
 def heading_text(yaw0: float, z0: float) -> str:

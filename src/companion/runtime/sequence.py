@@ -121,6 +121,14 @@ class FlightSequence:
                          max(self.control_ack_at or 0.0, self.arm_ack_at or 0.0),
                          self.session.clock(), self.s.link_loss_timeout)
 
+    def shift_heading(self, step: float) -> None:
+        """Follow an estimator's heading reset: the heading at arming, hence every phase's yaw command,
+        moved by ``step`` (rad), as the measured yaw moved (:mod:`companion.core.heading_reset`)."""
+        self.yaw0 += step
+        for p in self.phases:
+            if hasattr(p, "yaw0"):
+                p.yaw0 += step  # type: ignore[attr-defined]
+
     # ------------------------------------------------------------------ transitions
     def _armed(self, t: float) -> None:
         meas = self.meas

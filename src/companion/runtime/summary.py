@@ -63,6 +63,12 @@ def build_summary(flight: Flight, code: int, reason: str) -> dict[str, Any]:
                      "start_t": scenario.t0, "land_t": seq.t_land if seq is not None else None},
         "statustext": [f"{'' if t is None else f'{t:.3f} s '}{text}" for t, _sev, text in tel.statustext],
         "vehicle_events": flight.vehicle_events,
+        "takeoff": {"spoolup_s": flight.spoolup.duration if flight.spoolup is not None else 0.0,
+                    "spoolup_from": flight.spoolup_from, "liftoff_t": flight.liftoff_t,
+                    "waited_s": (flight.takeoff.duration if flight.liftoff_t is None else
+                                 flight.liftoff_t - flight.takeoff.t0)
+                    if flight.takeoff is not None and flight.takeoff.t0 is not None else None},
+        "heading_resets": [{"t": t, "step": step} for t, step in tel.heading.resets],
         "identification": flight.identification,
         "observer": flight.observer_noise,
         "log": flight.log.status(),

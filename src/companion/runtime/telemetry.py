@@ -14,6 +14,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from companion.core.heading_reset import HeadingResets
+
 if TYPE_CHECKING:
     from companion.runtime.autopilots.base import AutopilotDialect
     from companion.runtime.link import MavLink
@@ -76,6 +78,8 @@ class Telemetry:
     # SYSTEM_TIME's UTC clock against ours: vehicle time_unix_usec − our time.time() at receipt, s
     # (None until a SYSTEM_TIME with the vehicle's UTC clock set arrives)
     unix_offset: float | None = None
+    # the estimator's heading resets (ODOMETRY's reset_counter against ATTITUDE's yaw), to be followed
+    heading: HeadingResets = field(default_factory=HeadingResets)
 
     @property
     def armed(self) -> bool:
@@ -134,6 +138,7 @@ class Telemetry:
                 self.attitude_new = True
                 self.attitude_samples += 1
                 self.attitude_arrivals.append((now, t))
+                self.heading.attitude(t, msg.yaw)
         elif kind == ALTITUDE_MESSAGES.get(self.altitude_source):
             if kind == "LOCAL_POSITION_NED":
                 z = float(msg.z)
@@ -147,6 +152,9 @@ class Telemetry:
             if math.isfinite(z) and (self.altitude is None or t > self.altitude.t):
                 self.altitude = Sample(t, (z,), now)
                 self.altitude_new = True
+        elif kind == "ODOMETRY":
+            self._time(msg.time_usec // 1000, now)
+            self.heading.odometry(msg.time_usec * 1e-6, int(msg.reset_counter))
         elif kind == "HEARTBEAT":
             self.base_mode = int(msg.base_mode)
             self.custom_mode = int(msg.custom_mode)

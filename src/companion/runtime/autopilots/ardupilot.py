@@ -38,6 +38,7 @@ class ArduPilot(AutopilotDialect):
     hold_mode = "LAND"
     land_mode = "LAND"
     hover_param = "MOT_THST_HOVER"
+    spoolup_param = "MOT_SPOOL_TIME"
     thrust_is_collective = False  # not without GUID_OPTIONS bit 3
 
     def mode_name(self, custom_mode: int) -> str:

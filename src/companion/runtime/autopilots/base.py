@@ -67,6 +67,11 @@ class AutopilotDialect(ABC):
     thrust_is_collective: ClassVar[bool] = True
     # both autopilots disarm by themselves after landing, and refuse a plain disarm in flight
     disarms_after_landing: ClassVar[bool] = True
+    # the parameter holding the autopilot's spool-up time (s) after arming, if it has one
+    spoolup_param: ClassVar[str | None] = None
+    # ODOMETRY (#331) rate (Hz) at which the companion watches its reset_counter for heading resets,
+    # None where the autopilot does not signal them there
+    heading_reset_rate_hz: ClassVar[float | None] = None
 
     # ------------------------------------------------------------------ modes
     @abstractmethod

@@ -59,6 +59,10 @@ class Px4(AutopilotDialect):
     hold_mode = "AUTO.LOITER"
     land_mode = "AUTO.LAND"
     hover_param = "MPC_THR_HOVER"
+    spoolup_param = "COM_SPOOLUP_TIME"
+    # EKF2's heading resets show in ODOMETRY's reset_counter; 50 Hz is what PX4 delivers when asked
+    # (a 250 Hz request is accepted but gives 125 Hz; DESIGN §5b)
+    heading_reset_rate_hz = 50.0
 
     def mode_name(self, custom_mode: int) -> str:
         return px4_mode_name(custom_mode)
