@@ -172,6 +172,9 @@ class StreamRates:
     altitude: float = _nonnegative()
     global_position_int: float = _nonnegative()
     heartbeat: float = _positive()
+    # ODOMETRY (#331), the estimate with its reset counter (PX4: 30 Hz); optional, so that files
+    # written before it stay valid; an autopilot that has no such stream (ArduPilot) ignores it
+    odometry: float = _nonnegative(0.0)
 
 
 @dataclass(frozen=True)
@@ -291,7 +294,7 @@ class StreamDelivery:
 
 
 #: autopilot.stream_rates' names of the streams SET_MESSAGE_INTERVAL sets (autopilot.denied_streams)
-StreamName = Literal["attitude", "local_position_ned", "altitude", "global_position_int"]
+StreamName = Literal["attitude", "local_position_ned", "altitude", "global_position_int", "odometry"]
 
 
 @dataclass(frozen=True)

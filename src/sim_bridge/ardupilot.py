@@ -210,6 +210,8 @@ class ArduCopterAutopilot(Autopilot):
     flight_sw_version = (4 << 24) | (6 << 16) | (0 << 8) | 255
     mode_names = MODE_NAMES
     acknowledges_set_mode = True
+    # ArduCopter reads ODOMETRY (visual odometry) but does not stream it: SET_MESSAGE_INTERVAL is DENIED
+    sends_odometry = False
 
     def __init__(self, config: AutopilotConfig, airframe: Airframe) -> None:
         if config.ardupilot is None:

@@ -281,6 +281,8 @@ class Autopilot(abc.ABC):
     mode_names: ClassVar[tuple[str, ...]]
     #: Whether SET_MODE (#11) is answered with a COMMAND_ACK for command 11 (ArduPilot does).
     acknowledges_set_mode: ClassVar[bool] = False
+    #: Whether the autopilot streams ODOMETRY (#331) with its estimate's reset counter (PX4 does).
+    sends_odometry: ClassVar[bool] = True
 
     def __init__(self, config: AutopilotConfig, airframe: Airframe) -> None:
         self.config = config

@@ -56,7 +56,7 @@ from companion.config import Ekf2Params
 
 from .physics import quaternion_from_matrix
 
-__all__ = ["Ekf2", "earth_field"]
+__all__ = ["RESET_COUNTER_START", "Ekf2", "earth_field"]
 
 # Error-state layout (slices into the 21-vector).
 _TH, _V, _P, _BG, _BA, _MI, _MB = (slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12), slice(12, 15),
@@ -77,6 +77,10 @@ ZERO_GYRO_INTERVAL = 0.2
 #: zero_velocity_update.cpp: observation variance (m/s)² once tilt-aligned, fused at 5 Hz.
 ZERO_VELOCITY_VARIANCE = 0.2 ** 2
 ZERO_VELOCITY_INTERVAL = 0.2
+#: vehicle_odometry's reset_counter at the start of a flight. PX4 sums EKF2's reset counts (quaternion,
+#: horizontal and vertical velocity and position) into it, and the alignments at boot leave it at 11 or
+#: 13 by the time a flight starts (DESIGN §5b's recordings); 13 here. A uint8: it wraps at 256.
+RESET_COUNTER_START = 13
 #: output_predictor.cpp correctOutputStates: att_gain = 0.5·dt/time_delay, the delay one filter step
 #: with the SIH airframe's zero sensor delays: half the attitude error is taken out at each update.
 OUTPUT_GAIN = 0.5
@@ -182,6 +186,9 @@ class Ekf2:
         Mode flags as EKF2's ``in_air``, ``mag_aligned_in_flight``, ``mag_3D``.
     resets : list of float
         Heading changes (rad) of the in-flight alignments so far.
+    reset_counter : int
+        vehicle_odometry's ``reset_counter`` (uint8): :data:`RESET_COUNTER_START`, plus one for each
+        reset of the estimate (here the in-flight heading alignments, the only ones it makes).
     """
 
     def __init__(self, params: Ekf2Params, imu_dt: float, attitude: np.ndarray, field: np.ndarray,
@@ -215,6 +222,7 @@ class Ekf2:
         self.aligned_in_flight = False
         self.mag_3d = False
         self.resets: list[float] = []
+        self.reset_counter = RESET_COUNTER_START
         self._mag_lpf: np.ndarray | None = None
         self._dang = [0.0, 0.0, 0.0]
         self._dvel = [0.0, 0.0, 0.0]
@@ -279,6 +287,7 @@ class Ekf2:
                 self.mag_I = self.field_wmm.copy()
                 self._reset_block(_MI, self.p.mag_noise ** 2)
             self.resets.append(self._reset_heading(self._mag_lpf))
+            self.reset_counter = (self.reset_counter + 1) % 256
             self.aligned_in_flight = True
             self.mag_3d = True
             return
@@ -298,6 +307,16 @@ class Ekf2:
             self._fuse_state(6 + i, float(position[i]) - self.pos[i], pos_var, gate=p.gps_p_gate)
         hgt_var = max(epv, 1.5 * p.gps_p_noise) ** 2
         self._fuse_state(8, float(position[2]) - self.pos[2], hgt_var, gate=p.gps_p_gate)
+
+    def variances(self) -> tuple[tuple[float, float, float], tuple[float, float, float],
+                                 tuple[float, float, float]]:
+        """The position (m²), velocity ((m/s)²) and orientation (rad²) variances, NED, as EKF2 publishes
+        them in vehicle_odometry (``position_variance``, ``velocity_variance``, ``orientation_variance``
+        = the diagonal of the earth-frame rotation error's covariance, getRotVarNed: the third is the
+        heading's)."""
+        d = np.diag(self.P)
+        return ((float(d[6]), float(d[7]), float(d[8])), (float(d[3]), float(d[4]), float(d[5])),
+                (float(d[0]), float(d[1]), float(d[2])))
 
     # ------------------------------------------------------------------ the filter
 

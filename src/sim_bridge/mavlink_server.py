@@ -47,6 +47,7 @@ from companion import mavlink_signing as signing
 from sim_bridge import autopilot as apmod
 from sim_bridge.clock import LockstepGate, RealTimePacer
 from sim_bridge.link import COMPONENT_ID, SYSTEM_ID, Link, LinkStreams
+from sim_bridge.physics import quaternion_from_euler
 from sim_bridge.simulator import (
     CMD_SET_MESSAGE_INTERVAL,
     MSG_ALTITUDE,
@@ -57,6 +58,7 @@ from sim_bridge.simulator import (
     MSG_HEARTBEAT,
     MSG_HOME_POSITION,
     MSG_LOCAL_POSITION_NED,
+    MSG_ODOMETRY,
     MSG_SYS_STATUS,
     STREAMS,
     Simulator,
@@ -89,6 +91,41 @@ _SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSO
 #: Messages whose sources ``autopilot.command_sources`` restricts.
 _COMMAND_TYPES = frozenset({"COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_SET", "PARAM_REQUEST_READ",
                             "PARAM_REQUEST_LIST"})
+
+#: ODOMETRY's covariances: the upper right triangle of a 6×6 matrix, row by row; the diagonal's indices.
+_COVARIANCE_DIAGONAL = (0, 6, 11, 15, 18, 20)
+
+
+def _covariance(first: Sequence[float], second: Sequence[float]) -> list[float]:
+    """ODOMETRY's 21 covariance entries as PX4 fills them (mavlink ODOMETRY.hpp): NaN, then the six
+    variances (``first`` for x, y, z; ``second`` for the three rotations or rotation rates) on the
+    diagonal; NaN in the first entry says "unknown" (MAVLink) where the estimator publishes none."""
+    out = [math.nan] * 21
+    for i, v in zip(_COVARIANCE_DIAGONAL, (*first, *second), strict=True):
+        out[i] = v
+    return out
+
+
+def _odometry_message(o: Any, boot: float) -> Any:
+    """ODOMETRY (#331) as PX4 v1.16 sends EKF2's vehicle_odometry: pose in MAV_FRAME_LOCAL_NED, velocity
+    in MAV_FRAME_LOCAL_NED (EKF2 publishes it NED), body rates FRD, the attitude as a quaternion (body
+    to NED), position and orientation variances on the pose covariance's diagonal (index 20 the
+    heading's), velocity variances on the velocity covariance's, angular-rate variances unknown (NaN),
+    ``reset_counter``, estimator type AUTOPILOT, quality 0 (EKF2 leaves it unset)."""
+    a, pos, st = o.attitude, o.position, o.status
+    q = quaternion_from_euler(a.roll, a.pitch, a.yaw)
+    nan3 = (math.nan, math.nan, math.nan)
+    if st is None:
+        pose, vel, counter = [math.nan] * 21, [math.nan] * 21, 0
+    else:
+        pose = _covariance(st.position_variance, st.orientation_variance)
+        vel = _covariance(st.velocity_variance, nan3)
+        counter = st.reset_counter
+    return mavlink.MAVLink_odometry_message(
+        round((o.t - boot) * 1e6), mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_NED,
+        pos.x, pos.y, pos.z, q, pos.vx, pos.vy, pos.vz, a.p, a.q, a.r, pose, vel, counter,
+        mavlink.MAV_ESTIMATOR_TYPE_AUTOPILOT, 0)
+
 
 @dataclass
 class ServerCounters:
@@ -321,12 +358,13 @@ class MavlinkServer:
                     pms * 1000, HOME_ALT_M + h, HOME_ALT_M + h, h, h, h, h)
             if MSG_GLOBAL_POSITION_INT in have:
                 position[MSG_GLOBAL_POSITION_INT] = self._global_position(pms, pos, a)
+        odometry = [_odometry_message(o, boot) for o in tick.odometry if this_boot(o) is not None]
         tail = [mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, tick.landed_state),
                 mavlink.MAVLink_system_time_message(int(self._boot_unix * 1e6) + ms * 1000, ms)]
         due = {MSG_LOCAL_POSITION_NED: tick.send_local_position, MSG_ALTITUDE: tick.send_altitude,
                MSG_GLOBAL_POSITION_INT: tick.send_global_position}
         control = (earlier + ([att] if att is not None else []) + [m for mid, m in position.items() if due[mid]]
-                   + tail)
+                   + odometry + tail)
         t, tol = tick.t, 0.25 * self.sim.physics_dt
         bundles = []
         for lk in self.links:
@@ -342,6 +380,9 @@ class MavlinkServer:
                 if st.ready(mid, t, tol):
                     st.consume(mid, t, tol)
                     own.append(m)
+            if odometry and st.ready(MSG_ODOMETRY, t, tol):
+                st.consume(MSG_ODOMETRY, t, tol)
+                own.append(odometry[-1])
             bundles.append(own + tail if own else [])
         return bundles
 
@@ -732,7 +773,7 @@ class MavlinkServer:
             else:
                 return apmod.MAV_RESULT_DENIED
             return apmod.MAV_RESULT_ACCEPTED
-        if mid not in STREAMS:
+        if mid not in STREAMS or not self.sim.has_stream(mid):
             return apmod.MAV_RESULT_DENIED
         if mid == MSG_ATTITUDE and interval_us > 0 and not self.sim.valid_control_interval(interval_us):
             return apmod.MAV_RESULT_DENIED

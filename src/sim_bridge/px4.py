@@ -89,6 +89,10 @@ class Mode(enum.Enum):
 MODE_NAMES: tuple[str, ...] = tuple(m.label for m in Mode)
 
 
+#: COM_SPOOLUP_TIME, PX4's default (s).
+PX4_SPOOLUP_TIME = 1.0
+
+
 class Px4Autopilot(Autopilot):
     """PX4 v1.14+ as seen from an offboard companion (see the module docstring)."""
 
@@ -111,6 +115,9 @@ class Px4Autopilot(Autopilot):
             Param("COM_DISARM_LAND", PARAM_REAL32, c.land_disarm_delay, minimum=0.0, maximum=20.0),
             Param("MPC_LAND_SPEED", PARAM_REAL32, c.land_speed, read_only=True),
             Param("SIM_MOTOR_SP", PARAM_INT32, 1.0, read_only=True),
+            # the spool-up after arming a companion waits for (PX4's default; this vehicle does not ramp
+            # the motors itself: it flies the setpoints from arming)
+            Param("COM_SPOOLUP_TIME", PARAM_REAL32, PX4_SPOOLUP_TIME, read_only=True),
         ]
 
     @property

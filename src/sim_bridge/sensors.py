@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +43,8 @@ from .filters import AlphaFilter, LowPass2p
 from .nav_sensors import NavSensorSim, VehicleMagnetometer
 from .physics import QuadrotorPhysics, euler_from_quaternion
 
-__all__ = ["AngularVelocityFilter", "AttitudeSample", "PositionSample", "SensorSuite"]
+__all__ = ["AngularVelocityFilter", "AttitudeSample", "EstimatorStatus", "OdometrySample", "PositionSample",
+           "SensorSuite"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -94,6 +96,46 @@ class PositionSample:
     altitude: float
 
 
+@dataclass(frozen=True, slots=True)
+class EstimatorStatus:
+    """What an estimator publishes beside its estimate (PX4 EKF2's vehicle_odometry).
+
+    Attributes
+    ----------
+    reset_counter : int
+        The estimate's reset counter (uint8): it changes in the sample whose estimate shows the reset.
+    position_variance, velocity_variance, orientation_variance : tuple of 3 float
+        NED variances, m², (m/s)², rad² (the third of the orientation's is the heading's).
+    """
+
+    reset_counter: int
+    position_variance: tuple[float, float, float]
+    velocity_variance: tuple[float, float, float]
+    orientation_variance: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class OdometrySample:
+    """One ODOMETRY measurement: the estimate's attitude, position and velocity, with its status.
+
+    Attributes
+    ----------
+    t : float
+        Simulation time of the sample, s.
+    attitude : AttitudeSample
+        The attitude (as ATTITUDE carries it: the same estimate and noise model) and body rates.
+    position : PositionSample
+        Position and velocity, NED (as LOCAL_POSITION_NED carries them).
+    status : EstimatorStatus or None
+        Reset counter and variances; None without an estimator (nothing is reset, nothing known).
+    """
+
+    t: float
+    attitude: AttitudeSample
+    position: PositionSample
+    status: EstimatorStatus | None
+
+
 def _wrap(a: float) -> float:
     """Angle wrapped to (−π, π]."""
     a = math.fmod(a + math.pi, 2.0 * math.pi)
@@ -102,8 +144,9 @@ def _wrap(a: float) -> float:
     return a - math.pi
 
 
-# Entries of the delay line: (x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r).
-_State = tuple[float, float, float, float, float, float, float, float, float, float, float, float, float]
+# Entries of the delay line: (x, y, z, vx, vy, vz, qw, qx, qy, qz, p, q, r), and with an estimator its
+# EstimatorStatus as a 14th entry.
+_State = tuple[Any, ...]
 
 
 def _matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
@@ -236,6 +279,8 @@ class SensorSuite:
         self.pos_delay = round(s.altitude.latency / dt)
         # the first three streams are those of the sensors without an estimator (unchanged by it)
         att_ss, pos_ss, gyro_ss, *nav_ss = np.random.SeedSequence(int(seed)).spawn(7)
+        # ODOMETRY's own draws (a stream of their own: the others' sequences stay as they were)
+        self._odo_rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence(int(seed)).spawn(8)[7]))
         self._att_rng = np.random.Generator(np.random.PCG64(att_ss))
         self._pos_rng = np.random.Generator(np.random.PCG64(pos_ss))
         self.att_bias = s.attitude.bias.as_tuple()
@@ -249,6 +294,7 @@ class SensorSuite:
         self.estimator: Ekf2 | None = None
         self._nav: NavSensorSim | None = None
         self._q_est: tuple[float, float, float, float] | None = None
+        self._status: EstimatorStatus | None = None
         if config.sim.estimator is not None and self.gyro is not None:
             self._start_estimator(config, nav_ss)
         self._line: deque[_State] | None = None
@@ -268,7 +314,7 @@ class SensorSuite:
             return st
         w = g.rates
         if self._q_est is not None:
-            return (*st[:6], *self._q_est, w[0], w[1], w[2])
+            return (*st[:6], *self._q_est, w[0], w[1], w[2], self._status)
         e = g.estimate_error
         if e[0] == 0.0 and e[1] == 0.0 and e[2] == 0.0:
             return (*st[:10], w[0], w[1], w[2])
@@ -331,6 +377,7 @@ class SensorSuite:
         b = est.gyro_bias
         g.bias_correction = (float(b[0]), float(b[1]), float(b[2]))
         self._q_est = est.output
+        self._status = EstimatorStatus(est.reset_counter, *est.variances())
 
     def _estimate(self, flying: bool) -> None:
         """Feed the IMU sample just taken (and what else is due) to the estimator."""
@@ -403,6 +450,23 @@ class SensorSuite:
             st[11] + gb[1] + sg * n[4],
             st[12] + gb[2] + sg * n[5],
         )
+
+    def odometry(self, age: int = 0) -> OdometrySample | None:
+        """An ODOMETRY sample ``age`` physics steps ago, or None if it is dropped.
+
+        Its attitude and position are drawn as ATTITUDE's and LOCAL_POSITION_NED's are (the same
+        estimate, latency, noise and dropout), from a generator of its own; the reset counter and the
+        variances are the estimator's at the attitude's time (so the counter changes in the sample
+        whose quaternion shows the reset).
+        """
+        rng = self._odo_rng
+        att = self.attitude(age, rng=rng)
+        pos = self.position(age, rng=rng)
+        if att is None or pos is None:
+            return None
+        st = self._delayed(self.att_delay + age)
+        status = st[13] if len(st) > 13 else None
+        return OdometrySample(att.t, att, pos, status)
 
     def position(self, age: int = 0, rng: np.random.Generator | None = None) -> PositionSample | None:
         """A position/altitude sample, or None if it is dropped (``age`` and ``rng`` as for :meth:`attitude`)."""

@@ -48,6 +48,7 @@ MSG_ATTITUDE = 30
 MSG_LOCAL_POSITION_NED = 32
 MSG_GLOBAL_POSITION_INT = 33
 MSG_ALTITUDE = 141
+MSG_ODOMETRY = 331
 MSG_AUTOPILOT_VERSION = 148
 MSG_HOME_POSITION = 242
 MSG_EXTENDED_SYS_STATE = 245
@@ -73,6 +74,7 @@ STREAMS: dict[int, str] = {
     MSG_LOCAL_POSITION_NED: "local_position_ned",
     MSG_ALTITUDE: "altitude",
     MSG_GLOBAL_POSITION_INT: "global_position_int",
+    MSG_ODOMETRY: "odometry",
 }
 #: The estimate each stream carries (for an autopilot that publishes them on a grid).
 STREAM_TOPICS: dict[int, str] = {
@@ -80,6 +82,8 @@ STREAM_TOPICS: dict[int, str] = {
     MSG_LOCAL_POSITION_NED: "position",
     MSG_ALTITUDE: "position",
     MSG_GLOBAL_POSITION_INT: "position",
+    # EKF2 publishes vehicle_odometry with vehicle_local_position, at each filter update
+    MSG_ODOMETRY: "position",
 }
 
 #: Messages MAV_CMD_REQUEST_MESSAGE can ask for (sent once, on the wall clock). SYSTEM_TIME is not
@@ -116,6 +120,9 @@ class Tick:
     earlier_attitudes : list
         Attitude samples the autopilot sent earlier in this period than ``attitude`` (oldest first;
         only with ``autopilot.stream_delivery``, when a period spans more than one send).
+    odometry : list
+        The ODOMETRY samples due this period (:class:`sim_bridge.sensors.OdometrySample`, oldest
+        first; empty when none is due, dropped, or the autopilot sends none).
     landed_state : int
         MAV_LANDED_STATE for EXTENDED_SYS_STATE.
     truth : dict
@@ -132,6 +139,7 @@ class Tick:
     landed_state: int
     truth: dict[str, Any] = field(default_factory=dict)
     earlier_attitudes: list[Any] = field(default_factory=list)
+    odometry: list[Any] = field(default_factory=list)
 
 
 class _Stream:
@@ -210,7 +218,8 @@ class Simulator:
         self.boots = 0
         self.streams: dict[int, _Stream] = {}
         for msg_id, name in STREAMS.items():
-            self.streams[msg_id] = _Stream(_rate_to_interval(getattr(ap.stream_rates, name)))
+            self.streams[msg_id] = _Stream(_rate_to_interval(getattr(ap.stream_rates, name))
+                                           if self.has_stream(msg_id) else None)
         att_rate = ap.stream_rates.attitude
         steps = self._period_steps(1e6 / att_rate if att_rate > 0 else -1.0)
         if steps is None:
@@ -268,6 +277,10 @@ class Simulator:
         """HEARTBEAT base_mode."""
         return self.autopilot.base_mode(self.lockstep)
 
+    def has_stream(self, msg_id: int) -> bool:
+        """Whether the autopilot has stream ``msg_id`` at all (ArduPilot sends no ODOMETRY)."""
+        return msg_id != MSG_ODOMETRY or self.autopilot.sends_odometry
+
     def _keep_history(self) -> None:
         """Let the sensors keep as much history as a grid-published sample can be old."""
         sched = self.scheduler
@@ -309,16 +322,18 @@ class Simulator:
         row["mode"] = self.autopilot.mode_name
         earlier: list[Any] = []
         if self.scheduler is not None:
-            attitude, earlier, position, send_lp, send_alt, send_gp = self._scheduled_samples()
+            attitude, earlier, position, send_lp, send_alt, send_gp, odometry = self._scheduled_samples()
         else:
             attitude = v.sample_attitude()
             send_lp = self.streams[MSG_LOCAL_POSITION_NED].due(t, tol)
             send_alt = self.streams[MSG_ALTITUDE].due(t, tol)
             send_gp = self.streams[MSG_GLOBAL_POSITION_INT].due(t, tol)
             position = v.sample_position() if (send_lp or send_alt or send_gp) else None
+            odometry = [v.sample_odometry()] if self.streams[MSG_ODOMETRY].due(t, tol) else []
         return Tick(t=t, time_boot_ms=self.time_boot_ms, attitude=attitude, position=position,
                     send_local_position=send_lp, send_altitude=send_alt, send_global_position=send_gp,
-                    landed_state=self.autopilot.landed_state(self.landed), truth=row, earlier_attitudes=earlier)
+                    landed_state=self.autopilot.landed_state(self.landed), truth=row, earlier_attitudes=earlier,
+                    odometry=[o for o in odometry if o is not None])
 
     def standing_tick(self, tick: Tick) -> Tick:
         """``tick`` as resent while time stands still, disarmed, with no answer for the lockstep fallback
@@ -344,11 +359,12 @@ class Simulator:
             send_local_position=MSG_LOCAL_POSITION_NED in on, send_altitude=MSG_ALTITUDE in on,
             send_global_position=MSG_GLOBAL_POSITION_INT in on)
 
-    def _scheduled_samples(self) -> tuple[Any, list[Any], Any, bool, bool, bool]:
+    def _scheduled_samples(self) -> tuple[Any, list[Any], Any, bool, bool, bool, list[Any]]:
         """The period's samples as the stream scheduler sends them.
 
         Returns (attitude, earlier attitudes, position, send LOCAL_POSITION_NED, ALTITUDE,
-        GLOBAL_POSITION_INT). A sample is the one published at the grid instant it was sent for.
+        GLOBAL_POSITION_INT, odometry samples). A sample is the one published at the grid instant it
+        was sent for.
         """
         assert self.scheduler is not None
         v = self.vehicle
@@ -359,8 +375,9 @@ class Simulator:
         earlier = [a for a in attitudes if a is not None]
         pos_ids = [mid for mid in (MSG_LOCAL_POSITION_NED, MSG_ALTITUDE, MSG_GLOBAL_POSITION_INT) if mid in sent]
         position = v.sample_position(now - max(sent[mid][-1] for mid in pos_ids)) if pos_ids else None
+        odometry = [v.sample_odometry(now - pub) for pub in sent.get(MSG_ODOMETRY, ())]
         return (attitude, earlier, position, MSG_LOCAL_POSITION_NED in sent, MSG_ALTITUDE in sent,
-                MSG_GLOBAL_POSITION_INT in sent)
+                MSG_GLOBAL_POSITION_INT in sent, odometry)
 
     def advance_period(self) -> None:
         """Advance the physics one control period, running failsafe checks on time.
@@ -499,7 +516,7 @@ class Simulator:
             else:
                 return MAV_RESULT_DENIED
             return MAV_RESULT_ACCEPTED
-        if mid not in STREAMS or STREAMS[mid] in self.config.autopilot.denied_streams:
+        if mid not in STREAMS or STREAMS[mid] in self.config.autopilot.denied_streams or not self.has_stream(mid):
             return MAV_RESULT_DENIED
         default = _rate_to_interval(getattr(rates, STREAMS[mid]))
         if interval_us == 0:

@@ -22,9 +22,9 @@ from companion.config import Config
 from .autopilot import ThrustLaw
 from .flight_control import FlightController
 from .physics import PhysicsTermination, QuadrotorPhysics, euler_rates
-from .sensors import AttitudeSample, PositionSample, SensorSuite
+from .sensors import AttitudeSample, OdometrySample, PositionSample, SensorSuite
 
-__all__ = ["AttitudeSample", "PhysicsTermination", "PositionSample", "SimulatedVehicle"]
+__all__ = ["AttitudeSample", "OdometrySample", "PhysicsTermination", "PositionSample", "SimulatedVehicle"]
 
 
 class SimulatedVehicle:
@@ -202,6 +202,11 @@ class SimulatedVehicle:
     def sample_position(self, age: int = 0) -> PositionSample | None:
         """A position/altitude sample (NED, altitude up) ``age`` steps ago; None when it is dropped."""
         return self.sensors.position(age)
+
+    def sample_odometry(self, age: int = 0) -> OdometrySample | None:
+        """An ODOMETRY sample (the estimate, its reset counter and variances) ``age`` steps ago; None
+        when it is dropped."""
+        return self.sensors.odometry(age)
 
     def reset_state(self, *, altitude: float = 0.0, roll: float = 0.0, pitch: float = 0.0,
                     yaw: float = 0.0, velocity: Sequence[float] = (0.0, 0.0, 0.0),

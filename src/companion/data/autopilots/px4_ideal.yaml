@@ -11,6 +11,7 @@ autopilot:
     altitude: 10.0
     global_position_int: 50.0
     heartbeat: 1.0
+    odometry: 30.0               # ODOMETRY, the attitude estimate; no estimator here: reset_counter stays 0, covariances NaN
   offboard_loss_timeout: 1.0     # s, PX4 COM_OF_LOSS_T
   offboard_loss_action: hold     # what the failsafe switches to: hold (AUTO.LOITER) or land
   motor_setpoint_timeout: 0.05   # s: motor commands are never held open-loop for longer
