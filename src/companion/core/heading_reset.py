@@ -9,18 +9,20 @@ the observer's yaw state (:meth:`companion.core.controller.AttitudeController.sh
 
 ODOMETRY (#331) signals a reset: its ``reset_counter`` (uint8, a sum of heading, velocity and position
 resets, start value arbitrary) changes in the message whose quaternion shows the step. A *change* is
-watched, never a value. The step taken is ATTITUDE's, of the same update: the last ATTITUDE sample
-before the ODOMETRY's time and the first at or after it. That is the very step the controller's
-measurement carries (shifting by anything else would leave the difference to be flown out), from
-the stream the companion samples at its loop rate (4 ms apart at 250 Hz, where the vehicle's own
-turn adds < 0.05° at 10 °/s; consecutive ODOMETRY messages are 20 ms apart at 50 Hz). A counter
-change that is a velocity or position reset shows no heading step, and the shift is then the noise of
-two samples. Messages may come in either order: an ATTITUDE already taken in when the ODOMETRY
-arrives is looked up in the last few samples kept.
+watched, never a value. ODOMETRY comes slower than ATTITUDE (50 Hz asked against 250 Hz), so the reset
+happened after the previous ODOMETRY and at the latest in the ATTITUDE of this one's update (up to
+4 ms after the ODOMETRY's time, DESIGN §5b). The step taken is ATTITUDE's: the largest change between
+consecutive ATTITUDE samples over that span. That is the very step the controller's measurement
+carries (shifting by anything else would leave the difference to be flown out), between samples 4 ms
+apart at 250 Hz, where the vehicle's own turn adds < 0.05° at 10 °/s; ODOMETRY's own quaternion step
+spans 20 ms or more and carries the turn. A counter change that is a velocity or position reset shows
+no heading step: the shift is then the largest sample-to-sample change of the angle's noise. Messages
+may come in either order: the ATTITUDE samples are kept for a few periods.
 """
 
 from __future__ import annotations
 
+import math
 from collections import deque
 
 from companion.core.angles import wrap_pi
@@ -28,7 +30,7 @@ from companion.core.angles import wrap_pi
 __all__ = ["HeadingResets"]
 
 # ATTITUDE.time_boot_ms is truncated to the ms, ODOMETRY.time_usec is not: a sample up to 1 ms
-# before the ODOMETRY's time may be of the same update
+# before a time may be at it
 _MS = 1e-3
 
 
@@ -41,20 +43,22 @@ class HeadingResets:
     Parameters
     ----------
     history : int
-        ATTITUDE samples kept for an ODOMETRY that arrives after the step's sample.
+        ATTITUDE samples kept (at 250 Hz, 32 cover ODOMETRY's 30 Hz default with room to spare).
 
     Attributes
     ----------
     resets : list of (float, float)
-        (vehicle time s, step rad) of each reset followed.
+        (vehicle time s of the ATTITUDE sample that showed it, step rad) of each reset followed.
     counter : int or None
         The last ``reset_counter`` seen.
     """
 
-    def __init__(self, history: int = 16) -> None:
+    def __init__(self, history: int = 32) -> None:
         self._att: deque[tuple[float, float]] = deque(maxlen=history)
         self.counter: int | None = None
-        self._waiting: float | None = None   # time of a reset whose step's sample has not come yet
+        self._odo_t: float | None = None      # time of the last ODOMETRY
+        # (after, until): a reset after ``after`` s, shown at the latest by the first ATTITUDE at ``until``
+        self._waiting: tuple[float, float] | None = None
         self._pending = 0.0
         self.resets: list[tuple[float, float]] = []
 
@@ -62,27 +66,37 @@ class HeadingResets:
         """An ODOMETRY at vehicle time ``t`` (s) with its ``reset_counter``."""
         changed = self.counter is not None and reset_counter != self.counter
         self.counter = reset_counter
-        if not changed:
-            return
-        before = [s for s in self._att if s[0] < t - _MS]
-        after = [s for s in self._att if s[0] >= t - _MS]
-        if before and after:
-            self._follow(after[0][0], wrap_pi(after[0][1] - before[-1][1]))
-        elif before:
-            self._waiting = t
-        # else: no sample before the reset is known (none yet, or a gap longer than the history):
-        # there is no step to take
+        after = self._odo_t if self._odo_t is not None else -math.inf
+        self._odo_t = t
+        if changed:
+            self._waiting = (after, t)
+            self._resolve()
 
     def attitude(self, t: float, yaw: float) -> None:
         """An ATTITUDE at vehicle time ``t`` (s) with its ``yaw`` (rad)."""
-        if self._waiting is not None and t >= self._waiting - _MS and self._att:
-            self._follow(t, wrap_pi(yaw - self._att[-1][1]))
-            self._waiting = None
         self._att.append((t, yaw))
+        if self._waiting is not None:
+            self._resolve()
 
-    def _follow(self, t: float, step: float) -> None:
-        self._pending += step
-        self.resets.append((t, step))
+    def _resolve(self) -> None:
+        """Take the waiting reset's step once the ATTITUDE of the ODOMETRY's update has come."""
+        assert self._waiting is not None
+        after, until = self._waiting
+        samples = list(self._att)
+        last = next((k for k, (ts, _) in enumerate(samples) if ts >= until - _MS), None)
+        if last is None:
+            return
+        best: tuple[float, float] | None = None
+        for k in range(max(last, 1), 0, -1):
+            if samples[k][0] <= after - _MS:
+                break
+            step = wrap_pi(samples[k][1] - samples[k - 1][1])
+            if best is None or abs(step) > abs(best[1]):
+                best = (samples[k][0], step)
+        self._waiting = None
+        if best is not None:   # else no sample before the reset is known: no step to take
+            self._pending += best[1]
+            self.resets.append(best)
 
     def take(self) -> float:
         """The heading step (rad) accumulated since the last call, to be followed now; 0 without a reset."""
