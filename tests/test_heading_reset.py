@@ -162,3 +162,43 @@ def test_following_the_reset_moves_the_yaw_reference_by_the_step_and_the_setpoin
     assert np.sign(flown_out[across, 1][np.argmax(np.abs(flown_out[across, 1]))]) == -np.sign(step)
     # followed, the yaw-rate setpoint across the reset stays what it was in the hover before
     assert np.max(np.abs(followed[across, 1])) <= base
+
+
+@pytest.mark.parametrize("late", [1, 3, 5])
+def test_a_reset_known_late_leaves_the_estimate_as_if_it_had_been_followed_at_once(late):
+    """ODOMETRY comes every 20 ms: the stepped ATTITUDE may have been taken ``late`` steps before the
+    reset is known. The same setpoints sent (overridden) in both, the late shift gives the on-time
+    estimate (the observer's yaw channel is linear), where a plain shift would leave what it absorbed."""
+    cfg = load_config(None)
+    c = dataclasses.replace(cfg.controller, output="rates")
+    on_time, known_late, plain = (AttitudeController(cfg.vehicle, c) for _ in range(3))
+    step = math.radians(0.9)
+    rng = np.random.default_rng(5)
+    yaw = 0.2
+    for k in range(300):
+        fresh = k % 5 != 3                      # a PX4-like 17 % of steps without a sample
+        if k == 200:
+            yaw += step                         # the reset, in this step's sample
+            on_time.shift_heading(step)
+        if k == 200 + late:
+            known_late.shift_heading(step, late)
+            plain.shift_heading(step)
+        y = yaw + rng.normal(0.0, 0.001)
+        for ctrl in (on_time, known_late, plain):
+            ctrl.step(Measurement((0.0, 0.0, y) if fresh else None, -2.0), [0.0, 0.0, 0.2, -2.0], DT, active=True,
+                      rate_override=(0.0, 0.0, 0.0))
+        if k >= 200 + late:
+            assert known_late.observer.x[4:6] == pytest.approx(on_time.observer.x[4:6], abs=1e-12)
+            assert known_late.observer.sigma[2] == pytest.approx(on_time.observer.sigma[2], abs=1e-12)
+    assert abs(plain.observer.x[4] - on_time.observer.x[4]) < 1e-6   # converged by now, but ...
+    plain2, late2 = (AttitudeController(cfg.vehicle, c) for _ in range(2))
+    for ctrl in (plain2, late2):
+        for k in range(200 + late):
+            y = 0.2 + (step if k >= 200 else 0.0)
+            ctrl.step(Measurement((0.0, 0.0, y), -2.0), [0.0, 0.0, 0.2, -2.0], DT, active=True,
+                      rate_override=(0.0, 0.0, 0.0))
+    plain2.shift_heading(step)
+    late2.shift_heading(step, late)
+    # ... at the moment it is known, the plain shift overshoots the new yaw by what was absorbed
+    assert abs(late2.observer.x[4] - (0.2 + step)) < 0.05 * step
+    assert plain2.observer.x[4] - (0.2 + step) > 0.2 * step

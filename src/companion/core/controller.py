@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -38,6 +39,9 @@ from companion.core.observer import (
 )
 from companion.core.output_stage import ControlOutput, OutputStage, StageOutputs
 from companion.core.rate_output import RateOutput
+
+#: observer steps kept for a heading reset known late (0.256 s at 250 Hz; ODOMETRY comes every 20 ms)
+YAW_HISTORY = 64
 
 
 @dataclass(frozen=True)
@@ -172,17 +176,49 @@ class AttitudeController(StageOutputs):
                 inputs[ch] = (u, u)
         self._inputs = inputs
 
-    def shift_heading(self, step: float) -> None:
+    def shift_heading(self, step: float, steps_ago: int = 0) -> None:
         """Follow an estimator's heading reset: the yaw estimate (and the integral action's yaw
         reference) moved by ``step`` (rad), as the measurement moves, so that the step is read neither
         as a yaw rate nor as a yaw error (:mod:`companion.core.heading_reset`).
 
+        ``steps_ago``: the reset is known late, the stepped measurement having been taken in that many
+        steps already (ODOMETRY, which signals it, comes at 50 Hz against ATTITUDE's 250 Hz). The
+        per-channel observer is linear, so the estimate it would have had, had it been shifted before
+        the first of those steps, is the one it has plus ``step`` times the yaw channel's homogeneous
+        response to a unit position over those steps (its corrections having absorbed part of the
+        step meanwhile, as a spurious yaw rate); the setpoints sent meanwhile stay in the rate-loop
+        model, for the vehicle flies them. The paper's HGO is shifted as if the reset were known at once.
+
         The caller moves its yaw command by the same step. The rate-loop model's history is in body
         rates and holds no heading.
         """
-        self.observer.x[4] += step
+        obs = self.observer
+        if isinstance(obs, ChannelObserver) and steps_ago > 0:
+            d = self._yaw_step_response(steps_ago)
+            obs.x[4] += step * d[0]
+            obs.x[5] += step * d[1]
+            if len(d) == 3:
+                obs.sigma[2] += step * d[2]
+        else:
+            obs.x[4] += step
         if self.integral is not None and self.integral.started:
             self.integral.ref[4] += step
+
+    def _yaw_step_response(self, steps: int) -> list[float]:
+        """The yaw channel's state after the last ``steps`` observer steps from the unit state
+        [1, 0(, 0)], inputs and samples 0: each step corrected or predicted as it was."""
+        obs = self.observer
+        assert isinstance(obs, ChannelObserver)
+        n = obs.channels[2].F.shape[0]
+        d = [1.0] + [0.0] * (n - 1)
+        history = list(self._yaw_steps)[-steps:] if steps <= len(self._yaw_steps) else None
+        if history is None and self._yaw_held:
+            return [0.0] * n     # held at a measurement (with the step) since: nothing left to shift
+        for dt, fresh in history if history is not None else list(self._yaw_steps):
+            corrected, predicted = obs._coefficients(dt)[2]
+            rows = corrected if fresh else predicted
+            d = [sum(r[j] * d[j] for j in range(n)) for r in rows]
+        return d
 
     def reset(self) -> None:
         """Forget the estimate and the last applied input."""
@@ -195,6 +231,10 @@ class AttitudeController(StageOutputs):
         self._inputs = [(0.0, 0.0)] * 4  # per-channel observer inputs (ChannelObserver)
         self._latest_yaw: float | None = None
         self._latest_z: float | None = None
+        # the yaw channel's last observer steps, (dt s, fresh sample), for a heading reset known late;
+        # _yaw_held: the history began at a hold on a yaw sample
+        self._yaw_steps: deque[tuple[float, bool]] = deque(maxlen=YAW_HISTORY)
+        self._yaw_held = False
 
     def _neutral(self, dt: float) -> ControlOutput:
         return self.stage.neutral(dt, self.observer.x)
@@ -248,12 +288,19 @@ class AttitudeController(StageOutputs):
         obs = self.observer
         if not active:
             obs.hold(y)
+            if att is not None:
+                self._yaw_steps.clear()
+                self._yaw_held = True
             self._phi0 = [0.0, 0.0, 0.0, 0.0]
             self._inputs = [(0.0, 0.0)] * 4
             self.rate_output.reset()  # on the ground the rate loop holds nothing we sent
             if self.integral is not None:
                 self.integral.reset()
             return self._neutral(dt)
+        if obs.initialized[2]:
+            if len(self._yaw_steps) == YAW_HISTORY:
+                self._yaw_held = False   # the hold has left the history
+            self._yaw_steps.append((dt, att is not None))
         if isinstance(obs, ChannelObserver):
             obs.step(y, self._inputs, dt)
         else:

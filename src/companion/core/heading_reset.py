@@ -60,6 +60,7 @@ class HeadingResets:
         # (after, until): a reset after ``after`` s, shown at the latest by the first ATTITUDE at ``until``
         self._waiting: tuple[float, float] | None = None
         self._pending = 0.0
+        self._pending_t: float | None = None
         self.resets: list[tuple[float, float]] = []
 
     def odometry(self, t: float, reset_counter: int) -> None:
@@ -96,9 +97,17 @@ class HeadingResets:
         self._waiting = None
         if best is not None:   # else no sample before the reset is known: no step to take
             self._pending += best[1]
+            if self._pending_t is None:
+                self._pending_t = best[0]
             self.resets.append(best)
 
     def take(self) -> float:
         """The heading step (rad) accumulated since the last call, to be followed now; 0 without a reset."""
+        return self.take_timed()[0]
+
+    def take_timed(self) -> tuple[float, float | None]:
+        """(:meth:`take`'s step rad, vehicle time s of the first ATTITUDE sample that showed it, or None
+        without a reset): from that time on the measurement already carries the step."""
         step, self._pending = self._pending, 0.0
-        return step
+        since, self._pending_t = self._pending_t, None
+        return step, since

@@ -21,6 +21,7 @@ import dataclasses
 import math
 import signal
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,7 @@ import numpy as np
 
 from companion.config import Config
 from companion.core.angles import wrap_pi
+from companion.core.controller import YAW_HISTORY
 from companion.core.laws import ControlLaw, build_runtime_law, prepare_law
 from companion.core.observer_noise import fitted_to_noise
 from companion.core.reference import ReferenceModel
@@ -150,6 +152,8 @@ class Flight:
         self.liftoff_t: float | None = None     # loop time the liftoff was seen
         #: the heading resets followed (:mod:`companion.core.heading_reset`): their sum (rad), logged
         self.heading_shift = 0.0
+        # the ATTITUDE sample time (vehicle s) each recent control step took, None without one
+        self._att_taken: deque[float | None] = deque(maxlen=YAW_HISTORY)
         phases: list[FlightPhase] = [*([self.spoolup] if self.spoolup is not None else []),
                                      *([self.takeoff] if self.takeoff is not None else []), *(before_scenario or [])]
         #: the in-flight identification of the rate loop (issue 7), when one is flown before the scenario
@@ -558,9 +562,13 @@ class Flight:
         assert seq is not None
         meas = self.meas
         measurement, att_fresh, z_fresh = meas.take(self.tel, t, now, self.stats)
-        step = self.tel.heading.take()
+        step, since = self.tel.heading.take_timed()
         if step != 0.0:
-            self._follow_heading_reset(t, step)
+            # control steps that have already taken a measurement with the step in it
+            taken = [k for k, ts in enumerate(self._att_taken) if ts is not None and since is not None
+                     and ts >= since - 1e-3]
+            self._follow_heading_reset(t, step, len(self._att_taken) - taken[0] if taken else 0)
+        self._att_taken.append(self.tel.attitude.t if att_fresh and self.tel.attitude is not None else None)
         if att_fresh and self.ground_angles is not None and seq.state == PREFLIGHT and meas.last_att is not None:
             self.ground_angles[0].append(meas.last_att[0])
             self.ground_angles[1].append(meas.last_att[1])
@@ -653,19 +661,21 @@ class Flight:
                          (att_fresh, z_fresh, *out.saturated, send.kind != "none", self.tel.landed))
         return send
 
-    def _follow_heading_reset(self, t: float, step: float) -> None:
+    def _follow_heading_reset(self, t: float, step: float, steps_ago: int = 0) -> None:
         """The vehicle's estimator reset its heading by ``step`` rad: the yaw command, the reference and
-        the observer's yaw move with the measurement, as PX4's own controllers do."""
+        the observer's yaw move with the measurement, as PX4's own controllers do; ``steps_ago`` control
+        steps have taken the stepped measurement already (the reset known late)."""
         self.heading_shift += step
         seq = self.seq
         if seq is not None and not seq.on_ground:
             seq.shift_heading(step)
         shift = getattr(self.ctrl, "shift_heading", None)
         if shift is not None:
-            shift(step)
+            shift(step, steps_ago)
         if self.ref_started:
             self.ref.x[4] += step
-        self.note(f"t={t:.3f} s: the vehicle's estimator reset its heading by {math.degrees(step):+.2f} deg: "
+        late = f" (known {steps_ago} steps late)" if steps_ago else ""
+        self.note(f"t={t:.3f} s: the vehicle's estimator reset its heading by {math.degrees(step):+.2f} deg{late}: "
                   "yaw command and estimate moved with it")
 
     def _measure_hover(self, ts: float, values: tuple[float, ...], est: Any) -> None:
