@@ -8,6 +8,7 @@ Timeouts here are guards against hangs on a slow machine, never assertions.
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -485,34 +486,53 @@ def test_hover_thrust_is_measured_in_the_hover_when_asked(tmp_path):
 
 
 @pytest.mark.parametrize("output", ["rates", "motors"])
-def test_the_spoolup_spins_the_rotors_on_the_ground_before_the_takeoff(tmp_path, output):
-    """controller.spoolup: 1 s after arming at 80 % of the hover collective, no control, then the scenario."""
+def test_the_spoolup_spins_the_rotors_on_the_ground_and_the_takeoff_waits_for_liftoff(tmp_path, output):
+    """controller.spoolup: 1 s after arming at 80 % of the hover collective, no control; then the wait
+    for liftoff (controller.takeoff): the collective rising open loop, nothing integrating (the observer
+    held at the measurement, its disturbance estimate at 0), the z reference at the ground; the scenario
+    from the liftoff."""
     code, err, _, flight, tr = short_flight(tmp_path, output, "--duration", "3", *PATIENT_COMPANION,
                                             "--set", "controller.spoolup={duration: 1.0, thrust: 0.8}",
                                             sim_extra=PATIENT_SIM)
     assert code == 0, err
     phase = flight["phase"]
     spool = [i for i, p in enumerate(phase) if p == "spoolup"]
+    wait = [i for i, p in enumerate(phase) if p == "takeoff"]
     scen = [i for i, p in enumerate(phase) if p == "scenario"]
-    assert spool and scen and phase[spool[0] - 1] == "preflight" and scen[0] == spool[-1] + 1
-    assert flight["t"][scen[0]] - flight["t"][spool[0]] == pytest.approx(1.0, abs=0.005)
+    assert spool and wait and scen and phase[spool[0] - 1] == "preflight"
+    assert wait[0] == spool[-1] + 1 and scen[0] == wait[-1] + 1
+    # the simulator's PX4 has no COM_SPOOLUP_TIME on the idealized profile: the configuration's 1 s
+    assert flight["t"][wait[0]] - flight["t"][spool[0]] == pytest.approx(1.0, abs=0.005)
     last = spool[-1]
     if output == "rates":
         # the vehicle's MPC_THR_HOVER (0.372) × 0.8, no rate asked
         assert flight["thrust"][last] == pytest.approx(0.8 * 0.372, abs=0.002)
         assert [flight[k][last] for k in ("rate_p", "rate_q", "rate_r")] == [0.0, 0.0, 0.0]
+        # then rising at 0.25 of the hover per s, open loop, no rate asked
+        thrust = [flight["thrust"][i] for i in wait]
+        assert all(b >= a for a, b in itertools.pairwise(thrust)) and thrust[-1] > 0.372
+        assert all(flight[k][i] == 0.0 for i in wait for k in ("rate_p", "rate_q", "rate_r"))
     else:
         # equal rotors whose thrust is 0.8·m·g: Ω/Ω_max = sqrt(0.8) of the hover's
         motors = [flight[f"motor{i}"][last] for i in range(1, 5)]
         assert max(motors) - min(motors) < 1e-6 and motors[0] > 0.3
-    # on the ground with the rotors turning until the scenario's first row, then the takeoff
-    t_scen = flight["t"][scen[0]]
-    ground = [i for i, t in enumerate(tr["t"]) if flight["t"][spool[0]] + 0.5 <= t < t_scen]
+    # nothing integrates while waiting: the altitude estimate is the measurement, its rate 0; the z
+    # command and the reference stay at the ground
+    z0 = flight["cmd_z"][wait[0]]
+    for i in wait:
+        if flight["z_fresh"][i]:
+            assert flight["est_z"][i] == flight["meas_z"][i] and flight["est_z_rate"][i] == 0.0
+        assert flight["cmd_z"][i] == z0 and flight["ref_z"][i] == pytest.approx(z0, abs=0.02)
+    # on the ground with the rotors turning until the wait, off the ground at the scenario's first row
+    t_wait = flight["t"][wait[0]]
+    ground = [i for i, t in enumerate(tr["t"]) if flight["t"][spool[0]] + 0.5 <= t < t_wait]
     assert ground and all(abs(tr["z"][i]) < 0.01 for i in ground)
     assert all(tr["omega1"][i] > 100.0 for i in ground)
+    first = scen[0]
+    assert z0 - flight["meas_z"][first] >= 0.03        # the liftoff seen: 3 cm up
     assert min(tr["z"]) < -0.5
     # only the altitude command changes at the first scenario row (the judge's takeoff is z's step)
-    before, first = scen[0] - 1, scen[0]
+    before = first - 1
     assert [flight[f"cmd_{c}"][first] == flight[f"cmd_{c}"][before] for c in ("roll", "pitch", "yaw", "z")] == \
         [True, True, True, False]
 
