@@ -88,7 +88,7 @@ class HeadingResets:
         if last is None:
             return
         best: tuple[float, float] | None = None
-        for k in range(max(last, 1), 0, -1):
+        for k in range(last, 0, -1):
             if samples[k][0] <= after - _MS:
                 break
             step = wrap_pi(samples[k][1] - samples[k - 1][1])
