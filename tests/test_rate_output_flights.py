@@ -51,7 +51,9 @@ def test_identification_in_flight_recovers_the_loop(name):
     """
     gain, delay = PAIRS[name]
     sim = load_config(None, overrides=first_order_loop(gain, delay))
-    _, _, fit = identification_flight(sim, load_config(None))
+    # the takeoff as these figures were measured: from rest (the spool-up, on by default since, changes
+    # the noise drawn in the doublets: the yaw's overall lag 1.4 ms off for px4_first_order)
+    _, _, fit = identification_flight(sim, load_config(None, overrides={"controller.spoolup.duration": 0.0}))
     for f, k, tau in zip(fit.axes, gain, delay, strict=True):
         print(f"{name} {f.axis}: configured {k:g} 1/s, {tau * 1e3:.0f} ms; identified {f.gain:.1f} 1/s, "
               f"{f.delay * 1e3:.1f} ms, residual {f.residual:.2e} rad ({f.relative_residual:.1%} unexplained)")
