@@ -20,6 +20,7 @@ import pytest
 
 from companion.config import load_config
 from companion.metrics import compute_metrics
+from companion.runtime.autopilots.px4 import Px4
 from companion.runtime.bandwidth import companion_link_budget
 from companion.runtime.flight_log import log_paths, read_csv
 from null_modem import NullModem
@@ -93,7 +94,9 @@ def test_serial_lockstep_flight_follows_the_reference_model(serial_flights, outp
     assert counters[0].dropped == 0 and counters[1].dropped == 0
     # what crossed the line fits 921 600 baud: the relay's byte counts over the simulated time agree
     # with the computed budget (the pty is faster than the line; the budget says the line would do)
-    budget = companion_link_budget(BAUD, cfg.controller.loop_rate_hz, output)
+    # the simulator is a PX4: the companion asks for ODOMETRY (its reset_counter) as well
+    budget = companion_link_budget(BAUD, cfg.controller.loop_rate_hz, output,
+                                   odometry_hz=Px4.heading_reset_rate_hz or 0.0)
     assert budget.warnings == ()
     down, up = budget.directions
     # The budget counts every byte of the fields the programs fill, so it is close: the setpoints sent
@@ -117,5 +120,5 @@ def _runtime_checks_the_budget() -> bool:
 def test_a_line_too_slow_for_the_streams_is_warned_about(tmp_path):
     flown, _ = fly_serial(tmp_path, "rates", 57_600, "--duration", "0.5")
     assert flown.code == 0, flown.stderr
-    warning = companion_link_budget(57_600, 250.0, "rates").warnings[0]
+    warning = companion_link_budget(57_600, 250.0, "rates", odometry_hz=Px4.heading_reset_rate_hz or 0.0).warnings[0]
     assert warning in flown.stderr

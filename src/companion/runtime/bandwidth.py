@@ -47,6 +47,9 @@ _SAMPLES: dict[str, Callable[[], Any]] = {
     "SYSTEM_TIME": lambda: mavlink.MAVLink_system_time_message(_T64, _T32),
     "HEARTBEAT": lambda: mavlink.MAVLink_heartbeat_message(2, 12, 1, 1, 3, 3),
     "SYS_STATUS": lambda: mavlink.MAVLink_sys_status_message(1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1),
+    # PX4: EKF2's odometry, asked for its reset_counter (heading resets); NaN covariances are not zero
+    "ODOMETRY": lambda: mavlink.MAVLink_odometry_message(
+        _T64, 1, 12, _F, _F, _F, (_F, _F, _F, _F), _F, _F, _F, _F, _F, _F, [_F] * 21, [_F] * 21, 13, 1, 1),
     # companion -> vehicle: one setpoint per period, and its 1 Hz heartbeat
     "SET_ATTITUDE_TARGET": lambda: mavlink.MAVLink_set_attitude_target_message(
         _T32, 1, 1, 128, (_F, _F, _F, _F), _F, _F, _F, _F),
@@ -166,7 +169,7 @@ def direction_load(name: str, rates: Mapping[str, float], capacity: float, perio
 
 
 def companion_streams(rate_hz: float, output: str, altitude_source: str = "local_position_ned",
-                      tick: bool = True) -> tuple[dict[str, float], dict[str, float]]:
+                      tick: bool = True, odometry_hz: float = 0.0) -> tuple[dict[str, float], dict[str, float]]:
     """The streams a flight of `companion run` asks for: (vehicle → companion, companion → vehicle), Hz.
 
     Parameters
@@ -181,8 +184,12 @@ def companion_streams(rate_hz: float, output: str, altitude_source: str = "local
         Count EXTENDED_SYS_STATE and SYSTEM_TIME every period, as sim-bridge sends them (the tick);
         a real autopilot sends them slower, and other streams of its own instead, so True is the
         conservative choice.
+    odometry_hz : float
+        ODOMETRY's rate where the companion watches its reset_counter (PX4: 50 Hz), else 0.
     """
     down = {"ATTITUDE": rate_hz, ALTITUDE_MESSAGE[altitude_source]: rate_hz, "HEARTBEAT": 1.0, "SYS_STATUS": 1.0}
+    if odometry_hz > 0.0:
+        down["ODOMETRY"] = odometry_hz
     if tick:
         down["EXTENDED_SYS_STATE"] = rate_hz
         down["SYSTEM_TIME"] = rate_hz
@@ -224,7 +231,7 @@ def link_budget(baud: int, downlink: Mapping[str, float], uplink: Mapping[str, f
 
 def companion_link_budget(baud: int, rate_hz: float, output: str, altitude_source: str = "local_position_ned",
                           signed: bool = False, tick: bool = True, physics_rate_hz: float = 1000.0,
-                          limit: float = UTILISATION_LIMIT) -> LinkBudget:
+                          limit: float = UTILISATION_LIMIT, odometry_hz: float = 0.0) -> LinkBudget:
     """The budget of a `companion run` flight on a serial line, with a warning that says what to change.
 
     Parameters
@@ -233,7 +240,7 @@ def companion_link_budget(baud: int, rate_hz: float, output: str, altitude_sourc
         Line rate, bits/s (8N1).
     rate_hz : float
         Loop rate, Hz.
-    output, altitude_source, tick
+    output, altitude_source, tick, odometry_hz
         As :func:`companion_streams`.
     signed : bool
         With ``--signing-key``.
@@ -248,11 +255,11 @@ def companion_link_budget(baud: int, rate_hz: float, output: str, altitude_sourc
         ``warnings`` is empty when the streams fit; otherwise one line naming the baud rate, the load,
         the fastest flyable loop rate that fits (``fastest_rate_hz``) and the baud rate that fits this one.
     """
-    down, up = companion_streams(rate_hz, output, altitude_source, tick)
+    down, up = companion_streams(rate_hz, output, altitude_source, tick, odometry_hz)
     budget = link_budget(baud, down, up, 1.0 / rate_hz, signed, limit)
 
     def fits(rate: float, line_baud: int) -> bool:
-        d, u = companion_streams(rate, output, altitude_source, tick)
+        d, u = companion_streams(rate, output, altitude_source, tick, odometry_hz)
         return not link_budget(line_baud, d, u, 1.0 / rate, signed, limit).warnings
 
     fastest = next((r for r in flyable_rates(physics_rate_hz) if fits(r, baud)), None)

@@ -376,7 +376,7 @@ class Flight:
             self._require(check)
         assert chosen is not None
         self.altitude_source = chosen
-        for text in serial_budget_warnings(session, s.rate_hz, s.output, chosen):
+        for text in serial_budget_warnings(session, s.rate_hz, s.output, chosen, dialect.heading_reset_rate_hz or 0.0):
             self.events.append(f"warning: {text}")
             self.printer(f"{self.command}: warning: {text}")  # said with --quiet too: the link cannot carry it
         self.meas.altitude_interval = round(1e6 / s.rate_hz) * 1e-6

@@ -335,7 +335,8 @@ def choose_altitude_source(session: Session, dialect: AutopilotDialect, configur
     return checks, None
 
 
-def serial_budget_warnings(session: Session, rate_hz: float, output: str, altitude_source: str) -> list[str]:
+def serial_budget_warnings(session: Session, rate_hz: float, output: str, altitude_source: str,
+                           odometry_hz: float = 0.0) -> list[str]:
     """On a serial link: the lines that say the streams asked for do not fit its baud rate (issue 8).
 
     The budget itself is :func:`companion.runtime.bandwidth.companion_link_budget` (a pure function of
@@ -349,7 +350,7 @@ def serial_budget_warnings(session: Session, rate_hz: float, output: str, altitu
     except ModuleNotFoundError:
         return []
     budget = bandwidth.companion_link_budget(ep.baud, rate_hz, output, altitude_source,
-                                             signed=session.link.signing_key is not None)
+                                             signed=session.link.signing_key is not None, odometry_hz=odometry_hz)
     return list(budget.warnings)
 
 
