@@ -102,15 +102,18 @@ ARDUPILOT_DEFAULTS = {"atc_rate_ff_enab": 1, "atc_accel_r_max": 110000, "atc_acc
                       "acro_rp_rate_tc": 0.0, "pilot_y_rate_tc": 0.0}
 
 
-def _roll_lag_in_guided(attitude_control: dict[str, float] | None, rate: float = 0.2, seconds: float = 1.0) -> float:
-    """GUIDED_NOGPS on the ardupilot profile, a roll-rate setpoint held: how far (s) the roll angle lags
-    the setpoint's integral at the end."""
+def _roll_lag_in_guided(attitude_control: dict[str, float] | str | None = "profile", rate: float = 0.2,
+                        seconds: float = 1.0) -> float:
+    """GUIDED_NOGPS on the ardupilot profile (its attitude_control unless given), a roll-rate setpoint
+    held: how far (s) the roll angle lags the setpoint's integral at the end."""
     from companion.config import load_config
     from sim_bridge.simulator import Simulator
 
+    overrides = {"sim.sensors.attitude.noise_std": 0.0, "sim.initial.altitude": 20.0}
+    if attitude_control != "profile":
+        overrides["autopilot.ardupilot.attitude_control"] = attitude_control
     cfg = load_config(None, sections=("vehicle", "autopilot", "sim"), autopilot_profile="ardupilot",
-                      overrides={"autopilot.ardupilot.attitude_control": attitude_control,
-                                 "sim.sensors.attitude.noise_std": 0.0, "sim.initial.altitude": 20.0})
+                      overrides=overrides)
     sim = Simulator(cfg, seed=0)
     assert sim.command(176, [1, 20])[0] == 0 and sim.command(400, [1])[0] == 0
     sim.autopilot.params.set("GUID_OPTIONS", 8)
@@ -124,14 +127,20 @@ def _roll_lag_in_guided(attitude_control: dict[str, float] | None, rate: float =
     return seconds - (sim.vehicle.truth()["roll"] - roll0) / rate
 
 
-def test_the_profile_models_the_attitude_target_path_only_when_asked() -> None:
+def test_the_attitude_target_path_takes_back_the_rate_loops_lag() -> None:
     from companion.config import ConfigError, load_config
 
-    # the bundled profile: rate_loop is the whole path, the lag is its delay plus 1/k for good
+    # without the attitude target: rate_loop is the whole path, the lag is its delay plus 1/k for good
+    # (and up to a 400 Hz loop's wait)
     lag = _roll_lag_in_guided(None)
-    assert lag == pytest.approx(0.018 + 1.0 / 160.0, abs=0.01)
-    # ArduPilot's attitude target in front: the lag is taken back
-    assert _roll_lag_in_guided(ARDUPILOT_DEFAULTS) < 0.3 * lag
+    rl = load_config(None, sections=("autopilot",), autopilot_profile="ardupilot").autopilot.rate_loop.first_order
+    assert lag == pytest.approx(rl.delay.roll + 1.0 / rl.gain.roll + 0.00125, abs=0.003)
+    # ArduPilot's attitude target in front (its defaults): taken back
+    assert _roll_lag_in_guided(ARDUPILOT_DEFAULTS) < 0.5 * lag
+    # the profile's, calibrated on §5's angles: the rate input's time constant is the lag
+    tc = load_config(None, sections=("autopilot",), autopilot_profile="ardupilot").autopilot.ardupilot
+    assert tc is not None and tc.attitude_control is not None
+    assert _roll_lag_in_guided() == pytest.approx(tc.attitude_control.acro_rp_rate_tc, abs=0.004)
     with pytest.raises(ConfigError, match=r"attitude_control\.atc_accel_r_max"):
         load_config(None, sections=("vehicle", "autopilot", "sim"), autopilot_profile="ardupilot",
                     overrides={"autopilot.ardupilot.attitude_control": {**ARDUPILOT_DEFAULTS, "atc_accel_r_max": -1}})

@@ -114,12 +114,14 @@ def test_ardupilot_over_tcp_lockstep_parameters_and_a_client_that_reconnects(tmp
         hover = get_param(c, "MOT_THST_HOVER").param_value
         answer(c, tick, hover)
         rel_alts = []
-        while tick.time_boot_ms < 2000:                  # 2 s: climb on collective thrust (GUID_OPTIONS 8)
+        # ArduCopter's arming delay and spool-up (2.5 s), then 2 s: climb on collective thrust (GUID_OPTIONS 8)
+        while tick.time_boot_ms < 4500:
             tick = c.next_tick()
-            gpi = tick.msgs["GLOBAL_POSITION_INT"]
-            rel_alts.append(gpi.relative_alt)
-            assert (gpi.lat, gpi.lon, gpi.relative_alt % 10) == (0, 0, 0)      # 1 cm steps, no position
-            answer(c, tick, hover + 0.08 if tick.time_boot_ms < 1000 else hover)
+            gpi = tick.msgs.get("GLOBAL_POSITION_INT")   # streams go out on ArduCopter's loop: not every tick
+            if gpi is not None:
+                rel_alts.append(gpi.relative_alt)
+                assert (gpi.lat, gpi.lon, gpi.relative_alt % 10) == (0, 0, 0)  # 1 cm steps, no position
+            answer(c, tick, hover + 0.08 if tick.time_boot_ms < 3500 else hover)
         assert max(rel_alts) > 500
         assert c.command(400, 0).result == FAILED                               # in the air: refused
         # The client goes and comes back: the server accepts it again and lockstep goes on.

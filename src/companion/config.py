@@ -316,6 +316,11 @@ class ArduCopterAttitudeControl:
     atc_ang_yaw_p: float = _positive()
     acro_rp_rate_tc: float = _nonnegative()
     pilot_y_rate_tc: float = _nonnegative()
+    # ArduCopter flies its EKF3's attitude: without GPS its tilt estimate wanders as it is corrected.
+    # Modelled as a Gauss–Markov error (σ rad, correlation time s) on the roll and pitch the angle P
+    # holds; 0: none (sim_bridge.ardupilot_attitude)
+    tilt_wander_std: float = _nonnegative(0.0)
+    tilt_wander_time: float = _nonnegative(0.0)
 
 
 @dataclass(frozen=True)
@@ -334,6 +339,13 @@ class ArduPilotConfig:
     disarm_delay: int = _num(ge=0, le=127)        # DISARM_DELAY, s armed on the ground before auto-disarm
     climb_rate_up: float = _positive()            # WPNAV_SPEED_UP, m/s: thrust 1 as a climb rate
     climb_rate_down: float = _positive()          # WPNAV_SPEED_DN, m/s: thrust 0 as a climb rate
+    # ArduCopter's main loop, SCHED_LOOP_RATE (Hz): a setpoint is flown from the first loop at or after
+    # its arrival (0: at once)
+    sched_loop_rate: float = _nonnegative(0.0)
+    # after arming on the ground the motors stay stopped for ArduCopter's ARMING_DELAY_SEC (s; 2 s, a
+    # build constant, not a parameter), then thrust ramps up over MOT_SPOOL_TIME (s); 0, 0: at once
+    arming_delay: float = _nonnegative(0.0)
+    mot_spool_time: float = _nonnegative(0.0)
     # null: rate_loop is the whole path from SET_ATTITUDE_TARGET to the body rate (DESIGN §5's figures);
     # a mapping: ArduCopter's attitude-target path modelled in front of a rate_loop that is the rate
     # controller alone

@@ -24,13 +24,19 @@
   DISARM_DELAY seconds armed on the ground outside LAND it disarms itself, as ArduPilot's auto-disarm.
 - Parameters: GUID_OPTIONS, GUID_TIMEOUT, ATC_ANGLE_BOOST, MOT_THST_HOVER, ARMING_CHECK, DISARM_DELAY,
   WPNAV_SPEED_UP, WPNAV_SPEED_DN (cm/s), LAND_SPEED (cm/s, read-only), SIM_MOTOR_SP (1: this vehicle
-  takes HIL_ACTUATOR_CONTROLS, which a real ArduPilot does not); they keep their values over a restart.
+  takes HIL_ACTUATOR_CONTROLS, which a real ArduPilot does not), MOT_SPOOL_TIME (s), SCHED_LOOP_RATE
+  (Hz, read-only); they keep their values over a restart.
+- The late liftoff (DESIGN §5): armed on the ground, the motors give nothing for ArduCopter's arming
+  delay (``autopilot.ardupilot.arming_delay``, 2 s), then the thrust limit rises to full over
+  MOT_SPOOL_TIME (:meth:`ArduCopterAutopilot.spool_limit`), whatever thrust is commanded.
+- A rate setpoint is flown from ArduCopter's next main loop (SCHED_LOOP_RATE, 400 Hz).
 - Without GPS the altitude is only in GLOBAL_POSITION_INT: relative_alt in mm quantized to 1 cm, vz in
   cm/s; lat/lon are 0 and there is no LOCAL_POSITION_NED, ALTITUDE or HOME_POSITION.
-- Body rates fly through ``autopilot.rate_loop``, per axis DESIGN §5's step-test figures, which were
-  measured from SET_ATTITUDE_TARGET to the body rate and so contain ArduCopter's attitude-target path;
-  ``autopilot.ardupilot.attitude_control`` models that path explicitly in front of a rate loop that is
-  the rate controller alone (:mod:`sim_bridge.ardupilot_attitude`).
+- Body rates fly through ArduCopter's attitude-target path (``autopilot.ardupilot.attitude_control``,
+  :mod:`sim_bridge.ardupilot_attitude`: input shaping, angle P, feed-forward, the wander of the tilt
+  estimate it flies on) in front of ``autopilot.rate_loop``, the rate controller alone; the bundled
+  profile is calibrated so that from the angles it answers as DESIGN §5's GUIDED_NOGPS figures
+  (benchmarks/ardupilot_angle_path.py). Without ``attitude_control`` the rate loop is the whole path.
 
 Simplifications, stated: no position loop anywhere (LOITER and the hold level and hold altitude and
 heading but drift), RTL with GPS lands where it is, throttle is linear in thrust (no MOT_THST_EXPO),
@@ -43,7 +49,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from companion.config import AutopilotConfig
@@ -138,12 +144,18 @@ def angle_boost(qx: float, qy: float) -> float:
     return inverted / min(max(cos_tilt, 0.1), 1.0)
 
 
-class CollectiveThrust(ThrustLaw):
-    """GUID_OPTIONS bit 3: thrust t ∈ 0..1 is collective t·4·b·Ω_max², times :func:`angle_boost`."""
+def _at_once(t: float) -> float:
+    return 1.0
 
-    def __init__(self, airframe: Airframe, boost: bool) -> None:
+
+class CollectiveThrust(ThrustLaw):
+    """GUID_OPTIONS bit 3: thrust t ∈ 0..1 is collective t·4·b·Ω_max², times :func:`angle_boost`, at most
+    the spool-up's limit ``spool(t)`` (a fraction 0..1 of full thrust) allows."""
+
+    def __init__(self, airframe: Airframe, boost: bool, spool: Callable[[float], float] = _at_once) -> None:
         self.max_thrust = airframe.max_thrust
         self.boost = boost
+        self.spool = spool
         self.fraction = 0.0
 
     def start(self, physics: Any) -> None:
@@ -153,7 +165,7 @@ class CollectiveThrust(ThrustLaw):
         f = self.fraction * self.max_thrust
         if self.boost:
             f *= angle_boost(physics.qx, physics.qy)
-        return min(f, self.max_thrust)
+        return min(f, self.max_thrust * self.spool(physics.t))
 
 
 class ClimbRateThrust(ThrustLaw):
@@ -165,11 +177,14 @@ class ClimbRateThrust(ThrustLaw):
     ``climb_rate_integral``) gives the upward acceleration a. The thrust fraction is
     MOT_THST_HOVER·(1 + a/g), times :func:`angle_boost` when ATC_ANGLE_BOOST is on. On the ground with
     no positive demand the thrust is zero (ArduPilot's ground handling) and the targets follow the
-    vehicle.
+    vehicle; so they do while the motors spool up on the ground (``spool(t)`` < 1, a fraction of full
+    thrust), which then give at most the hover thrust.
     """
 
-    def __init__(self, airframe: Airframe, config: AutopilotConfig, hover: float, boost: bool) -> None:
+    def __init__(self, airframe: Airframe, config: AutopilotConfig, hover: float, boost: bool,
+                 spool: Callable[[float], float] = _at_once) -> None:
         self.max_thrust = airframe.max_thrust
+        self.spool = spool
         self.g = airframe.gravity
         self.gains = config.stabilizer
         self.hover = hover
@@ -189,6 +204,12 @@ class ClimbRateThrust(ThrustLaw):
         if physics.contact and self.climb_demand <= 0.0:
             self.altitude_target, self.climb_shaped, self.integral = h, 0.0, 0.0
             return 0.0
+        limit = self.spool(physics.t)
+        if physics.contact and limit < 1.0:
+            # spooling up on the ground: the vertical controller is relaxed (its targets follow the
+            # vehicle, no integral) until the throttle is unlimited; the motors give what they may
+            self.altitude_target, self.climb_shaped, self.integral = h, 0.0, 0.0
+            return min(self.hover * self.max_thrust, self.max_thrust * limit)
         s = self.gains
         self.climb_shaped += s.climb_rate_gain * (self.climb_demand - self.climb_shaped) * dt
         self.altitude_target += self.climb_shaped * dt
@@ -198,7 +219,7 @@ class ClimbRateThrust(ThrustLaw):
         f = self.hover * max(1.0 + a_up / self.g, 0.0) * self.max_thrust
         if self.boost:
             f *= angle_boost(physics.qx, physics.qy)
-        return min(f, self.max_thrust)
+        return min(f, self.max_thrust * self.spool(physics.t))
 
 
 class ArduCopterAutopilot(Autopilot):
@@ -220,6 +241,9 @@ class ArduCopterAutopilot(Autopilot):
         self._law: ThrustLaw | None = None
         self._law_key: tuple[bool, bool] | None = None
         self._ground_since: float | None = None
+        self._loop_period = 1.0 / self.ap.sched_loop_rate if self.ap.sched_loop_rate > 0 else 0.0
+        self._pending: tuple[float, tuple[float, float, float], float] | None = None
+        self._spool_start: float | None = None
         super().__init__(config, airframe)
 
     def _boot(self) -> None:
@@ -227,6 +251,8 @@ class ArduCopterAutopilot(Autopilot):
         self._law = None
         self._law_key = None
         self._ground_since = None
+        self._pending = None
+        self._spool_start = None
 
     def boot_mode(self) -> CopterMode:
         return CopterMode.STABILIZE
@@ -245,6 +271,8 @@ class ArduCopterAutopilot(Autopilot):
             Param("WPNAV_SPEED_DN", PARAM_REAL32, a.climb_rate_down * 100.0, minimum=10.0, maximum=500.0),
             Param("LAND_SPEED", PARAM_INT16, float(round(c.land_speed * 100.0)), read_only=True),
             Param("SIM_MOTOR_SP", PARAM_INT8, 1.0, read_only=True),
+            Param("MOT_SPOOL_TIME", PARAM_REAL32, a.mot_spool_time, minimum=0.0, maximum=2.0),
+            Param("SCHED_LOOP_RATE", PARAM_INT16, float(round(a.sched_loop_rate)), read_only=True),
         ]
 
     # ------------------------------------------------------------------ status
@@ -316,6 +344,41 @@ class ArduCopterAutopilot(Autopilot):
             return False
         return self.on_rate_setpoint(t, rates, thrust)
 
+    def on_rate_setpoint(self, t: float, rates: Sequence[float], thrust: float) -> bool:
+        """A screened rate setpoint is flown from ArduCopter's next loop (SCHED_LOOP_RATE): its loop is not
+        in step with the companion's, so a setpoint arriving between two loops waits for the second
+        (the newest one waiting is flown)."""
+        screened = self.screen_rate_setpoint(rates, thrust)
+        if screened is None:
+            return False
+        period = self._loop_period
+        if period > 0.0:
+            t_loop = math.ceil(t / period - 1e-9) * period
+            if t_loop > t + 1e-9:
+                self._pending = (t_loop, *screened)
+                return True
+        self._pending = None
+        self.take_rate_setpoint(t, *screened)
+        return True
+
+    def spool_limit(self, t: float) -> float:
+        """The largest thrust (a fraction 0..1 of full thrust) the motors give at simulation time ``t`` (s).
+
+        After arming on the ground the motors give nothing while ArduCopter's arming delay keeps the
+        interlock off (motors_output); then the throttle limit rises from 0 to full over MOT_SPOOL_TIME
+        (AP_MotorsMulticopter::output_logic, SPOOLING_UP) and is lifted. ArduCopter's spin-up to ground
+        idle before that ramp is taken as done within the arming delay: the recorded SITL lifts off
+        2.54-2.56 s after arming, which both in series (2.0 + 0.5 + the ramp) would not allow
+        (docs/simulator.md).
+        """
+        start = self._spool_start
+        if start is None:
+            return 1.0
+        spool = self.params["MOT_SPOOL_TIME"]
+        if spool <= 0.0:
+            return 1.0 if t >= start else 0.0
+        return min(max((t - start) / spool, 0.0), 1.0)
+
     def on_motor_setpoint(self, t: float, controls: Sequence[float]) -> bool:
         if not self.in_control_mode():
             return False
@@ -328,8 +391,9 @@ class ArduCopterAutopilot(Autopilot):
         key = (as_thrust, boost)
         if key != self._law_key or self._law is None:
             self._law_key = key
-            self._law = (CollectiveThrust(self.airframe, boost) if as_thrust
-                         else ClimbRateThrust(self.airframe, self.config, p["MOT_THST_HOVER"], boost))
+            self._law = (CollectiveThrust(self.airframe, boost, self.spool_limit) if as_thrust
+                         else ClimbRateThrust(self.airframe, self.config, p["MOT_THST_HOVER"], boost,
+                                              self.spool_limit))
         law = self._law
         if isinstance(law, CollectiveThrust):
             law.fraction = thrust
@@ -381,6 +445,8 @@ class ArduCopterAutopilot(Autopilot):
                 return MAV_RESULT_FAILED
             self._arm(t)
             self._ground_since = t if landed else None
+            # ArduCopter's arming delay, then the spool-up (motors_output, AP_MotorsMulticopter::output_logic)
+            self._spool_start = t + self.ap.arming_delay if landed else None
             return MAV_RESULT_ACCEPTED
         if action == 0.0:
             if not self.armed:
@@ -412,9 +478,9 @@ class ArduCopterAutopilot(Autopilot):
     # ------------------------------------------------------------------ time
 
     def next_deadline(self) -> float | None:
+        deadlines = [] if self._pending is None else [self._pending[0]]
         if not self.armed:
-            return None
-        deadlines = []
+            return deadlines[0] if deadlines else None
         if self.in_control_mode():
             if self.demand is Demand.MOTORS:
                 deadlines.append(self.last_motor_t + self.config.motor_setpoint_timeout)
@@ -429,6 +495,10 @@ class ArduCopterAutopilot(Autopilot):
         return min(deadlines) if deadlines else None
 
     def update(self, t: float, landed: bool) -> None:
+        pending = self._pending
+        if pending is not None and t >= pending[0] - 1e-9:
+            self._pending = None
+            self.take_rate_setpoint(pending[0], pending[1], pending[2])
         if not self.armed:
             self._ground_since = None
             return

@@ -21,17 +21,22 @@ the angle loop taking back whatever the rate loop lost, instead of lagging it fo
 loop would. Without feed-forward (ATC_RATE_FF_ENAB 0) the input rotates the attitude target directly
 and only the angle P acts.
 
-The simulator uses it only where ``autopilot.ardupilot.attitude_control`` is given, in front of a
-``rate_loop`` that stands for ArduPilot's rate controller alone (``AC_AttitudeControl_Multi::
-rate_controller_run``, with the airframe). The bundled ``ardupilot`` profile leaves it out: its
-``rate_loop`` carries DESIGN §5's step-test figures, which were measured from SET_ATTITUDE_TARGET to
-the body rate and so already contain this path (docs/simulator.md measures what stacking it on top
-does).
+The simulator uses it where ``autopilot.ardupilot.attitude_control`` is given (the bundled
+``ardupilot`` profile does), in front of a ``rate_loop`` that stands for ArduPilot's rate controller
+alone (``AC_AttitudeControl_Multi::rate_controller_run``, with the airframe). Calibrated so that from
+the angles the whole path answers as DESIGN §5's GUIDED_NOGPS figures
+(benchmarks/ardupilot_angle_path.py, docs/simulator.md).
+
+ArduCopter flies its EKF3's attitude, and without GPS the tilt estimate wanders as the filter corrects
+it. Stated as a stand-in, not EKF3: a first-order Gauss–Markov error (``tilt_wander_std`` σ,
+``tilt_wander_time``) on the roll and pitch of the attitude the angle P holds, so that the true
+attitude, which ATTITUDE carries (plus the telemetry's noise), wanders by it in the hover as the
+real angle does beyond what the setpoints explain (§5's 17–20 % unexplained by first order).
 
 Simplifications, stated: the heading-error limit of ``thrust_heading_rotation_angles`` (45° at the
-default gains) and ATC_RATE_*_MAX (0, unlimited, by default) are not applied; the attitude is the
-true one (ArduPilot's EKF attitude, which ATTITUDE also carries, is not modelled apart from the
-sensor noise of the telemetry); the loop runs on the physics step, not on ArduCopter's 400 Hz grid.
+default gains) and ATC_RATE_*_MAX (0, unlimited, by default) are not applied; the estimate is the true
+attitude turned by the wander above (no EKF3); the loop runs on the physics step, not on ArduCopter's
+400 Hz grid (a setpoint waits for the next 400 Hz loop, sim_bridge.ardupilot).
 
 Units: rad, rad/s, rad/s²; body frame FRD, quaternions (w, x, y, z) body to NED. Plain floats: this
 runs every physics step.
@@ -42,6 +47,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+
+import numpy as np
 
 from companion.config import ArduCopterAttitudeControl, Config
 
@@ -75,12 +82,16 @@ class RateInputParams:
         ACRO_RP_RATE_TC and PILOT_Y_RATE_TC, s (defaults 0: no rate time constant).
     rate_ff : bool
         ATC_RATE_FF_ENAB (default 1).
+    tilt_wander : tuple of 2 float
+        σ (rad) and correlation time (s) of the roll and pitch error of the attitude the angle P holds
+        (EKF3's tilt estimate without GPS); σ 0: none.
     """
 
     accel_max: Vec3 = (math.radians(1100.0), math.radians(1100.0), math.radians(270.0))
     angle_p: Vec3 = (4.5, 4.5, 4.5)
     rate_tc: tuple[float, float] = (0.0, 0.0)
     rate_ff: bool = True
+    tilt_wander: tuple[float, float] = (0.0, 0.0)
 
     @classmethod
     def of(cls, c: ArduCopterAttitudeControl) -> RateInputParams:
@@ -89,7 +100,8 @@ class RateInputParams:
             return math.radians(v * 0.01)
         return cls(accel_max=(cdss(c.atc_accel_r_max), cdss(c.atc_accel_p_max), cdss(c.atc_accel_y_max)),
                    angle_p=(c.atc_ang_rll_p, c.atc_ang_pit_p, c.atc_ang_yaw_p),
-                   rate_tc=(c.acro_rp_rate_tc, c.pilot_y_rate_tc), rate_ff=bool(c.atc_rate_ff_enab))
+                   rate_tc=(c.acro_rp_rate_tc, c.pilot_y_rate_tc), rate_ff=bool(c.atc_rate_ff_enab),
+                   tilt_wander=(c.tilt_wander_std, c.tilt_wander_time))
 
 
 def sqrt_controller(error: float, p: float, second_ord_lim: float, dt: float) -> float:
@@ -213,6 +225,8 @@ class ArduCopterRateInput:
         ArduPilot's parameters (SI units).
     dt : float
         Update period, s.
+    rng : numpy.random.Generator, optional
+        Draws the tilt estimate's wander (``params.tilt_wander``); None: no wander.
 
     Attributes
     ----------
@@ -220,11 +234,22 @@ class ArduCopterRateInput:
         The attitude target (quaternion w, x, y, z, body to NED).
     ang_vel_target : tuple of 3 float
         The target's angular velocity (rad/s, target frame): the shaped input.
+    wander : tuple of 2 float
+        The roll and pitch error (rad, body axes) of the attitude the controller flies on.
     """
 
-    def __init__(self, params: RateInputParams, dt: float) -> None:
+    def __init__(self, params: RateInputParams, dt: float, rng: np.random.Generator | None = None) -> None:
         self.params = params
         self.dt = dt
+        sd, tc = params.tilt_wander
+        self._rng = rng if sd > 0.0 else None
+        # first-order Gauss–Markov, exact discretization: e ← a·e + σ·√(1 − a²)·n
+        self._wander_a = math.exp(-dt / tc) if tc > 0.0 else 0.0
+        self._wander_b = sd * math.sqrt(1.0 - self._wander_a ** 2)
+        self.wander: tuple[float, float] = (0.0, 0.0)
+        if self._rng is not None:
+            n = self._rng.standard_normal(2)
+            self.wander = (sd * float(n[0]), sd * float(n[1]))
         ax, ay, az = params.accel_max
         self._accel = (ax, ay, az)
         self._tc = (params.rate_tc[0], params.rate_tc[0], params.rate_tc[1])
@@ -248,6 +273,13 @@ class ArduCopterRateInput:
         dt = self.dt
         p = self.params
         w = self.ang_vel_target
+        if self._rng is not None:
+            # the controller flies its estimate: the true attitude turned by the estimate's tilt error
+            n = self._rng.standard_normal(2)
+            a, b = self._wander_a, self._wander_b
+            ex, ey = a * self.wander[0] + b * float(n[0]), a * self.wander[1] + b * float(n[1])
+            self.wander = (ex, ey)
+            attitude = _qnorm(_qmul(attitude, (1.0, 0.5 * ex, 0.5 * ey, 0.0)))
         # update_attitude_target: rotate the target by its angular velocity over the loop.
         self.target = _qnorm(_qmul(self.target, _from_rotation_vector((w[0] * dt, w[1] * dt, w[2] * dt))))
         if p.rate_ff:
@@ -280,9 +312,11 @@ class ArduCopterRateInput:
         return x, y, z
 
 
-def make_rate_input(config: Config, dt: float) -> ArduCopterRateInput | None:
-    """The path of ``autopilot.ardupilot.attitude_control`` run every ``dt`` (s), or None without it."""
+def make_rate_input(config: Config, dt: float, seed: int = 0) -> ArduCopterRateInput | None:
+    """The path of ``autopilot.ardupilot.attitude_control`` run every ``dt`` (s), or None without it;
+    ``seed`` seeds its tilt wander."""
     ap = config.autopilot.ardupilot
     if config.autopilot.personality != "ardupilot" or ap is None or ap.attitude_control is None:
         return None
-    return ArduCopterRateInput(RateInputParams.of(ap.attitude_control), dt)
+    rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([seed, 0x41505754])))
+    return ArduCopterRateInput(RateInputParams.of(ap.attitude_control), dt, rng)

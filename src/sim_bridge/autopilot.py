@@ -434,27 +434,44 @@ class Autopilot(abc.ABC):
         bool
             False if the setpoint was rejected (and counted).
         """
+        screened = self.screen_rate_setpoint(rates, thrust)
+        if screened is None:
+            return False
+        self.take_rate_setpoint(t, *screened)
+        return True
+
+    def screen_rate_setpoint(self, rates: Sequence[float], thrust: float
+                             ) -> tuple[tuple[float, float, float], float] | None:
+        """The rates clipped to ``max_rate`` (rad/s) and the thrust to fly, or None when the setpoint is
+        rejected (counted): non-finite, a thrust the personality refuses, a rate beyond
+        ``RATE_REJECT_FACTOR`` × ``max_rate``."""
         values = [float(v) for v in rates]
         thrust = float(thrust)
         if len(values) != 3 or not all(math.isfinite(v) for v in values) or not math.isfinite(thrust):
-            return self._reject(f"non-finite rate setpoint {values} thrust {thrust}")
+            self._reject(f"non-finite rate setpoint {values} thrust {thrust}")
+            return None
         thrust, why = self.check_rate_setpoint(values, thrust)
         if why is not None:
-            return self._reject(why)
+            self._reject(why)
+            return None
         limited = []
         for v, lim in zip(values, self._max_rate, strict=True):
             if abs(v) > RATE_REJECT_FACTOR * lim:
-                return self._reject(f"rate {v:g} rad/s beyond {RATE_REJECT_FACTOR:g} x max_rate {lim:g}")
+                self._reject(f"rate {v:g} rad/s beyond {RATE_REJECT_FACTOR:g} x max_rate {lim:g}")
+                return None
             limited.append(min(max(v, -lim), lim))
+        return (limited[0], limited[1], limited[2]), thrust
+
+    def take_rate_setpoint(self, t: float, rates: tuple[float, float, float], thrust: float) -> None:
+        """Fly a screened rate setpoint (:meth:`screen_rate_setpoint`) from simulation time ``t`` (s)."""
         self.counters.rate_setpoints += 1
         self.last_rate_t = t
-        self.rate_setpoint = (limited[0], limited[1], limited[2])
+        self.rate_setpoint = rates
         self.thrust_setpoint = thrust
         self.last_setpoint_kind = Demand.RATES
         self._new_thrust_setpoint(thrust)
         if self.armed and self.in_control_mode():
             self._set_demand(Demand.RATES)
-        return True
 
     def _new_thrust_setpoint(self, thrust: float) -> None:
         """A rate setpoint with this thrust was taken (a personality with a thrust law updates it)."""

@@ -365,9 +365,11 @@ class FlightController:
         ``vehicle`` and ``autopilot`` sections.
     dt : float
         Physics step, s.
+    seed : int
+        Seeds the autopilot's own randomness (ArduCopter's tilt-estimate wander).
     """
 
-    def __init__(self, config: Config, dt: float) -> None:
+    def __init__(self, config: Config, dt: float, seed: int = 0) -> None:
         v = config.vehicle
         self.omega_max = v.omega_max
         self.max_thrust = 4.0 * v.thrust_coefficient * v.omega_max ** 2
@@ -376,7 +378,7 @@ class FlightController:
         self.every = int(getattr(self.rate_loop, "every", 1))
         # ArduCopter's attitude-target path in front of the rate loop, for rates setpoints only
         # (autopilot.ardupilot.attitude_control; None: the rate loop is the whole path)
-        self.rate_input = make_rate_input(config, dt * self.every)
+        self.rate_input = make_rate_input(config, dt * self.every, seed)
         self.stabilizer = Stabilizer(config, dt)
         self.mode: Mode = "idle"
         self.rate_sp: tuple[float, float, float] = (0.0, 0.0, 0.0)

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -154,6 +155,19 @@ def _matrix(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
     return np.array([[1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy)],
                      [2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx)],
                      [2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy)]])
+
+
+def _turned(q: Sequence[float], e: tuple[float, float, float]) -> tuple[float, float, float, float]:
+    """q ⊗ δq(e), normalized: the attitude ``q`` (w, x, y, z) turned by the small rotation ``e`` (rad,
+    body axes), an estimate's error."""
+    qw, qx, qy, qz = q
+    hx, hy, hz = 0.5 * e[0], 0.5 * e[1], 0.5 * e[2]
+    ew = qw - qx * hx - qy * hy - qz * hz
+    ex = qx + qw * hx + qy * hz - qz * hy
+    ey = qy + qw * hy + qz * hx - qx * hz
+    ez = qz + qw * hz + qx * hy - qy * hx
+    n = 1.0 / math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
+    return (ew * n, ex * n, ey * n, ez * n)
 
 
 def _state_of(ph: QuadrotorPhysics) -> _State:
@@ -290,6 +304,10 @@ class SensorSuite:
         if config.autopilot.rate_loop.type == "px4":
             self.gyro = AngularVelocityFilter(config, np.random.Generator(np.random.PCG64(gyro_ss)))
             self.gyro.reset((physics.p, physics.q, physics.r))
+        #: Where the autopilot's attitude estimate is the truth turned by a tilt error in body axes: an
+        #: object whose ``wander`` is (roll, pitch) error in rad (ArduCopter's, sim_bridge.
+        #: ardupilot_attitude), or None. ATTITUDE then carries that estimate.
+        self.tilt_estimate: Any = None
         #: PX4 EKF2 on SIH's sensors (``sim.estimator``, with PX4's rate controller and IMU), or None.
         self.estimator: Ekf2 | None = None
         self._nav: NavSensorSim | None = None
@@ -311,22 +329,18 @@ class SensorSuite:
         st = _state_of(self.physics)
         g = self.gyro
         if g is None:
-            return st
+            tilt = self.tilt_estimate
+            if tilt is None or tilt.wander == (0.0, 0.0):
+                return st
+            ex, ey = tilt.wander
+            return (*st[:6], *_turned(st[6:10], (ex, ey, 0.0)), *st[10:])
         w = g.rates
         if self._q_est is not None:
             return (*st[:6], *self._q_est, w[0], w[1], w[2], self._status)
         e = g.estimate_error
         if e[0] == 0.0 and e[1] == 0.0 and e[2] == 0.0:
             return (*st[:10], w[0], w[1], w[2])
-        # q_est = q ⊗ δq(e): the estimate's error is a small rotation in body axes
-        qw, qx, qy, qz = st[6:10]
-        hx, hy, hz = 0.5 * e[0], 0.5 * e[1], 0.5 * e[2]
-        ew = qw - qx * hx - qy * hy - qz * hz
-        ex = qx + qw * hx + qy * hz - qz * hy
-        ey = qy + qw * hy + qz * hx - qx * hz
-        ez = qz + qw * hz + qx * hy - qy * hx
-        n = 1.0 / math.sqrt(ew * ew + ex * ex + ey * ey + ez * ez)
-        return (*st[:6], ew * n, ex * n, ey * n, ez * n, w[0], w[1], w[2])
+        return (*st[:6], *_turned(st[6:10], (e[0], e[1], e[2])), w[0], w[1], w[2])
 
     def _start_estimator(self, config: Config, seeds: list[np.random.SeedSequence]) -> None:
         """EKF2 at the current true attitude, run over ``ground_time`` of the vehicle standing still."""

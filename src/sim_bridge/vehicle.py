@@ -61,7 +61,7 @@ class SimulatedVehicle:
         self.seed = config.sim.seed if seed is None else int(seed)
         self.physics = QuadrotorPhysics(config)
         self.physics_dt = self.physics.dt
-        self.control = FlightController(config, self.physics_dt)
+        self.control = FlightController(config, self.physics_dt, self.seed)
         self.thrust_law: ThrustLaw | None = None
         v = config.vehicle
         self.hover_thrust = v.mass * v.gravity / (4.0 * v.thrust_coefficient * v.omega_max ** 2)
@@ -78,6 +78,10 @@ class SimulatedVehicle:
             self.command_hold()
 
     def _attach_gyro(self) -> None:
+        rate_input = self.control.rate_input
+        if rate_input is not None and rate_input.params.tilt_wander[0] > 0.0:
+            # ArduCopter flies its estimate and ATTITUDE carries it
+            self.sensors.tilt_estimate = rate_input
         if self.sensors.gyro is not None:
             # PX4's rate controller flies on the filtered gyro that ATTITUDE carries.
             self.control.rate_loop.gyro = self.sensors.gyro  # type: ignore[union-attr]

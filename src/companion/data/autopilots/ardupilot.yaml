@@ -20,18 +20,34 @@ autopilot:
   lockstep_resend_interval: 0.1  # s of wall time between resends of an unanswered tick
   lockstep_fallback_timeout: 0.5 # s of wall time without an answer, while armed, before real-time pacing
   setpoint_source: null          # {system: N, component: M} restricts setpoints to one source
+  # When its streams really go out (DESIGN §5: ATTITUDE asked at 250 Hz arrives with 1.5-2 ms of
+  # jitter, two messages within 2 ms in 10 % of cases): ArduCopter's scheduler loop is not in step with
+  # the companion's, so a stream goes out at the first loop at which it is due, with that loop's
+  # estimate. Modelled with the stream scheduler (sim_bridge.stream_delivery): the loop runs at a random
+  # half of the physics steps, a stream is due 0.3·main_loop_delay = 2.1 ms before its interval. At a
+  # 250 Hz request this gives 239 Hz, gaps with a 1.7 ms standard deviation, 14 % of them within 2 ms,
+  # and a fresh sample in 83 % of 4 ms ticks (docs/simulator.md).
+  stream_delivery:
+    step: 0.001                  # s, the physics step: the instants the loop may run at
+    attitude_publish: 0.001      # s, the attitude estimate, new at every loop
+    position_publish: 0.001      # s
+    skip_probability: 0.5        # the loop does not run at a physics step
+    late_probability: 0.0
+    main_loop_delay: 0.007       # s
   command_sources: null          # [{system: N, component: M}, ...] restricts commands and parameters
   rate_loop:
-    # ArduPilot's inner loops (DESIGN §5): roll and pitch respond after about 18 ms with a first-order
-    # gain of 120-200 1/s, yaw after about 120-125 ms with about 13-16 1/s. §5 measured them from
-    # SET_ATTITUDE_TARGET to the body rate, so they are the whole path: ArduCopter's attitude target,
-    # angle P and acceleration limits (ardupilot.attitude_control below) are inside these figures.
+    # ArduCopter's rate controller alone (AC_AttitudeControl_Multi::rate_controller_run with the
+    # airframe): its attitude-target path (ardupilot.attitude_control below) is in front of it. Calibrated
+    # with that path so that, from the angles, the GUIDED_NOGPS path reproduces what the companion's
+    # fitter found on ArduCopter 4.7-dev SITL (DESIGN §5: roll k 43.2 1/s, τ 11.6 ms; pitch 43.7, 12.7;
+    # yaw 9.14, 192; benchmarks/ardupilot_angle_path.py, docs/simulator.md). Yaw's 8 1/s under the angle
+    # P 4.5 is the second order of §5's richer fit: ωn = √(4.5·8) = 6 rad/s.
     type: first_order
     # ATC_RATE_*_MAX are 0 (unlimited) on ArduPilot; bounded here so that garbage is still rejected.
     max_rate: {roll: 6.28, pitch: 6.28, yaw: 3.14}   # rad/s: 360, 360, 180 °/s
     first_order:
-      gain: {roll: 160.0, pitch: 160.0, yaw: 14.5}      # 1/s
-      delay: {roll: 0.018, pitch: 0.018, yaw: 0.122}    # s
+      gain: {roll: 160.0, pitch: 160.0, yaw: 8.0}       # 1/s
+      delay: {roll: 0.003, pitch: 0.003, yaw: 0.037}    # s
     # Used when type is pid (the schema needs both): PX4's default gains.
     pid:
       roll: {p: 20.0, i: 10.0, d: 0.0, i_limit: 5.0}
@@ -55,11 +71,30 @@ autopilot:
     disarm_delay: 10             # DISARM_DELAY, s armed on the ground before it disarms itself
     climb_rate_up: 2.5           # m/s, WPNAV_SPEED_UP 250 cm/s: thrust 1 as a climb rate
     climb_rate_down: 1.5         # m/s, WPNAV_SPEED_DN 150 cm/s: thrust 0 as a climb rate
-    # ArduCopter's body-rate input path (input_rate_bf_roll_pitch_yaw_rads: the rates slewed and
-    # integrated into an attitude target held by the angle P, plus feed-forward) modelled in front of
-    # rate_loop. null here: rate_loop above already is the whole path as §5 measured it, and stacking
-    # the path on top would count it twice (docs/simulator.md). For a rate_loop that is ArduPilot's rate
-    # controller alone, ArduPilot's defaults are:
-    #   {atc_rate_ff_enab: 1, atc_accel_r_max: 110000, atc_accel_p_max: 110000, atc_accel_y_max: 27000,
-    #    atc_ang_rll_p: 4.5, atc_ang_pit_p: 4.5, atc_ang_yaw_p: 4.5, acro_rp_rate_tc: 0.0, pilot_y_rate_tc: 0.0}
-    attitude_control: null
+    sched_loop_rate: 400         # SCHED_LOOP_RATE, Hz: a setpoint is flown from ArduCopter's next loop
+    # After arming on the ground: the motors stay stopped for ARMING_DELAY_SEC (2 s, ArduCopter's
+    # config.h; not a parameter), then spool up over MOT_SPOOL_TIME (DESIGN §5: 2.6 s on the ground)
+    arming_delay: 2.0            # s
+    mot_spool_time: 0.5          # s, MOT_SPOOL_TIME
+    # ArduCopter's body-rate input path (input_rate_bf_roll_pitch_yaw_rads: the rates shaped and
+    # integrated into an attitude target held by the angle P, plus feed-forward), in front of rate_loop:
+    # ArduPilot's defaults (ATC_RATE_FF_ENAB 1, ATC_ACCEL_R/P/Y_MAX 110000/110000/27000 cdeg/s²,
+    # ATC_ANG_*_P 4.5) and, calibrated on §5's angle-path figures (benchmarks/ardupilot_angle_path.py),
+    # the rate input time constants (23 ms on roll and pitch: 1/k ≈ 20 ms from the angles with a drift
+    # term, §5; 0.2 s on yaw). The wander of the tilt estimate ArduCopter flies and reports is off:
+    # σ 4 mrad (correlation 1 s) leaves §5's 17-20 % of roll and pitch unexplained by first order, but
+    # then DESIGN §5's independent k = 15 flight deviates 0.65-0.96° instead of its 0.37-0.43°
+    # (docs/simulator.md). null: rate_loop alone is the whole path (then give it §5's figures as seen
+    # from the angles).
+    attitude_control:
+      atc_rate_ff_enab: 1
+      atc_accel_r_max: 110000.0  # cdeg/s²
+      atc_accel_p_max: 110000.0
+      atc_accel_y_max: 27000.0
+      atc_ang_rll_p: 4.5         # 1/s
+      atc_ang_pit_p: 4.5
+      atc_ang_yaw_p: 4.5
+      acro_rp_rate_tc: 0.023     # s, the roll and pitch rate input's time constant
+      pilot_y_rate_tc: 0.2       # s, the yaw rate input's
+      tilt_wander_std: 0.0       # rad, σ of the roll and pitch estimate's error (0: none)
+      tilt_wander_time: 1.0      # s, its correlation time

@@ -1,0 +1,204 @@
+"""The simulated ArduPilot against the real ArduCopter 4.7-dev SITL's recordings (DESIGN §5).
+
+* The GUIDED_NOGPS angle path: the recorded identification phase's setpoints replayed through the
+  ``ardupilot`` profile (its attitude-target path with ArduCopter's input shaping, angle P and rate
+  loop) give, from the angles, the companion's first-order fit within 10 % in gain and 3 ms in delay
+  of the real one's, yaw second order as §5 says with a comparable share unexplained by first order,
+  and angles that follow the recorded ones (benchmarks/ardupilot_angle_path.py). Roll and pitch leave
+  §5's share unexplained only with the tilt estimate's wander, which the profile leaves off.
+* ATTITUDE's delivery: at a 250 Hz request, close to 250 Hz with 1.5-2 ms of jitter and pairs within
+  2 ms.
+* The late liftoff: after arming the motors stay stopped for ArduCopter's arming delay (2 s) and spool
+  up over MOT_SPOOL_TIME (readable, 0.5 s); flown with the recorded takeoffs' thrust, the vehicle
+  leaves the ground well after 2 s, near the recorded 2.54-2.56 s; over a real socket in lockstep too.
+"""
+
+from __future__ import annotations
+
+import csv
+import gzip
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.config import load_config
+from sim_bridge.simulator import Simulator
+from sim_helpers import Client, SimBridge, get_param, mavlink
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+import ardupilot_angle_path as aap
+
+REAL = Path(__file__).resolve().parent / "data" / "real_sitl"
+
+
+#: The tilt estimate's wander that leaves a comparable share of roll and pitch unexplained (off in the
+#: profile: docs/simulator.md).
+WANDER = {"autopilot.ardupilot.attitude_control.tilt_wander_std": 0.004}
+
+
+@pytest.fixture(scope="module")
+def replayed():
+    return aap.simulated_fits()
+
+
+@pytest.fixture(scope="module")
+def wandering():
+    return aap.simulated_fits(WANDER)
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2], ids=["roll", "pitch", "yaw"])
+def test_the_angle_path_fits_as_the_real_arducopters_does(replayed, axis):
+    real = replayed["real"].axes[axis]
+    k5, tau5, share5 = aap.DESIGN_FIRST_ORDER[axis]
+    # the recording is what DESIGN §5 reports: roll 43.2 1/s, 11.6 ms; pitch 43.7, 12.7; yaw 9.14, 192
+    assert real.gain == pytest.approx(k5, rel=0.01) and real.delay == pytest.approx(tau5, abs=0.0005)
+    assert real.relative_residual == pytest.approx(share5, abs=0.005)
+    # the simulated flights (the median over seeds: the sensor noise differs)
+    gain = float(np.median(replayed["gain"][:, axis]))
+    delay = float(np.median(replayed["delay"][:, axis]))
+    share = float(np.median(replayed["unexplained"][:, axis]))
+    assert gain == pytest.approx(k5, rel=0.10), gain
+    assert abs(delay - tau5) <= 0.003, delay
+    if axis == 2:
+        # yaw is not first order on either (§5: second order): a comparable share unexplained
+        assert share == pytest.approx(share5, abs=0.05), share
+    else:
+        # roll and pitch are first order here: only the sensor noise is left, not §5's 17-20 %
+        assert share < 0.07, share
+    # the replayed angle follows the recorded one (open loop: offset and drift per window removed) to
+    # within about the real fit's own residual (0.12-0.25°)
+    assert math.degrees(float(np.median(replayed["difference"][:, axis]))) < 0.2
+
+
+@pytest.mark.parametrize("axis", [0, 1], ids=["roll", "pitch"])
+def test_with_the_tilt_wander_roll_and_pitch_leave_a_comparable_share(wandering, axis):
+    """The option that the profile leaves off: the estimate's wander leaves §5's share unexplained and
+    keeps the fit within 10 % and 3 ms (one flight is one draw: the median over seeds)."""
+    k5, tau5, share5 = aap.DESIGN_FIRST_ORDER[axis]
+    assert float(np.median(wandering["gain"][:, axis])) == pytest.approx(k5, rel=0.10)
+    assert abs(float(np.median(wandering["delay"][:, axis])) - tau5) <= 0.003
+    assert float(np.median(wandering["unexplained"][:, axis])) == pytest.approx(share5, abs=0.08)
+
+
+def test_yaw_is_second_order_as_arducopters(replayed):
+    """§5: yaw is second order, ωn ≈ 6.0 rad/s, ζ ≈ 0.5, τ 23-33 ms; first order leaves much more."""
+    wn5, zeta5, (lo5, hi5) = aap.DESIGN_YAW_SECOND_ORDER
+    for fit in (replayed["yaw_real"], replayed["yaw_sim"]):
+        assert fit.wn == pytest.approx(wn5, rel=0.1) and fit.zeta == pytest.approx(zeta5, abs=0.1)
+        assert lo5 - 0.005 < fit.delay < hi5 + 0.005
+        assert fit.unexplained < 0.6 * fit.unexplained_first
+
+
+def test_a_bare_rate_loop_without_the_attitude_path_does_not_fly_yaw_as_arducopter():
+    """The path matters: the same rate loop without ArduCopter's yaw input shaping and angle P (the
+    profile's attitude_control left out) is far from the real yaw fit."""
+    r = aap.compare({"autopilot.ardupilot.attitude_control": None}, seed=0, second_order=False)
+    real, sim = r["real"].axes[2], r["sim"].axes[2]
+    assert abs(sim.delay - real.delay) > 0.05 or abs(sim.gain / real.gain - 1.0) > 0.5
+
+
+def test_attitude_at_250_hz_arrives_with_arducopters_jitter():
+    cfg = load_config(None, sections=("vehicle", "autopilot", "sim"), autopilot_profile="ardupilot")
+    sim = Simulator(cfg, seed=0)
+    assert sim.set_message_interval(30, 4000) == 0
+    times, fresh, n = [], 0, 2500
+    for _ in range(n):
+        tick = sim.sample_tick()
+        got = [a.t for a in tick.earlier_attitudes] + ([tick.attitude.t] if tick.attitude is not None else [])
+        fresh += bool(got)
+        times += got
+        sim.advance_period()
+    gaps = np.diff(times)
+    assert len(times) / (n * 0.004) == pytest.approx(250.0, rel=0.06)
+    assert 0.0012 < gaps.std() < 0.0022                        # §5: 1.5-2 ms of jitter
+    assert 0.05 < np.mean(gaps <= 0.002 + 1e-9) < 0.2          # §5: two within 2 ms in 10 % of cases
+    assert 0.7 < fresh / n < 0.9                               # the companion's 72 % fresh (wall clock)
+
+
+# ---------------------------------------------------------------------------- the late liftoff
+
+
+def _recorded_takeoff(name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t from the first thrust sent, s; z, m NED; thrust sent) of a recorded ArduCopter takeoff."""
+    with gzip.open(REAL / f"arducopter_4.7dev_takeoff_{name}.csv.gz", "rt") as f:
+        rows = list(csv.DictReader(f))
+    t = np.array([float(r["t"]) for r in rows])
+    z = np.array([float(r["meas_z"]) for r in rows])
+    thrust = np.array([float(r["thrust"]) for r in rows])
+    i0 = int(np.argmax(thrust > 0.0))
+    return t[i0:] - t[i0], z[i0:], thrust[i0:]
+
+
+def _sim_liftoff(thrust_of, seconds: float = 4.0, overrides: dict | None = None) -> float:
+    """Seconds from arming (GUIDED_NOGPS, thrust as thrust) to 1 cm up, the thrust sent ``thrust_of(t)``."""
+    sim = Simulator(load_config(None, sections=("vehicle", "autopilot", "sim"), autopilot_profile="ardupilot",
+                                overrides=overrides), seed=0)
+    sim.autopilot.params.set("GUID_OPTIONS", 8.0)
+    sim.autopilot.params.set("ATC_ANGLE_BOOST", 0.0)
+    assert sim.set_message_interval(30, 4000) == 0 and sim.command(176, [1, 20, 0, 0, 0, 0, 0])[0] == 0
+    sim.rate_setpoint((0.0, 0.0, 0.0), 0.0)
+    assert sim.command(400, [1, 0, 0, 0, 0, 0, 0])[0] == 0
+    t0 = sim.t
+    while sim.t - t0 < seconds:
+        sim.rate_setpoint((0.0, 0.0, 0.0), thrust_of(sim.t - t0))
+        sim.advance_period()
+        if -sim.vehicle.truth()["z"] >= 0.01:
+            return sim.t - t0
+    return math.inf
+
+
+@pytest.mark.parametrize("name", ["a", "b"])
+def test_flown_with_the_recorded_takeoffs_thrust_it_lifts_off_late_as_arducopter(name):
+    t, z, thrust = _recorded_takeoff(name)
+    real = float(t[np.argmax(z <= -0.01)])                    # 1 cm up (GLOBAL_POSITION_INT's resolution)
+    assert 2.5 < real < 2.6
+
+    def sent(s: float) -> float:
+        return float(thrust[max(int(np.searchsorted(t, s, side="right")) - 1, 0)])
+
+    lift = _sim_liftoff(sent)
+    # the 2 s arming delay and the spool-up; within 0.3 s of the recorded (docs/simulator.md: the
+    # simulator's spool-up takes ArduCopter's spin-up to ground idle as done within the arming delay)
+    assert 2.0 < lift and abs(lift - real) < 0.3, (lift, real)
+
+
+def test_without_the_arming_delay_and_spool_up_it_lifts_off_at_once():
+    late = _sim_liftoff(lambda s: 0.8)
+    at_once = _sim_liftoff(lambda s: 0.8, overrides={"autopilot.ardupilot.arming_delay": 0.0,
+                                                     "autopilot.ardupilot.mot_spool_time": 0.0})
+    assert at_once < 0.5 and 2.0 < late < 3.0
+
+
+def test_mot_spool_time_is_a_parameter_and_the_takeoff_is_late_over_the_wire():
+    """Over a real socket, lockstep: MOT_SPOOL_TIME and SCHED_LOOP_RATE read with PARAM_REQUEST_READ;
+    armed in GUIDED_NOGPS with a collective of 0.8 (GUID_OPTIONS 8), GLOBAL_POSITION_INT shows the
+    vehicle on the ground for 2 s and more (below 10 cm), then climbing."""
+    client = Client()
+    with SimBridge(client.port, "--lockstep", "--autopilot", "ardupilot") as sim:
+        try:
+            client.wait("HEARTBEAT", lambda m: m.get_srcSystem() == 1)
+            assert get_param(client, "MOT_SPOOL_TIME").param_value == pytest.approx(0.5)
+            assert get_param(client, "SCHED_LOOP_RATE").param_value == 400
+            client.mav.param_set_send(1, 1, b"GUID_OPTIONS", 8, mavlink.MAV_PARAM_TYPE_INT32)
+            client.wait("PARAM_VALUE", lambda m: m.param_id == "GUID_OPTIONS" and m.param_value == 8)
+            assert client.command(511, 33, 20000).result == mavlink.MAV_RESULT_ACCEPTED
+            assert client.command(176, 1, 20).result == mavlink.MAV_RESULT_ACCEPTED
+            tick = client.next_tick()
+            client.rates((0.0, 0.0, 0.0), 0.8, time_boot_ms=tick.time_boot_ms)
+            assert client.command(400, 1).result == mavlink.MAV_RESULT_ACCEPTED
+            t_arm = tick.time_boot_ms
+            lift = None
+            while lift is None:
+                tick = client.next_tick()
+                gp = tick.msgs.get("GLOBAL_POSITION_INT")
+                if gp is not None and gp.relative_alt >= 100:   # 10 cm up: well above its 5 mm noise
+                    lift = (gp.time_boot_ms - t_arm) / 1000.0
+                assert tick.time_boot_ms - t_arm < 5000, "no liftoff within 5 s"
+                client.rates((0.0, 0.0, 0.0), 0.8, time_boot_ms=tick.time_boot_ms)
+        finally:
+            client.close()
+            sim.stop()
+    assert 2.0 < lift < 3.0
