@@ -173,6 +173,9 @@ class StreamRates:
     altitude: float = _nonnegative()
     global_position_int: float = _nonnegative()
     heartbeat: float = _positive()
+    # ODOMETRY (#331), the estimate with its reset counter (PX4: 30 Hz); optional, so that files
+    # written before it stay valid; an autopilot that has no such stream (ArduPilot) ignores it
+    odometry: float = _nonnegative(0.0)
 
 
 @dataclass(frozen=True)
@@ -292,7 +295,7 @@ class StreamDelivery:
 
 
 #: autopilot.stream_rates' names of the streams SET_MESSAGE_INTERVAL sets (autopilot.denied_streams)
-StreamName = Literal["attitude", "local_position_ned", "altitude", "global_position_int"]
+StreamName = Literal["attitude", "local_position_ned", "altitude", "global_position_int", "odometry"]
 
 
 @dataclass(frozen=True)
@@ -314,6 +317,11 @@ class ArduCopterAttitudeControl:
     atc_ang_yaw_p: float = _positive()
     acro_rp_rate_tc: float = _nonnegative()
     pilot_y_rate_tc: float = _nonnegative()
+    # ArduCopter flies its EKF3's attitude: without GPS its tilt estimate wanders as it is corrected.
+    # Modelled as a Gauss–Markov error (σ rad, correlation time s) on the roll and pitch the angle P
+    # holds; 0: none (sim_bridge.ardupilot_attitude)
+    tilt_wander_std: float = _nonnegative(0.0)
+    tilt_wander_time: float = _nonnegative(0.0)
 
 
 @dataclass(frozen=True)
@@ -332,6 +340,13 @@ class ArduPilotConfig:
     disarm_delay: int = _num(ge=0, le=127)        # DISARM_DELAY, s armed on the ground before auto-disarm
     climb_rate_up: float = _positive()            # WPNAV_SPEED_UP, m/s: thrust 1 as a climb rate
     climb_rate_down: float = _positive()          # WPNAV_SPEED_DN, m/s: thrust 0 as a climb rate
+    # ArduCopter's main loop, SCHED_LOOP_RATE (Hz): a setpoint is flown from the first loop at or after
+    # its arrival (0: at once)
+    sched_loop_rate: float = _nonnegative(0.0)
+    # after arming on the ground the motors stay stopped for ArduCopter's ARMING_DELAY_SEC (s; 2 s, a
+    # build constant, not a parameter), then thrust ramps up over MOT_SPOOL_TIME (s); 0, 0: at once
+    arming_delay: float = _nonnegative(0.0)
+    mot_spool_time: float = _nonnegative(0.0)
     # null: rate_loop is the whole path from SET_ATTITUDE_TARGET to the body rate (DESIGN §5's figures);
     # a mapping: ArduCopter's attitude-target path modelled in front of a rate_loop that is the rate
     # controller alone
@@ -505,8 +520,26 @@ class SpoolUpConfig:
     spool-up): the rotors brought open loop to a thrust that leaves the vehicle on the ground, so that
     the takeoff starts from spinning rotors instead of from rest through the motor lag."""
 
-    duration: float = _num(ge=0.0, le=10.0, default=0.0)   # s; 0: the first phase starts at arming
+    duration: float = _num(ge=0.0, le=10.0, default=1.0)   # s; 0: none (the takeoff waits from arming)
     thrust: float = _num(gt=0.0, lt=1.0, default=0.8)      # fraction of the hover collective (m·g)
+    # read the length from the vehicle (PX4 COM_SPOOLUP_TIME, ArduPilot MOT_SPOOL_TIME) where it can be;
+    # ``duration`` where it cannot, or with false
+    from_vehicle: bool = True
+
+
+@dataclass(frozen=True)
+class TakeoffConfig:
+    """The wait for liftoff after the spool-up (:mod:`companion.core.takeoff`): the z reference and the
+    altitude channel's integrating states held, the collective rising open loop from the spool-up's
+    ``thrust`` at ``thrust_rate`` up to ``max_thrust`` (fractions of the hover collective m·g) until the
+    vehicle has risen ``liftoff_height`` m within ``liftoff_window`` s; after ``timeout`` s without
+    liftoff the next phase starts anyway (said). ``timeout`` 0: no wait."""
+
+    liftoff_height: float = _num(gt=0.0, le=1.0, default=0.03)   # m
+    liftoff_window: float = _num(gt=0.0, le=2.0, default=0.2)    # s
+    thrust_rate: float = _num(gt=0.0, default=0.25)              # per s
+    max_thrust: float = _num(ge=1.0, le=2.0, default=1.2)        # fraction of the hover collective
+    timeout: float = _num(ge=0.0, le=60.0, default=10.0)         # s
 
 
 @dataclass(frozen=True)
@@ -551,8 +584,10 @@ class ControllerConfig:
     link: LinkConfig = field(default=dataclasses.MISSING)  # type: ignore[assignment]
     # parameters of the finite_difference law (optional: the default when the key is left out)
     finite_difference: FiniteDifferenceConfig = FiniteDifferenceConfig()  # the loader fills in a missing key
-    # the spool-up after arming (optional: none when the key is left out)
+    # the spool-up after arming (optional: the default when the key is left out)
     spoolup: SpoolUpConfig = SpoolUpConfig()
+    # the wait for liftoff after it (optional: the default when the key is left out)
+    takeoff: TakeoffConfig = TakeoffConfig()
 
 
 # --------------------------------------------------------------------------- sim

@@ -22,9 +22,9 @@ from companion.config import Config
 from .autopilot import ThrustLaw
 from .flight_control import FlightController
 from .physics import PhysicsTermination, QuadrotorPhysics, euler_rates
-from .sensors import AttitudeSample, PositionSample, SensorSuite
+from .sensors import AttitudeSample, OdometrySample, PositionSample, SensorSuite
 
-__all__ = ["AttitudeSample", "PhysicsTermination", "PositionSample", "SimulatedVehicle"]
+__all__ = ["AttitudeSample", "OdometrySample", "PhysicsTermination", "PositionSample", "SimulatedVehicle"]
 
 
 class SimulatedVehicle:
@@ -61,7 +61,7 @@ class SimulatedVehicle:
         self.seed = config.sim.seed if seed is None else int(seed)
         self.physics = QuadrotorPhysics(config)
         self.physics_dt = self.physics.dt
-        self.control = FlightController(config, self.physics_dt)
+        self.control = FlightController(config, self.physics_dt, self.seed)
         self.thrust_law: ThrustLaw | None = None
         v = config.vehicle
         self.hover_thrust = v.mass * v.gravity / (4.0 * v.thrust_coefficient * v.omega_max ** 2)
@@ -78,6 +78,10 @@ class SimulatedVehicle:
             self.command_hold()
 
     def _attach_gyro(self) -> None:
+        rate_input = self.control.rate_input
+        if rate_input is not None and rate_input.params.tilt_wander[0] > 0.0:
+            # ArduCopter flies its estimate and ATTITUDE carries it
+            self.sensors.tilt_estimate = rate_input
         if self.sensors.gyro is not None:
             # PX4's rate controller flies on the filtered gyro that ATTITUDE carries.
             self.control.rate_loop.gyro = self.sensors.gyro  # type: ignore[union-attr]
@@ -202,6 +206,11 @@ class SimulatedVehicle:
     def sample_position(self, age: int = 0) -> PositionSample | None:
         """A position/altitude sample (NED, altitude up) ``age`` steps ago; None when it is dropped."""
         return self.sensors.position(age)
+
+    def sample_odometry(self, age: int = 0) -> OdometrySample | None:
+        """An ODOMETRY sample (the estimate, its reset counter and variances) ``age`` steps ago; None
+        when it is dropped."""
+        return self.sensors.odometry(age)
 
     def reset_state(self, *, altitude: float = 0.0, roll: float = 0.0, pitch: float = 0.0,
                     yaw: float = 0.0, velocity: Sequence[float] = (0.0, 0.0, 0.0),

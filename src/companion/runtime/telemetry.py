@@ -14,6 +14,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+from companion.core.heading_reset import HeadingResets
+
 if TYPE_CHECKING:
     from companion.runtime.autopilots.base import AutopilotDialect
     from companion.runtime.link import MavLink
@@ -79,6 +81,8 @@ class Telemetry:
     # ATTITUDE_TARGET's body rates (rad/s) with their wall receive time (s), not yet looked at
     rate_targets: deque[tuple[float, tuple[float, float, float]]] = field(
         default_factory=lambda: deque(maxlen=64))
+    # the estimator's heading resets (ODOMETRY's reset_counter against ATTITUDE's yaw), to be followed
+    heading: HeadingResets = field(default_factory=HeadingResets)
 
     @property
     def armed(self) -> bool:
@@ -137,6 +141,7 @@ class Telemetry:
                 self.attitude_new = True
                 self.attitude_samples += 1
                 self.attitude_arrivals.append((now, t))
+                self.heading.attitude(t, msg.yaw)
         elif kind == ALTITUDE_MESSAGES.get(self.altitude_source):
             if kind == "LOCAL_POSITION_NED":
                 z = float(msg.z)
@@ -150,6 +155,9 @@ class Telemetry:
             if math.isfinite(z) and (self.altitude is None or t > self.altitude.t):
                 self.altitude = Sample(t, (z,), now)
                 self.altitude_new = True
+        elif kind == "ODOMETRY":
+            self._time(msg.time_usec // 1000, now)
+            self.heading.odometry(msg.time_usec * 1e-6, int(msg.reset_counter))
         elif kind == "HEARTBEAT":
             self.base_mode = int(msg.base_mode)
             self.custom_mode = int(msg.custom_mode)

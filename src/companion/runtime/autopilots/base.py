@@ -70,6 +70,11 @@ class AutopilotDialect(ABC):
     # True when ATTITUDE_TARGET's body rates are the rate setpoint flown, a copy of the newest one
     # taken from whoever sent it (PX4): rates the companion never sent show another source
     echoes_rate_setpoint: ClassVar[bool] = False
+    # the parameter holding the autopilot's spool-up time (s) after arming, if it has one
+    spoolup_param: ClassVar[str | None] = None
+    # ODOMETRY (#331) rate (Hz) at which the companion watches its reset_counter for heading resets,
+    # None where the autopilot does not signal them there
+    heading_reset_rate_hz: ClassVar[float | None] = None
 
     # ------------------------------------------------------------------ modes
     @abstractmethod

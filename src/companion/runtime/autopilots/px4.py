@@ -62,6 +62,10 @@ class Px4(AutopilotDialect):
     # ATTITUDE_TARGET (10 Hz on the onboard link): its body rates are vehicle_rates_setpoint, in
     # offboard rate control the newest SET_ATTITUDE_TARGET's (PX4 src/modules/mavlink/streams/ATTITUDE_TARGET.hpp)
     echoes_rate_setpoint = True
+    spoolup_param = "COM_SPOOLUP_TIME"
+    # EKF2's heading resets show in ODOMETRY's reset_counter; 50 Hz is what PX4 delivers when asked
+    # (a 250 Hz request is accepted but gives 125 Hz; DESIGN §5b)
+    heading_reset_rate_hz = 50.0
 
     def mode_name(self, custom_mode: int) -> str:
         return px4_mode_name(custom_mode)
