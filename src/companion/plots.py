@@ -1,27 +1,46 @@
 """Figures of a flight, like the paper's Figures 3–5, from the flight log and (optionally) the truth log.
 
-Used by `companion demo` and meant for any tool that plots a flight log (``companion plot LOG``).
-Two steps, so that the numbers can be tested without drawing:
+The one plotting module of a flight: `companion demo` and `companion plot LOG` both draw with it, and
+any tool that plots a flight log can. Two steps, so that the numbers can be tested without drawing:
 
 - :func:`flight_series` (pure: columns in, arrays out) lines up, from arming to the end of the log,
   the command, the reference model, the measurement the companion received, the HGO estimates and,
-  with a truth log, the true state; it marks the scenario, the landing, touchdown and disarm.
-- :func:`save_flight_figures` draws one figure per channel (roll, pitch, yaw, altitude) with
-  matplotlib and saves them as PNG; :func:`flight_figures` returns the figures without saving.
+  with a truth log, the true state; it marks the phases, the landing, touchdown and disarm.
+- :func:`flight_figures` draws one figure per channel (roll, pitch, yaw, altitude) with matplotlib;
+  :func:`save_flight_figures` saves them as PNG.
+
+:func:`truth_mismatch` says why a truth log does not belong to a flight log (None when it does).
 
 One unit per quantity, as people read them: angles in degrees, angle rates in degrees per second,
-altitude in metres up and climb rate in metres per second up (the logs stay SI, z down). Each figure's
-panels, against time since arming:
+altitude in metres up and climb rate in metres per second up (the logs stay SI, z down). Time is
+from arming (the first row after ``preflight``). Each figure's panels:
 
-1. the channel: command, reference model, measured (the noisy samples the observer was given), true;
-2. its rate: the HGO estimate against the truth (with no truth log, the estimate alone);
+With the simulator's truth log (the demo, ``companion plot LOG --truth TRUTH``), four panels:
+
+1. the channel: command, reference model, measured (the samples the observer was given, dots) and true;
+2. its rate: the HGO estimate against the truth;
 3. the rate-estimate error, estimate − true (the quantity the HGO exists for), with its RMS over the
    rows the metrics use (DESIGN §3a: scenario rows, 0.5 s after each command change skipped);
-4. the tracking error true − reference model, beside the angle-estimate error estimate − true and
-   the sensor noise measured − true (with no truth log: measured − reference and estimate − measured).
+4. the tracking error true − reference model (max and RMS in the legend), beside the angle-estimate
+   error estimate − true and the sensor noise measured − true.
 
-The landing (AUTO.LAND, flown by the vehicle's own controller, not by the HGO) is shaded, with
-touchdown and disarm marked; the reference model is drawn over the scenario only.
+The reference is the metrics' (:func:`companion.metrics.compute_metrics`: started at the true state).
+
+Without a truth log (a real vehicle's log, wall clock or not), what the log knows, in three panels:
+
+1. command, reference model, measured (dots) and the HGO estimate;
+2. the rate: the HGO estimate and the measured angle's rate, a least-squares slope of the samples
+   over a centred window (:func:`measured_rate`: :data:`RATE_WINDOW` s, longer for a slow stream), so
+   that uneven wall-clock sample times do not make it explode, labelled as such;
+3. measured − reference model (max and RMS in the legend) and HGO estimate − measured.
+
+The reference is then the flight-log judge's (:func:`companion.log_metrics.judge_flight`: restarted
+at each command change at the measured values), so that the traces show the figures of its table.
+A log without the HGO's columns (``est_*``: e.g. tests/data/real_sitl/) is drawn without them.
+
+In both, the landing (AUTO.LAND, flown by the vehicle's own controller, not by the HGO) is shaded,
+with touchdown and disarm marked; phases between arming and the scenario (the spool-up, the
+identification) are shaded lighter and named; the reference model is drawn over the scenario only.
 """
 
 from __future__ import annotations
@@ -34,15 +53,135 @@ from typing import Any
 import numpy as np
 
 from companion.config import ControllerConfig
+from companion.log_metrics import LogFigures, judge_flight
 from companion.metrics import CHANNELS, SKIP_AFTER_CHANGE, compute_metrics, truth_at, wrap
+
+__all__ = ["FIGURE_NUMBERS", "RATE_WINDOW", "flight_figures", "flight_series", "measured_rate",
+           "save_flight_figures", "truth_mismatch"]
 
 FIGURE_NUMBERS = {"roll": 3, "pitch": 4, "yaw": 5, "z": 6}   # the paper's Figs. 3–5; altitude after them
 NAMES = {"roll": "roll", "pitch": "pitch", "yaw": "yaw", "z": "altitude"}
 AFTER_DISARM = 0.5   # s of truth drawn after the disarm
+RATE_WINDOW = 0.1    # s: width of the centred window of the measured angle's slope (no truth)
+FRESH = {"roll": "att_fresh", "pitch": "att_fresh", "yaw": "att_fresh", "z": "z_fresh"}
+TRUTH_RATE = {"roll": "roll_rate", "pitch": "pitch_rate", "yaw": "yaw_rate", "z": "vz"}
+#: A truth log belongs to a flight log when it covers the flight's times (within this, s) and the
+#: flight's measurements are the truth plus sensor noise: the median |measured − true| over the flown
+#: rows under these (rad, m), far above any noise the simulator draws (σ 0.001 rad ×5 at most).
+TRUTH_TIME_TOLERANCE = 0.05
+TRUTH_MATCH = {"roll": math.radians(1.0), "pitch": math.radians(1.0), "yaw": math.radians(2.0), "z": 0.1}
 
 
 def _col(table: Mapping[str, Sequence[Any]], name: str) -> np.ndarray:
     return np.asarray(table[name], dtype=float)
+
+
+def _optional(table: Mapping[str, Sequence[Any]], name: str, n: int) -> np.ndarray:
+    return _col(table, name) if name in table else np.full(n, np.nan)
+
+
+def measured_rate(t: np.ndarray, values: np.ndarray, fresh: np.ndarray, at: np.ndarray,
+                  window: float | None = None) -> tuple[np.ndarray, float]:
+    """The rate of a sampled signal: the least-squares slope of its samples in a centred window.
+
+    A finite difference of wall-clock samples divides noise by uneven (and sometimes near-zero) time
+    steps; the slope of a straight line fitted over a window does not. Its noise is about
+    σ·√12 / (window·√n) for n samples of noise σ in the window. A value repeated by fresh rows is one
+    sample (an autopilot that resends its last altitude has not measured a zero climb rate).
+
+    Parameters
+    ----------
+    t : ndarray, shape (n,)
+        Row times, s, increasing.
+    values : ndarray, shape (n,)
+        The signal (rad or m; yaw unwrapped).
+    fresh : ndarray of bool, shape (n,)
+        Rows that carry a new sample (the others repeat an older one).
+    at : ndarray, shape (m,)
+        Times to evaluate the rate at, s.
+    window : float, optional
+        Width of the window, s; default :data:`RATE_WINDOW` or three median sample intervals,
+        whichever is longer.
+
+    Returns
+    -------
+    rate : ndarray, shape (m,)
+        Unit of ``values`` per second; NaN where the window holds fewer than 3 samples.
+    window : float
+        The window used, s.
+    """
+    ok = fresh & np.isfinite(values) & np.isfinite(t)
+    idx = np.flatnonzero(ok)
+    if idx.size:
+        keep = np.ones(idx.size, dtype=bool)
+        keep[1:] = values[idx[1:]] != values[idx[:-1]]
+        idx = idx[keep]
+    ts, ys = t[idx], values[idx]
+    if window is None:
+        gaps = np.diff(ts)
+        window = max(RATE_WINDOW, 3.0 * float(np.median(gaps))) if gaps.size else RATE_WINDOW
+    out = np.full(len(at), np.nan)
+    if ts.size < 3:
+        return out, window
+    origin, y0 = ts[0], ys[0]
+    ts, ys = ts - origin, ys - y0   # centred sums keep float64's precision
+    zero = np.zeros(1)
+    c1 = np.arange(ts.size + 1, dtype=float)
+    ct = np.concatenate([zero, np.cumsum(ts)])
+    cy = np.concatenate([zero, np.cumsum(ys)])
+    ctt = np.concatenate([zero, np.cumsum(ts * ts)])
+    cty = np.concatenate([zero, np.cumsum(ts * ys)])
+    lo = np.searchsorted(ts, at - origin - window / 2, side="left")
+    hi = np.searchsorted(ts, at - origin + window / 2, side="right")
+    n = c1[hi] - c1[lo]
+    st, sy, stt, sty = ct[hi] - ct[lo], cy[hi] - cy[lo], ctt[hi] - ctt[lo], cty[hi] - cty[lo]
+    den = n * stt - st * st
+    good = (n >= 3) & (den > 1e-12 * np.maximum(n * n, 1.0))
+    out[good] = (n[good] * sty[good] - st[good] * sy[good]) / den[good]
+    return out, window
+
+
+def truth_mismatch(flight: Mapping[str, Sequence[Any]], truth: Mapping[str, Sequence[Any]]) -> str | None:
+    """Why ``truth`` is not the truth log of ``flight`` (a phrase), or None when it is.
+
+    It is when it covers the times of the flight's rows from arming to the end of the log (within
+    :data:`TRUTH_TIME_TOLERANCE`) and, on those rows' fresh samples, the median |measured − true|
+    of every channel is under :data:`TRUTH_MATCH`; the first fresh samples after arming are checked
+    the same way (a truth log of another flight of the same scenario can agree on average).
+    """
+    phase = list(flight["phase"])
+    flown = np.array([p != "preflight" for p in phase], dtype=bool)
+    if not flown.any():
+        return None   # nothing flown, nothing to compare
+    t = _col(flight, "t")[flown]
+    tt = _col(truth, "t")
+    if tt.size == 0:
+        return "it has no rows"
+    lo, hi = float(np.min(tt)), float(np.max(tt))
+    if t[0] < lo - TRUTH_TIME_TOLERANCE or t[-1] > hi + TRUTH_TIME_TOLERANCE:
+        return (f"its times {lo:.3f}–{hi:.3f} s do not cover the flight's {t[0]:.3f}–{t[-1]:.3f} s "
+                "(from arming to the end of the log): the truth log of another flight?")
+    tr = truth_at(truth, t)
+    for ch in CHANNELS:
+        meas = _col(flight, f"meas_{ch}")[flown]
+        fresh = (_optional(flight, FRESH[ch], len(phase))[flown] > 0.5) | (FRESH[ch] not in flight)
+        ok = fresh & np.isfinite(meas)
+        if not ok.any():
+            continue
+        diff = meas[ok] - tr[ch][ok]
+        if ch == "yaw":
+            diff = wrap(diff)
+        diff = np.abs(diff)
+        scale, unit = (1.0, "m") if ch == "z" else (180.0 / math.pi, "deg")
+        limit = TRUTH_MATCH[ch]
+        first = diff[: min(25, diff.size)]
+        for what, value in (("the first samples after arming", float(np.median(first))),
+                            (f"{diff.size} samples from arming", float(np.median(diff)))):
+            if value > limit:
+                return (f"the flight's measured {NAMES[ch]} differs from it by {value * scale:.3g} {unit} "
+                        f"(median over {what}; noise is under {limit * scale:.3g} {unit}): the truth log "
+                        "of another flight?")
+    return None
 
 
 def flight_series(flight: Mapping[str, Sequence[Any]], truth: Mapping[str, Sequence[Any]] | None,
@@ -52,74 +191,120 @@ def flight_series(flight: Mapping[str, Sequence[Any]], truth: Mapping[str, Seque
     Parameters
     ----------
     flight : mapping of column name to values
-        The companion's flight log (``t``, ``phase``, ``cmd_*``, ``meas_*``, ``est_*``, ``ref_*``,
-        ``landed``).
+        The companion's flight log (``t``, ``phase``, ``cmd_*``, ``meas_*``; ``est_*``, ``ref_*``,
+        ``att_fresh``, ``z_fresh``, ``landed`` where it has them).
     truth : mapping of column name to values, optional
         The simulator's truth log; None for a flight without one (a real vehicle).
     controller : ControllerConfig
-        For the reference model of the metrics (started at the true state at the first scenario row).
+        For the reference model (the metrics' with a truth log, the flight-log judge's without).
 
     Returns
     -------
     dict
-        ``t0`` (s, vehicle time of arming), ``t`` (shape (n,), s since arming, every row from arming),
+        ``t0`` (s, log time of arming), ``t`` (shape (n,), s since arming, every row from arming),
         ``scenario`` (bool (n,)), ``rate_mask`` (bool (n,), rows of the rate-estimate metric), and per
-        channel ``cmd_``, ``meas_``, ``est_``, ``est_rate_``, ``ref_`` (NaN outside the scenario) and,
-        with a truth log, ``true_``, ``true_rate_``; ``truth_t``, ``truth_`` and ``truth_rate_`` extend
-        the truth to the disarm. Marks: ``t_land``, ``t_touchdown``, ``t_disarm`` (s since arming, or
-        None). ``rms_rate_error`` per channel (rad/s or m/s, None without truth). ``has_truth``.
+        channel ``cmd_``, ``meas_``, ``fresh_`` (bool), ``est_``, ``est_rate_`` (NaN without the HGO's
+        columns), ``ref_`` (NaN outside the scenario), ``meas_rate_`` (the measured angle's rate,
+        :func:`measured_rate`; ``meas_rate_window_`` its window, s), ``max_dev_``, ``rms_dev_`` and
+        ``rms_rate_error_`` (None where they do not exist). With a truth log ``true_``, ``true_rate_``;
+        ``truth_t``, ``truth_`` and ``truth_rate_`` extend the truth to the disarm; ``metrics`` (the
+        :class:`~companion.metrics.FlightMetrics`). Without one ``dev_`` (measured − reference, the
+        judge's) and ``judged`` (its :class:`~companion.log_metrics.LogFigures`, or None without
+        scenario rows). Marks: ``t_land``, ``t_touchdown``, ``t_disarm`` (s since arming, or None);
+        ``phases``: ``[(name, start, end), ...]`` of the airborne phases before the scenario.
+        ``has_truth``, ``has_estimate``.
+
+    Raises
+    ------
+    ValueError
+        When the log has no row after ``preflight`` (the vehicle was never armed).
     """
     phase = list(flight["phase"])
-    flown = np.array([p in ("scenario", "land") for p in phase], dtype=bool)
-    scenario_all = np.array([p == "scenario" for p in phase], dtype=bool)
-    if not scenario_all.any():
-        raise ValueError("the flight log has no scenario rows (the vehicle never flew the scenario)")
+    flown = np.array([p != "preflight" for p in phase], dtype=bool)
+    if not flown.any():
+        raise ValueError("the flight log has no row after preflight (the vehicle was never armed)")
     t_all = _col(flight, "t")
-    t0 = float(t_all[scenario_all][0])
-    t = t_all[flown]
-    out: dict[str, Any] = {"t0": t0, "t": t - t0, "scenario": scenario_all[flown], "has_truth": truth is not None}
-    landed = _col(flight, "landed")[flown] if "landed" in flight else np.zeros(len(t))
-    land_rows = np.flatnonzero(~out["scenario"])
-    out["t_land"] = float(out["t"][land_rows[0]]) if land_rows.size else None
+    n_all = len(t_all)
+    t0 = float(t_all[flown][0])
+    t = t_all[flown] - t0
+    names = [p for p, f in zip(phase, flown, strict=True) if f]
+    scenario = np.array([p == "scenario" for p in names], dtype=bool)
+    landing = np.array([p == "land" for p in names], dtype=bool)
+    has_estimate = all(f"est_{ch}" in flight and f"est_{ch}_rate" in flight for ch in CHANNELS)
+    out: dict[str, Any] = {"t0": t0, "t": t, "scenario": scenario, "has_truth": truth is not None,
+                           "has_estimate": has_estimate}
+    landed = _optional(flight, "landed", n_all)[flown]
+    land_rows = np.flatnonzero(landing)
+    out["t_land"] = float(t[land_rows[0]]) if land_rows.size else None
     touch = [i for i in land_rows if landed[i] >= 0.5]
-    out["t_touchdown"] = float(out["t"][touch[0]]) if touch else None
+    out["t_touchdown"] = float(t[touch[0]]) if touch else None
     out["t_disarm"] = None
+    spans: list[tuple[str, float, float]] = []
+    for i, name in enumerate(names):   # the airborne phases other than the scenario and the landing
+        if name in ("scenario", "land"):
+            continue
+        end = float(t[i + 1]) if i + 1 < len(t) else float(t[i])
+        if spans and spans[-1][0] == name and i > 0 and names[i - 1] == name:
+            spans[-1] = (name, spans[-1][1], end)
+        else:
+            spans.append((name, float(t[i]), end))
+    out["phases"] = spans
     for ch in CHANNELS:
         out[f"cmd_{ch}"] = _col(flight, f"cmd_{ch}")[flown]   # (held, unused, while the vehicle lands)
-        out[f"meas_{ch}"] = _col(flight, f"meas_{ch}")[flown]
-        out[f"est_{ch}"] = _col(flight, f"est_{ch}")[flown]
-        out[f"est_rate_{ch}"] = _col(flight, f"est_{ch}_rate")[flown]
-        out[f"ref_{ch}"] = np.where(out["scenario"], _col(flight, f"ref_{ch}")[flown], np.nan)
+        meas = _col(flight, f"meas_{ch}")[flown]
+        fresh = (_optional(flight, FRESH[ch], n_all)[flown] > 0.5) if FRESH[ch] in flight else np.isfinite(meas)
+        if ch == "yaw":   # on the (continuous) command's branch, as the judges put it
+            ok = np.isfinite(meas)
+            if ok.any():
+                meas = meas.copy()
+                meas[ok] = np.unwrap(meas[ok])
+                first = int(np.argmax(ok))
+                meas[ok] += 2.0 * np.pi * np.round((out["cmd_yaw"][first] - meas[first]) / (2.0 * np.pi))
+        out[f"meas_{ch}"] = meas
+        out[f"fresh_{ch}"] = fresh
+        out[f"meas_rate_{ch}"], out[f"meas_rate_window_{ch}"] = measured_rate(t, meas, fresh, t)
+        out[f"est_{ch}"] = _optional(flight, f"est_{ch}", n_all)[flown]
+        out[f"est_rate_{ch}"] = _optional(flight, f"est_{ch}_rate", n_all)[flown]
         out[f"rms_rate_error_{ch}"] = None
     # the metrics' rows: the scenario, minus 0.5 s after each command change
     cmd = np.column_stack([out[f"cmd_{ch}"] for ch in CHANNELS])
     changed = np.zeros(len(t), dtype=bool)
     changed[0] = True
     changed[1:] = np.any(cmd[1:] != cmd[:-1], axis=1)
-    mask = out["scenario"].copy()
-    for tc in out["t"][changed & out["scenario"]]:
-        mask &= ~((out["t"] >= tc) & (out["t"] < tc + SKIP_AFTER_CHANGE))
+    first_scenario = int(np.argmax(scenario)) if scenario.any() else None
+    if first_scenario is not None:
+        changed[first_scenario] = True   # the takeoff step, as the metrics count it
+    mask = scenario.copy()
+    for tc in t[changed & scenario]:
+        mask &= ~((t >= tc) & (t < tc + SKIP_AFTER_CHANGE))
     out["rate_mask"] = mask
+    scen_idx = np.flatnonzero(scenario)
     if truth is None:
+        _log_judged(out, flight, controller, scen_idx)
         return out
+    if not has_estimate:
+        raise ValueError("a truth-based figure needs the HGO's columns (est_*), which the flight log lacks")
     m = compute_metrics(flight, truth, controller)
-    tr = truth_at(truth, t)
+    out["metrics"] = m
+    tr = truth_at(truth, t + t0)
     # the true yaw on the branch of the (continuous) command, as the metrics put it
     turns = 2.0 * np.pi * np.round((out["cmd_yaw"][0] - tr["yaw"][0]) / (2.0 * np.pi))
     tr["yaw"] = tr["yaw"] + turns
-    truth_rate = {"roll": "roll_rate", "pitch": "pitch_rate", "yaw": "yaw_rate", "z": "vz"}
-    n_scn = int(out["scenario"].sum())
-    assert out["scenario"][:n_scn].all(), "scenario rows come first, then the landing"
     for ch in CHANNELS:
         out[f"true_{ch}"] = tr[ch]
-        out[f"true_rate_{ch}"] = tr[truth_rate[ch]]
+        out[f"true_rate_{ch}"] = tr[TRUTH_RATE[ch]]
         ref = np.full(len(t), np.nan)
-        ref[:n_scn] = m.series[f"ref_{ch}"]   # the metrics' reference, started at the true state
+        if m.rows >= 2:
+            ref[scen_idx] = m.series[f"ref_{ch}"]   # the metrics' reference, started at the true state
+            c = m.channels[ch]
+            out[f"rms_rate_error_{ch}"] = c["rms_rate_estimate_error"]
+            out[f"max_dev_{ch}"], out[f"rms_dev_{ch}"] = c["max_ref_deviation"], c["rms_ref_deviation"]
+        else:
+            out[f"max_dev_{ch}"] = out[f"rms_dev_{ch}"] = None
         out[f"ref_{ch}"] = ref
-        out[f"rms_rate_error_{ch}"] = m.channels[ch]["rms_rate_estimate_error"]
     # the truth beyond the flight log: the rest of the landing, to the disarm
     tt = _col(truth, "t")
-    armed = _col(truth, "armed")
+    armed = _col(truth, "armed") if "armed" in truth else np.ones(len(tt))
     after = np.flatnonzero((tt > t0) & (armed < 0.5))
     t_disarm = float(tt[after[0]]) if after.size else None
     out["t_disarm"] = None if t_disarm is None else t_disarm - t0
@@ -131,8 +316,34 @@ def flight_series(flight: Mapping[str, Sequence[Any]], truth: Mapping[str, Seque
         if ch == "yaw":
             values = np.unwrap(values) + turns
         out[f"truth_{ch}"] = values
-        out[f"truth_rate_{ch}"] = _col(truth, truth_rate[ch])[keep]
+        out[f"truth_rate_{ch}"] = _col(truth, TRUTH_RATE[ch])[keep]
     return out
+
+
+def _log_judged(out: dict[str, Any], flight: Mapping[str, Sequence[Any]], controller: ControllerConfig,
+                scen_idx: np.ndarray) -> None:
+    """The flight-log judge's reference and deviation on the scenario rows (no truth), into ``out``."""
+    n = len(out["t"])
+    judged: LogFigures | None = None
+    if scen_idx.size >= 2 and all(c in flight for c in ("att_fresh", "z_fresh")):
+        judged = judge_flight(flight, controller)
+    out["judged"] = judged
+    for ch in CHANNELS:
+        ref, dev = np.full(n, np.nan), np.full(n, np.nan)
+        if judged is not None:
+            ref[scen_idx] = judged.series[f"ref_{ch}"]
+            dev[scen_idx] = judged.series[f"dev_{ch}"]
+        elif f"ref_{ch}" in flight and scen_idx.size:   # a log without freshness flags: the companion's
+            ref[scen_idx] = _col(flight, f"ref_{ch}")[np.flatnonzero([p != "preflight" for p in flight["phase"]])
+                                                      [scen_idx]]
+            dev = out[f"meas_{ch}"] - ref
+            if ch == "yaw":
+                dev = wrap(dev)
+        out[f"ref_{ch}"] = ref
+        out[f"dev_{ch}"] = dev
+        finite = dev[np.isfinite(dev)]
+        out[f"max_dev_{ch}"] = float(np.max(np.abs(finite))) if finite.size else None
+        out[f"rms_dev_{ch}"] = float(np.sqrt(np.mean(finite * finite))) if finite.size else None
 
 
 def _scale(ch: str) -> tuple[float, str, str, str]:
@@ -142,8 +353,27 @@ def _scale(ch: str) -> tuple[float, str, str, str]:
     return 180.0 / math.pi, "deg", "deg/s", "rate"
 
 
+def _figures_text(value: float | None, k: float, unit: str, what: str) -> str:
+    return "" if value is None or not math.isfinite(value) else f", {what} {abs(k) * value:.3g} {unit}"
+
+
+def _legend(ax: Any, loc: str = "best") -> None:
+    """A legend whose swatches show thin, faint traces at full strength."""
+    if not ax.get_legend_handles_labels()[0]:
+        return
+    legend = ax.legend(loc=loc, fontsize=7, framealpha=0.9)
+    handles = getattr(legend, "legend_handles", None) or getattr(legend, "legendHandles", [])
+    for h in handles:
+        if hasattr(h, "get_linewidth") and hasattr(h, "set_linewidth") and h.get_linewidth() < 1.5:
+            h.set_linewidth(1.8)
+        if hasattr(h, "set_alpha"):
+            h.set_alpha(1.0)
+        if hasattr(h, "get_markersize") and h.get_markersize() < 4:
+            h.set_markersize(4)
+
+
 def flight_figures(series: Mapping[str, Any], label: str) -> list[tuple[str, Any]]:
-    """One matplotlib figure per channel: ``[(file name, figure), ...]``.
+    """One matplotlib figure per channel: ``[(file name, figure), ...]`` (module docstring: the panels).
 
     Parameters
     ----------
@@ -165,67 +395,99 @@ def flight_figures(series: Mapping[str, Any], label: str) -> list[tuple[str, Any
     s = series
     t = s["t"]
     truth = bool(s["has_truth"])
+    est = bool(s["has_estimate"])
+    scen = s["scenario"]
     figures = []
     for ch in CHANNELS:
         k, unit, rate_unit, rate_name = _scale(ch)
         name = NAMES[ch]
         value_name = "altitude up" if ch == "z" else name
+        rate_label = rate_name if ch == "z" else f"{name} {rate_name}"
         fig, axes = plt.subplots(4 if truth else 3, 1, figsize=(9.5, 12 if truth else 9.5), sharex=True)
+        fresh = s[f"fresh_{ch}"]
+        # 1: the channel. The command is a step signal (solid, stepped); the measured samples are dots
+        # drawn over the truth so that neither hides the other.
         ax = axes[0]
-        ax.plot(t, k * s[f"meas_{ch}"], color="0.6", lw=0.6, label="measured (as received, noisy)")
-        ax.plot(t, k * np.where(s["scenario"], s[f"cmd_{ch}"], np.nan), "k:", lw=1, label="command")
-        ax.plot(t, k * s[f"ref_{ch}"], "C1--", lw=1.5, label="reference model")
         if truth:
-            ax.plot(s["truth_t"], k * s[f"truth_{ch}"], "C0", lw=1, label="true")
+            ax.plot(s["truth_t"], k * s[f"truth_{ch}"], "C0", lw=1.6, alpha=0.8, label="true", zorder=2)
+        ax.plot(t[fresh], k * s[f"meas_{ch}"][fresh], ".", color="0.25", ms=1.2, zorder=3,
+                label="measured (as received, noisy)")
+        if est and not truth:
+            ax.plot(t, k * s[f"est_{ch}"], "C3", lw=0.7, alpha=0.8, label="HGO estimate", zorder=3)
+        ax.plot(t, k * np.where(scen, s[f"cmd_{ch}"], np.nan), "k-", lw=0.9, drawstyle="steps-post",
+                label="command", zorder=4)
+        ax.plot(t, k * s[f"ref_{ch}"], "C1--", lw=1.5, zorder=5,
+                label="reference model" + ("" if truth else " (restarted at each command change)"))
         ax.set_ylabel(f"{value_name} ({unit})")
         ax.set_title(f"{name.capitalize()} (as the paper's Fig. {FIGURE_NUMBERS[ch]})" if ch != "z"
                      else "Altitude", loc="left")
-        ax.set_title(f"flight: {label}", loc="right", fontsize=9)
+        ax.set_title(f"flight: {label}" + ("" if truth else " (from the log alone)"), loc="right", fontsize=9)
+        # 2: the rate
         ax = axes[1]
-        ax.plot(t, k * s[f"est_rate_{ch}"], "C3", lw=0.6, alpha=0.7, label="HGO estimate")
+        if est:
+            ax.plot(t, k * s[f"est_rate_{ch}"], "C3", lw=0.6, alpha=0.7, label="HGO estimate")
         if truth:
             ax.plot(s["truth_t"], k * s[f"truth_rate_{ch}"], "C0", lw=1.2, label="true")
-        ax.set_ylabel(f"{rate_name} ({rate_unit})" if ch == "z" else f"{name} {rate_name} ({rate_unit})")
+        else:
+            ax.plot(t, k * s[f"meas_rate_{ch}"], "C2", lw=1.0,
+                    label=f"from the measured {value_name}: its slope over {s[f'meas_rate_window_{ch}'] * 1e3:.0f} ms "
+                          "(not the truth)")
+        ax.set_ylabel(f"{rate_label} ({rate_unit})")
         row = 2
+        # 3 (truth): the rate-estimate error
         if truth:
             ax = axes[row]
             err = k * (s[f"est_rate_{ch}"] - s[f"true_rate_{ch}"])
             used = np.where(s["rate_mask"], err, np.nan)
-            rms = s[f"rms_rate_error_{ch}"]
-            ax.plot(t, err, color="0.75", lw=0.5, label="estimate − true (not in the metric)")
-            ax.plot(t, used, "C3", lw=0.5,
-                    label="estimate − true" + ("" if rms is None else f", RMS {abs(k) * rms:.3g} {rate_unit}"))
-            ax.set_ylabel(f"{rate_name if ch == 'z' else name + ' ' + rate_name} estimate error ({rate_unit})")
+            ax.plot(t, err, color="0.7", lw=0.5, label="estimate − true (not in the metric)")
+            ax.plot(t, used, "C3", lw=0.5, label="estimate − true"
+                    + _figures_text(s[f"rms_rate_error_{ch}"], k, rate_unit, "RMS"))
+            ax.set_ylabel(f"{rate_label} estimate error ({rate_unit})")
             row += 1
+        # last: the tracking error, beside the estimate's error (and the sensor noise)
         ax = axes[row]
+        figs = _figures_text(s[f"max_dev_{ch}"], k, unit, "max") + _figures_text(s[f"rms_dev_{ch}"], k, unit, "RMS")
         if truth:
             dev = s[f"true_{ch}"] - s[f"ref_{ch}"]
             est_err = s[f"est_{ch}"] - s[f"true_{ch}"]
-            dev_label, est_label = "true − reference model", "HGO estimate − true"
-        else:
-            dev = s[f"meas_{ch}"] - s[f"ref_{ch}"]
-            est_err = s[f"est_{ch}"] - s[f"meas_{ch}"]
-            dev_label, est_label = "measured − reference model", "HGO estimate − measured"
-        if ch == "yaw":
-            dev, est_err = wrap(dev), wrap(est_err)
-        if truth:  # the sensor noise the observer was given, beside what it made of it
             noise = s[f"meas_{ch}"] - s[f"true_{ch}"]
-            ax.plot(t, k * (wrap(noise) if ch == "yaw" else noise), color="0.6", lw=0.5, alpha=0.6,
-                    label="measured − true (sensor noise)")
-        ax.plot(t, k * est_err, "C4", lw=0.5, alpha=0.6, label=est_label)
-        ax.plot(t, k * dev, "C2", lw=1.5, label=dev_label)
+            if ch == "yaw":
+                dev, est_err, noise = wrap(dev), wrap(est_err), wrap(noise)
+            ax.plot(t[fresh], k * noise[fresh], color="0.55", lw=0.5, alpha=0.6, label="measured − true (sensor noise)")
+            ax.plot(t, k * est_err, "C4", lw=0.5, alpha=0.6, label="HGO estimate − true")
+            ax.plot(t, k * dev, "C2", lw=1.5, label="true − reference model" + figs)
+        else:
+            if est:
+                est_err = s[f"est_{ch}"] - s[f"meas_{ch}"]
+                est_err = wrap(est_err) if ch == "yaw" else est_err
+                ax.plot(t[fresh], k * est_err[fresh], "C4", lw=0.5, alpha=0.6, label="HGO estimate − measured")
+            dev = s[f"dev_{ch}"]
+            good = np.isfinite(dev)
+            if good.any():
+                ax.plot(t[good], k * dev[good], "C2", lw=1.2,
+                        label="measured − reference model" + (f" (whole scenario{figs})" if figs else ""))
+            else:
+                ax.text(0.5, 0.5, "no scenario rows: no reference model to judge against", ha="center",
+                        va="center", transform=ax.transAxes, color="0.4")
         ax.set_ylabel(f"{value_name} error ({unit})")
         ax.set_xlabel("time since arming (s)")
         for i, a in enumerate(axes):
+            first = i == 0
+            for n_phase, (phase_name, start, end) in enumerate(s["phases"]):
+                a.axvspan(start, end, color="C9", alpha=0.12, zorder=0,
+                          label=f"{phase_name} (before the scenario)" if first and n_phase == 0 else None)
             if s["t_land"] is not None:
                 end = s["t_disarm"] if s["t_disarm"] is not None else t[-1]
-                a.axvspan(s["t_land"], end, color="0.9", zorder=0,
-                          label="AUTO.LAND (the vehicle's own controller)" if i == 0 else None)
-            for when, style, what in ((s["t_touchdown"], "-.", "touchdown"), (s["t_disarm"], ":", "disarmed")):
+                a.axvspan(s["t_land"], end, color="0.88", zorder=0,
+                          label="AUTO.LAND (the vehicle's own controller)" if first else None)
+            for when, color, style, what in ((s["t_touchdown"], "C5", "-.", "touchdown"),
+                                             (s["t_disarm"], "C6", (0, (6, 2, 1, 2, 1, 2)), "disarmed")):
                 if when is not None:
-                    a.axvline(when, color="0.4", ls=style, lw=0.8, label=what if i == 0 else None)
+                    a.axvline(when, color=color, ls=style, lw=1.0, label=what if first else None)
             a.grid(True, lw=0.3, alpha=0.5)
-            a.legend(loc="best", fontsize=7)
+            _legend(a)
+        a = axes[0]
+        a.set_xlim(float(t[0]), float(max(t[-1], s["truth_t"][-1] if truth and len(s["truth_t"]) else t[-1])))
         fig.tight_layout()
         figures.append((f"fig{FIGURE_NUMBERS[ch]}_{name}_{label}.png", fig))
     return figures

@@ -315,10 +315,10 @@ def _same(a: Any, b: Any) -> bool:
 
 
 def _compare_mavlink(row: dict[str, Any], logs: list[str], base: Config, spec: CampaignSpec) -> int:
-    from companion.evaluation.plot_command import _REQUIRED, _TRUTH_REQUIRED, _read
+    from companion.evaluation.plot_command import _REQUIRED, _TRUTH_REQUIRED, ESTIMATE_COLUMNS, _read
     from companion.metrics import compute_metrics
 
-    flight = _read(logs[0], "--mavlink-logs", _REQUIRED)
+    flight = _read(logs[0], "--mavlink-logs", _REQUIRED + ESTIMATE_COLUMNS)
     truth = _read(logs[1], "--mavlink-logs", _TRUTH_REQUIRED)
     m = compute_metrics(flight, truth, base.controller)
     if m.rows < 2:

@@ -1,27 +1,27 @@
 """`companion plot LOG [--truth TRUTH] [--out DIR]`: the demo's figures from any flight log.
 
-With the simulator's truth log (``sim-bridge --truth-log``, or a replay's), the figures are the demo's:
-command, reference model and true response; the rate estimate against the true rate; the estimate's
-error and the deviation from the reference model (truth-based, DESIGN §3a), on the scenario rows.
-Without a truth log (a real vehicle), the same layout from the flight log alone: the measurement
-stands in for the truth and the companion's own reference model is shown (so the figures say how
-the companion saw the flight, not how it was).
+The figures are :mod:`companion.plots`' (the demo draws with it too): with the simulator's truth log
+(``sim-bridge --truth-log``, or a replay's) the demo's four panels and the truth-based table (DESIGN
+§3a); without one (a real vehicle), what the log knows and the flight-log judge's table
+(:mod:`companion.log_metrics`). A truth log of another flight is refused (exit 2). LOG and TRUTH may
+be gzip'd (``.gz``).
 """
 
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from companion.config import ConfigError, load_config
-from companion.metrics import CHANNELS, FlightMetrics, compute_metrics
+from companion.log_metrics import figures_table
+from companion.metrics import metrics_table
 
-_REQUIRED = ("t", "phase", "cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_z", "est_roll", "est_roll_rate",
-             "est_pitch", "est_pitch_rate", "est_yaw", "est_yaw_rate", "est_z", "est_z_rate")
+_REQUIRED = ("t", "phase", "cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_z", "meas_roll", "meas_pitch", "meas_yaw",
+             "meas_z")
+#: What the truth-based figures and the replay's comparison need of the flight log besides.
+ESTIMATE_COLUMNS = ("est_roll", "est_roll_rate", "est_pitch", "est_pitch_rate", "est_yaw", "est_yaw_rate",
+                    "est_z", "est_z_rate")
 _TRUTH_REQUIRED = ("t", "roll", "pitch", "yaw", "z", "roll_rate", "pitch_rate", "yaw_rate", "vz")
 
 
@@ -54,55 +54,57 @@ def _read(path: str, flag: str, required: tuple[str, ...]) -> dict[str, list[Any
     return cols
 
 
-def log_only_metrics(flight: dict[str, list[Any]]) -> FlightMetrics:
-    """The series of :class:`FlightMetrics` from a flight log alone (measurement for the truth).
-
-    Rows of every phase are kept; ``ref_*`` is the companion's own reference model (NaN before it
-    started) and ``true_*_rate`` the difference of the measurement (noisy, for orientation only).
-    """
-    t = np.asarray(flight["t"], dtype=float)
-    series: dict[str, np.ndarray] = {"t": t}
-    for ch in CHANNELS:
-        meas = np.asarray(flight.get(f"meas_{ch}", flight[f"est_{ch}"]), dtype=float)
-        series[f"true_{ch}"] = meas
-        series[f"true_{ch}_rate"] = np.gradient(meas, t) if len(t) > 1 else np.zeros_like(meas)
-        series[f"ref_{ch}"] = np.asarray(flight.get(f"ref_{ch}", [math.nan] * len(t)), dtype=float)
-        series[f"est_{ch}"] = np.asarray(flight[f"est_{ch}"], dtype=float)
-        series[f"est_{ch}_rate"] = np.asarray(flight[f"est_{ch}_rate"], dtype=float)
-        series[f"cmd_{ch}"] = np.asarray(flight[f"cmd_{ch}"], dtype=float)
-    return FlightMetrics(series=series, rows=len(t))
-
-
 def run(args: argparse.Namespace) -> int:
     """Entry point of `companion plot`; 0 when the figures were written, 1 without matplotlib."""
+    from companion import plots
+
     flight = _read(args.log, "LOG", _REQUIRED)
     if len(flight["t"]) < 2:
         raise ConfigError(args.log, "LOG", "fewer than two rows: nothing to plot")
     cfg = load_config(args.config, sections=("vehicle", "controller"))
+    truth = None
+    if args.truth:
+        truth = _read(args.truth, "--truth", _TRUTH_REQUIRED)
+        lacking = [c for c in ESTIMATE_COLUMNS if c not in flight]
+        if lacking:
+            raise ConfigError(args.log, "LOG", f"no column {lacking[0]!r}: truth-based figures need the HGO's "
+                                               "estimates; plot it without --truth")
+        why = plots.truth_mismatch(flight, truth)
+        if why is not None:
+            raise ConfigError(args.truth, "--truth", f"not the truth log of {args.log}: {why}")
+    try:
+        series = plots.flight_series(flight, truth, cfg.controller)
+    except ValueError as exc:
+        raise ConfigError(args.log, "LOG", str(exc)) from None
     out = Path(args.out) if args.out else Path(args.log).resolve().parent
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise ConfigError(str(out), "--out", f"cannot create: {exc.strerror or exc}") from None
-    label = args.label or Path(args.log).stem
-    if args.truth:
-        truth = _read(args.truth, "--truth", _TRUTH_REQUIRED)
-        m = compute_metrics(flight, truth, cfg.controller)
-        if m.rows < 2:
-            raise ConfigError(args.log, "LOG", "no scenario rows (phase = scenario): the flight never flew its "
-                                               "scenario; plot it without --truth")
-        what = "truth-based, scenario rows"
-    else:
-        m = log_only_metrics(flight)
-        what = "from the log alone: measurement for the truth, the companion's reference"
-    from companion.evaluation.plots import PlotsUnavailable, flight_figures
+    label = args.label or Path(args.log).name.removesuffix(".gz").removesuffix(".csv")
     try:
-        names = flight_figures(m, label, out, estimate_label="estimate")
-    except PlotsUnavailable as exc:
-        print(f"companion plot: {exc}")
+        names = plots.save_flight_figures(series, out, label)
+    except ImportError:
+        print("companion plot: matplotlib is not installed (pip install 'hgo-companion[plot]'): no figures")
         return 1
-    if args.truth:
-        from companion.metrics import metrics_table
-        print(metrics_table(m))
+    print(table(series))
+    what = "truth-based" if truth is not None else "from the log alone"
     print(f"companion plot: {len(names)} figures ({what}) in {out}/: {', '.join(names)}")
     return 0
+
+
+def table(series: dict[str, Any]) -> str:
+    """The figures of the flight as text (from :func:`companion.plots.flight_series`): the truth-based
+    metrics (DESIGN §3a) with a truth log, else the flight-log judge's (:mod:`companion.log_metrics`,
+    the figures of a real vehicle's flight)."""
+    if series["has_truth"]:
+        m = series["metrics"]
+        if m.rows < 2:
+            return "no scenario rows (phase = scenario): no figures to print"
+        return "truth-based, on the scenario rows (DESIGN §3a):\n" + metrics_table(m)
+    judged = series["judged"]
+    if judged is None:
+        return ("no scenario rows (phase = scenario), or no att_fresh / z_fresh columns: no flight-log figures "
+                "(the figures show the phases flown)")
+    return ("from the log alone (measured against the reference model restarted at each command change; "
+            f"{judged.steps} scenario rows, {judged.duration:.1f} s):\n" + figures_table({"flight": judged}))

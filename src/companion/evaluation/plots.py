@@ -1,5 +1,5 @@
-"""Figures: a flight's tracking and estimates (the demo's), the comparison's roll overlay, the
-campaign's histograms and sensitivity scatter plots, and the ε × loop-rate heat map.
+"""Figures of the evaluation: the comparison's roll overlay, the campaign's histograms and sensitivity
+scatter plots, and the ε × loop-rate heat map (a flight's own figures: :mod:`companion.plots`).
 
 matplotlib (the ``plot`` extra) is imported only when a figure is drawn; without it every function
 here says so once and returns no files. Angles are shown in degrees, altitude in metres up.
@@ -13,8 +13,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from companion.metrics import FlightMetrics
 
 DEG = 180.0 / math.pi
 
@@ -32,68 +30,6 @@ def _pyplot() -> Any:
     except ImportError:
         raise PlotsUnavailable("matplotlib is not installed (pip install 'hgo-companion[plot]'): no figures") from None
     return plt
-
-
-def flight_figures(m: FlightMetrics, label: str, out_dir: Path, estimate_label: str = "HGO estimate") -> list[str]:
-    """Figures 3–5 of the paper (roll, pitch, yaw) and the altitude for one flight, as PNG.
-
-    Each has three panels: command, reference model and true response; the rate estimate against
-    the true rate; the estimate's error and the deviation from the reference model.
-
-    Parameters
-    ----------
-    m : FlightMetrics
-        From :func:`companion.metrics.compute_metrics` (its ``series``).
-    label : str
-        Names the flight in titles and file names (``fig3_roll_<label>.png``).
-    out_dir : Path
-    estimate_label : str
-        Legend of the rate estimate.
-
-    Returns
-    -------
-    list of str
-        File names written in ``out_dir``.
-    """
-    plt = _pyplot()
-    s = m.series
-    t = s["t"] - s["t"][0]
-    names = []
-    for fig_no, ch in ((3, "roll"), (4, "pitch"), (5, "yaw"), (6, "z")):
-        angle = ch != "z"
-        k = DEG if angle else 1.0
-        sign = 1.0 if angle else -1.0  # altitude up for people
-        unit = "deg" if angle else "m"
-        rate_unit = "deg/s" if angle else "m/s"
-        name_ch = ch if angle else "altitude"
-        fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
-        ax = axes[0]
-        ax.plot(t, sign * k * s[f"cmd_{ch}"], "k:", lw=1, label="command")
-        ax.plot(t, sign * k * s[f"ref_{ch}"], "C1--", lw=1.5, label="reference model")
-        ax.plot(t, sign * k * s[f"true_{ch}"], "C0", lw=1, label="true")
-        ax.set_ylabel(f"{name_ch} ({unit})")
-        ax.legend(loc="best", fontsize=8)
-        ax.set_title(f"Fig. {fig_no}-like: {name_ch}, {label}")
-        ax = axes[1]
-        ax.plot(t, sign * k * s[f"est_{ch}_rate"], "C3", lw=0.6, alpha=0.6, label=estimate_label)
-        ax.plot(t, sign * k * s[f"true_{ch}_rate"], "C0", lw=1.2, label="true rate")
-        ax.set_ylabel(f"{name_ch} rate ({rate_unit})")
-        ax.legend(loc="best", fontsize=8)
-        ax = axes[2]
-        dev = s[f"true_{ch}"] - s[f"ref_{ch}"]
-        if ch == "yaw":
-            dev = (dev + math.pi) % (2 * math.pi) - math.pi
-        ax.plot(t, sign * k * (s[f"est_{ch}"] - s[f"true_{ch}"]), "C4", lw=0.5, alpha=0.5, label="estimate − true")
-        ax.plot(t, sign * k * dev, "C2", lw=1.5, label="true − reference")
-        ax.set_ylabel(f"error ({unit})")
-        ax.set_xlabel("time since arming (s)")
-        ax.legend(loc="best", fontsize=8)
-        fig.tight_layout()
-        name = f"fig{fig_no}_{name_ch}_{label}.png"
-        fig.savefig(out_dir / name, dpi=110)
-        plt.close(fig)
-        names.append(name)
-    return names
 
 
 def roll_overlay(rows: Sequence[Mapping[str, Any]], conditions: Sequence[str], titles: Mapping[str, str],

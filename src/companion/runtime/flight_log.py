@@ -13,6 +13,7 @@ summary says where the log ends (exit 6 where the flight would otherwise end 0, 
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import math
 from collections.abc import Callable, Sequence
@@ -236,8 +237,9 @@ def _json_default(o: Any) -> Any:
 
 
 def read_csv(path: str | Path) -> dict[str, list[Any]]:
-    """Read one of our CSV files into columns: numbers as floats, other cells as strings."""
-    with open(path, newline="", encoding="utf-8") as f:
+    """Read one of our CSV files into columns: numbers as floats, other cells as strings (``.gz``: gzip'd)."""
+    opener = gzip.open if str(path).endswith(".gz") else open
+    with opener(path, "rt", newline="", encoding="utf-8") as f:
         reader = csv.reader(f)
         header = next(reader)
         cols: dict[str, list[Any]] = {h: [] for h in header}
