@@ -6,20 +6,19 @@ temporary folder, and prints a table. The cluster is started before the clock st
 covers submitting, flying and writing the Parquet part files. The machine's load average is printed
 beside each row: on a shared machine it decides the figures as much as the program does.
 
-    python benchmarks/bench_campaign.py [--flights N] [--workers 1,2] [--batch B]
+    python benchmarks/bench_campaign.py [--flights N] [--workers 1,2] [--batch-size B]
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import os
 import tempfile
 import time
 from pathlib import Path
 
 from companion.config import load_config
-from companion.evaluation.campaign_run import open_client, run_batches
+from companion.evaluation.campaign_run import open_client, run_flights
 from companion.evaluation.campaign_spec import load_spec
 from companion.scenario import load_scenario
 
@@ -28,12 +27,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--flights", type=int, default=20, help="flights per row (default 20)")
     parser.add_argument("--workers", default="1,2", help="worker counts, comma-separated (default 1,2)")
-    parser.add_argument("--batch", type=int, default=2, help="flights per task (default 2)")
+    parser.add_argument("--batch-size", type=int, default=5, help="flights per part file (default 5; each flight "
+                        "is a task of its own)")
     args = parser.parse_args()
-    spec = dataclasses.replace(load_spec(None), batch_size=args.batch)
+    spec = load_spec(None)
     base = load_config(None)
     scenario = load_scenario(spec.scenario)
-    print(f"{args.flights} flights of the default spec per row, batches of {args.batch}, bundled scenario "
+    print(f"{args.flights} flights of the default spec per row, part files of {args.batch_size}, bundled scenario "
           f"({scenario.duration:g} s + landing); {os.cpu_count()} cores")
     print(f"{'workers':>7s} {'flights':>7s} {'wall s':>8s} {'flights/s':>10s} {'flights/min':>12s} "
           f"{'per worker/min':>15s} {'load avg (1 min) before/after':>30s}")
@@ -43,7 +43,7 @@ def main() -> None:
             with tempfile.TemporaryDirectory() as tmp:
                 before = os.getloadavg()[0]
                 start = time.monotonic()
-                run_batches(client, spec, base, scenario, args.flights, Path(tmp))
+                run_flights(client, spec, base, scenario, args.flights, Path(tmp), args.batch_size)
                 wall = time.monotonic() - start
                 after = os.getloadavg()[0]
         finally:

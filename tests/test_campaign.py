@@ -47,7 +47,7 @@ def campaign(tmp_path_factory):
     d = tmp_path_factory.mktemp("campaign")
     (d / "short.yaml").write_text(SHORT_YAML, encoding="utf-8")
     spec = default_spec_path().read_text(encoding="utf-8")
-    spec = spec.replace("batch_size: 10", "batch_size: 2").replace("scenario: null", "scenario: short.yaml")
+    spec = spec.replace("batch_size: auto", "batch_size: 2").replace("scenario: null", "scenario: short.yaml")
     (d / "spec.yaml").write_text(spec, encoding="utf-8")
     out = d / "out"
     proc = companion("campaign", "--flights", "4", "--spec", str(d / "spec.yaml"), "--out", str(out),

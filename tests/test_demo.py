@@ -184,7 +184,7 @@ def test_figures_say_what_each_panel_shows_in_one_unit_per_quantity(short_demo):
     bare = dict(flight_figures(flight_series(read_csv(out / "flight_motors.csv"), None, load_config().controller),
                                "real"))
     legends = [[t.get_text() for t in ax.get_legend().get_texts()] for ax in bare["fig3_roll_real.png"].axes]
-    assert len(legends) == 3 and "measured − reference model" in legends[2]
+    assert len(legends) == 3 and any(text.startswith("measured − reference model") for text in legends[2])
     for fig in (*figures.values(), *bare.values()):
         plt.close(fig)
 

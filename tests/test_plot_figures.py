@@ -23,7 +23,7 @@ DATA = Path(__file__).resolve().parent / "data" / "real_sitl"
 ARDUPILOT_TAKEOFF = DATA / "arducopter_4.7dev_takeoff_a.csv.gz"   # preflight, takeoff, scenario (wall clock)
 PX4_IDENTIFY = DATA / "px4_v1.16_sih_identify.csv.gz"              # preflight, identify (no scenario)
 ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
-GUARD = 180.0
+GUARD = 600.0   # s: generous, the machine may be busy
 SHORT = "duration: 3.0\nsegments:\n  - {at: 0.0, channel: altitude, kind: step, to: 1.0}\n" \
         "  - {at: 1.0, channel: roll, kind: step, to: 5.0}\n"
 

@@ -8,7 +8,7 @@
 # varied. Names: see docs/evaluation.md (or a wrong name's error message).
 seed: 0
 flights: 1000            # default of --flights
-batch_size: 10           # flights per task and per Parquet part file
+batch_size: auto         # flights per Parquet part file (auto: about 4 files per worker, at most 25)
 output: rates            # the companion's output: rates (what flies on a real PX4) or motors
 law: hgo                 # controller.law of the flights
 scenario: null           # scenario YAML; null = the bundled one

@@ -58,6 +58,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", metavar="ADDRESS", help="an existing Dask scheduler, e.g. "
                         "tcp://10.0.0.5:8786 (default: a LocalCluster on this machine)")
     parser.add_argument("--workers", type=int, metavar="N", help="LocalCluster worker processes (default: the cores)")
+    parser.add_argument("--batch-size", type=int, metavar="N", help="flights per Parquet part file (default: the "
+                        "spec's batch_size; auto: about four part files per worker, at most 25). Each flight is a "
+                        "task of its own, so every worker has work and the progress moves with each flight; an "
+                        "interrupted campaign writes the flights that finished")
     parser.add_argument("--output", choices=("rates", "motors"), help="the companion's output (default: the spec's)")
     parser.add_argument("--out", metavar="DIR", default="campaign_out", help="output folder (default ./campaign_out)")
     parser.add_argument("--resume", action="store_true", help="continue the campaign in --out: fly only the "
@@ -180,20 +184,20 @@ def _run_campaign(args: argparse.Namespace) -> int:
                           "continues it with the same number")
     if args.workers is not None and args.workers < 1:
         raise ConfigError("--workers", "N", f"must be at least 1, got {args.workers}")
+    if args.batch_size is not None and args.batch_size < 1:
+        raise ConfigError("--batch-size", "N", f"must be at least 1, got {args.batch_size}")
     _need_extra()
     store.write_manifest(out, {"spec": str(Path(spec.source).resolve()), "spec_digest": spec.digest,
                                "config": str(Path(args.config).resolve()) if args.config else
                                (manifest["config"] if manifest else None),
                                "config_digest": _config_digest(base), "flights": flights,
-                               "batch_size": spec.batch_size, "law": spec.law, "output": spec.output,
+                               "batch_size": args.batch_size or spec.batch_size, "law": spec.law, "output": spec.output,
                                "seed": spec.seed})
     removed = store.clean_temporary(out)
-    all_batches = store.batches(flights, spec.batch_size)
-    already = sum(len(all_batches[k]) for k in store.finished_batches(out) if k < len(all_batches))
-    print(f"campaign: {flights} flights of {spec.source} (seed {spec.seed}, law {spec.law}, output {spec.output}) "
-          f"in batches of {spec.batch_size}; {already} already flown"
-          + (f"; removed {removed} half-written part files" if removed else ""), flush=True)
-    from companion.evaluation.campaign_run import Progress, open_client, run_batches
+    already = sum(1 for i in store.finished_flights(out) if i < flights)
+    print(f"campaign: {flights} flights of {spec.source} (seed {spec.seed}, law {spec.law}, output {spec.output}); "
+          f"{already} already flown" + (f"; removed {removed} half-written part files" if removed else ""), flush=True)
+    from companion.evaluation.campaign_run import Progress, open_client, run_flights
 
     wall = None
     workers = None
@@ -201,21 +205,23 @@ def _run_campaign(args: argparse.Namespace) -> int:
         client, cluster = open_client(args.scheduler, args.workers)
         try:
             workers = len(client.scheduler_info()["workers"])
+            batch = args.batch_size or spec.batch_size or store.default_batch_size(flights - already, workers)
             where = args.scheduler or "a LocalCluster"
-            print(f"campaign: {workers} Dask workers on {where}", flush=True)
+            print(f"campaign: {workers} Dask workers on {where}; one task per flight, a part file per "
+                  f"{batch} finished flights", flush=True)
             progress = Progress(flights, already)
             start = time.monotonic()
             try:
-                run_batches(client, spec, base, scenario, flights, out, on_done=progress.update)
+                used = run_flights(client, spec, base, scenario, flights, out, batch, on_done=progress.update)
             except KeyboardInterrupt:
                 progress.close()
-                kept = sum(len(all_batches[k]) for k in store.finished_batches(out) if k < len(all_batches))
-                print(f"campaign: interrupted; {kept} of {flights} flights kept in {out}/flights; "
-                      f"--resume flies the rest", file=sys.stderr)
+                kept = sum(1 for i in store.finished_flights(out) if i < flights)
+                print(f"campaign: interrupted; {kept} of {flights} flights kept in {out}/flights (every flight "
+                      "that finished); --resume flies the rest", file=sys.stderr)
                 return EXIT_INTERRUPTED
             except Exception as exc:  # a task failed on a worker (e.g. companion not installed there)
                 progress.close()
-                kept = sum(len(all_batches[k]) for k in store.finished_batches(out) if k < len(all_batches))
+                kept = sum(1 for i in store.finished_flights(out) if i < flights)
                 print(f"companion campaign: a task failed on the cluster: {type(exc).__name__}: {exc}; "
                       f"{kept} of {flights} flights kept in {out}/flights (--resume flies the rest)", file=sys.stderr)
                 return EXIT_TASK_FAILED
@@ -225,8 +231,11 @@ def _run_campaign(args: argparse.Namespace) -> int:
             client.close()
             if cluster is not None:
                 cluster.close()
-        print(f"campaign: {flights - already} flights in {wall:.0f} s ({(flights - already) / wall * 60:.1f} "
-              f"flights/min on {workers} workers, {(flights - already) / wall * 60 / max(workers, 1):.1f} per worker)")
+        flown = flights - already
+        on = f"{len(used)} workers" + (f" (of {workers})" if len(used) != workers else "")
+        print(f"campaign: {flown} flights in {wall:.0f} s ({flown / wall * 60:.1f} flights/min on {on}, "
+              f"{flown / wall * 60 / max(len(used), 1):.1f} per worker)")
+        workers = len(used)
     rows = store.read_rows(out)
     _report(out, rows, spec, base, scenario_path, wall if already == 0 else None, workers, args.no_plots)
     return 0

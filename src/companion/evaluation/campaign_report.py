@@ -84,6 +84,25 @@ def sensitivity(rows: Sequence[dict[str, Any]], rank_by: str = "att_max_ref") ->
     return out
 
 
+#: Under this many flights a rank correlation says nothing (its 5 % chance band is |ρ| ≳ 0.7).
+MIN_FLIGHTS_FOR_RANKING = 10
+
+
+def chance_rho(n: int) -> float:
+    """|ρ| that n independent flights exceed by chance with probability 5 % (two-sided), ≈ 1.96 / √(n − 1)."""
+    return 1.96 / math.sqrt(n - 1) if n > 1 else math.inf
+
+
+def sensitivity_caveat(n: int) -> str:
+    """What a Spearman ranking of ``n`` flights can mean, in one sentence."""
+    if n < MIN_FLIGHTS_FOR_RANKING:
+        return (f"caveat: {n} flights are too few for a rank correlation to mean anything (by chance alone "
+                f"|ρ| exceeds {min(chance_rho(n), 1.0):.2f} one time in 20); fly {MIN_FLIGHTS_FOR_RANKING * 3} or "
+                "more before reading the ranking")
+    return (f"with {n} flights, |ρ| under {chance_rho(n):.2f} is within chance (two-sided 5 %)"
+            + ("; few flights: read the ranking as a hint" if n < 3 * MIN_FLIGHTS_FOR_RANKING else ""))
+
+
 def worst_flights(rows: Sequence[dict[str, Any]], n: int = 5) -> list[dict[str, Any]]:
     """Failures first (not completed, then not upright, then out of bounds), then by att_max_ref."""
     def key(r: dict[str, Any]) -> tuple[int, float]:
@@ -174,6 +193,7 @@ def report_markdown(rows: Sequence[dict[str, Any]], spec: CampaignSpec, worst: S
         ps = np.percentile(v, PERCENTILES)
         lines.append(f"| {label} | " + " | ".join(_fmt(p, scale) for p in ps) + " |")
     lines += ["", "## Sensitivity (Spearman ρ, ranked by |ρ| with att_max_ref, the largest deviation)", ""]
+    lines += [sensitivity_caveat(n)[0].upper() + sensitivity_caveat(n)[1:] + ".", ""]
     sens = sensitivity(rows)
     metrics = [m for m, _, _ in KEY_METRICS] + ["success"]
     lines.append("| parameter | " + " | ".join(metrics) + " |")
@@ -219,7 +239,7 @@ def report_text(rows: Sequence[dict[str, Any]], spec: CampaignSpec) -> str:
         if v.size:
             out.append(f"{label:44s} " + " ".join(f"{_fmt(p, scale):>9s}" for p in np.percentile(v, PERCENTILES)))
     out.append("most sensitive, by Spearman ρ with the largest deviation (att_max_ref); ρ with success; and the "
-               "metric each moves most:")
+               f"metric each moves most ({sensitivity_caveat(n)}):")
     for p, rhos in sensitivity(rows)[:6]:
         top = max((m for m in rhos if m != "success" and math.isfinite(rhos[m])), key=lambda m: abs(rhos[m]),
                   default="att_max_ref")

@@ -1,10 +1,12 @@
-"""Flying the campaign's flights: one flight's row, a batch as a Dask task, the campaign on a cluster.
+"""Flying the campaign's flights: one flight's row, one Dask task per flight, the campaign on a cluster.
 
-A task is a batch of flight ids; it returns the batch's rows (drawn values, metrics, outcome and
-success), and the client writes them as one part file as each task finishes. The tasks carry the
-spec, the companion's configuration and the scenario as values, so workers need the ``companion``
-package (``pip install 'hgo-companion[campaign]'``) and no files. Dask is imported only here and
-only when the campaign runs.
+A task is one flight (a few seconds of work: every worker has work while flights are left, and the
+progress moves with each); it returns the flight's row (drawn values, metrics, outcome and success).
+The client collects the rows and writes a part file per batch of finished flights, and, when the
+campaign is interrupted or a task fails, the flights that had finished. The tasks carry the spec,
+the companion's configuration and the scenario as values, so workers need the ``companion`` package
+(``pip install 'hgo-companion[campaign]'``) and no files. Dask is imported only here and only when
+the campaign runs.
 """
 
 from __future__ import annotations
@@ -12,13 +14,13 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from companion.config import Config
 from companion.evaluation.campaign_spec import CampaignSpec, apply, draw
-from companion.evaluation.campaign_store import batches, finished_batches, write_part
+from companion.evaluation.campaign_store import finished_flights, next_batch, write_part
 from companion.evaluation.compare import summarize
 from companion.evaluation.driver import fly
 from companion.evaluation.flight_metrics import flight_metrics, success
@@ -49,9 +51,14 @@ def fly_flight(spec: CampaignSpec, base: Config, scenario: Scenario, flight_id: 
     return row
 
 
-def fly_batch(spec: CampaignSpec, base: Config, scenario: Scenario, ids: Sequence[int]) -> list[dict[str, Any]]:
-    """A Dask task: the rows of the flights ``ids``, in order."""
-    return [fly_flight(spec, base, scenario, i) for i in ids]
+def fly_task(spec: CampaignSpec, base: Config, scenario: Scenario, flight_id: int) -> tuple[dict[str, Any], str]:
+    """A Dask task: the row of flight ``flight_id`` and the address of the worker that flew it."""
+    try:
+        from dask.distributed import get_worker
+        where = str(get_worker().address)
+    except (ImportError, ValueError):   # not on a worker (in process)
+        where = "local"
+    return fly_flight(spec, base, scenario, flight_id), where
 
 
 class Progress:
@@ -80,8 +87,8 @@ class Progress:
         now = time.monotonic()
         if self.tty:
             self.stream.write("\r" + line.ljust(100))
-        elif now - self._last_line >= 10.0 or self.done == self.total:
-            self.stream.write(line + "\n")  # a log file: a line every 10 s, not a carriage-return stream
+        elif now - self._last_line >= 5.0 or self.done == self.total:
+            self.stream.write(line + "\n")  # a log file: a line every 5 s, not a carriage-return stream
             self._last_line = now
         self.stream.flush()
 
@@ -109,25 +116,42 @@ def open_client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     return Client(cluster), cluster
 
 
-def run_batches(client: Any, spec: CampaignSpec, base: Config, scenario: Scenario, flights: int, out: Path,
-                on_done: Callable[[int], None] | None = None) -> int:
-    """Fly every batch of the first ``flights`` flights that has no part file yet; returns how many batches
-    were flown. Each finished batch is written at once (part files in completion order)."""
+def run_flights(client: Any, spec: CampaignSpec, base: Config, scenario: Scenario, flights: int, out: Path,
+                batch_size: int, on_done: Callable[[int], None] | None = None) -> set[str]:
+    """Fly every flight of the first ``flights`` that has no row yet, one task each; write a part file
+    per ``batch_size`` finished flights, and the rest when the last finishes, the campaign is
+    interrupted (KeyboardInterrupt) or a task fails (the exception is raised again after the write).
+
+    Returns
+    -------
+    set of str
+        The addresses of the workers that flew a flight.
+    """
     from dask.distributed import as_completed
 
-    todo = [(k, ids) for k, ids in enumerate(batches(flights, spec.batch_size)) if k not in finished_batches(out)]
+    done = finished_flights(out)
+    todo = [i for i in range(flights) if i not in done]
+    workers: set[str] = set()
     if not todo:
-        return 0
+        return workers
     spec_f, base_f, scen_f = client.scatter([spec, base, scenario], broadcast=True)
-    futures = {}
-    for k, ids in todo:
-        fut = client.submit(fly_batch, spec_f, base_f, scen_f, ids, key=f"campaign-{spec.digest}-batch-{k}",
-                            pure=False)
-        futures[fut] = k
-    for fut in as_completed(futures):
-        k = futures[fut]
-        rows = fut.result()
-        write_part(out, k, rows)
-        if on_done is not None:
-            on_done(len(rows))
-    return len(todo)
+    futures = [client.submit(fly_task, spec_f, base_f, scen_f, i, key=f"campaign-{spec.digest}-flight-{i}",
+                             pure=False) for i in todo]
+    rows: list[dict[str, Any]] = []
+    batch = next_batch(out)
+    try:
+        for fut in as_completed(futures):
+            row, where = fut.result()
+            rows.append(row)
+            workers.add(where)
+            if len(rows) >= batch_size:
+                write_part(out, batch, sorted(rows, key=lambda r: r["flight_id"]))
+                batch, rows = batch + 1, []
+            if on_done is not None:
+                on_done(1)
+    finally:
+        if rows:   # the flights that finished are kept, whatever stopped the rest
+            write_part(out, batch, sorted(rows, key=lambda r: r["flight_id"]))
+        for fut in futures:
+            fut.cancel()
+    return workers

@@ -71,7 +71,7 @@ class CampaignSpec:
 
     seed: int
     flights: int
-    batch_size: int
+    batch_size: int | None   # flights per part file; None: the default from the flights and workers
     output: str
     law: str
     scenario: str | None
@@ -83,7 +83,8 @@ class CampaignSpec:
     @property
     def digest(self) -> str:
         """A hash of what decides the flights (for ``--resume`` to check it continues the same campaign)."""
-        data = {"seed": self.seed, "batch_size": self.batch_size, "output": self.output, "law": self.law,
+        # (not the batch size: a flight is the same whatever batch flies it)
+        data = {"seed": self.seed, "output": self.output, "law": self.law,
                 "scenario": self.scenario, "success": self.success,
                 "parameters": {k: [d.dist, d.low, d.high] for k, d in self.parameters.items()}}
         return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()[:16]
@@ -126,14 +127,15 @@ def load_spec(path: str | Path | None = None) -> CampaignSpec:
     for k in data:
         if k not in _TOP_KEYS:
             raise ConfigError(src, str(k), "unknown key (expected one of " + ", ".join(sorted(_TOP_KEYS)) + ")")
-    for k in ("seed", "flights", "batch_size", "output", "law", "success", "parameters"):
+    for k in ("seed", "flights", "output", "law", "success", "parameters"):
         if k not in data:
             raise ConfigError(src, k, "missing key")
     seed = int(_number(data["seed"], src, "seed", integer=True))
     if seed < 0:
         raise ConfigError(src, "seed", f"must be at least 0, got {seed}")
     flights = int(_number(data["flights"], src, "flights", integer=True, positive=True))
-    batch = int(_number(data["batch_size"], src, "batch_size", integer=True, positive=True))
+    raw_batch = data.get("batch_size", "auto")
+    batch = None if raw_batch == "auto" else int(_number(raw_batch, src, "batch_size", integer=True, positive=True))
     if data["output"] not in ("rates", "motors"):
         raise ConfigError(src, "output", f"must be rates or motors, got {data['output']!r}")
     from companion.core.laws import LAW_NAMES

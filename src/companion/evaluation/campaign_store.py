@@ -1,8 +1,10 @@
 """The campaign's results on disk: a Parquet dataset of part files and a manifest (DESIGN §6).
 
-``OUT/flights/part-NNNNN.parquet`` holds batch NNNNN, flights ``NNNNN·B … NNNNN·B + B − 1`` (B the
-spec's batch size), written to a temporary name and renamed once complete, so a killed campaign leaves
-only whole part files and ``--resume`` flies exactly the batches that have none. ``OUT/campaign.json``
+``OUT/flights/part-NNNNN.parquet`` holds batch NNNNN: the rows of B flights (the batch size) as they
+finished, in any order of flight ids, or fewer for the last batch and for the flights that had finished
+when the campaign was interrupted. Each is written to a temporary name and renamed once complete, so a
+killed campaign leaves only whole part files, and ``--resume`` flies exactly the flights that are in
+none (:func:`finished_flights`). ``OUT/campaign.json``
 records what decides the flights (the spec's digest and text, the configuration, the number of
 flights) so that a resume continues the same campaign and a replay draws the same flight.
 pyarrow is imported only here (the ``campaign`` extra).
@@ -11,6 +13,7 @@ pyarrow is imported only here (the ``campaign`` extra).
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 from collections.abc import Sequence
@@ -20,6 +23,7 @@ from typing import Any
 PART_DIR = "flights"
 MANIFEST = "campaign.json"
 _PART = re.compile(r"^part-(\d{5,})\.parquet$")
+MAX_BATCH = 25   # flights per part file at most, by default
 
 
 def part_path(out: Path, batch: int) -> Path:
@@ -27,13 +31,18 @@ def part_path(out: Path, batch: int) -> Path:
     return out / PART_DIR / f"part-{batch:05d}.parquet"
 
 
-def batches(flights: int, batch_size: int) -> list[list[int]]:
-    """Flight ids of every batch: batch k holds k·B … min((k+1)·B, flights) − 1."""
-    return [list(range(k, min(k + batch_size, flights))) for k in range(0, flights, batch_size)]
+def default_batch_size(flights: int, workers: int) -> int:
+    """Flights per part file by default: about four part files per worker, at most :data:`MAX_BATCH`.
+
+    A part file is written when a batch's flights have finished (flights are tasks of their own, so the
+    batch size decides neither which worker flies what nor how often the progress moves): small enough
+    that a killed campaign loses little, large enough that 1000 flights are not 1000 files.
+    """
+    return max(1, min(MAX_BATCH, math.ceil(flights / (4 * max(workers, 1)))))
 
 
 def finished_batches(out: Path) -> set[int]:
-    """Batches that have a complete part file (temporary files of a killed run are not counted)."""
+    """Numbers of the complete part files (temporary files of a killed run are not counted)."""
     folder = out / PART_DIR
     if not folder.is_dir():
         return set()
@@ -43,6 +52,22 @@ def finished_batches(out: Path) -> set[int]:
         if m:
             done.add(int(m.group(1)))
     return done
+
+
+def finished_flights(out: Path) -> set[int]:
+    """Flight ids that have a row in a complete part file."""
+    import pyarrow.parquet as pq
+
+    ids: set[int] = set()
+    for batch in finished_batches(out):
+        ids.update(int(i) for i in pq.read_table(part_path(out, batch), columns=["flight_id"])["flight_id"].to_pylist())
+    return ids
+
+
+def next_batch(out: Path) -> int:
+    """The number of the next part file."""
+    done = finished_batches(out)
+    return max(done) + 1 if done else 0
 
 
 def write_part(out: Path, batch: int, rows: Sequence[dict[str, Any]]) -> Path:

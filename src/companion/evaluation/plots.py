@@ -90,9 +90,17 @@ def roll_overlay(rows: Sequence[Mapping[str, Any]], conditions: Sequence[str], t
     return [path.name]
 
 
+def histogram_bins(n: int) -> int:
+    """Bins of a histogram of ``n`` values: about √n (3 for a handful of flights, at most 40)."""
+    return int(min(40, max(3, math.ceil(math.sqrt(max(n, 1))))))
+
+
 def histograms(values: Mapping[str, np.ndarray], labels: Mapping[str, str], path: Path) -> list[str]:
-    """One histogram per metric (a grid), e.g. the campaign's figures per flight."""
+    """One histogram per metric (a grid), e.g. the campaign's figures per flight: counts of flights on
+    integer ticks, :func:`histogram_bins` bins."""
     plt = _pyplot()
+    from matplotlib.ticker import MaxNLocator
+
     names = list(values)
     cols = 3
     rows = math.ceil(len(names) / cols)
@@ -100,11 +108,15 @@ def histograms(values: Mapping[str, np.ndarray], labels: Mapping[str, str], path
     for ax, name in zip(axes.flat, names, strict=False):
         v = np.asarray(values[name], dtype=float)
         v = v[np.isfinite(v)]
-        ax.hist(v, bins=40, color="C0", alpha=0.8)
+        ax.hist(v, bins=histogram_bins(v.size), color="C0", alpha=0.8, edgecolor="white", linewidth=0.5)
         ax.set_title(labels.get(name, name), fontsize=9)
+        ax.set_ylabel("flights", fontsize=8)
+        ax.yaxis.set_major_locator(MaxNLocator(integer=True))
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(names):]:
         ax.axis("off")
+    n = max((np.isfinite(np.asarray(v, dtype=float)).sum() for v in values.values()), default=0)
+    fig.suptitle(f"{n} flights", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
