@@ -3,7 +3,7 @@
 Which flights: every law on the motors output, and ``hgo`` and ``cascade`` on the rates output too;
 each under every condition that applies to its output (:mod:`companion.evaluation.conditions`); each
 with the simulator seeds 0..N−1, the same for every law. Flights run in worker processes
-(``concurrent.futures``), each deterministic, so the table does not depend on the number of workers.
+(``multiprocessing``), each deterministic, so the table does not depend on the number of workers.
 
 The table has, per law, output and condition, the mean and the spread (standard deviation over the
 seeds) of each figure of :mod:`companion.evaluation.flight_metrics`, plus these summaries:
@@ -20,9 +20,10 @@ from __future__ import annotations
 import csv
 import functools
 import math
+import multiprocessing
 import os
+import signal
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -113,26 +114,69 @@ def plan(conditions: Iterable[str], seeds: int, laws: Iterable[str] | None, conf
     return tasks
 
 
+class CompareInterrupted(KeyboardInterrupt):
+    """Ctrl-C (or SIGTERM) during :func:`run_all`: ``rows`` holds the flights that finished, in task order."""
+
+    def __init__(self, rows: list[dict[str, Any]], total: int) -> None:
+        super().__init__(f"{len(rows)} of {total} flights finished")
+        self.rows = rows
+        self.total = total
+
+
+def _worker_signals() -> None:
+    # a worker leaves Ctrl-C to the parent, which stops the pool at once, and dies quietly of the
+    # SIGTERM that stops it (not through a handler the parent may have installed: no traceback per worker)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _indexed(item: tuple[int, CompareTask]) -> tuple[int, dict[str, Any]]:
+    return item[0], run_task(item[1])
+
+
 def run_all(tasks: Sequence[CompareTask], jobs: int, progress: Callable[[int, int], None] | None = None
             ) -> list[dict[str, Any]]:
-    """Fly every task (``jobs`` worker processes; 1 flies in this process); rows in task order."""
+    """Fly every task (``jobs`` worker processes; 1 flies in this process); rows in task order.
+
+    Raises
+    ------
+    CompareInterrupted
+        On KeyboardInterrupt: the worker processes are stopped at once (the flights in progress are
+        lost) and the exception carries the rows of the flights that had finished.
+    """
     rows: list[dict[str, Any] | None] = [None] * len(tasks)
+
+    def finished() -> list[dict[str, Any]]:
+        return [r for r in rows if r is not None]
+
+    done = 0
     if jobs <= 1:
-        for i, task in enumerate(tasks):
-            rows[i] = run_task(task)
-            if progress:
-                progress(i + 1, len(tasks))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(run_task, task): i for i, task in enumerate(tasks)}
-            done = 0
-            from concurrent.futures import as_completed
-            for fut in as_completed(futures):
-                rows[futures[fut]] = fut.result()
+        try:
+            for i, task in enumerate(tasks):
+                rows[i] = run_task(task)
                 done += 1
                 if progress:
                     progress(done, len(tasks))
-    return [r for r in rows if r is not None]
+        except KeyboardInterrupt:
+            raise CompareInterrupted(finished(), len(tasks)) from None
+        return finished()
+    pool = multiprocessing.Pool(jobs, initializer=_worker_signals)
+    try:
+        for i, row in pool.imap_unordered(_indexed, list(enumerate(tasks))):
+            rows[i] = row
+            done += 1
+            if progress:
+                progress(done, len(tasks))
+        pool.close()
+    except KeyboardInterrupt:
+        pool.terminate()   # the flights in progress are stopped now, not finished first
+        raise CompareInterrupted(finished(), len(tasks)) from None
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+    return finished()
 
 
 def aggregate(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

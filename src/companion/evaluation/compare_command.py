@@ -9,14 +9,17 @@ roll doublets per condition, seed 0) and prints the table (means).
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from companion.config import ConfigError, load_config
 from companion.core.laws import CascadeLaw
 from companion.evaluation.compare import (
     LAW_OUTPUTS,
+    CompareInterrupted,
     aggregate,
     default_jobs,
     format_markdown,
@@ -52,8 +55,17 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-plots", action="store_true", help="skip the overlay figure")
 
 
+EXIT_INTERRUPTED = 130
+
+
+def _interrupt(signum: int, _frame: Any) -> None:
+    raise KeyboardInterrupt  # SIGTERM (a service manager, a job scheduler) stops like Ctrl-C
+
+
 def run(args: argparse.Namespace) -> int:
-    """Entry point of `companion compare`."""
+    """Entry point of `companion compare`: 0 done, 2 usage or configuration error, 130 interrupted (the
+    table of the flights that finished written)."""
+    signal.signal(signal.SIGTERM, _interrupt)
     for name in args.conditions:
         if name not in CONDITIONS:
             raise ConfigError("--conditions", name, "unknown condition (expected one of "
@@ -87,17 +99,20 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"\rcompare: {done}/{total} flights, {rate * 60:.1f} flights/min")
         sys.stderr.flush()
 
-    rows = run_all(tasks, jobs, progress)
+    try:
+        rows = run_all(tasks, jobs, progress)
+    except CompareInterrupted as stop:
+        sys.stderr.write("\n")
+        rows = stop.rows
+        kept = ["compare_flights.csv", "compare_table.csv", "compare_table.md"] if rows else []
+        print(f"compare: interrupted; {len(rows)} of {len(tasks)} flights had finished"
+              + (f": their table below and in {out}/ ({', '.join(kept)}); the others were not flown (no figure)"
+                 if rows else ": nothing kept"), file=sys.stderr, flush=True)
+        if rows:
+            print(write_tables(out, rows, args.seeds, interrupted=len(tasks)))
+        return EXIT_INTERRUPTED
     sys.stderr.write("\n")
-    aggs = aggregate(rows)
-    write_csv(out / "compare_flights.csv", rows)
-    write_csv(out / "compare_table.csv", aggs)
-    header = (f"Comparison: {len(rows)} flights, seeds 0..{args.seeds - 1}; mean ± spread (std) over the seeds. "
-              "Angles: the largest over roll, pitch, yaw (max) or their RMS; deviations from the reference "
-              "model (ref) and from the command (cmd); motor variation: RMS change per control period of the "
-              "applied motor commands (Ω/Ω_max); — where the law does not estimate that rate.\n\n")
-    (out / "compare_table.md").write_text(header + format_markdown(aggs), encoding="utf-8")
-    print(format_text(aggs))
+    print(write_tables(out, rows, args.seeds))
     files = ["compare_flights.csv", "compare_table.csv", "compare_table.md"]
     if not args.no_plots:
         from companion.evaluation.plots import PlotsUnavailable, roll_overlay
@@ -111,3 +126,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"compare: {r['law']} {r['output']} {r['condition']} seed {r['seed']}: {r['outcome']}")
     print(f"compare: {len(rows)} flights in {time.monotonic() - start:.0f} s; wrote {', '.join(files)} in {out}/")
     return 0
+
+
+def write_tables(out: Path, rows: list[dict[str, Any]], seeds: int, interrupted: int | None = None) -> str:
+    """Write the flights, the table (CSV) and the human table (Markdown) of ``rows`` into ``out``; returns
+    the table for a terminal. ``interrupted``: the number of flights planned, when not all finished."""
+    aggs = aggregate(rows)
+    write_csv(out / "compare_flights.csv", rows)
+    write_csv(out / "compare_table.csv", aggs)
+    partial = ("" if interrupted is None else
+               f"**Interrupted: {len(rows)} of {interrupted} flights finished; the table holds those only.** ")
+    header = (f"{partial}Comparison: {len(rows)} flights, seeds 0..{seeds - 1}; mean ± spread (std) over the seeds. "
+              "Angles: the largest over roll, pitch, yaw (max) or their RMS; deviations from the reference "
+              "model (ref) and from the command (cmd); motor variation: RMS change per control period of the "
+              "applied motor commands (Ω/Ω_max); — where the law does not estimate that rate.\n\n")
+    (out / "compare_table.md").write_text(header + format_markdown(aggs), encoding="utf-8")
+    return format_text(aggs)
