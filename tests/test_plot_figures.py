@@ -41,15 +41,24 @@ def write_csv(path: Path, cols: dict[str, list]) -> Path:
     return path
 
 
-@pytest.fixture(scope="module")
-def lockstep_flight(tmp_path_factory):
+def demo_flight(d: Path, scenario: str) -> tuple[Path, Path]:
     """A short demo flight (motors, lockstep, separate processes): its flight and truth logs."""
-    d = tmp_path_factory.mktemp("plotflight")
-    (d / "short.yaml").write_text(SHORT, encoding="utf-8")
-    proc = companion("demo", "--output", "motors", "--scenario", str(d / "short.yaml"), "--out-dir", str(d / "out"),
-                     "--quiet", "--no-plots")
+    (d / "scenario.yaml").write_text(scenario, encoding="utf-8")
+    proc = companion("demo", "--output", "motors", "--scenario", str(d / "scenario.yaml"), "--out-dir",
+                     str(d / "out"), "--quiet", "--no-plots")
     assert proc.returncode == 0, proc.stderr
     return d / "out" / "flight_motors.csv", d / "out" / "truth_motors.csv"
+
+
+@pytest.fixture(scope="module")
+def lockstep_flight(tmp_path_factory):
+    return demo_flight(tmp_path_factory.mktemp("plotflight"), SHORT)
+
+
+@pytest.fixture(scope="module")
+def other_flight(tmp_path_factory):
+    """Another flight: the same takeoff, the roll step the other way (−5° at 1 s)."""
+    return demo_flight(tmp_path_factory.mktemp("otherflight"), SHORT.replace("to: 5.0", "to: -5.0"))
 
 
 def test_measured_rate_is_the_slope_of_uneven_noisy_samples():
@@ -161,17 +170,44 @@ def test_plot_with_truth_draws_the_demos_figures(lockstep_flight, tmp_path):
     assert len(list(tmp_path.glob("fig*_flight_motors.png"))) == 4
 
 
-def test_a_truth_log_of_another_flight_is_refused_in_one_line(lockstep_flight, tmp_path):
+def test_a_truth_log_of_another_flight_is_refused_in_one_line(lockstep_flight, other_flight, tmp_path):
     flight_log, truth_log = lockstep_flight
     truth = read_csv(truth_log)
     later = dict(truth, t=[t + 30.0 for t in truth["t"]])   # another flight's clock
     turned = dict(truth, yaw=[math.remainder(y + 0.6, 2 * math.pi) for y in truth["yaw"]])  # another heading
     for name, cols, words in (("later", later, "do not cover the flight's"),
-                              ("turned", turned, "measured yaw differs from it")):
-        path = write_csv(tmp_path / f"{name}.csv", cols)
+                              ("turned", turned, "measured yaw differs from it"),
+                              # a real flight's truth: the same clock, takeoff and first samples, for 2 s
+                              # of its 3 s scenario a roll of −5° where this one flew +5°
+                              ("other", None, "measured roll differs from it")):
+        path = other_flight[1] if cols is None else write_csv(tmp_path / f"{name}.csv", cols)
         proc = companion("plot", str(flight_log), "--truth", str(path), "--out", str(tmp_path / name))
         assert proc.returncode == 2, proc.stdout + proc.stderr
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith(f"companion plot: error: {path}: --truth: not the truth log")
         assert words in lines[0]
         assert not (tmp_path / name).exists()   # refused before anything is written
+
+
+def test_plot_without_truth_of_a_companion_log_prints_the_runs_own_figures(lockstep_flight, tmp_path):
+    """The table `companion run` printed at exit, recomputed from the log: the same to the last digit,
+    and the error panel's legend gives those figures too (the companion's own reference, as flown)."""
+    import json
+
+    from companion.runtime.summary import deviation_lines, deviations_from_log
+
+    flight_log, _ = lockstep_flight
+    summary = json.loads(flight_log.with_suffix(".summary.json").read_text(encoding="utf-8"))
+    flight = read_csv(flight_log)
+    assert deviations_from_log(flight) == summary["channels"]
+    proc = companion("plot", str(flight_log), "--out", str(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.splitlines()
+    start = lines.index(next(line for line in lines if line.startswith("as companion run's summary")))
+    in_run_order = {ch: summary["channels"][ch] for ch in ("roll", "pitch", "yaw", "z")}   # (the JSON sorts keys)
+    assert lines[start + 1:start + 6] == deviation_lines(in_run_order)
+    assert any(line.startswith("from the log alone") for line in lines[start + 6:])   # and the judge's table
+    s = flight_series(flight, None, load_config().controller)
+    assert s["ref_source"] == "companion"
+    assert s["max_dev_roll"] == summary["channels"]["roll"]["max_meas_deviation"]
+    assert s["rms_dev_z"] == pytest.approx(summary["channels"]["z"]["rms_meas_deviation"], rel=1e-12)

@@ -34,8 +34,10 @@ Without a truth log (a real vehicle's log, wall clock or not), what the log know
    that uneven wall-clock sample times do not make it explode, labelled as such;
 3. measured − reference model (max and RMS in the legend) and HGO estimate − measured.
 
-The reference is then the flight-log judge's (:func:`companion.log_metrics.judge_flight`: restarted
-at each command change at the measured values), so that the traces show the figures of its table.
+The reference is then the companion's own, as flown (the log's ``ref_*``), and the max and RMS of
+measured − reference on the scenario's fresh samples are the figures `companion run` printed at exit;
+a log without ``ref_*`` (tests/data/real_sitl/) is drawn against the flight-log judge's reference
+(:func:`companion.log_metrics.judge_flight`: restarted at each command change at the measured values).
 A log without the HGO's columns (``est_*``: e.g. tests/data/real_sitl/) is drawn without them.
 
 In both, the landing (AUTO.LAND, flown by the vehicle's own controller, not by the HGO) is shaded,
@@ -66,10 +68,13 @@ RATE_WINDOW = 0.1    # s: width of the centred window of the measured angle's sl
 FRESH = {"roll": "att_fresh", "pitch": "att_fresh", "yaw": "att_fresh", "z": "z_fresh"}
 TRUTH_RATE = {"roll": "roll_rate", "pitch": "pitch_rate", "yaw": "yaw_rate", "z": "vz"}
 #: A truth log belongs to a flight log when it covers the flight's times (within this, s) and the
-#: flight's measurements are the truth plus sensor noise: the median |measured − true| over the flown
-#: rows under these (rad, m), far above any noise the simulator draws (σ 0.001 rad ×5 at most).
+#: flight's measurements are the truth plus sensor noise: |measured − true| under these (rad, m) on
+#: 95 % of the flown rows' fresh samples and in the median of the first ones after arming, far above
+#: any noise the simulator draws (σ 0.001 rad ×5 at most: 2σ 0.6°) and a 20 ms latency's lag. A
+#: percentile, not the median: another flight of a different scenario differs for a few seconds only.
 TRUTH_TIME_TOLERANCE = 0.05
 TRUTH_MATCH = {"roll": math.radians(1.0), "pitch": math.radians(1.0), "yaw": math.radians(2.0), "z": 0.1}
+TRUTH_MATCH_PERCENTILE = 95.0
 
 
 def _col(table: Mapping[str, Sequence[Any]], name: str) -> np.ndarray:
@@ -145,9 +150,10 @@ def truth_mismatch(flight: Mapping[str, Sequence[Any]], truth: Mapping[str, Sequ
     """Why ``truth`` is not the truth log of ``flight`` (a phrase), or None when it is.
 
     It is when it covers the times of the flight's rows from arming to the end of the log (within
-    :data:`TRUTH_TIME_TOLERANCE`) and, on those rows' fresh samples, the median |measured − true|
-    of every channel is under :data:`TRUTH_MATCH`; the first fresh samples after arming are checked
-    the same way (a truth log of another flight of the same scenario can agree on average).
+    :data:`TRUTH_TIME_TOLERANCE`) and, on those rows' fresh samples, |measured − true| of every
+    channel is under :data:`TRUTH_MATCH` on :data:`TRUTH_MATCH_PERCENTILE` % of them and in the median
+    of the first 25. Another flight of the same scenario, seed and output on the same clock is
+    indistinguishable by these (its truth differs from this one's by less than the sensor noise).
     """
     phase = list(flight["phase"])
     flown = np.array([p != "preflight" for p in phase], dtype=bool)
@@ -175,11 +181,12 @@ def truth_mismatch(flight: Mapping[str, Sequence[Any]], truth: Mapping[str, Sequ
         scale, unit = (1.0, "m") if ch == "z" else (180.0 / math.pi, "deg")
         limit = TRUTH_MATCH[ch]
         first = diff[: min(25, diff.size)]
-        for what, value in (("the first samples after arming", float(np.median(first))),
-                            (f"{diff.size} samples from arming", float(np.median(diff)))):
+        for what, value in (("median over the first samples after arming", float(np.median(first))),
+                            (f"95th percentile of {diff.size} samples from arming",
+                             float(np.percentile(diff, TRUTH_MATCH_PERCENTILE)))):
             if value > limit:
                 return (f"the flight's measured {NAMES[ch]} differs from it by {value * scale:.3g} {unit} "
-                        f"(median over {what}; noise is under {limit * scale:.3g} {unit}): the truth log "
+                        f"({what}; noise is under {limit * scale:.3g} {unit}): the truth log "
                         "of another flight?")
     return None
 
@@ -208,9 +215,11 @@ def flight_series(flight: Mapping[str, Sequence[Any]], truth: Mapping[str, Seque
         :func:`measured_rate`; ``meas_rate_window_`` its window, s), ``max_dev_``, ``rms_dev_`` and
         ``rms_rate_error_`` (None where they do not exist). With a truth log ``true_``, ``true_rate_``;
         ``truth_t``, ``truth_`` and ``truth_rate_`` extend the truth to the disarm; ``metrics`` (the
-        :class:`~companion.metrics.FlightMetrics`). Without one ``dev_`` (measured − reference, the
-        judge's) and ``judged`` (its :class:`~companion.log_metrics.LogFigures`, or None without
-        scenario rows). Marks: ``t_land``, ``t_touchdown``, ``t_disarm`` (s since arming, or None);
+        :class:`~companion.metrics.FlightMetrics`). Without one ``dev_`` (measured − reference: the
+        companion's own reference on the fresh samples where the log has ``ref_*``, else the judge's),
+        ``ref_source`` (``"companion"``, ``"judge"`` or None) and ``judged`` (the judge's
+        :class:`~companion.log_metrics.LogFigures`, or None without scenario rows).
+        Marks: ``t_land``, ``t_touchdown``, ``t_disarm`` (s since arming, or None);
         ``phases``: ``[(name, start, end), ...]`` of the airborne phases before the scenario.
         ``has_truth``, ``has_estimate``.
 
@@ -322,28 +331,44 @@ def flight_series(flight: Mapping[str, Sequence[Any]], truth: Mapping[str, Seque
 
 def _log_judged(out: dict[str, Any], flight: Mapping[str, Sequence[Any]], controller: ControllerConfig,
                 scen_idx: np.ndarray) -> None:
-    """The flight-log judge's reference and deviation on the scenario rows (no truth), into ``out``."""
+    """The reference and the deviation on the scenario rows without truth, into ``out``.
+
+    The companion's own reference model where the log has it (``ref_*``: what it flew against; the
+    deviation measured − reference on the fresh samples, whose max and RMS are the figures
+    `companion run` printed at exit), else the flight-log judge's (restarted at each command change;
+    the real-SITL recordings have no ``ref_*``). The judge's figures (``judged``) either way.
+    """
     n = len(out["t"])
+    has_fresh = all(c in flight for c in ("att_fresh", "z_fresh"))
     judged: LogFigures | None = None
-    if scen_idx.size >= 2 and all(c in flight for c in ("att_fresh", "z_fresh")):
+    if scen_idx.size >= 2 and has_fresh:
         judged = judge_flight(flight, controller)
     out["judged"] = judged
+    own = all(f"ref_{ch}" in flight for ch in CHANNELS)
+    out["ref_source"] = "companion" if own else ("judge" if judged is not None else None)
+    rows = np.flatnonzero([p != "preflight" for p in flight["phase"]])   # the flight log's rows of ``t``
     for ch in CHANNELS:
         ref, dev = np.full(n, np.nan), np.full(n, np.nan)
-        if judged is not None:
-            ref[scen_idx] = judged.series[f"ref_{ch}"]
-            dev[scen_idx] = judged.series[f"dev_{ch}"]
-        elif f"ref_{ch}" in flight and scen_idx.size:   # a log without freshness flags: the companion's
-            ref[scen_idx] = _col(flight, f"ref_{ch}")[np.flatnonzero([p != "preflight" for p in flight["phase"]])
-                                                      [scen_idx]]
-            dev = out[f"meas_{ch}"] - ref
+        if own and scen_idx.size:
+            ref[scen_idx] = _col(flight, f"ref_{ch}")[rows[scen_idx]]
+            keep = np.zeros(n, dtype=bool)
+            keep[scen_idx] = True
+            if has_fresh:
+                keep &= out[f"fresh_{ch}"]
+            dev[keep] = out[f"meas_{ch}"][keep] - ref[keep]
             if ch == "yaw":
                 dev = wrap(dev)
+        elif judged is not None:
+            ref[scen_idx] = judged.series[f"ref_{ch}"]
+            dev[scen_idx] = judged.series[f"dev_{ch}"]
         out[f"ref_{ch}"] = ref
         out[f"dev_{ch}"] = dev
         finite = dev[np.isfinite(dev)]
         out[f"max_dev_{ch}"] = float(np.max(np.abs(finite))) if finite.size else None
         out[f"rms_dev_{ch}"] = float(np.sqrt(np.mean(finite * finite))) if finite.size else None
+
+
+_REF_NOTE = {"companion": " (the companion's own, as flown)", "judge": " (restarted at each command change)"}
 
 
 def _scale(ch: str) -> tuple[float, str, str, str]:
@@ -417,7 +442,7 @@ def flight_figures(series: Mapping[str, Any], label: str) -> list[tuple[str, Any
         ax.plot(t, k * np.where(scen, s[f"cmd_{ch}"], np.nan), "k-", lw=0.9, drawstyle="steps-post",
                 label="command", zorder=4)
         ax.plot(t, k * s[f"ref_{ch}"], "C1--", lw=1.5, zorder=5,
-                label="reference model" + ("" if truth else " (restarted at each command change)"))
+                label="reference model" + ("" if truth else _REF_NOTE.get(s.get("ref_source"), "")))
         ax.set_ylabel(f"{value_name} ({unit})")
         ax.set_title(f"{name.capitalize()} (as the paper's Fig. {FIGURE_NUMBERS[ch]})" if ch != "z"
                      else "Altitude", loc="left")

@@ -16,6 +16,7 @@ from typing import Any
 from companion.config import ConfigError, load_config
 from companion.log_metrics import figures_table
 from companion.metrics import metrics_table
+from companion.runtime.summary import deviation_lines, deviations_from_log
 
 _REQUIRED = ("t", "phase", "cmd_roll", "cmd_pitch", "cmd_yaw", "cmd_z", "meas_roll", "meas_pitch", "meas_yaw",
              "meas_z")
@@ -87,24 +88,34 @@ def run(args: argparse.Namespace) -> int:
     except ImportError:
         print("companion plot: matplotlib is not installed (pip install 'hgo-companion[plot]'): no figures")
         return 1
-    print(table(series))
+    print(table(series, None if truth is not None else deviations_from_log(flight)))
     what = "truth-based" if truth is not None else "from the log alone"
     print(f"companion plot: {len(names)} figures ({what}) in {out}/: {', '.join(names)}")
     return 0
 
 
-def table(series: dict[str, Any]) -> str:
+def table(series: dict[str, Any], summary: dict[str, dict[str, Any]] | None = None) -> str:
     """The figures of the flight as text (from :func:`companion.plots.flight_series`): the truth-based
-    metrics (DESIGN §3a) with a truth log, else the flight-log judge's (:mod:`companion.log_metrics`,
-    the figures of a real vehicle's flight)."""
+    metrics (DESIGN §3a) with a truth log; else the table `companion run` printed at exit
+    (``summary``: :func:`companion.runtime.summary.deviations_from_log`, measured − the companion's own
+    reference model) and the flight-log judge's (:mod:`companion.log_metrics`, the figures the real
+    PX4 and ArduPilot recordings are judged by)."""
     if series["has_truth"]:
         m = series["metrics"]
         if m.rows < 2:
             return "no scenario rows (phase = scenario): no figures to print"
         return "truth-based, on the scenario rows (DESIGN §3a):\n" + metrics_table(m)
+    parts = []
+    lines = deviation_lines(summary) if summary is not None else []
+    if lines:
+        parts.append("as companion run's summary (measured − the companion's reference model, the scenario's "
+                     "fresh samples):\n" + "\n".join(lines))
     judged = series["judged"]
     if judged is None:
-        return ("no scenario rows (phase = scenario), or no att_fresh / z_fresh columns: no flight-log figures "
-                "(the figures show the phases flown)")
-    return ("from the log alone (measured against the reference model restarted at each command change; "
-            f"{judged.steps} scenario rows, {judged.duration:.1f} s):\n" + figures_table({"flight": judged}))
+        parts.append("no scenario rows (phase = scenario), or no att_fresh / z_fresh columns: no flight-log "
+                     "figures (the figures show the phases flown)")
+    else:
+        parts.append("from the log alone (measured against the reference model restarted at each command "
+                     f"change; {judged.steps} scenario rows, {judged.duration:.1f} s):\n"
+                     + figures_table({"flight": judged}))
+    return "\n".join(parts)

@@ -19,6 +19,7 @@ from companion.runtime.flight import Flight, FlightResult, RunSettings
 from companion.runtime.flight_log import FlightLog, snippet_path
 from companion.runtime.identify import SWAP_SETTLE, IdentifyPhase, doublet_config
 from companion.runtime.link import LinkIds, MavLink, read_signing_key
+from companion.runtime.summary import deviation_lines
 from companion.scenario import Scenario, load_scenario
 
 DEFAULT_URL = "udpin:0.0.0.0:14540"
@@ -179,18 +180,8 @@ def format_summary(result: FlightResult) -> str:
     """The short table printed at exit."""
     s = result.summary
     lines = [f"exit {result.code}: {result.reason}"]
-    ch = s.get("channels", {})
-    if any(v.get("max_meas_deviation") is not None for v in ch.values()):
-        # one unit per quantity, as the demo's table: angles in deg, z in m (the summary keeps rad)
-        lines.append(f"{'channel':8s} {'max |meas-ref|':>15s} {'rms':>11s}")
-        for name, v in ch.items():
-            mx, rms = v.get("max_meas_deviation"), v.get("rms_meas_deviation")
-            if mx is None:
-                continue
-            if name == "z":
-                lines.append(f"{name:8s} {mx:13.4f} m  {rms:9.4f} m")
-            else:
-                lines.append(f"{name:8s} {math.degrees(mx):11.3f} deg {math.degrees(rms):9.3f} deg")
+    # one unit per quantity, as the demo's table: angles in deg, z in m (the summary keeps rad)
+    lines += deviation_lines(s.get("channels", {}))
     lines += identification_lines(s.get("identification"))
     loop = s.get("loop", {})
     if loop:

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from companion.core.angles import wrap_pi
 
 if TYPE_CHECKING:
     from companion.runtime.flight import Flight
@@ -16,6 +20,56 @@ def deviation_stats(values: list[float]) -> dict[str, Any]:
     return {"max_meas_deviation": float(np.max(np.abs(a))) if a.size else None,
             "rms_meas_deviation": float(np.sqrt(np.mean(a * a))) if a.size else None,
             "samples": int(a.size)}
+
+
+def deviations_from_log(flight: Mapping[str, Sequence[Any]]) -> dict[str, dict[str, Any]] | None:
+    """The summary's ``channels`` (:func:`deviation_stats`) recomputed from a flight log's columns.
+
+    The run collects, on the scenario rows with a fresh sample (``att_fresh``, ``z_fresh``), the
+    measured value minus its own reference model (``meas_*`` − ``ref_*``, yaw wrapped to (−π, π]);
+    the log holds both, so the figures are the run's to the last digit.
+
+    Parameters
+    ----------
+    flight : mapping of column name to values
+        A flight log (``phase``, ``meas_*``, ``ref_*``, ``att_fresh``, ``z_fresh``).
+
+    Returns
+    -------
+    dict or None
+        Per channel ``roll, pitch, yaw`` (rad) and ``z`` (m) as :func:`deviation_stats`; None when the
+        log lacks one of those columns.
+    """
+    names = [f"{kind}_{ch}" for kind in ("meas", "ref") for ch in ("roll", "pitch", "yaw", "z")]
+    if any(c not in flight for c in ("phase", "att_fresh", "z_fresh", *names)):
+        return None
+    scenario = np.array([p == "scenario" for p in flight["phase"]], dtype=bool)
+    out: dict[str, dict[str, Any]] = {}
+    for ch, fresh in (("roll", "att_fresh"), ("pitch", "att_fresh"), ("yaw", "att_fresh"), ("z", "z_fresh")):
+        meas = np.asarray(flight[f"meas_{ch}"], dtype=float)
+        ref = np.asarray(flight[f"ref_{ch}"], dtype=float)
+        rows = scenario & (np.asarray(flight[fresh], dtype=float) > 0.5) & np.isfinite(meas) & np.isfinite(ref)
+        dev = meas[rows] - ref[rows]
+        if ch == "yaw":
+            dev = np.array([wrap_pi(float(d)) for d in dev])   # as the run wraps it
+        out[ch] = deviation_stats(dev.tolist())
+    return out
+
+
+def deviation_lines(channels: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """The summary's table of ``max |meas-ref|`` and RMS per channel (deg, z in m); [] without figures."""
+    if not any(v.get("max_meas_deviation") is not None for v in channels.values()):
+        return []
+    lines = [f"{'channel':8s} {'max |meas-ref|':>15s} {'rms':>11s}"]
+    for name, v in channels.items():
+        mx, rms = v.get("max_meas_deviation"), v.get("rms_meas_deviation")
+        if mx is None:
+            continue
+        if name == "z":
+            lines.append(f"{name:8s} {mx:13.4f} m  {rms:9.4f} m")
+        else:
+            lines.append(f"{name:8s} {math.degrees(mx):11.3f} deg {math.degrees(rms):9.3f} deg")
+    return lines
 
 
 def build_summary(flight: Flight, code: int, reason: str) -> dict[str, Any]:
