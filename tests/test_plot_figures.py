@@ -41,18 +41,18 @@ def write_csv(path: Path, cols: dict[str, list]) -> Path:
     return path
 
 
-def demo_flight(d: Path, scenario: str) -> tuple[Path, Path]:
+def demo_flight(d: Path, scenario: str, figures: bool = False) -> tuple[Path, Path]:
     """A short demo flight (motors, lockstep, separate processes): its flight and truth logs."""
     (d / "scenario.yaml").write_text(scenario, encoding="utf-8")
     proc = companion("demo", "--output", "motors", "--scenario", str(d / "scenario.yaml"), "--out-dir",
-                     str(d / "out"), "--quiet", "--no-plots")
+                     str(d / "out"), "--quiet", *(() if figures else ("--no-plots",)))
     assert proc.returncode == 0, proc.stderr
     return d / "out" / "flight_motors.csv", d / "out" / "truth_motors.csv"
 
 
 @pytest.fixture(scope="module")
 def lockstep_flight(tmp_path_factory):
-    return demo_flight(tmp_path_factory.mktemp("plotflight"), SHORT)
+    return demo_flight(tmp_path_factory.mktemp("plotflight"), SHORT, figures=True)   # with the demo's figures
 
 
 @pytest.fixture(scope="module")
@@ -168,6 +168,15 @@ def test_plot_with_truth_draws_the_demos_figures(lockstep_flight, tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "truth-based" in proc.stdout and "max |true-ref|" in proc.stdout
     assert len(list(tmp_path.glob("fig*_flight_motors.png"))) == 4
+    # one module draws both: the demo's own figures and companion plot's of its logs are the same files
+    proc = companion("plot", str(flight_log), "--truth", str(truth_log), "--label", "motors", "--out",
+                     str(tmp_path / "same"))
+    assert proc.returncode == 0, proc.stderr
+    demo_figures = sorted(flight_log.parent.glob("fig*_motors.png"))
+    assert [p.name for p in demo_figures] == sorted(p.name for p in (tmp_path / "same").glob("*.png"))
+    assert len(demo_figures) == 4
+    for demo_png in demo_figures:
+        assert demo_png.read_bytes() == (tmp_path / "same" / demo_png.name).read_bytes(), demo_png.name
 
 
 def test_a_truth_log_of_another_flight_is_refused_in_one_line(lockstep_flight, other_flight, tmp_path):
