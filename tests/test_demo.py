@@ -176,7 +176,8 @@ def test_figures_say_what_each_panel_shows_in_one_unit_per_quantity(short_demo):
     assert "measured (as received, noisy)" in legends[0] and "AUTO.LAND (the vehicle's own controller)" in legends[0]
     assert "touchdown" in legends[0] and "disarmed" in legends[0]
     assert any(text.startswith("estimate − true, RMS") and text.endswith("deg/s") for text in legends[2])
-    assert {"true − reference model", "HGO estimate − true", "measured − true (sensor noise)"} <= set(legends[3])
+    assert {"HGO estimate − true", "measured − true (sensor noise)"} <= set(legends[3])
+    assert any(text.startswith("true − reference model, max") and "RMS" in text for text in legends[3])
     altitude = figures["fig6_altitude_motors.png"]
     assert [ax.get_ylabel() for ax in altitude.axes] == ["altitude up (m)", "climb rate (m/s)",
                                                          "climb rate estimate error (m/s)", "altitude up error (m)"]
