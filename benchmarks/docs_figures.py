@@ -66,6 +66,8 @@ def pair(d: Path, sim_args: list[str], companion_args: list[str]) -> tuple[str, 
         finally:
             sim.send_signal(signal.SIGINT)   # its normal stop: the counters lines
             sim.wait(timeout=60)
+    (d / "companion.out").write_text(run.stdout, encoding="utf-8")   # the transcripts, for --keep
+    (d / "companion.err").write_text(run.stderr, encoding="utf-8")
     if run.returncode != 0:
         raise SystemExit(f"docs_figures: {' '.join(companion_args[:1])} exited {run.returncode}: {run.stderr[-500:]}")
     return run.stdout + run.stderr, (d / "sim.err").read_text(encoding="utf-8")
@@ -130,7 +132,8 @@ def identification(d: Path) -> list[tuple[str, str]]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], allow_abbrev=False)
-    parser.add_argument("--keep", metavar="DIR", help="fly in DIR and keep the logs (default: a temporary folder)")
+    parser.add_argument("--keep", metavar="DIR", help="fly in DIR and keep the logs and the commands' output "
+                        "(companion.out, companion.err, sim.err per flight; default: a temporary folder)")
     args = parser.parse_args(argv)
     doc = " ".join(DOC.read_text(encoding="utf-8").split())
     with tempfile.TemporaryDirectory() as tmp:
