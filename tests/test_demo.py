@@ -176,7 +176,8 @@ def test_figures_say_what_each_panel_shows_in_one_unit_per_quantity(short_demo):
     assert "measured (as received, noisy)" in legends[0] and "AUTO.LAND (the vehicle's own controller)" in legends[0]
     assert "touchdown" in legends[0] and "disarmed" in legends[0]
     assert any(text.startswith("estimate − true, RMS") and text.endswith("deg/s") for text in legends[2])
-    assert {"true − reference model", "HGO estimate − true", "measured − true (sensor noise)"} <= set(legends[3])
+    assert {"HGO estimate − true", "measured − true (sensor noise)"} <= set(legends[3])
+    assert any(text.startswith("true − reference model, max") and "RMS" in text for text in legends[3])
     altitude = figures["fig6_altitude_motors.png"]
     assert [ax.get_ylabel() for ax in altitude.axes] == ["altitude up (m)", "climb rate (m/s)",
                                                          "climb rate estimate error (m/s)", "altitude up error (m)"]
@@ -184,7 +185,7 @@ def test_figures_say_what_each_panel_shows_in_one_unit_per_quantity(short_demo):
     bare = dict(flight_figures(flight_series(read_csv(out / "flight_motors.csv"), None, load_config().controller),
                                "real"))
     legends = [[t.get_text() for t in ax.get_legend().get_texts()] for ax in bare["fig3_roll_real.png"].axes]
-    assert len(legends) == 3 and "measured − reference model" in legends[2]
+    assert len(legends) == 3 and any(text.startswith("measured − reference model") for text in legends[2])
     for fig in (*figures.values(), *bare.values()):
         plt.close(fig)
 

@@ -61,6 +61,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         "tcp://10.0.0.5:8786 (default: a LocalCluster on this machine)")
     add_set_flag(parser, "the configuration (kept in campaign.json: --resume flies with the same)")
     add_jobs(parser, "LocalCluster worker processes", old="--workers")
+    parser.add_argument("--batch-size", type=int, metavar="N", help="flights per Parquet part file (default: the "
+                        "spec's batch_size; auto: about four part files per worker, at most 25). Each flight is a "
+                        "task of its own, so every worker has work and the progress moves with each flight; an "
+                        "interrupted campaign writes the flights that finished")
     parser.add_argument("--output", choices=("rates", "motors"), help="the companion's output (default: the spec's)")
     add_out_dir(parser, "campaign_out", old="--out")
     parser.add_argument("--resume", action="store_true", help="continue the campaign in --out-dir: fly only the "
@@ -184,11 +188,12 @@ def _run_campaign(args: argparse.Namespace) -> int:
                           "continues it with the same number")
     if args.jobs is not None and args.jobs < 1:
         raise ConfigError("--jobs", "N", f"must be at least 1, got {args.jobs}")
+    if args.batch_size is not None and args.batch_size < 1:
+        raise ConfigError("--batch-size", "N", f"must be at least 1, got {args.batch_size}")
     _need_extra()
-    from companion.evaluation.campaign_run import Progress, open_client, run_batches
+    from companion.evaluation.campaign_run import Progress, open_client, run_flights
 
-    all_batches = store.batches(flights, spec.batch_size)
-    already = sum(len(all_batches[k]) for k in store.finished_batches(out) if k < len(all_batches))
+    already = sum(1 for i in store.finished_flights(out) if i < flights)
     # a scheduler that cannot be reached is an error before anything is written (no campaign.json left behind)
     client, cluster = open_client(args.scheduler, args.jobs) if already < flights else (None, None)
     try:
@@ -197,35 +202,37 @@ def _run_campaign(args: argparse.Namespace) -> int:
                                    "config": str(resolve_input_file(args.config).resolve()) if args.config else
                                    (manifest["config"] if manifest else None),
                                    "config_digest": _config_digest(base), "flights": flights,
-                                   "batch_size": spec.batch_size, "law": spec.law, "output": spec.output,
-                                   "seed": spec.seed, "set": list(args.set or (manifest or {}).get("set", []))})
+                                   "batch_size": args.batch_size or spec.batch_size, "law": spec.law,
+                                   "output": spec.output, "seed": spec.seed,
+                                   "set": list(args.set or (manifest or {}).get("set", []))})
     except BaseException:
         _close(client, cluster)
         raise
     removed = store.clean_temporary(out)
-    print(f"campaign: {flights} flights of {spec.source} (seed {spec.seed}, law {spec.law}, output {spec.output}) "
-          f"in batches of {spec.batch_size}; {already} already flown"
-          + (f"; removed {removed} half-written part files" if removed else ""), flush=True)
+    print(f"campaign: {flights} flights of {spec.source} (seed {spec.seed}, law {spec.law}, output {spec.output}); "
+          f"{already} already flown" + (f"; removed {removed} half-written part files" if removed else ""), flush=True)
     wall = None
     workers = None
     if client is not None:
         try:
             workers = len(client.scheduler_info()["workers"])
+            batch = args.batch_size or spec.batch_size or store.default_batch_size(flights - already, workers)
             where = args.scheduler or "a LocalCluster"
-            print(f"campaign: {workers} Dask workers on {where}", flush=True)
+            print(f"campaign: {workers} Dask workers on {where}; one task per flight, a part file per "
+                  f"{batch} finished flights", flush=True)
             progress = Progress(flights, already, stream=io.StringIO() if args.quiet else sys.stderr)
             start = time.monotonic()
             try:
-                run_batches(client, spec, base, scenario, flights, out, on_done=progress.update)
+                used = run_flights(client, spec, base, scenario, flights, out, batch, on_done=progress.update)
             except KeyboardInterrupt:
                 progress.close()
-                kept = sum(len(all_batches[k]) for k in store.finished_batches(out) if k < len(all_batches))
-                print(f"campaign: interrupted; {kept} of {flights} flights kept in {out}/flights; "
-                      f"--resume flies the rest", file=sys.stderr)
+                kept = sum(1 for i in store.finished_flights(out) if i < flights)
+                print(f"campaign: interrupted; {kept} of {flights} flights kept in {out}/flights (every flight "
+                      "that finished); --resume flies the rest", file=sys.stderr)
                 return EXIT_INTERRUPTED
             except Exception as exc:  # a task failed on a worker (e.g. companion not installed there)
                 progress.close()
-                kept = sum(len(all_batches[k]) for k in store.finished_batches(out) if k < len(all_batches))
+                kept = sum(1 for i in store.finished_flights(out) if i < flights)
                 print(f"companion campaign: a task failed on the cluster: {type(exc).__name__}: {exc}; "
                       f"{kept} of {flights} flights kept in {out}/flights (--resume flies the rest)", file=sys.stderr)
                 return EXIT_TASK_FAILED
@@ -233,8 +240,11 @@ def _run_campaign(args: argparse.Namespace) -> int:
             progress.close()
         finally:
             _close(client, cluster)
-        print(f"campaign: {flights - already} flights in {wall:.0f} s ({(flights - already) / wall * 60:.1f} "
-              f"flights/min on {workers} workers, {(flights - already) / wall * 60 / max(workers, 1):.1f} per worker)")
+        flown = flights - already
+        on = f"{len(used)} workers" + (f" (of {workers})" if len(used) != workers else "")
+        print(f"campaign: {flown} flights in {wall:.0f} s ({flown / wall * 60:.1f} flights/min on {on}, "
+              f"{flown / wall * 60 / max(len(used), 1):.1f} per worker)")
+        workers = len(used)
     rows = store.read_rows(out)
     _report(out, rows, spec, base, scenario_path, wall if already == 0 else None, workers, args.no_plots)
     return 0
@@ -330,10 +340,10 @@ def _same(a: Any, b: Any) -> bool:
 
 
 def _compare_mavlink(row: dict[str, Any], logs: list[str], base: Config, spec: CampaignSpec) -> int:
-    from companion.evaluation.plot_command import _REQUIRED, _TRUTH_REQUIRED, _read
+    from companion.evaluation.plot_command import _REQUIRED, _TRUTH_REQUIRED, ESTIMATE_COLUMNS, _read
     from companion.metrics import compute_metrics
 
-    flight = _read(logs[0], "--mavlink-logs", _REQUIRED)
+    flight = _read(logs[0], "--mavlink-logs", _REQUIRED + ESTIMATE_COLUMNS)
     truth = _read(logs[1], "--mavlink-logs", _TRUTH_REQUIRED)
     m = compute_metrics(flight, truth, base.controller)
     if m.rows < 2:
