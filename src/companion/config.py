@@ -109,9 +109,6 @@ class Channels:
         return (self.roll, self.pitch, self.yaw, self.altitude)
 
 
-_BROADCAST_TYPES: tuple[type, ...] = (Axes, Channels)
-
-
 # --------------------------------------------------------------------------- vehicle
 
 
@@ -426,19 +423,156 @@ class CompensationAxes:
         return (self.roll, self.pitch, self.yaw)
 
 
-@dataclass(frozen=True)
-class RateLoopModel:
-    """The controller's model of the autopilot's rate loop, per axis: ω̇ = k·(ω_sp(t − τ) − ω).
+#: The forms of the rate-loop model per axis (``controller.rate_loop_model.form``).
+RATE_LOOP_FORMS: tuple[str, ...] = ("first_order", "second_order")
+RateLoopForm = Literal["first_order", "second_order"]
 
-    ``compensation`` per axis: ``effective_gain`` (the setpoint through one gain 1/(1/k + τ)) or
-    ``smith`` (the law on the state predicted τ ahead from the setpoints already sent). ``preview``:
-    the law takes each axis's command τ ahead where the runtime knows it (a scenario).
+
+@dataclass(frozen=True)
+class FormAxes:
+    """One rate-loop model form per body axis; a plain name sets all three, an axis left out is first order."""
+
+    roll: RateLoopForm = "first_order"
+    pitch: RateLoopForm = "first_order"
+    yaw: RateLoopForm = "first_order"
+
+    def as_tuple(self) -> tuple[str, str, str]:
+        return (self.roll, self.pitch, self.yaw)
+
+
+@dataclass(frozen=True)
+class OptionalPositiveAxes:
+    """One positive value per body axis, or none where the axis does not need it.
+
+    A plain number in the file sets all three; a mapping may leave axes out.
     """
 
-    gain: PositiveAxes
+    roll: float | None = _positive(default=None)
+    pitch: float | None = _positive(default=None)
+    yaw: float | None = _positive(default=None)
+
+    def as_tuple(self) -> tuple[float | None, float | None, float | None]:
+        return (self.roll, self.pitch, self.yaw)
+
+
+_NO_AXES = OptionalPositiveAxes()
+_ALL_FIRST_ORDER = FormAxes()
+
+
+@dataclass(frozen=True)
+class FirstOrderAxis:
+    """One axis of the rate loop as ω/ω_sp = k/(s + k)·e^(−τs).
+
+    Attributes
+    ----------
+    gain : float
+        k, 1/s.
+    delay : float
+        τ, s.
+    """
+
+    gain: float
+    delay: float
+    form: typing.ClassVar[str] = "first_order"
+
+    @property
+    def lag(self) -> float:
+        """Mean lag of the step response, s: 1/k + τ (the first moment of the impulse response)."""
+        return 1.0 / self.gain + self.delay
+
+
+@dataclass(frozen=True)
+class SecondOrderAxis:
+    """One axis of the rate loop as ω/ω_sp = ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs) (unit DC gain).
+
+    Attributes
+    ----------
+    natural_frequency : float
+        ωn, rad/s.
+    damping : float
+        ζ (> 0).
+    delay : float
+        τ, s.
+    """
+
+    natural_frequency: float
+    damping: float
+    delay: float
+    form: typing.ClassVar[str] = "second_order"
+
+    @property
+    def lag(self) -> float:
+        """Mean lag of the step response, s: 2ζ/ωn + τ (the first moment of the impulse response)."""
+        return 2.0 * self.damping / self.natural_frequency + self.delay
+
+
+#: The model of one axis of the rate loop, as :meth:`RateLoopModel.axes` gives it.
+RateLoopAxisModel = FirstOrderAxis | SecondOrderAxis
+
+
+@dataclass(frozen=True)
+class RateLoopModel:
+    """The controller's model of the autopilot's rate loop, per axis.
+
+    ``form`` per axis: ``first_order``, ω/ω_sp = k/(s + k)·e^(−τs) (``gain`` k, ``delay`` τ), or
+    ``second_order``, ω/ω_sp = ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs) (``natural_frequency`` ωn,
+    ``damping`` ζ, ``delay`` τ); absent, every axis is first order. A value given for an axis of the
+    other form is not used. Read the per-axis choice through :meth:`axes`.
+
+    ``compensation`` per axis: ``effective_gain`` (the setpoint through one gain 1/lag, the lag
+    1/k + τ or 2ζ/ωn + τ) or ``smith`` (the law on the state predicted τ ahead from the setpoints
+    already sent). ``preview``: the law takes each axis's command τ ahead where the runtime knows it
+    (a scenario).
+    """
+
+    gain: OptionalPositiveAxes
     delay: NonnegativeAxes
     compensation: CompensationAxes
     preview: bool = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    form: FormAxes = _ALL_FIRST_ORDER
+    natural_frequency: OptionalPositiveAxes = _NO_AXES
+    damping: OptionalPositiveAxes = _NO_AXES
+
+    def axes(self) -> tuple[RateLoopAxisModel, RateLoopAxisModel, RateLoopAxisModel]:
+        """Each axis's model (roll, pitch, yaw) in its form: the one place the per-axis choice is read.
+
+        Raises
+        ------
+        ValueError
+            A parameter the axis's form needs is missing (the loader refuses such files first).
+        """
+        out: list[RateLoopAxisModel] = []
+        for axis, form in zip(("roll", "pitch", "yaw"), self.form.as_tuple(), strict=True):
+            missing = self.missing_for(axis)
+            if missing:
+                raise ValueError(f"rate_loop_model.{missing[0]}.{axis}: needed where form.{axis} is {form}")
+            delay = getattr(self.delay, axis)
+            if form == "first_order":
+                out.append(FirstOrderAxis(getattr(self.gain, axis), delay))
+            else:
+                out.append(SecondOrderAxis(getattr(self.natural_frequency, axis), getattr(self.damping, axis),
+                                           delay))
+        return out[0], out[1], out[2]
+
+    def missing_for(self, axis: str) -> tuple[str, ...]:
+        """The keys (``gain``, ``natural_frequency``, ``damping``) that ``axis``'s form needs and lacks."""
+        needed = ("gain",) if getattr(self.form, axis) == "first_order" else ("natural_frequency", "damping")
+        return tuple(k for k in needed if getattr(getattr(self, k), axis) is None)
+
+    @classmethod
+    def from_axes(cls, axes: typing.Sequence[RateLoopAxisModel], compensation: CompensationAxes,
+                  preview: bool) -> RateLoopModel:
+        """The model with these three axis models (roll, pitch, yaw), e.g. from an identification."""
+        if len(axes) != 3:
+            raise ValueError(f"need 3 axis models, got {len(axes)}")
+
+        def triple(name: str) -> OptionalPositiveAxes:
+            return OptionalPositiveAxes(*(getattr(a, name, None) for a in axes))
+
+        return cls(gain=triple("gain"), delay=NonnegativeAxes(*(a.delay for a in axes)),
+                   compensation=compensation, preview=preview,
+                   form=FormAxes(*(a.form for a in axes)),  # type: ignore[arg-type]
+                   natural_frequency=triple("natural_frequency"), damping=triple("damping"))
 
 
 #: Disturbance rejection in the law, beyond the paper (``controller.disturbance``).
@@ -755,7 +889,8 @@ _SECTION_TYPES: dict[str, type] = {
 
 # --------------------------------------------------------------------------- loader
 
-_BROADCAST_NAME_TYPES: tuple[type, ...] = (CompensationAxes,)
+_BROADCAST_NAME_TYPES: tuple[type, ...] = (CompensationAxes, FormAxes)
+_BROADCAST_TYPES: tuple[type, ...] = (Axes, Channels, OptionalPositiveAxes)
 
 
 def _type_name(tp: Any) -> str:
@@ -880,6 +1015,12 @@ def _check_controller(c: ControllerConfig, source: str) -> None:
         if ki >= 2.0 * xi * wn**3:
             raise ConfigError(source, f"controller.disturbance.integral_gain.{ch}",
                               f"must be below 2·ξ·ωn³ = {2.0 * xi * wn**3:.3g} for a stable error loop, got {ki:g}")
+    model = c.rate_loop_model
+    for axis in ("roll", "pitch", "yaw"):
+        missing = model.missing_for(axis)
+        if missing:
+            raise ConfigError(source, f"controller.rate_loop_model.{missing[0]}.{axis}",
+                              f"needed where form.{axis} is {getattr(model.form, axis)}")
     ident, env = c.identification, c.envelope
     if ident.min_gain >= ident.max_gain:
         raise ConfigError(source, "controller.identification.min_gain",
