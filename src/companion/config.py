@@ -605,21 +605,28 @@ class IdentificationConfig:
 
     Per axis a train of ``cycles`` doublets (+``amplitude`` rad/s for ``length`` s, then −amplitude
     for ``length``), back to back, then ``settle`` s of closed-loop hover before the next axis; the
-    fit window runs from ``lead`` s before a train to ``settle`` s after it. A fit is refused when the
-    angle residual beyond the sensor noise exceeds ``max_residual`` of the response (RMS), when the
-    response is too small to tell, or on the edge of [``min_gain``, ``max_gain``] (1/s) or of
-    [0, ``max_delay``] (s).
+    fit window runs from ``lead`` s before a train to ``settle`` s after it. An amplitude of 0 leaves
+    the axis unidentified. Each axis is fitted as first and as second order with a delay and judged
+    on held-out doublets (:mod:`companion.core.identification`): a fit is refused when the response
+    is too small to tell from the hover, on the edge of [``min_gain``, ``max_gain``] (1/s; ωn in
+    rad/s) or of [0, ``max_delay``] (s), when its parameters vary over the held-out groups by more
+    than ``max_spread`` (relative) or ``max_delay_spread`` (s), when it predicts the held-out doublets
+    no better than the configured model, or when its held-out error exceeds both ``max_error_ratio``
+    × the angle's noise in the hover and ``max_unexplained`` × the response (RMS).
     """
 
-    amplitude: PositiveAxes
+    amplitude: NonnegativeAxes
     length: PositiveAxes
     cycles: PositiveAxes
     settle: float = _positive()
     lead: float = _nonnegative()
-    max_residual: float = _num(gt=0.0, le=1.0)
     min_gain: float = _positive()
     max_gain: float = _positive()
     max_delay: float = _num(gt=0.0, le=1.0)
+    max_error_ratio: float = _num(gt=0.0, default=3.0)
+    max_unexplained: float = _num(gt=0.0, le=1.0, default=0.35)
+    max_spread: float = _num(gt=0.0, default=0.25)
+    max_delay_spread: float = _num(gt=0.0, default=0.015)
 
 
 @dataclass(frozen=True)

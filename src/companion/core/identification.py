@@ -17,15 +17,24 @@ response, when it lies on the edge of the sane bounds, or when the response is t
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.optimize
 import scipy.signal
 
-from companion.config import ControllerConfig, IdentificationConfig
+from companion.config import (
+    ControllerConfig,
+    FirstOrderAxis,
+    IdentificationConfig,
+    RateLoopAxisModel,
+    RateLoopModel,
+    SecondOrderAxis,
+)
 
 AXES = ("roll", "pitch", "yaw")
 
@@ -97,299 +106,589 @@ def axis_window(schedule: Sequence[Doublet], config: IdentificationConfig, axis:
     return (min(d.start for d in mine) - config.lead, max(d.end for d in mine) + config.settle)
 
 
-# --------------------------------------------------------------------------- the model's response
+# --------------------------------------------------------------------------- the models fitted
+
+FORMS = ("first_order", "second_order")
+FINE_STEP = 5e-4          # s: the grid the setpoints are held on (exact zero-order hold per cell)
+DELAY_STEP = 0.005        # s between the delays of the coarse grid
+DRIFT_KNOT = 1.0          # s between the knots of the drift (a rate bias constant between knots)
+FOLDS = 4                 # held-out groups of doublet cycles per axis (one cycle each when fewer)
+HOVER_SPAN = 1.5          # s of hover before the first doublet where the noise floor is measured
+HOVER_CHUNK = 0.5         # s: the floor is the median over chunks this long (a heading reset spoils one)
+MIN_RESPONSE = 2.0        # the response must exceed this many noise floors to be told from the hover
+# the second order (one parameter more) is chosen only when it predicts the held-out cycles this
+# much better: on ArduPilot's roll and pitch it degenerates to the first order and ties (measured)
+SECOND_ORDER_MARGIN = 0.02
+DAMPING_RANGE = (0.1, 3.0)
 
 
-def angle_response(gain: float, delay: float, period: float, setpoints: np.ndarray, history: int
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Angle of ω̇ = k·(u(t − τ) − ω), θ̇ = ω, at the sample times, from θ = ω = 0, and the free response.
+#: One axis's rate-loop model: :class:`~companion.config.FirstOrderAxis` (k, τ) or
+#: :class:`~companion.config.SecondOrderAxis` (ωn, ζ, τ), both of unit DC gain.
+LoopModel = RateLoopAxisModel
+
+
+def model_words(m: LoopModel) -> str:
+    """One axis's model for people: form and parameters."""
+    if isinstance(m, FirstOrderAxis):
+        return f"first order k {m.gain:.3g} 1/s, τ {m.delay * 1e3:.1f} ms"
+    return f"second order ωn {m.natural_frequency:.3g} rad/s, ζ {m.damping:.2f}, τ {m.delay * 1e3:.1f} ms"
+
+
+def model_dict(m: LoopModel) -> dict[str, Any]:
+    """One axis's model as the summary JSON holds it: ``form`` and its parameters (SI units)."""
+    if isinstance(m, FirstOrderAxis):
+        return {"form": m.form, "gain": _finite(m.gain), "delay": _finite(m.delay)}
+    return {"form": m.form, "natural_frequency": _finite(m.natural_frequency), "damping": _finite(m.damping),
+            "delay": _finite(m.delay)}
+
+
+def _finite(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+def _to_vector(m: LoopModel) -> list[float]:
+    """The optimizer's coordinates: log k, τ (first order); log ωn, ζ, τ (second order)."""
+    if isinstance(m, FirstOrderAxis):
+        return [math.log(m.gain), m.delay]
+    return [math.log(m.natural_frequency), m.damping, m.delay]
+
+
+def _from_vector(form: str, x: Sequence[float]) -> LoopModel:
+    if form == "first_order":
+        return FirstOrderAxis(gain=math.exp(float(x[0])), delay=float(x[1]))
+    return SecondOrderAxis(natural_frequency=math.exp(float(x[0])), damping=float(x[1]), delay=float(x[2]))
+
+
+def _lag_filter(m: LoopModel, u: np.ndarray, h: float) -> np.ndarray:
+    """y = G(s)·u on a grid of step h, u held per cell (exact), G the lag: θ = ∫u − y.
+
+    First order G = 1/(s + k); second order G = (s + 2ζωn)/(s² + 2ζωn·s + ωn²), so that in both
+    θ/u = (the loop's unit-DC-gain transfer function)/s. The second order runs as two complex modes.
+    """
+    if isinstance(m, FirstOrderAxis):
+        a = math.exp(-m.gain * h)
+        return scipy.signal.lfilter([0.0, (1.0 - a) / m.gain], [1.0, -a], u)
+    wn, z = m.natural_frequency, m.damping
+    if abs(z - 1.0) < 1e-4:          # the partial fractions need distinct poles
+        z = 1.0 - 1e-4
+    root = np.sqrt(complex(z * z - 1.0))
+    p1, p2 = wn * (-z + root), wn * (-z - root)
+    y = np.zeros(len(u))
+    for p, q in ((p1, p2), (p2, p1)):
+        r = (p + 2.0 * z * wn) / (p - q)
+        a = np.exp(p * h)
+        y += scipy.signal.lfilter([0.0, r * (a - 1.0) / p], [1.0, -a], u.astype(complex)).real
+    return y
+
+
+def _free_modes(m: LoopModel, x: np.ndarray) -> np.ndarray:
+    """The loop's free responses in the angle at times ``x`` (s from the window's first sample), shape (n, 1 or 2)."""
+    if isinstance(m, FirstOrderAxis):
+        return np.exp(-m.gain * x)[:, None]
+    wn, z = m.natural_frequency, m.damping
+    if z < 1.0:
+        s, wd = z * wn, wn * math.sqrt(1.0 - z * z)
+        e = np.exp(-s * x)
+        return np.column_stack((e * np.cos(wd * x), e * np.sin(wd * x)))
+    r = wn * math.sqrt(z * z - 1.0)
+    return np.column_stack((np.exp(-(z * wn - r) * x), np.exp(-(z * wn + r) * x)))
+
+
+def angle_response(model: LoopModel, send_t: np.ndarray, sent: np.ndarray, query_t: np.ndarray,
+                   start: float | None = None) -> np.ndarray:
+    """The angle of the rate loop driven by setpoints held from their send times, at ``query_t``.
 
     Parameters
     ----------
-    gain, delay, period : float
-        k (1/s), τ (s) and the setpoint period T (s).
-    setpoints : ndarray, shape (history + n,)
-        The setpoints, one per period (held), the first ``history`` of them before the first sample.
-    history : int
-        How many setpoints precede the first sample; must cover the delay (history ≥ τ/T + 1).
+    model : LoopModel
+        The loop (unit DC gain, delay τ); the angle is the integral of its rate.
+    send_t, sent : ndarray, shape (M,)
+        Send times (s, increasing) and the setpoints (rad/s), each held until the next.
+    query_t : ndarray, shape (n,)
+        Times (s) to evaluate at.
+    start : float, optional
+        The loop is at rest (angle 0) until then (default: the first send time).
 
     Returns
     -------
-    forced : ndarray, shape (n,)
-        θ at samples 0..n−1 driven by the setpoints from rest at sample 0 (rad).
-    free : ndarray, shape (n,)
-        θ at the samples for a unit initial rate and no input (s).
+    ndarray, shape (n,)
+        Angle, rad.
     """
-    k, T = gain, period
-    whole = delay / T
-    m = math.floor(whole + 1e-9)
-    f = max(whole - m, 0.0)
-    if m + 1 > history:
-        raise ValueError(f"history {history} does not cover the delay {delay} s at {T} s")
-    n = len(setpoints) - history
-    # setpoints acting over period j: u[j − m − 1] for f·T, u[j − m] for (1 − f)·T (indices from sample 0)
-    u_rest = setpoints[history - m: history - m + n]
-    u_head = setpoints[history - m - 1: history - m - 1 + n]
-    a_h = math.exp(-k * f * T)
-    a_t = math.exp(-k * (1.0 - f) * T)
-    c_h, c_t = (1.0 - a_h) / k, (1.0 - a_t) / k
-    d_h, d_t = f * T - c_h, (1.0 - f) * T - c_t
-    a = a_h * a_t
-    b1, b2 = a_t * (1.0 - a_h), 1.0 - a_t
-    gamma = c_h + c_t * a_h
-    e1, e2 = d_h + c_t * (1.0 - a_h), d_t
-    drive = b1 * u_head + b2 * u_rest
-    omega = scipy.signal.lfilter([0.0, 1.0], [1.0, -a], drive)  # ω_j from ω_0 = 0
-    increments = gamma * omega + e1 * u_head + e2 * u_rest
-    forced = np.concatenate(([0.0], np.cumsum(increments[:-1])))
-    free_omega = a ** np.arange(n)
-    free = np.concatenate(([0.0], np.cumsum(gamma * free_omega[:-1])))
-    return forced, free
+    g0 = float(send_t[0]) if start is None else float(start)
+    end = float(np.max(query_t)) if len(query_t) else g0
+    return _Window.at(query_t, send_t, sent, g0, end).forced(model)
 
 
-# --------------------------------------------------------------------------- the fit
+class _Window:
+    """One fit window: the angle samples in it and the setpoints on the fine grid before and in it."""
+
+    def __init__(self, t: np.ndarray, y: np.ndarray, send_t: np.ndarray, sent: np.ndarray, grid_start: float,
+                 start: float, end: float, knot_step: float) -> None:
+        self.t, self.y = t, y
+        h = FINE_STEP
+        n = math.ceil((end - grid_start) / h) + 2
+        grid = grid_start + h * np.arange(n)
+        idx = np.searchsorted(send_t, grid, side="right") - 1
+        self.u = np.where(idx >= 0, sent[np.clip(idx, 0, None)], 0.0) if len(sent) else np.zeros(n)
+        self.integral = np.concatenate(([0.0], np.cumsum(self.u[:-1]) * h))
+        self.grid_start = grid_start
+        knots = np.linspace(start, end, max(2, round((end - start) / knot_step) + 1))
+        eye = np.eye(len(knots))
+        # the angle's offset and drift: linear between knots (a rate bias constant between them)
+        self.drift = np.column_stack([np.interp(t, knots, eye[i]) for i in range(len(knots))])
+        self.x = t - (t[0] if len(t) else 0.0)
+
+    @classmethod
+    def at(cls, t: np.ndarray, send_t: np.ndarray, sent: np.ndarray, grid_start: float, end: float) -> _Window:
+        return cls(np.asarray(t, float), np.zeros(len(t)), np.asarray(send_t, float), np.asarray(sent, float),
+                   grid_start, grid_start, max(end, grid_start + FINE_STEP), DRIFT_KNOT)
+
+    def theta(self, m: LoopModel) -> np.ndarray:
+        """The undelayed angle on the fine grid, from rest at its start."""
+        return self.integral - _lag_filter(m, self.u, FINE_STEP)
+
+    def shifted(self, theta: np.ndarray, delay: float | np.ndarray) -> np.ndarray:
+        """``theta`` delayed by ``delay`` s at the sample times (linear between grid points).
+
+        ``delay`` a float: shape (n,); an array of shape (d,): shape (d, n), one row per delay.
+        """
+        pos = (self.t - np.asarray(delay, dtype=float)[..., None] - self.grid_start) / FINE_STEP
+        i = np.minimum(np.maximum(pos.astype(int), 0), len(theta) - 2)
+        f = np.minimum(np.maximum(pos - i, 0.0), 1.0)
+        out = theta[i] * (1.0 - f) + theta[i + 1] * f
+        out = np.where(pos < 0.0, 0.0, out)
+        return out
+
+    def forced(self, m: LoopModel) -> np.ndarray:
+        return self.shifted(self.theta(m), m.delay)
+
+    def basis(self, m: LoopModel) -> np.ndarray:
+        """What enters linearly: offset and drift, and the free response of the unknown initial rate."""
+        return np.column_stack((self.drift, _free_modes(m, self.x)))
+
+    def errors(self, m: LoopModel, train: np.ndarray, test: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Measured − modelled angle on ``train`` and ``test``, the linear terms solved on ``train`` alone."""
+        r = self.y - self.forced(m)
+        basis = self.basis(m)
+        coef, *_ = np.linalg.lstsq(basis[train], r[train], rcond=None)
+        e = r - basis @ coef
+        return e[train], (e[test] if test is not None else np.zeros(0))
+
+
+def _bounds(form: str, config: IdentificationConfig) -> tuple[list[float], list[float]]:
+    lo, hi = math.log(config.min_gain), math.log(config.max_gain)
+    if form == "first_order":
+        return [lo, 0.0], [hi, config.max_delay]
+    return [lo, DAMPING_RANGE[0], 0.0], [hi, DAMPING_RANGE[1], config.max_delay]
+
+
+def _coarse(win: _Window, form: str, train: np.ndarray, config: IdentificationConfig) -> LoopModel:
+    """The best model of a grid: the lag parameters on a log scale, the delay every DELAY_STEP."""
+    delays = np.arange(0.0, config.max_delay + 1e-12, DELAY_STEP)
+    if form == "first_order":
+        shapes: list[LoopModel] = [FirstOrderAxis(gain=k, delay=0.0)
+                                   for k in np.geomspace(config.min_gain, config.max_gain, 16)]
+    else:
+        shapes = [SecondOrderAxis(natural_frequency=w, damping=z, delay=0.0)
+                  for w in np.geomspace(config.min_gain, config.max_gain, 12) for z in (0.35, 0.6, 0.9, 1.4)]
+    best, best_cost = shapes[0], math.inf
+    y = win.y[train]
+    for shape in shapes:
+        q, _ = np.linalg.qr(win.basis(shape)[train])
+        r = y - win.shifted(win.theta(shape), delays)[:, train]      # one row per delay
+        e = r - (r @ q) @ q.T
+        costs = np.einsum("ij,ij->i", e, e)
+        j = int(np.argmin(costs))
+        if costs[j] < best_cost:
+            best, best_cost = dataclasses.replace(shape, delay=float(delays[j])), float(costs[j])
+    return best
+
+
+def _refine(win: _Window, start: LoopModel, train: np.ndarray, config: IdentificationConfig) -> LoopModel:
+    """Local least squares from ``start`` (bounded: the sane ranges of the configuration)."""
+    form = start.form
+    lo, hi = _bounds(form, config)
+    x0 = np.clip(_to_vector(start), lo, hi)
+    sol = scipy.optimize.least_squares(
+        lambda x: win.errors(_from_vector(form, x), train)[0], x0=x0, bounds=(lo, hi),
+        x_scale=[0.1, 0.004] if form == "first_order" else [0.1, 0.05, 0.004], diff_step=1e-3,
+        xtol=1e-6, ftol=1e-8)
+    return _from_vector(form, sol.x)
+
+
+def _rms(e: np.ndarray) -> float:
+    return math.sqrt(float(np.mean(e * e))) if e.size else math.nan
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One form fitted to one axis and judged on the held-out cycles.
+
+    Attributes
+    ----------
+    model : LoopModel
+        Fitted to every cycle.
+    heldout : float
+        RMS of the angle predicted on each group of cycles by the fit to the others, rad.
+    spread : dict
+        Standard deviation over those fits of each parameter (``gain``, ``natural_frequency``,
+        ``damping``: relative to the value; ``delay``: s).
+    """
+
+    model: LoopModel
+    heldout: float
+    spread: dict[str, float]
 
 
 @dataclass(frozen=True)
 class AxisFit:
-    """The fit of one axis.
+    """The identification of one axis: both forms, the one chosen, and the verdict.
 
     Attributes
     ----------
     axis : str
-        roll, pitch or yaw.
-    gain, delay : float
-        k (1/s) and τ (s) of the best fit (also when refused).
-    residual : float
-        RMS of measured − modelled angle, rad.
+    model : LoopModel or None
+        The chosen form's fit (None when nothing was fitted).
+    candidates : dict
+        Form name -> :class:`Candidate`.
+    configured_heldout : float
+        The configured model's held-out error (rad), its linear terms solved as the fits' are.
     noise : float
-        The angle sensor's noise σ estimated from the same samples (rad), model-free.
-    relative_residual : float
-        The residual beyond the noise, √(residual² − noise²), over the RMS of the measured angle's
-        excursion in the windows: the share of the response the model does not explain.
+        The angle's noise floor in the hover before the doublets, rad (median over HOVER_CHUNK spans
+        of the residual about the configured model's response and a straight line).
+    response : float
+        RMS on the doublet cycles of the chosen fit's angle response to the setpoints, from its value
+        where the first cycle starts, rad.
     samples : int
-        Angle samples used.
     accepted : bool
     reason : str
         Why it was refused ('' when accepted).
     """
 
     axis: str
-    gain: float
-    delay: float
-    residual: float
+    model: LoopModel | None
+    candidates: dict[str, Candidate]
+    configured_heldout: float
     noise: float
-    relative_residual: float
+    response: float
     samples: int
     accepted: bool
     reason: str = ""
 
+    @property
+    def heldout(self) -> float:
+        """The chosen form's held-out error, rad (NaN when nothing was fitted)."""
+        return self.candidates[self.model.form].heldout if self.model is not None else math.nan
+
+    def as_dict(self) -> dict[str, Any]:
+        """For the summary JSON: the chosen form and its parameters, errors (rad) and the verdict."""
+        chosen = model_dict(self.model) if self.model is not None else {"form": None}
+        return {**chosen, "heldout": _finite(self.heldout), "noise": _finite(self.noise),
+                "heldout_to_noise": _finite(self.heldout / self.noise) if self.noise > 0 else None,
+                "response": _finite(self.response), "configured_heldout": _finite(self.configured_heldout),
+                "samples": self.samples, "accepted": self.accepted, "reason": self.reason,
+                "candidates": {f: {**model_dict(c.model), "heldout": _finite(c.heldout),
+                                   "spread": {k: _finite(v) for k, v in c.spread.items()}}
+                               for f, c in self.candidates.items()}}
+
 
 @dataclass(frozen=True)
-class FitWindow:
-    """One window's data: angle samples (rad) at the step times, and the setpoints sent (rad/s).
+class AxisRecord:
+    """What one axis's fit reads: the angle samples at their own times and the setpoints at theirs.
 
-    ``setpoints[i]`` was sent at step ``i − history`` (held for one period); ``angles[j]`` is the
-    sample at step j (NaN where none arrived).
+    ``sample_t`` (s, the loop's clock), ``angle`` (rad; yaw continuous), ``send_t`` (s) and ``sent``
+    (rad/s, held from each send time until the next), each 1-D and increasing in time.
     """
 
-    angles: np.ndarray
-    setpoints: np.ndarray
-    history: int
+    sample_t: np.ndarray
+    angle: np.ndarray
+    send_t: np.ndarray
+    sent: np.ndarray
 
 
-def window_from_log(t: np.ndarray, angle: np.ndarray, sent: np.ndarray, start: float, end: float,
-                    period: float, max_delay: float) -> FitWindow:
-    """Cut one fit window out of per-step logs.
-
-    Parameters
-    ----------
-    t : ndarray, shape (N,)
-        Step times, s (one step per period; the setpoint of step i is held until step i + 1).
-    angle : ndarray, shape (N,)
-        The measured angle at each step (rad; NaN where no fresh sample); yaw unwrapped.
-    sent : ndarray, shape (N,)
-        The rate setpoint sent at each step on this axis (rad/s).
-    start, end : float
-        The window, s.
-    period : float
-        T, s.
-    max_delay : float
-        The largest delay the fit may try, s (the window keeps that much setpoint history before it).
-    """
-    history = math.ceil(max_delay / period) + 2
-    i0 = int(np.searchsorted(t, start - 1e-9))
-    i1 = int(np.searchsorted(t, end - 1e-9))
-    h0 = i0 - history
-    if h0 < 0:
-        pad = np.full(-h0, sent[0])
-        u = np.concatenate((pad, sent[:i1]))
-    else:
-        u = sent[h0:i1]
-    return FitWindow(angles=np.asarray(angle[i0:i1], dtype=float), setpoints=np.asarray(u, dtype=float),
-                     history=history)
-
-
-def _residuals(gain: float, delay: float, period: float, windows: Sequence[FitWindow]) -> np.ndarray:
-    """Measured − modelled angle over all windows, each with its own best initial angle and rate."""
-    out = []
-    for w in windows:
-        forced, free = angle_response(gain, delay, period, w.setpoints, w.history)
-        ok = np.isfinite(w.angles)
-        y = w.angles[ok] - forced[ok]
-        basis = np.column_stack((np.ones(ok.sum()), free[ok]))
-        coef, *_ = np.linalg.lstsq(basis, y, rcond=None)
-        out.append(y - basis @ coef)
-    return np.concatenate(out) if out else np.zeros(0)
-
-
-def sensor_noise(windows: Sequence[FitWindow]) -> float:
-    """Angle noise σ (rad) from second differences of consecutive samples.
-
-    For white noise the second difference has variance 6σ²; the motion's own second difference is
-    small except at a few transitions, which are left out (beyond 4σ of a first, median-based
-    estimate) before the RMS is taken.
-    """
+def _noise_floor(rec: AxisRecord, hover: tuple[float, float], configured: LoopModel, max_delay: float) -> float:
     parts = []
-    for w in windows:
-        a = w.angles
-        d2 = a[2:] - 2.0 * a[1:-1] + a[:-2]
-        parts.append(d2[np.isfinite(d2)])
-    d = np.concatenate(parts) if parts else np.zeros(0)
-    if d.size < 10:
-        return math.nan
-    rough = 1.4826 * float(np.median(np.abs(d - np.median(d))))
-    kept = d[np.abs(d) <= 4.0 * rough] if rough > 0.0 else d
-    return math.sqrt(float(np.mean(kept * kept)) / 6.0)
+    t0 = hover[0]
+    while t0 + 0.5 * HOVER_CHUNK <= hover[1]:
+        t1 = min(t0 + HOVER_CHUNK, hover[1])
+        sel = (rec.sample_t >= t0) & (rec.sample_t < t1) & np.isfinite(rec.angle)
+        if sel.sum() >= 10:
+            win = _Window(rec.sample_t[sel], rec.angle[sel], rec.send_t, rec.sent, t0 - max_delay - FINE_STEP,
+                          t0, t1, math.inf)
+            all_ = np.ones(len(win.t), dtype=bool)
+            parts.append(_rms(win.errors(configured, all_)[0]))
+        t0 = t1
+    return float(np.median(parts)) if parts else math.nan
 
 
-def fit_axis(axis: str, windows: Sequence[FitWindow], period: float, config: IdentificationConfig) -> AxisFit:
-    """Least-squares (k, τ) of one axis from its windows, accepted or refused with the reason.
+def _spread(models: Sequence[LoopModel]) -> dict[str, float]:
+    form = models[0].form
+    names = ("gain",) if form == "first_order" else ("natural_frequency", "damping")
+    out = {n: float(np.std([getattr(m, n) for m in models]) / abs(np.mean([getattr(m, n) for m in models])))
+           for n in names}
+    out["delay"] = float(np.std([m.delay for m in models]))
+    return out
+
+
+def fit_axis(axis: str, rec: AxisRecord, cycles: Sequence[tuple[float, float]], lead: float, settle: float,
+             hover: tuple[float, float], configured: LoopModel, config: IdentificationConfig,
+             amplitude: float) -> AxisFit:
+    """Fit both forms to one axis's doublets, judge them on held-out cycles, choose and give the verdict.
 
     Parameters
     ----------
     axis : str
-        roll, pitch or yaw (for the result's name).
-    windows : sequence of FitWindow
-        Each doublet's data (:func:`window_from_log`).
-    period : float
-        Setpoint period T, s.
+        roll, pitch or yaw.
+    rec : AxisRecord
+        The axis's samples and setpoints (at least ``max_delay`` s of setpoints before the window).
+    cycles : sequence of (start, end)
+        The doublets flown on the axis, s; the window runs from ``lead`` s before the first to
+        ``settle`` s after the last.
+    hover : (start, end)
+        The hover before the doublets (s), where the noise floor is measured.
+    configured : LoopModel
+        The configured model: held-out error compared, and the noise floor's response.
     config : IdentificationConfig
-        Sane bounds (``min_gain``, ``max_gain``, ``max_delay``) and ``max_residual``.
+        Bounds and the thresholds of the verdict.
+    amplitude : float
+        The doublets' amplitude, rad/s (0: nothing to identify).
     """
-    k_lo, k_hi = config.min_gain, config.max_gain
-    tau_hi = config.max_delay
-    samples = int(sum(np.isfinite(w.angles).sum() for w in windows))
-    excursion = np.concatenate([w.angles[np.isfinite(w.angles)] - np.nanmean(w.angles) for w in windows]) \
-        if windows else np.zeros(0)
-    scale = float(np.sqrt(np.mean(excursion ** 2))) if excursion.size else 0.0
+    noise = _noise_floor(rec, hover, configured, config.max_delay)
+    start, end = cycles[0][0] - lead, cycles[-1][1] + settle
+    sel = (rec.sample_t >= start) & (rec.sample_t < end) & np.isfinite(rec.angle)
+    samples = int(sel.sum())
 
-    def cost(k: float, tau: float) -> float:
-        r = _residuals(k, tau, period, windows)
-        return float(np.mean(r * r))
+    def refused(reason: str) -> AxisFit:
+        return AxisFit(axis, None, {}, math.nan, noise, math.nan, samples, False, reason)
 
-    noise = sensor_noise(windows)
-    if samples < 10 or not scale > 3.0 * noise:
-        return AxisFit(axis, math.nan, math.nan, math.nan, noise, math.nan, samples, False,
-                       f"no response to fit: {samples} samples, excursion {scale:.2g} rad against "
-                       f"sensor noise {noise:.2g} rad")
-    # a coarse grid finds the basin (the cost is smooth in both), the local refinement the minimum
-    gains = np.geomspace(k_lo, k_hi, 16)
-    delays = np.arange(0.0, tau_hi + 1e-12, max(period, tau_hi / 40.0))
-    grid = np.array([[cost(k, d) for d in delays] for k in gains])
-    ik, idl = np.unravel_index(int(np.argmin(grid)), grid.shape)
+    if amplitude <= 0.0:
+        return refused("no excitation: the doublet amplitude is 0")
+    if samples < 20:
+        return refused(f"no response to fit: {samples} angle samples in the window")
+    win = _Window(rec.sample_t[sel], rec.angle[sel], rec.send_t, rec.sent, start - config.max_delay - FINE_STEP,
+                  start, end, DRIFT_KNOT)
+    groups = np.array_split(np.arange(len(cycles)), min(FOLDS, len(cycles)))
+    folds = [(win.t >= cycles[g[0]][0]) & (win.t < cycles[g[-1]][1]) for g in groups]
+    every = np.ones(len(win.t), dtype=bool)
+    candidates = {}
+    for form in FORMS:
+        best = _refine(win, _coarse(win, form, every, config), every, config)
+        errs, models = [], []
+        for held in folds:
+            m = _refine(win, best, ~held, config)
+            errs.append(win.errors(m, ~held, held)[1])
+            models.append(m)
+        candidates[form] = Candidate(best, _rms(np.concatenate(errs)), _spread(models))
+    configured_heldout = _rms(np.concatenate([win.errors(configured, ~held, held)[1] for held in folds]))
+    first, second = candidates["first_order"], candidates["second_order"]
+    chosen = second if second.heldout < (1.0 - SECOND_ORDER_MARGIN) * first.heldout else first
+    m = chosen.model
+    # the response the doublets drive, as the fit sees it: its forced angle on the cycles from where
+    # the first cycle starts (the hover's setpoints before add a little)
+    on_cycles = np.any(folds, axis=0)
+    forced = win.forced(m)[on_cycles]
+    response = _rms(forced - forced[0])
+    if not response > MIN_RESPONSE * noise:
+        return AxisFit(axis, m, candidates, configured_heldout, noise, response, samples, False,
+                       f"no response to fit: the doublets moved the angle {response:.2g} rad (RMS) against the "
+                       f"hover's noise {noise:.2g} rad")
+    reason = _verdict(m, chosen, configured_heldout, noise, response, config)
+    return AxisFit(axis, m, candidates, configured_heldout, noise, response, samples, reason == "", reason)
 
-    def vector(p: np.ndarray) -> np.ndarray:
-        return _residuals(math.exp(p[0]), p[1], period, windows)
 
-    sol = scipy.optimize.least_squares(
-        vector, x0=[math.log(gains[ik]), delays[idl]],
-        bounds=([math.log(k_lo), 0.0], [math.log(k_hi), tau_hi]), x_scale=[0.1, period], diff_step=[1e-4, 1e-3])
-    k, tau = math.exp(float(sol.x[0])), float(sol.x[1])
-    residual = math.sqrt(cost(k, tau))
-    relative = math.sqrt(max(residual * residual - noise * noise, 0.0)) / scale
-    reason = ""
-    if k <= k_lo * 1.02 or k >= k_hi / 1.02:
-        reason = f"gain {k:.3g} 1/s at the edge of the sane range [{k_lo:g}, {k_hi:g}]"
-    elif tau >= tau_hi * 0.98:
-        reason = f"delay {tau * 1e3:.0f} ms at the edge of the sane range (max {tau_hi * 1e3:.0f} ms)"
-    elif relative > config.max_residual:
-        reason = (f"poor fit: {relative:.1%} of the response unexplained beyond the sensor noise "
-                  f"(limit {config.max_residual:.0%}); the loop is not first order with a delay")
-    return AxisFit(axis, k, tau, residual, noise, relative, samples, reason == "", reason)
+def _verdict(m: LoopModel, c: Candidate, configured_heldout: float, noise: float, response: float,
+             config: IdentificationConfig) -> str:
+    """Why the chosen fit is refused, or '' to accept it."""
+    lo, hi = config.min_gain, config.max_gain
+    first = isinstance(m, FirstOrderAxis)
+    lag = m.gain if first else m.natural_frequency
+    name = "gain" if first else "natural frequency"
+    if lag <= lo * 1.02 or lag >= hi / 1.02:
+        return f"{name} {lag:.3g} at the edge of the sane range [{lo:g}, {hi:g}]"
+    if m.delay >= config.max_delay * 0.98:
+        return f"delay {m.delay * 1e3:.0f} ms at the edge of the sane range (max {config.max_delay * 1e3:.0f} ms)"
+    if isinstance(m, SecondOrderAxis) and not DAMPING_RANGE[0] * 1.02 < m.damping < DAMPING_RANGE[1] / 1.02:
+        return f"damping {m.damping:.2f} at the edge of the sane range {DAMPING_RANGE}"
+    loose = {k: v for k, v in c.spread.items() if k != "delay" and v > config.max_spread}
+    if loose or c.spread["delay"] > config.max_delay_spread:
+        words = ", ".join(f"{k} ±{v:.0%}" for k, v in loose.items())
+        return (f"parameters not determined: over the held-out groups {words + ', ' if words else ''}"
+                f"delay ±{c.spread['delay'] * 1e3:.1f} ms (limits ±{config.max_spread:.0%}, "
+                f"±{config.max_delay_spread * 1e3:.0f} ms)")
+    if c.heldout > configured_heldout:
+        return (f"no better than the configured model on the held-out cycles ({c.heldout:.2e} rad against "
+                f"{configured_heldout:.2e} rad)")
+    if c.heldout > config.max_error_ratio * noise and c.heldout > config.max_unexplained * response:
+        return (f"poor fit: held-out error {c.heldout:.2e} rad, {c.heldout / noise:.1f}× the hover's noise "
+                f"(limit {config.max_error_ratio:g}×) and {c.heldout / response:.0%} of the response "
+                f"(limit {config.max_unexplained:.0%})")
+    return ""
+
+
+# --------------------------------------------------------------------------- the three axes
+
+
+@dataclass(frozen=True)
+class FlightRecord:
+    """An identification's record: every angle sample at its own time, every setpoint at its send time.
+
+    Attributes
+    ----------
+    sample_t : ndarray, shape (N,)
+        Each ATTITUDE sample's time on the loop's clock, s (increasing).
+    angles : ndarray, shape (N, 3)
+        Roll, pitch, continuous yaw, rad.
+    send_t : ndarray, shape (M,)
+        When each setpoint was sent, s (increasing).
+    sent : ndarray, shape (M, 3)
+        Body-rate setpoints p, q, r, rad/s (near hover the Euler-angle rates), each held until the next.
+    """
+
+    sample_t: np.ndarray
+    angles: np.ndarray
+    send_t: np.ndarray
+    sent: np.ndarray
+
+    def axis(self, i: int) -> AxisRecord:
+        return AxisRecord(self.sample_t, self.angles[:, i], self.send_t, self.sent[:, i])
+
+
+def record_from_steps(t: np.ndarray, angles: np.ndarray, sent: np.ndarray) -> FlightRecord:
+    """A record from per-step logs: the samples at the steps that had a fresh one (NaN rows dropped).
+
+    For logs without the samples' own times (flight logs before ``att_time``): each sample is put at
+    the step that took it, the setpoint at the step that sent it.
+    """
+    t = np.asarray(t, dtype=float)
+    angles = np.asarray(angles, dtype=float)
+    fresh = np.all(np.isfinite(angles), axis=1)
+    return FlightRecord(t[fresh], angles[fresh], t, np.asarray(sent, dtype=float))
 
 
 @dataclass(frozen=True)
 class RateLoopFit:
-    """The three axes' fits and the model to fly: each refused axis keeps the configured values."""
+    """The three axes' fits and the model to fly: each refused axis keeps the configured model."""
 
     axes: tuple[AxisFit, AxisFit, AxisFit]
-    gain: tuple[float, float, float]
-    delay: tuple[float, float, float]
+    models: tuple[LoopModel, LoopModel, LoopModel]
 
     @property
     def accepted(self) -> tuple[bool, bool, bool]:
         return (self.axes[0].accepted, self.axes[1].accepted, self.axes[2].accepted)
 
+    def as_dict(self) -> dict[str, Any]:
+        """The summary JSON's ``identification`` entries: per axis the fit, and the model flown
+        (:func:`identified_model`'s)."""
+        return {"axes": {f.axis: f.as_dict() for f in self.axes},
+                "model": {a: model_dict(_digits(m)) for a, m in zip(AXES, self.models, strict=True)}}
 
-def fit_rate_loop(t: np.ndarray, angles: np.ndarray, sent: np.ndarray, schedule: Sequence[Doublet],
-                  controller: ControllerConfig) -> RateLoopFit:
-    """Fit every axis from one flight's per-step logs and merge with the configured model.
+
+def configured_models(controller: ControllerConfig) -> tuple[LoopModel, LoopModel, LoopModel]:
+    """The configured ``controller.rate_loop_model``, one model per axis (roll, pitch, yaw)."""
+    return controller.rate_loop_model.axes()
+
+
+def fit_rate_loop(record: FlightRecord, schedule: Sequence[Doublet], controller: ControllerConfig) -> RateLoopFit:
+    """Fit every axis from one flight's record and merge with the configured model.
+
+    The noise floor of every axis is measured in the hover before the first doublet (HOVER_SPAN s up
+    to ``lead`` s before it).
 
     Parameters
     ----------
-    t : ndarray, shape (N,)
-        Step times, s.
-    angles : ndarray, shape (N, 3)
-        Measured roll, pitch, yaw (rad; yaw unwrapped; NaN where no fresh attitude).
-    sent : ndarray, shape (N, 3)
-        Body-rate setpoints sent, p q r (rad/s); near hover they are the Euler-angle rates.
+    record : FlightRecord
+        The samples and setpoints of the identification (from before the hover to the last window's end).
     schedule : sequence of Doublet
         The doublets flown (:func:`doublet_schedule`).
     controller : ControllerConfig
-        ``identification`` (bounds, windows), ``loop_rate_hz`` and the configured ``rate_loop_model``.
+        ``identification`` (bounds, windows, thresholds) and the configured ``rate_loop_model``.
     """
     cfg = controller.identification
-    period = 1.0 / controller.loop_rate_hz
+    configured = configured_models(controller)
+    first = min((d.start for d in schedule), default=0.0)
+    hover = (first - cfg.lead - HOVER_SPAN, first - cfg.lead)
+    amplitude = cfg.amplitude.as_tuple()
     fits = []
     for i, name in enumerate(AXES):
-        span = axis_window(schedule, cfg, i)
-        windows = [] if span is None else [window_from_log(t, angles[:, i], sent[:, i], span[0], span[1],
-                                                           period, cfg.max_delay)]
-        fits.append(fit_axis(name, windows, period, cfg))
-    model = controller.rate_loop_model
-    gain = tuple(f.gain if f.accepted else g for f, g in zip(fits, model.gain.as_tuple(), strict=True))
-    delay = tuple(f.delay if f.accepted else d for f, d in zip(fits, model.delay.as_tuple(), strict=True))
-    return RateLoopFit(axes=(fits[0], fits[1], fits[2]), gain=gain, delay=delay)  # type: ignore[arg-type]
+        cycles = [(d.start, d.end) for d in schedule if d.axis == i]
+        if not cycles:
+            fits.append(AxisFit(name, None, {}, math.nan, math.nan, math.nan, 0, False, "no doublets flown"))
+            continue
+        fits.append(fit_axis(name, record.axis(i), cycles, cfg.lead, cfg.settle, hover, configured[i], cfg,
+                             amplitude[i]))
+    models = tuple(f.model if f.accepted and f.model is not None else c
+                   for f, c in zip(fits, configured, strict=True))
+    return RateLoopFit(axes=(fits[0], fits[1], fits[2]), models=models)  # type: ignore[arg-type]
 
 
 def fit_report(fit: RateLoopFit) -> list[str]:
-    """One line per axis for people: the fit, its residual, and whether it is used."""
+    """One line per axis for people: the form chosen, its parameters, held-out error, noise, verdict."""
     lines = []
-    for f, k, d in zip(fit.axes, fit.gain, fit.delay, strict=True):
-        if math.isnan(f.gain):
-            lines.append(f"{f.axis}: no fit ({f.reason}); keeping the configured k {k:.3g} 1/s, τ {d * 1e3:.1f} ms")
-        elif f.accepted:
-            lines.append(f"{f.axis}: k {f.gain:.3g} 1/s, τ {f.delay * 1e3:.1f} ms, residual {f.residual:.2e} rad "
-                         f"(noise {f.noise:.2e} rad; {f.relative_residual:.1%} of the response unexplained; "
-                         f"{f.samples} samples)")
+    for f, m in zip(fit.axes, fit.models, strict=True):
+        if f.model is None:
+            lines.append(f"{f.axis}: no fit ({f.reason}); keeping the configured {model_words(m)}")
+            continue
+        other = [f"{form.replace('_', ' ')} {c.heldout:.2e}" for form, c in f.candidates.items()]
+        judged = (f"held-out error {f.heldout:.2e} rad ({', '.join(other)}; configured {f.configured_heldout:.2e}), "
+                  f"hover noise {f.noise:.2e} rad, {f.samples} samples")
+        if f.accepted:
+            lines.append(f"{f.axis}: {model_words(f.model)}; {judged}")
         else:
-            lines.append(f"{f.axis}: fit refused ({f.reason}): k {f.gain:.3g} 1/s, τ {f.delay * 1e3:.1f} ms; "
-                         f"keeping the configured k {k:.3g} 1/s, τ {d * 1e3:.1f} ms")
+            lines.append(f"{f.axis}: fit refused ({f.reason}): {model_words(f.model)}; {judged}; keeping the "
+                         f"configured {model_words(m)}")
     return lines
 
 
-def rate_loop_model_yaml(fit: RateLoopFit, controller: ControllerConfig) -> str:
-    """A ``controller.rate_loop_model`` snippet to paste into a configuration file."""
+#: How the snippet writes each parameter (and so what the flight after an identification flies).
+SNIPPET_FORMAT = {"gain": ".4g", "natural_frequency": ".4g", "damping": ".3f", "delay": ".4f"}
+
+
+def _digits(m: LoopModel) -> LoopModel:
+    """``m`` with its parameters as the snippet writes them."""
+    return dataclasses.replace(m, **{f.name: float(format(getattr(m, f.name), SNIPPET_FORMAT[f.name]))
+                                     for f in dataclasses.fields(m)})
+
+
+def identified_model(fit: RateLoopFit, controller: ControllerConfig) -> RateLoopModel:
+    """The ``controller.rate_loop_model`` to fly after ``fit``: the identified model on the axes whose fit
+    was accepted, the configured one elsewhere; the configured compensation and preview.
+
+    The one place the identified model is built: `run --identify` flies it and the snippet writes it
+    (its parameters rounded as the snippet writes them, so that the snippet flies the same model).
+    """
     model = controller.rate_loop_model
-    comp = model.compensation.as_tuple()
-    g = ", ".join(f"{a}: {v:.4g}" for a, v in zip(AXES, fit.gain, strict=True))
-    d = ", ".join(f"{a}: {v:.4f}" for a, v in zip(AXES, fit.delay, strict=True))
-    c = comp[0] if len(set(comp)) == 1 else "{" + ", ".join(f"{a}: {v}" for a, v in zip(AXES, comp, strict=True)) + "}"
+    return RateLoopModel.from_axes([_digits(m) for m in fit.models], model.compensation, model.preview)
+
+
+def _mapping(names: Sequence[str], values: Sequence[Any], fmt: str = "") -> str:
+    """A YAML flow mapping ``{roll: .., pitch: ..}``, or the plain value where all three are one."""
+    if len(names) == 3 and len(set(values)) == 1 and not fmt:
+        return str(values[0])
+    return "{" + ", ".join(f"{n}: {format(v, fmt)}" for n, v in zip(names, values, strict=True)) + "}"
+
+
+def rate_loop_model_yaml(fit: RateLoopFit, controller: ControllerConfig) -> str:
+    """A ``controller.rate_loop_model`` snippet of :func:`identified_model` to paste into a configuration.
+
+    Per axis its form and the parameters that form needs (``gain`` where first order,
+    ``natural_frequency`` and ``damping`` where second order), the delay, compensation and preview.
+    """
+    model = identified_model(fit, controller)
+    forms = model.form.as_tuple()
+
+    def where(name: str, form: str | None) -> str:
+        picked = [(a, v) for a, v, f in zip(AXES, getattr(model, name).as_tuple(), forms, strict=True)
+                  if form is None or f == form]
+        return _mapping([a for a, _ in picked], [v for _, v in picked], SNIPPET_FORMAT[name])
+
     notes = "; ".join(f"{f.axis} {'identified' if f.accepted else 'configured (fit refused)'}" for f in fit.axes)
-    return ("  # identified in flight: " + notes + "\n"
-            "  rate_loop_model:\n"
-            f"    gain: {{{g}}}   # 1/s\n"
-            f"    delay: {{{d}}}   # s\n"
-            f"    compensation: {c}\n"
-            f"    preview: {'true' if model.preview else 'false'}\n")
+    lines = ["  # identified in flight: " + notes, "  rate_loop_model:", f"    form: {_mapping(AXES, forms)}",
+             f"    gain: {where('gain', 'first_order')}   # k, 1/s (first-order axes)"]
+    if "second_order" in forms:
+        lines += [f"    natural_frequency: {where('natural_frequency', 'second_order')}   # ωn, rad/s",
+                  f"    damping: {where('damping', 'second_order')}   # ζ"]
+    lines += [f"    delay: {where('delay', None)}   # τ, s",
+              f"    compensation: {_mapping(AXES, model.compensation.as_tuple())}",
+              f"    preview: {'true' if model.preview else 'false'}"]
+    return "\n".join(lines) + "\n"

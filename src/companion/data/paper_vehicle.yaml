@@ -78,15 +78,23 @@ controller:
   # (a reversal asks 2·amplitude·k of angular acceleration). A doublet tilts by at most
   # amplitude·length (0.018 rad roll/pitch here), well inside max_cmd_tilt.
   identification:
-    amplitude: {roll: 0.3, pitch: 0.3, yaw: 0.2}      # rad/s
+    amplitude: {roll: 0.3, pitch: 0.3, yaw: 0.2}      # rad/s (0: the axis is not identified)
     length: {roll: 0.06, pitch: 0.06, yaw: 0.4}       # s, each half of a doublet
     cycles: {roll: 16, pitch: 16, yaw: 4}             # doublets back to back per axis (2 s roll, pitch)
     settle: 1.5                  # s of hover after each axis's train (the end of its fit window)
     lead: 0.2                    # s of the fit window before each train
-    max_residual: 0.1            # refuse a fit whose residual beyond the sensor noise exceeds this share of the response
     min_gain: 1.0                # 1/s: sane bounds; a fit on their edge is refused
     max_gain: 500.0              # 1/s
     max_delay: 0.3               # s
+    # A fit is judged on doublets it was not fitted on (held-out groups of cycles). Calibrated on the
+    # recorded real PX4 v1.16 and ArduCopter 4.7-dev flights (tests/data/real_sitl): refused when its
+    # held-out error exceeds both max_error_ratio × the angle's noise in the hover (measured in flight
+    # before the doublets) and max_unexplained × the response, or when its parameters vary over the
+    # groups by more than max_spread (relative) or max_delay_spread (s).
+    max_error_ratio: 3.0
+    max_unexplained: 0.35
+    max_spread: 0.25
+    max_delay_spread: 0.015      # s
   # Disturbance rejection beyond the paper, per output: none (the paper's law), extended_observer (a
   # disturbance state per channel in the HGO, cancelled by the law) or integral (integral action on
   # the error from a reference model run from the commands).

@@ -87,11 +87,6 @@ MAX_SKIP = 12  # periods a late wall-clock step may cover with a pre-computed di
 DELIVERY_SPAN = 1.0  # s of wall time over which start-up measures ATTITUDE's delivery (wall clock)
 
 
-def _finite(x: float) -> float | None:
-    """A figure for strict JSON: None where it does not exist (NaN)."""
-    return float(x) if math.isfinite(x) else None
-
-
 @dataclass
 class StepOutput:
     """What one control step decided to send."""
@@ -278,9 +273,9 @@ class Flight:
         self.ctrl = ctrl
         if isinstance(result, BaseException):
             return
-        model = ctrl.controller.rate_loop_model
-        words = ", ".join(f"{a} k {g:.3g} 1/s, τ {d * 1e3:.1f} ms" for a, g, d in
-                          zip(AXES, model.gain.as_tuple(), model.delay.as_tuple(), strict=True))
+        from companion.core.identification import model_words
+
+        words = ", ".join(f"{a} {model_words(m)}" for a, m in zip(AXES, fit.models, strict=True))
         going_on = "flying on with" if self.fly_scenario else "landing;"
         if all(fit.accepted):
             self.note(f"identification: {going_on} the identified model: {words}")
@@ -291,13 +286,7 @@ class Flight:
             self.note(f"identification: every fit refused; {going_on} the configured model: {words}")
         snippet = rate_loop_model_yaml(fit, self.cfg.controller)
         written = self._write_snippet(snippet)
-        self.identification = {
-            "axes": {f.axis: {"gain": _finite(f.gain), "delay": _finite(f.delay), "residual": _finite(f.residual),
-                              "noise": _finite(f.noise), "relative_residual": _finite(f.relative_residual),
-                              "samples": f.samples, "accepted": f.accepted, "reason": f.reason} for f in fit.axes},
-            "model": {"gain": dict(zip(AXES, model.gain.as_tuple(), strict=True)),
-                      "delay": dict(zip(AXES, model.delay.as_tuple(), strict=True))},
-            "snippet": snippet, "snippet_file": written}
+        self.identification = {**fit.as_dict(), "snippet": snippet, "snippet_file": written}
 
     def _write_snippet(self, snippet: str) -> str | None:
         """Write the controller.rate_loop_model snippet beside the flight log (FLIGHT.rate_loop_model.yaml)."""
@@ -571,7 +560,7 @@ class Flight:
                 self.last_rates = values
                 send = StepOutput("rates", values)
                 if isinstance(phase_now, IdentifyPhase):
-                    phase_now.record(t, meas.last_att if att_fresh else None, values)
+                    phase_now.record(t, meas.new_samples, values)
             else:
                 stale = meas.attitude_stale_for(t, now)
                 send = StepOutput("motors", values, armed_flag=True) if stale <= MOTOR_STALE_LIMIT + 1e-9 \

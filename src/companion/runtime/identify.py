@@ -4,9 +4,10 @@
 ``before_scenario`` slot: it climbs to the identification altitude and hovers (``TAKEOFF_HOVER`` s),
 then flies the configured rate doublets per axis (:func:`companion.core.identification.doublet_schedule`:
 the controller flies the other axes and the altitude, the doublet axis gets the doublet's rate
-setpoint), records per step the measured angles (NaN without a fresh sample) and the rate setpoints
-sent, and hovers on while :func:`companion.core.identification.fit_rate_loop` fits k and τ per axis
-in a worker process (the fit takes a few hundred ms of CPU: the control loop must not wait for it).
+setpoint), records every ATTITUDE sample at its own time and the rate setpoints sent at each step,
+and hovers on while :func:`companion.core.identification.fit_rate_loop` fits each axis as first and
+second order with a delay and judges the fits on held-out doublets, in a worker process (the fit
+takes a few seconds of CPU: the control loop must not wait for it).
 The result is handed to ``on_result`` when the phase ends; the flight then flies on with the
 identified model where a fit was accepted, and with the configured one where it was refused.
 
@@ -20,10 +21,9 @@ from __future__ import annotations
 
 import concurrent.futures
 import dataclasses
-import math
 import multiprocessing
 import signal
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -45,54 +45,46 @@ def _quiet_worker() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
-def uniform_steps(t: np.ndarray, angles: np.ndarray, sent: np.ndarray, period: float
-                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The per-step record on a uniform grid of ``period`` s, as the fit assumes (one step per period).
+def flight_record(send_t: np.ndarray, sent: np.ndarray, samples: np.ndarray) -> Any:
+    """The identification's record for the fit: every sample at its own time on the loop's clock.
 
-    On the vehicle clock the steps already are that grid (returned unchanged). On the wall clock a
-    late step may cover several periods: the grid points it skipped hold the setpoint sent before
-    (the autopilot holds it) and have no angle (NaN).
+    A sample's time is its ``time_boot_ms`` moved onto the loop's clock by the smallest lag seen
+    between a sample's time and the step that took it (the fit's delay absorbs what is left constant),
+    so that two samples taken in one step keep their own times.
 
     Parameters
     ----------
-    t : ndarray, shape (N,)
-        Step times, s, increasing.
-    angles : ndarray, shape (N, 3)
-        Measured roll, pitch, continuous yaw at each step (rad; NaN without a fresh sample).
-    sent : ndarray, shape (N, 3)
-        Body-rate setpoints sent at each step (rad/s).
-    period : float
-        The grid's period T, s.
+    send_t : ndarray, shape (M,)
+        Loop time of each step, when its setpoint was sent, s.
+    sent : ndarray, shape (M, 3)
+        Body-rate setpoints sent, rad/s.
+    samples : ndarray, shape (N, 5)
+        Per ATTITUDE sample: loop time of the step that took it, its own time (time_boot_ms, s),
+        roll, pitch, continuous yaw (rad).
 
     Returns
     -------
-    grid : ndarray, shape (M,)
-    angles, sent : ndarray, shape (M, 3)
+    companion.core.identification.FlightRecord
     """
-    if len(t) < 2:
-        return t, angles, sent
-    n = math.floor((t[-1] - t[0]) / period + 0.5) + 1
-    if n == len(t) and np.all(np.abs(np.diff(t) - period) < 1e-6 * period):
-        return t, angles, sent          # the vehicle clock: already the grid
-    grid = t[0] + period * np.arange(n)
-    idx = np.searchsorted(t, grid + 0.5 * period, side="right") - 1   # the step nearest, or the last before
-    on_grid = np.abs(t[idx] - grid) < 0.5 * period
-    out_angles = np.where(on_grid[:, None], angles[idx], np.nan)
-    return grid, out_angles, sent[idx]
+    from companion.core.identification import FlightRecord
+
+    samples = np.asarray(samples, dtype=float).reshape(-1, 5)
+    offset = float(np.min(samples[:, 0] - samples[:, 1])) if len(samples) else 0.0
+    return FlightRecord(sample_t=samples[:, 1] + offset, angles=samples[:, 2:5],
+                        send_t=np.asarray(send_t, dtype=float), sent=np.asarray(sent, dtype=float).reshape(-1, 3))
 
 
-def _fit_and_build(t: np.ndarray, angles: np.ndarray, sent: np.ndarray, schedule: Any, config: Config,
+def _fit_and_build(send_t: np.ndarray, sent: np.ndarray, samples: np.ndarray, schedule: Any, config: Config,
                    periods: tuple[float, ...]) -> tuple[Any, Any]:
     """In the worker: the fit, and the controller to fly on with (built and discretized here, not in the loop).
 
-    The controller has the configuration's disturbance rejection and the model of the fit: the
-    identified (k, τ) on the axes whose fit was accepted, the configured ones elsewhere.
+    The controller has the configuration's disturbance rejection and the model of the fit
+    (:func:`identified_controller`).
     """
     from companion.core.controller import AttitudeController
     from companion.core.identification import fit_rate_loop
 
-    t, angles, sent = uniform_steps(t, angles, sent, 1.0 / config.controller.loop_rate_hz)
-    fit = fit_rate_loop(t, angles, sent, schedule, config.controller)
+    fit = fit_rate_loop(flight_record(send_t, sent, samples), schedule, config.controller)
     controller = identified_controller(config.controller, fit)
     ctrl = AttitudeController(config.vehicle, controller)
     for dt in periods:
@@ -112,12 +104,11 @@ def doublet_config(config: Config) -> Config:
 
 
 def identified_controller(controller: ControllerConfig, fit: Any) -> ControllerConfig:
-    """``controller`` with the rate-loop model of ``fit`` (its per-axis gain and delay, already merged
-    with the configured values where an axis was refused)."""
-    model = controller.rate_loop_model
-    gain = dataclasses.replace(model.gain, roll=fit.gain[0], pitch=fit.gain[1], yaw=fit.gain[2])
-    delay = dataclasses.replace(model.delay, roll=fit.delay[0], pitch=fit.delay[1], yaw=fit.delay[2])
-    return dataclasses.replace(controller, rate_loop_model=dataclasses.replace(model, gain=gain, delay=delay))
+    """``controller`` with the rate-loop model of ``fit`` (:func:`companion.core.identification.identified_model`:
+    the identified form and parameters per axis, the configured model where an axis was refused)."""
+    from companion.core.identification import identified_model
+
+    return dataclasses.replace(controller, rate_loop_model=identified_model(fit, controller))
 
 
 class IdentifyPhase:
@@ -165,8 +156,8 @@ class IdentifyPhase:
         self.wait_for: Callable[[Callable[[], bool]], None] | None = None
         self.periods: tuple[float, ...] = (1.0 / config.controller.loop_rate_hz,)
         self._t: list[float] = []
-        self._angles: list[tuple[float, float, float]] = []
         self._sent: list[tuple[float, float, float]] = []
+        self._samples: list[tuple[float, ...]] = []   # (step's loop time, sample's time, roll, pitch, yaw)
         self._future: concurrent.futures.Future[Any] | None = None
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
         self._done = False
@@ -198,19 +189,20 @@ class IdentifyPhase:
 
         return doublet_rates(self.schedule, t)
 
-    def record(self, t: float, attitude: tuple[float, float, float] | None, sent: tuple[float, ...]) -> None:
-        """One step: the fresh measured angles (roll, pitch, continuous yaw; None without) and the rates sent."""
+    def record(self, t: float, samples: Sequence[tuple[float, float, float, float]], sent: tuple[float, ...]) -> None:
+        """One step at loop time ``t``: the new ATTITUDE samples it took (each its own time s, roll, pitch,
+        continuous yaw rad) and the rates sent (rad/s)."""
         if self.fit_from is None or self._future is not None or t > self.fit_from + 1e-9:
             return
         self._t.append(t)
-        self._angles.append(attitude if attitude is not None else (math.nan, math.nan, math.nan))
         self._sent.append((float(sent[0]), float(sent[1]), float(sent[2])))
+        self._samples.extend((t, *s) for s in samples)
 
     def _launch(self) -> None:
         ctx = multiprocessing.get_context("fork")
         self._pool = concurrent.futures.ProcessPoolExecutor(max_workers=1, mp_context=ctx, initializer=_quiet_worker)
-        self._future = self._pool.submit(_fit_and_build, np.asarray(self._t), np.asarray(self._angles),
-                                         np.asarray(self._sent), self.schedule, self.config, self.periods)
+        self._future = self._pool.submit(_fit_and_build, np.asarray(self._t), np.asarray(self._sent),
+                                         np.asarray(self._samples), self.schedule, self.config, self.periods)
 
     def finished(self, t: float) -> bool:
         if self._done:

@@ -36,6 +36,8 @@ class MeasurementTracker:
         self.last_att: tuple[float, float, float] | None = None   # roll, pitch, continuous yaw, rad
         self.last_z: float | None = None                          # m NED (down)
         self.last_body_rates: tuple[float, float, float] | None = None  # p, q, r rad/s (FRD)
+        #: this step's new samples, oldest first: (vehicle time s, roll, pitch, continuous yaw rad)
+        self.new_samples: list[tuple[float, float, float, float]] = []
         self.fresh_t: float | None = None     # loop time of the last fresh attitude
         self.fresh_wall: float | None = None  # wall time of the same
         self.first_t: float | None = None     # the loop's first step (staleness before any sample)
@@ -53,14 +55,18 @@ class MeasurementTracker:
         z = None
         max_att_age = 3.0 * self.period
         max_alt_age = 3.0 * self.altitude_interval
+        self.new_samples = []
         if tel.attitude_new and tel.attitude is not None:
             sample = tel.attitude
             age = (t - sample.t) if self.vehicle_clock else (now - sample.received)
+            for each in tel.attitude_batch or [sample]:
+                roll, pitch, yaw = each.values[:3]
+                if self.yaw_cont is None:
+                    self.yaw_cont = yaw
+                else:
+                    self.yaw_cont += wrap_pi(yaw - wrap_pi(self.yaw_cont))
+                self.new_samples.append((each.t, roll, pitch, self.yaw_cont))
             roll, pitch, yaw, p, q, r = sample.values
-            if self.yaw_cont is None:
-                self.yaw_cont = yaw
-            else:
-                self.yaw_cont += wrap_pi(yaw - wrap_pi(self.yaw_cont))
             self.last_att = (roll, pitch, self.yaw_cont)
             self.last_body_rates = (p, q, r)
             if age <= max_att_age + 1e-9:

@@ -164,12 +164,19 @@ def identification_lines(ident: dict[str, Any] | None) -> list[str]:
         return []
     if ident.get("error"):
         return [f"identification failed ({ident['error']}): the configured rate-loop model was flown"]
-    lines = [f"{'axis':8s} {'k 1/s':>8s} {'tau ms':>7s} {'unexplained':>11s}  rate-loop model"]
+    # the model flown per axis (identified, or the configured one where refused), then the fit's judgement
+    lines = [f"{'axis':8s} {'form':13s} {'k|wn':>7s} {'zeta':>5s} {'tau ms':>7s} {'held-out':>9s} {'noise':>9s}"
+             "  rate-loop model"]
     for axis, f in ident["axes"].items():
-        k, d = ident["model"]["gain"][axis], ident["model"]["delay"][axis]
-        share = f.get("relative_residual")
+        m = ident["model"][axis]
+        first = m["form"] == "first_order"
+        lag = m["gain"] if first else m["natural_frequency"]
+        zeta = "-" if first else f"{m['damping']:.2f}"
+        held, noise = f.get("heldout"), f.get("noise")
         used = "identified" if f["accepted"] else f"configured (fit refused: {f['reason']})"
-        lines.append(f"{axis:8s} {k:8.3g} {d * 1e3:7.1f} {'-' if share is None else f'{share:.1%}':>11s}  {used}")
+        lines.append(f"{axis:8s} {m['form']:13s} {lag:7.3g} {zeta:>5s} {m['delay'] * 1e3:7.1f} "
+                     f"{'-' if held is None else f'{held:.2e}':>9s} {'-' if noise is None else f'{noise:.2e}':>9s}"
+                     f"  {used}")
     if ident.get("snippet_file"):
         lines.append(f"controller.rate_loop_model snippet: {ident['snippet_file']}")
     return lines

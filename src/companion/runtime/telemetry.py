@@ -53,6 +53,10 @@ class Telemetry:
     altitude: Sample | None = None
     attitude_new: bool = False
     altitude_new: bool = False
+    # the new ATTITUDE samples since mark_consumed, oldest first (``attitude`` is the last; the newest
+    # 64 before the loop takes them): two can arrive within one step (ArduPilot, 10 % of its
+    # samples), and the identification fits on each
+    attitude_batch: deque[Sample] = field(default_factory=lambda: deque(maxlen=64))
     base_mode: int | None = None
     custom_mode: int | None = None
     heartbeats: int = 0
@@ -107,6 +111,7 @@ class Telemetry:
     def mark_consumed(self) -> None:
         self.attitude_new = False
         self.altitude_new = False
+        self.attitude_batch.clear()
 
     def _time(self, ms: int, now: float) -> float:
         t = ms / 1000.0
@@ -132,6 +137,7 @@ class Telemetry:
             if all(math.isfinite(v) for v in values) and (self.attitude is None or t > self.attitude.t):
                 self.attitude = Sample(t, values, now)
                 self.attitude_new = True
+                self.attitude_batch.append(self.attitude)
                 self.attitude_samples += 1
                 self.attitude_arrivals.append((now, t))
         elif kind == ALTITUDE_MESSAGES.get(self.altitude_source):
