@@ -37,9 +37,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 
 from companion.config import ConfigError, load_config, parse_override_items
+from companion.core.identification import fit_report, rate_loop_model_yaml
 from companion.log_metrics import judge_flight
 from inprocess_flight import fly, identification_flight, judged_figures, truth_figures
 
@@ -251,9 +254,9 @@ def main(argv: list[str] | None = None) -> int:
         model = companion_model(*PERSONALITY_MODELS[args.personality])
     elif args.model == "identify":
         _, _, fit = identification_flight(sim_config(sim_file, sim_o), load_config(None))
-        model.update(companion_model(fit.gain, fit.delay))
-        print("identified: " + "; ".join(f"{a.axis} k {a.gain:.3g} 1/s τ {a.delay * 1e3:.1f} ms "
-                                         f"({'used' if a.accepted else 'refused: ' + a.reason})" for a in fit.axes))
+        snippet = rate_loop_model_yaml(fit, load_config(None).controller)
+        model["controller.rate_loop_model"] = yaml.safe_load(snippet)["rate_loop_model"]
+        print("identified: " + "; ".join(fit_report(fit)))
     if args.gain or args.delay:
         base = load_config(None, overrides=model).controller.rate_loop_model
         model.update(companion_model(args.gain or base.gain.as_tuple(), args.delay or base.delay.as_tuple()))

@@ -205,7 +205,13 @@ def identification_flight(sim_config: Config, companion_config: Config, *, seed:
 
     Returns the flight, the schedule and the :class:`companion.core.identification.RateLoopFit`.
     """
-    from companion.core.identification import doublet_rates, doublet_schedule, fit_rate_loop, schedule_end
+    from companion.core.identification import (
+        doublet_rates,
+        doublet_schedule,
+        fit_rate_loop,
+        record_from_steps,
+        schedule_end,
+    )
     from companion.scenario import parse_scenario
 
     c = companion_config.controller
@@ -226,7 +232,7 @@ def identification_flight(sim_config: Config, companion_config: Config, *, seed:
     angles = np.column_stack([np.where(fresh, np.asarray(f.flight[f"meas_{a}"], dtype=float)[rows], np.nan)
                               for a in ANGLES])
     sent = np.column_stack([np.asarray(f.flight[k], dtype=float)[rows] for k in ("rate_p", "rate_q", "rate_r")])
-    return f, schedule, fit_rate_loop(t, angles, sent, schedule, c)
+    return f, schedule, fit_rate_loop(record_from_steps(t, angles, sent), schedule, c)
 
 
 def _wrap(a: float) -> float:

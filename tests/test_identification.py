@@ -1,28 +1,30 @@
-"""Identification of the rate loop from doublets (issue 7): the schedule, the fit, its refusals, the snippet.
+"""Identification of the rate loop from doublets (issues 7, 16): the schedule, the fit, its refusals, the snippet.
 
-The fit is judged on data from an independent fine-step simulation of the first-order-plus-delay loop
-with the default angle noise; the in-process flights against the simulator are in
-tests/test_rate_output_flights.py.
+The fit is judged on data from an independent fine-step simulation of the first- or second-order loop
+with a delay and the default angle noise; the model's response against scipy.signal; the real
+autopilots' recorded flights in tests/test_identification_real_logs.py; the in-process flights
+against the simulator in tests/test_rate_output_flights.py.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest
 import yaml
 
-from companion.config import ConfigError, load_config
+from companion.config import ConfigError, FirstOrderAxis, SecondOrderAxis, load_config
 from companion.core.identification import (
+    FlightRecord,
+    angle_response,
     doublet_rates,
     doublet_schedule,
-    fit_axis,
     fit_rate_loop,
+    identified_model,
     rate_loop_model_yaml,
+    record_from_steps,
     schedule_end,
-    window_from_log,
 )
 
 PERIOD = 0.004
@@ -53,6 +55,10 @@ def _respond(setpoints: np.ndarray, k: float, tau: float, zeta: float | None = N
     return out
 
 
+def _fit(t, angles, sent, schedule, controller):
+    return fit_rate_loop(record_from_steps(t, angles, sent), schedule, controller)
+
+
 def _doublet_data(config, k: float, tau: float, axis: int = 0, seed: int = 0, **second_order):
     ident = config.controller.identification
     schedule = doublet_schedule(ident, 1.0)
@@ -72,58 +78,69 @@ def _doublet_data(config, k: float, tau: float, axis: int = 0, seed: int = 0, **
 @pytest.mark.parametrize(("k", "tau"), [(150.0, 0.018), (21.0, 0.04), (30.3, 0.0195), (60.0, 0.05)])
 def test_fit_recovers_a_first_order_loop_with_delay(paper_config, k, tau):
     t, angles, sent, schedule = _doublet_data(paper_config, k, tau)
-    fit = fit_rate_loop(t, angles, sent, schedule, paper_config.controller)
+    fit = _fit(t, angles, sent, schedule, paper_config.controller)
     roll = fit.axes[0]
-    print(f"k {k} τ {tau * 1e3:.1f} ms: fitted {roll.gain:.1f} 1/s, {roll.delay * 1e3:.2f} ms, residual "
-          f"{roll.residual:.2e} rad, noise {roll.noise:.2e} rad, unexplained {roll.relative_residual:.1%}")
+    print(f"k {k} τ {tau * 1e3:.1f} ms: fitted {roll.model}, held-out {roll.heldout:.2e} rad, "
+          f"noise {roll.noise:.2e} rad")
     assert roll.accepted, roll.reason
-    assert roll.gain == pytest.approx(k, rel=0.15)
-    assert roll.delay == pytest.approx(tau, abs=0.003)
-    assert roll.residual == pytest.approx(NOISE, rel=0.1)  # what is left is the sensor noise
-    assert fit.gain[0] == roll.gain and fit.delay[0] == roll.delay
+    assert isinstance(roll.model, FirstOrderAxis)   # the second order adds nothing: the simpler form
+    assert roll.model.gain == pytest.approx(k, rel=0.15)
+    assert roll.model.delay == pytest.approx(tau, abs=0.003)
+    # what is left on the held-out cycles is the sensor noise, and the hover shows the same noise
+    assert roll.heldout == pytest.approx(NOISE, rel=0.1)
+    assert roll.noise == pytest.approx(NOISE, rel=0.15)
+    assert fit.models[0] == roll.model
 
 
 def test_yaw_train_fits_a_slow_loop_with_a_long_delay(paper_config):
     t, angles, sent, schedule = _doublet_data(paper_config, 3.2, 0.12)
-    yaw = fit_rate_loop(t, angles, sent, schedule, paper_config.controller).axes[2]
+    yaw = _fit(t, angles, sent, schedule, paper_config.controller).axes[2]
     assert yaw.accepted, yaw.reason
-    assert yaw.gain == pytest.approx(3.2, rel=0.15)
-    assert yaw.delay == pytest.approx(0.12, abs=0.003)
+    assert isinstance(yaw.model, FirstOrderAxis)
+    assert yaw.model.gain == pytest.approx(3.2, rel=0.15)
+    assert yaw.model.delay == pytest.approx(0.12, abs=0.003)
 
 
-def test_an_underdamped_loop_is_refused_and_the_configured_model_kept(paper_config):
+def test_an_underdamped_loop_is_identified_as_second_order(paper_config):
+    """Issue 16: a loop that overshoots is second order; the first-order form left it refused before."""
     t, angles, sent, schedule = _doublet_data(paper_config, 0.0, 0.01, zeta=0.2, wn=40.0)
-    fit = fit_rate_loop(t, angles, sent, schedule, paper_config.controller)
+    fit = _fit(t, angles, sent, schedule, paper_config.controller)
     roll = fit.axes[0]
-    assert not roll.accepted
-    assert "poor fit" in roll.reason or "edge" in roll.reason
-    assert fit.gain[0] == paper_config.controller.rate_loop_model.gain.roll
-    assert fit.delay[0] == paper_config.controller.rate_loop_model.delay.roll
+    assert roll.accepted, roll.reason
+    assert isinstance(roll.model, SecondOrderAxis)
+    assert roll.model.natural_frequency == pytest.approx(40.0, rel=0.05)
+    assert roll.model.damping == pytest.approx(0.2, abs=0.03)
+    assert roll.model.delay == pytest.approx(0.01, abs=0.002)
+    assert roll.candidates["second_order"].heldout < 0.5 * roll.candidates["first_order"].heldout
+    assert fit.models[0] == roll.model
 
 
 def test_no_response_is_refused(paper_config):
     t, angles, sent, schedule = _doublet_data(paper_config, 30.0, 0.02)
     angles = np.random.default_rng(1).normal(0.0, NOISE, angles.shape)  # the vehicle did not move
-    roll = fit_rate_loop(t, angles, sent, schedule, paper_config.controller).axes[0]
-    assert not roll.accepted
+    fit = _fit(t, angles, sent, schedule, paper_config.controller)
+    for axis in fit.axes:
+        assert not axis.accepted
+        assert axis.reason
+    assert fit.models == paper_config.controller.rate_loop_model.axes()
 
 
 def test_a_fit_on_the_edge_of_the_sane_bounds_is_refused(paper_config):
     c = paper_config.controller
     narrow = dataclasses.replace(c, identification=dataclasses.replace(c.identification, max_gain=50.0))
     t, angles, sent, schedule = _doublet_data(paper_config, 150.0, 0.018)
-    roll = fit_rate_loop(t, angles, sent, schedule, narrow).axes[0]
+    roll = _fit(t, angles, sent, schedule, narrow).axes[0]
     assert not roll.accepted
-    assert "edge" in roll.reason
+    assert "at the edge of the sane range" in roll.reason
 
 
 def test_samples_missing_are_skipped(paper_config):
     t, angles, sent, schedule = _doublet_data(paper_config, 30.0, 0.02)
     angles[np.random.default_rng(2).random(len(t)) < 0.2] = np.nan  # 20 % of steps without ATTITUDE
-    roll = fit_rate_loop(t, angles, sent, schedule, paper_config.controller).axes[0]
-    assert roll.accepted
-    assert roll.gain == pytest.approx(30.0, rel=0.15)
-    assert roll.delay == pytest.approx(0.02, abs=0.003)
+    roll = _fit(t, angles, sent, schedule, paper_config.controller).axes[0]
+    assert roll.accepted, roll.reason
+    assert roll.model.gain == pytest.approx(30.0, rel=0.15)
+    assert roll.model.delay == pytest.approx(0.02, abs=0.003)
 
 
 def test_schedule_stays_inside_the_envelope(paper_config):
@@ -159,30 +176,118 @@ def test_doublets_beyond_the_envelope_are_refused(write_config):
         load_config(path)
 
 
-def test_the_snippet_pastes_into_controller_rate_loop_model(paper_config, tmp_path):
+def test_the_snippet_pastes_into_controller_rate_loop_model(paper_config):
+    """The snippet loads as controller.rate_loop_model and is the model the flight flies on (one builder)."""
     t, angles, sent, schedule = _doublet_data(paper_config, 40.0, 0.03)
-    fit = fit_rate_loop(t, angles, sent, schedule, paper_config.controller)
+    _, under, _, _ = _doublet_data(paper_config, 0.0, 0.01, zeta=0.3, wn=30.0)
+    angles[:, 1] = under[:, 1]                       # pitch second order, roll and yaw first order
+    fit = _fit(t, angles, sent, schedule, paper_config.controller)
+    assert [type(m) for m in fit.models] == [FirstOrderAxis, SecondOrderAxis, FirstOrderAxis]
     snippet = rate_loop_model_yaml(fit, paper_config.controller)
     model = yaml.safe_load(snippet)["rate_loop_model"]
     cfg = load_config(None, overrides={"controller.rate_loop_model": model})
     got = cfg.controller.rate_loop_model
-    assert got.gain.roll == pytest.approx(fit.gain[0], rel=1e-3)
-    assert got.delay.roll == pytest.approx(fit.delay[0], abs=1e-4)
+    assert got == identified_model(fit, paper_config.controller)
+    assert got.form.as_tuple() == ("first_order", "second_order", "first_order")
+    assert got.axes()[0].gain == pytest.approx(fit.models[0].gain, rel=1e-3)
+    assert got.axes()[1].natural_frequency == pytest.approx(fit.models[1].natural_frequency, rel=1e-3)
+    assert got.axes()[1].damping == pytest.approx(fit.models[1].damping, abs=1e-3)
+    assert got.axes()[1].delay == pytest.approx(fit.models[1].delay, abs=1e-4)
     assert got.compensation == paper_config.controller.rate_loop_model.compensation
     assert "# identified in flight" in snippet
 
 
-def test_window_pads_the_setpoint_history_before_the_first_step():
-    t = np.arange(100) * PERIOD
-    w = window_from_log(t, np.zeros(100), np.arange(100.0), 0.0, 0.2, PERIOD, 0.1)
-    assert w.history == math.ceil(0.1 / PERIOD) + 2
-    assert len(w.setpoints) == w.history + len(w.angles)
-    assert np.all(w.setpoints[: w.history] == 0.0)
+@pytest.mark.parametrize("model", [FirstOrderAxis(gain=25.0, delay=0.013),
+                                   SecondOrderAxis(natural_frequency=20.0, damping=0.65, delay=0.007),
+                                   SecondOrderAxis(natural_frequency=6.0, damping=1.3, delay=0.03)])
+def test_the_angle_response_is_the_transfer_function_of_the_form(model):
+    """angle_response against scipy.signal for the same loop/s with the delay, setpoints held from uneven
+    send times."""
+    import scipy.signal
+
+    rng = np.random.default_rng(4)
+    send_t = np.cumsum(rng.uniform(0.002, 0.006, 400))          # a wall clock's uneven steps
+    sent = rng.normal(0.0, 0.3, len(send_t))
+    query = np.sort(rng.uniform(send_t[0] + 0.05, send_t[-1], 300))
+    got = angle_response(model, send_t, sent, query)
+    if isinstance(model, FirstOrderAxis):
+        num, den = [model.gain], [1.0, model.gain, 0.0]
+    else:
+        w, z = model.natural_frequency, model.damping
+        num, den = [w * w], [1.0, 2.0 * z * w, w * w, 0.0]
+    fine = np.arange(send_t[0], send_t[-1] + 0.05, 2e-5)
+    held = sent[np.searchsorted(send_t, fine - model.delay, side="right") - 1]
+    held[fine - model.delay < send_t[0]] = 0.0
+    _, theta, _ = scipy.signal.lsim((num, den), held, fine - fine[0])
+    want = np.interp(query, fine, theta)
+    assert np.max(np.abs(got - want)) < 2e-3 * np.max(np.abs(want))
 
 
-def test_fit_axis_reports_the_noise_it_sees(paper_config):
+def test_a_second_order_loop_with_drift_and_jittered_samples_is_recovered(paper_config):
+    """PX4's roll (DESIGN §5b: ωn 20.8, ζ 0.65, τ 7 ms) with a wandering rate bias, the samples at their
+    own jittered times, 10 % of them in pairs 1 ms apart, the setpoints sent on a jittered wall clock."""
+    rng = np.random.default_rng(11)
+    ident = paper_config.controller.identification
+    schedule = doublet_schedule(ident, 4.0)
+    end = schedule_end(schedule, ident)
+    send_t = np.cumsum(rng.uniform(0.0032, 0.0048, round(end / 0.004) + 50))
+    send_t = send_t[send_t < end]
+    sent = np.zeros((len(send_t), 3))
+    for j, tj in enumerate(send_t):
+        r = doublet_rates(schedule, float(tj))
+        sent[j] = [0.0 if v is None else v for v in r]
+    sample_t = np.sort(np.concatenate((send_t[:-1] + rng.uniform(0.0, 0.003, len(send_t) - 1),
+                                       send_t[rng.random(len(send_t)) < 0.1] + 0.001)))
+    truth = SecondOrderAxis(natural_frequency=20.8, damping=0.65, delay=0.007)
+    angles = np.zeros((len(sample_t), 3))
+    for a in range(3):
+        angles[:, a] = angle_response(truth, send_t, sent[:, a], sample_t)
+    # a rate bias that wanders (0.01 rad/s, changing over seconds), and the sensor's noise
+    drift = 0.01 * np.sin(2.0 * np.pi * sample_t / 7.0)
+    angles += np.cumsum(np.gradient(sample_t) * drift)[:, None]
+    angles += rng.normal(0.0, NOISE, angles.shape)
+    fit = fit_rate_loop(FlightRecord(sample_t, angles, send_t, sent), schedule, paper_config.controller)
+    for axis in fit.axes[:2]:
+        assert axis.accepted, axis.reason
+        m = axis.model
+        assert isinstance(m, SecondOrderAxis), axis
+        assert m.natural_frequency == pytest.approx(20.8, rel=0.1)
+        assert m.damping == pytest.approx(0.65, abs=0.12)   # ±0.06 over seeds at this noise
+        assert m.delay == pytest.approx(0.007, abs=0.004)
+        assert axis.heldout < 1.5 * NOISE
+
+
+def test_an_axis_without_excitation_is_refused_and_says_so(paper_config):
+    c = paper_config.controller
+    quiet = dataclasses.replace(c, identification=dataclasses.replace(
+        c.identification, amplitude=dataclasses.replace(c.identification.amplitude, pitch=0.0)))
+    t, angles, sent, schedule = _doublet_data(dataclasses.replace(paper_config, controller=quiet), 30.0, 0.02)
+    fit = _fit(t, angles, sent, schedule, quiet)
+    assert fit.axes[0].accepted and fit.axes[2].accepted
+    assert not fit.axes[1].accepted
+    assert fit.axes[1].reason == "no excitation: the doublet amplitude is 0"
+    assert fit.models[1] == c.rate_loop_model.axes()[1]
+    assert "pitch: no fit (no excitation" in "\n".join(fit_report_lines(fit))
+
+
+def test_an_angle_that_goes_the_other_way_is_refused(paper_config):
+    """A wrongly signed axis (the angle answers −setpoint): no unit-gain loop explains it."""
+    t, angles, sent, schedule = _doublet_data(paper_config, 30.0, 0.02)
+    _, wrong, _, _ = _doublet_data(paper_config, 30.0, 0.02, seed=3)
+    angles[:, 0] = -wrong[:, 0]
+    roll = _fit(t, angles, sent, schedule, paper_config.controller).axes[0]
+    assert not roll.accepted
+    assert roll.reason
+
+
+def test_fit_reports_the_hover_noise_it_sees(paper_config):
     t, angles, sent, schedule = _doublet_data(paper_config, 30.0, 0.02, seed=5)
-    start, end = schedule[0].start - 0.2, schedule[15].end + 1.5
-    w = window_from_log(t, angles[:, 0], sent[:, 0], start, end, PERIOD, 0.3)
-    fit = fit_axis("roll", [w], PERIOD, paper_config.controller.identification)
-    assert fit.noise == pytest.approx(NOISE, rel=0.15)
+    fit = _fit(t, angles, sent, schedule, paper_config.controller)
+    for axis in fit.axes:
+        assert axis.noise == pytest.approx(NOISE, rel=0.15)
+
+
+def fit_report_lines(fit):
+    from companion.core.identification import fit_report
+
+    return fit_report(fit)

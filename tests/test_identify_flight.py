@@ -81,16 +81,19 @@ def run_flight(port_log: str = "udpin:127.0.0.1:{port}") -> list[str]:
     return ["run", "--connect", port_log, "--arm", "--output", "rates", "--log", "{log}"]
 
 
-def identified(stdout: str) -> dict[str, tuple[float, float, str]]:
-    """The summary's table: axis -> (k 1/s, τ s, ``identified`` or ``configured``)."""
-    rows = re.findall(r"^(roll|pitch|yaw)\s+([0-9.e+-]+)\s+([0-9.]+)\s+(\S+)\s+(.*)$", stdout, re.M)
-    return {a: (float(k), float(tau) * 1e-3, used.split()[0]) for a, k, tau, _share, used in rows}
+def identified(stdout: str) -> dict[str, tuple[str, float, float, str]]:
+    """The summary's table: axis -> (form, k 1/s or ωn rad/s, τ s, ``identified`` or ``configured``)."""
+    rows = re.findall(r"^(roll|pitch|yaw)\s+(first_order|second_order)\s+([0-9.e+-]+)\s+(\S+)\s+([0-9.]+)"
+                      r"\s+(\S+)\s+(\S+)\s+(.*)$", stdout, re.M)
+    return {a: (form, float(k), float(tau) * 1e-3, used.split()[0])
+            for a, form, k, _zeta, tau, _held, _noise, used in rows}
 
 
-def assert_recovered(model: dict[str, tuple[float, float, str]], gain: float, delay: float) -> None:
+def assert_recovered(model: dict[str, tuple[str, float, float, str]], gain: float, delay: float) -> None:
     assert set(model) == set(AXES)
-    for axis, (k, tau, used) in model.items():
+    for axis, (form, k, tau, used) in model.items():
         assert used == "identified", (axis, used)
+        assert form == "first_order", axis           # the simulator's loop is first order
         assert k == pytest.approx(gain, rel=0.15), axis
         assert tau == pytest.approx(delay, abs=0.003), axis
 
@@ -123,14 +126,18 @@ def test_run_identify_recovers_a_slow_loop_and_beats_the_wrong_model(tmp_path):
     entry = summary["identification"]
     assert all(entry["axes"][a]["accepted"] for a in AXES)
     for axis in AXES:
-        assert entry["model"]["gain"][axis] == pytest.approx(gain, rel=0.15)
-        assert entry["model"]["delay"][axis] == pytest.approx(delay, abs=0.003)
+        assert entry["axes"][axis]["form"] == entry["model"][axis]["form"] == "first_order"
+        assert entry["model"][axis]["gain"] == pytest.approx(gain, rel=0.15)
+        assert entry["model"][axis]["delay"] == pytest.approx(delay, abs=0.003)
+        # judged on held-out doublets: near the angle's noise in the hover, better than the wrong model
+        assert entry["axes"][axis]["heldout"] < entry["axes"][axis]["configured_heldout"]
     snippet_file = Path(entry["snippet_file"])
     assert snippet_file == tmp_path / "identify.rate_loop_model.yaml"
     assert f"snippet: {snippet_file}" in stdout
     pasted = load_config(paste(snippet_file.read_text(encoding="utf-8"), tmp_path)).controller.rate_loop_model
-    assert pasted.gain.as_tuple() == pytest.approx(tuple(entry["model"]["gain"][a] for a in AXES), rel=1e-3)
-    assert pasted.delay.as_tuple() == pytest.approx(tuple(entry["model"]["delay"][a] for a in AXES), abs=1e-4)
+    # the snippet is the model flown after the identification, to the digit
+    assert pasted.gain.as_tuple() == tuple(entry["model"][a]["gain"] for a in AXES)
+    assert pasted.delay.as_tuple() == tuple(entry["model"][a]["delay"] for a in AXES)
     # the identified model against the wrong one, from the logs alone, over the scenario
     code_w, _, stderr_w = done["wrong"]
     assert code_w == 0, stderr_w
@@ -160,23 +167,27 @@ def test_companion_identify_flies_lands_and_prints_the_model(tmp_path):
 
 
 def test_a_refused_fit_flies_the_configured_model_and_says_so(tmp_path):
-    """Roll doublets lost in the noise, and a delay bound (30 ms) below the loop's 40 ms: every fit refused."""
+    """Roll doublets lost in the noise, pitch without doublets, a gain bound (5 1/s) below the yaw loop's
+    21 1/s: every fit refused, each saying why."""
     done = finish(start_flights(tmp_path, first_order_loop(21.0, 0.04), {
         "refused": [*run_flight(), "--identify", "--duration", "10",
                     "--set", "controller.identification.amplitude.roll=0.002",
-                    "--set", "controller.identification.max_delay=0.03"]}))
+                    "--set", "controller.identification.amplitude.pitch=0",
+                    "--set", "controller.identification.max_gain=5"]}))
     code, stdout, stderr = done["refused"]
     assert code == 0, stderr
     assert "every fit refused; flying on with the configured model" in stderr
     model = identified(stdout)
     configured = load_config().controller.rate_loop_model
     for i, axis in enumerate(AXES):
-        k, tau, used = model[axis]
+        form, k, tau, used = model[axis]
         assert used == "configured", (axis, used)
+        assert form == "first_order"
         assert k == pytest.approx(configured.gain.as_tuple()[i], rel=1e-2)
         assert tau == pytest.approx(configured.delay.as_tuple()[i], abs=1e-4)
-    assert "roll: no fit (no response to fit" in stderr
-    assert re.search(r"pitch: fit refused \(delay \d+ ms at the edge of the sane range", stderr)
+    assert "roll: fit refused (no response to fit: the doublets moved the angle" in stderr
+    assert "pitch: no fit (no excitation: the doublet amplitude is 0)" in stderr
+    assert re.search(r"yaw: fit refused \((gain|natural frequency) [0-9.]+ at the edge of the sane range", stderr)
     entry = json.loads(log_paths(tmp_path / "refused.csv")[2].read_text())["identification"]
     assert not any(entry["axes"][a]["accepted"] for a in AXES)
 

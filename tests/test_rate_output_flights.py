@@ -8,9 +8,12 @@ file. Figures are printed (pytest -s) with what they are judged against.
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
-from companion.config import load_config
+from companion.config import FirstOrderAxis, load_config
+from companion.runtime.identify import identified_controller
 from inprocess_flight import fly, identification_flight, truth_figures
 
 AXES = ("roll", "pitch", "yaw")
@@ -53,12 +56,14 @@ def test_identification_in_flight_recovers_the_loop(name):
     sim = load_config(None, overrides=first_order_loop(gain, delay))
     _, _, fit = identification_flight(sim, load_config(None))
     for f, k, tau in zip(fit.axes, gain, delay, strict=True):
-        print(f"{name} {f.axis}: configured {k:g} 1/s, {tau * 1e3:.0f} ms; identified {f.gain:.1f} 1/s, "
-              f"{f.delay * 1e3:.1f} ms, residual {f.residual:.2e} rad ({f.relative_residual:.1%} unexplained)")
+        print(f"{name} {f.axis}: configured {k:g} 1/s, {tau * 1e3:.0f} ms; identified {f.model}, held-out "
+              f"{f.heldout:.2e} rad (hover noise {f.noise:.2e} rad)")
         assert f.accepted, f.reason
-        assert f.gain == pytest.approx(k, rel=0.25 if k > 100.0 else 0.15)
-        assert f.delay == pytest.approx(tau, abs=0.003)
-        assert f.delay + 1.0 / f.gain == pytest.approx(tau + 1.0 / k, abs=0.001)
+        m = f.model
+        assert isinstance(m, FirstOrderAxis)        # the simulator's loop is first order
+        assert m.gain == pytest.approx(k, rel=0.25 if k > 100.0 else 0.15)
+        assert m.delay == pytest.approx(tau, abs=0.003)
+        assert m.delay + 1.0 / m.gain == pytest.approx(tau + 1.0 / k, abs=0.001)
 
 
 def test_the_identified_model_flies_better_than_a_wrong_configured_one():
@@ -68,7 +73,7 @@ def test_the_identified_model_flies_better_than_a_wrong_configured_one():
     wrong = load_config(None, overrides=companion_model([0.5 * k for k in gain], [0.0, 0.0, 0.0]))
     _, _, fit = identification_flight(sim, wrong)
     assert all(fit.accepted)
-    identified = load_config(None, overrides=companion_model(fit.gain, fit.delay))
+    identified = dataclasses.replace(wrong, controller=identified_controller(wrong.controller, fit))
     before = truth_figures(fly(sim, wrong), wrong)
     after = truth_figures(fly(sim, identified), identified)
     print("max |true − reference|, deg (z m): wrong model", {k: round(v, 3) for k, v in before.items()},

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import scipy.linalg
 import scipy.optimize
 import scipy.signal
 
@@ -109,8 +110,8 @@ def axis_window(schedule: Sequence[Doublet], config: IdentificationConfig, axis:
 # --------------------------------------------------------------------------- the models fitted
 
 FORMS = ("first_order", "second_order")
-FINE_STEP = 5e-4          # s: the grid the setpoints are held on (exact zero-order hold per cell)
-DELAY_STEP = 0.005        # s between the delays of the coarse grid
+FINE_STEP = 5e-4          # s: the grid of the model's response (the setpoints' integral exact on it)
+DELAY_STEP = 0.01         # s between the delays of the coarse grid (the refinement takes it from there)
 DRIFT_KNOT = 1.0          # s between the knots of the drift (a rate bias constant between knots)
 FOLDS = 4                 # held-out groups of doublet cycles per axis (one cycle each when fewer)
 HOVER_SPAN = 1.5          # s of hover before the first doublet where the noise floor is measured
@@ -228,9 +229,17 @@ class _Window:
         h = FINE_STEP
         n = math.ceil((end - grid_start) / h) + 2
         grid = grid_start + h * np.arange(n)
-        idx = np.searchsorted(send_t, grid, side="right") - 1
-        self.u = np.where(idx >= 0, sent[np.clip(idx, 0, None)], 0.0) if len(sent) else np.zeros(n)
-        self.integral = np.concatenate(([0.0], np.cumsum(self.u[:-1]) * h))
+        # the integral of the held setpoints, exact at the grid points (a send time between two of
+        # them counts where it falls), and per cell its mean as the lag's input
+        if len(sent):
+            seg = np.concatenate(([0.0], np.cumsum(sent[:-1] * np.diff(send_t))))   # ∫ up to each send
+            idx = np.searchsorted(send_t, grid, side="right") - 1
+            j = np.maximum(idx, 0)
+            total = np.where(idx >= 0, seg[j] + sent[j] * (grid - send_t[j]), 0.0)
+        else:
+            total = np.zeros(n)
+        self.integral = total - total[0]
+        self.u = np.append(np.diff(total) / h, 0.0)
         self.grid_start = grid_start
         knots = np.linspace(start, end, max(2, round((end - start) / knot_step) + 1))
         eye = np.eye(len(knots))
@@ -271,7 +280,7 @@ class _Window:
         """Measured − modelled angle on ``train`` and ``test``, the linear terms solved on ``train`` alone."""
         r = self.y - self.forced(m)
         basis = self.basis(m)
-        coef, *_ = np.linalg.lstsq(basis[train], r[train], rcond=None)
+        coef = scipy.linalg.lstsq(basis[train], r[train], lapack_driver="gelsy", check_finite=False)[0]
         e = r - basis @ coef
         return e[train], (e[test] if test is not None else np.zeros(0))
 
@@ -288,10 +297,10 @@ def _coarse(win: _Window, form: str, train: np.ndarray, config: IdentificationCo
     delays = np.arange(0.0, config.max_delay + 1e-12, DELAY_STEP)
     if form == "first_order":
         shapes: list[LoopModel] = [FirstOrderAxis(gain=k, delay=0.0)
-                                   for k in np.geomspace(config.min_gain, config.max_gain, 16)]
+                                   for k in np.geomspace(config.min_gain, config.max_gain, 12)]
     else:
         shapes = [SecondOrderAxis(natural_frequency=w, damping=z, delay=0.0)
-                  for w in np.geomspace(config.min_gain, config.max_gain, 12) for z in (0.35, 0.6, 0.9, 1.4)]
+                  for w in np.geomspace(config.min_gain, config.max_gain, 10) for z in (0.4, 0.7, 1.2)]
     best, best_cost = shapes[0], math.inf
     y = win.y[train]
     for shape in shapes:
@@ -313,7 +322,7 @@ def _refine(win: _Window, start: LoopModel, train: np.ndarray, config: Identific
     sol = scipy.optimize.least_squares(
         lambda x: win.errors(_from_vector(form, x), train)[0], x0=x0, bounds=(lo, hi),
         x_scale=[0.1, 0.004] if form == "first_order" else [0.1, 0.05, 0.004], diff_step=1e-3,
-        xtol=1e-6, ftol=1e-8)
+        xtol=1e-5, ftol=1e-6, max_nfev=60)
     return _from_vector(form, sol.x)
 
 
