@@ -155,13 +155,18 @@ def format_report(summary: dict[str, Any], source: str) -> str:
 
 def _rates_output_lines(r: dict[str, Any]) -> list[str]:
     """The rates output's rate-loop model, delay forms, observer channels and disturbance rejection."""
-    lines = ["", "rates output: the autopilot's rate loop modelled per axis as ω̇ = k·(ω_sp(t − τ) − ω)"]
+    lines = ["", "rates output: the autopilot's rate loop modelled per axis as k/(s + k)·e^(−τs) (first order) "
+             "or ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs) (second order)"]
     for name, a in r["axes"].items():
-        form = (f"smith, setpoint = predicted rate + {a['setpoint_per_acceleration']:.4f} s × acceleration"
+        carried = (f" − {a['acceleration_carried']:.4f} × predicted ω̇" if "acceleration_carried" in a else "")
+        form = (f"smith, setpoint = predicted rate + {a['setpoint_per_acceleration']:.4f} s × "
+                + (f"(acceleration{carried})" if carried else "acceleration")
                 if a["compensation"] == "smith"
                 else f"effective_gain, setpoint = rate + {a['setpoint_per_acceleration']:.4f} s × acceleration")
         preview = f", command {a['preview_horizon'] * 1e3:.1f} ms ahead" if a["preview_horizon"] > 0 else ""
-        lines.append(f"  {name:<8} k {a['gain']:g} 1/s, τ {a['delay'] * 1e3:g} ms: {form}{preview}")
+        params = (f"k {a['gain']:g} 1/s" if a["form"] == "first_order"
+                  else f"ωn {a['natural_frequency']:g} rad/s, ζ {a['damping']:g}")
+        lines.append(f"  {name:<8} {params}, τ {a['delay'] * 1e3:g} ms: {form}{preview}")
     d = r["disturbance"]
     lines.append(f"  disturbance rejection: rates output {d['rates']}, motors output {d['motors']}")
     for name, o in r["observer"].items():

@@ -18,7 +18,6 @@ The same object runs in unit tests, in lockstep over a socket and on a real vehi
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -108,11 +107,12 @@ class AttitudeController(StageOutputs):
         return self.rate_output.horizons  # type: ignore[return-value]
 
     def _build_observer(self) -> HighGainObserver | ChannelObserver:
-        """The paper's HGO, or per-channel models: rate-loop channels for the ``smith`` axes of the
-        rates output (the setpoints through the modelled loop, exactly), extended channels with
-        disturbance rejection by the extended observer."""
+        """The paper's HGO, or per-channel models: rate-loop channels for the first-order ``smith`` axes
+        of the rates output (the setpoints through the modelled loop, exactly; ``RateOutput.rate_channels``),
+        extended channels with disturbance rejection by the extended observer. A second-order axis keeps
+        the paper's channel, its input the acceleration the model implies (the HGO has no ω̇ state)."""
         o = self.controller.observer
-        smith = self.rate_output.smith if self.output == "rates" and o.nominal_model else (False,) * 3
+        smith = self.rate_output.rate_channels if self.output == "rates" and o.nominal_model else (False,) * 3
         if not self._extended and not any(smith):
             return HighGainObserver(self.design, o.nominal_model)
         poles = self.controller.disturbance.observer_pole.as_tuple()
@@ -144,7 +144,7 @@ class AttitudeController(StageOutputs):
         if isinstance(self.observer, ChannelObserver) and isinstance(old, ChannelObserver):
             self.observer.sigma = list(old.sigma)
         for ch in range(3):
-            if self.rate_output.smith[ch]:
+            if self.rate_output.rate_channels[ch]:
                 u = self.rate_output.last_sent[ch]
                 self._inputs[ch] = (u, u)
 
@@ -167,7 +167,7 @@ class AttitudeController(StageOutputs):
         self._latest_yaw, self._latest_z = previous._latest_yaw, previous._latest_z
         inputs = [(self._phi0[j], self._phi0[j]) for _, j in self._b]
         for ch in range(3):
-            if self.rate_output.smith[ch]:
+            if self.rate_output.rate_channels[ch]:
                 u = self.rate_output.last_sent[ch]
                 inputs[ch] = (u, u)
         self._inputs = inputs
@@ -283,7 +283,7 @@ class AttitudeController(StageOutputs):
             inputs = [(phi0[j], phi0[j]) for _, j in self._b]
             if delayed is not None:
                 for ch in range(3):
-                    if delayed[ch] is not None and self.rate_output.smith[ch]:
+                    if delayed[ch] is not None and self.rate_output.rate_channels[ch]:
                         inputs[ch] = delayed[ch]  # type: ignore[assignment]
             self._inputs = inputs
         return out
@@ -295,8 +295,10 @@ def rates_output_design(vehicle: VehicleConfig, controller: ControllerConfig) ->
     Returns
     -------
     dict
-        ``axes``: per axis k (1/s), τ (s), compensation, preview horizon (s), the effective gain
-        1/(1/k + τ) or the Smith form's T/(1 − e^{−kT}) (s); ``observer``: per channel its model
+        ``axes``: per axis its form, k (1/s) or ωn (rad/s) and ζ, τ (s), compensation, preview
+        horizon (s), the setpoint per acceleration (s): the mean lag (1/k + τ or 2ζ/ωn + τ), or the
+        Smith form's one-period inversion (T/(1 − e^{−kT}) first order, 1/Γ_ω̇ second order, with
+        ``acceleration_carried`` Φ_ω̇ω̇); ``observer``: per channel its model
         (``double_integrator`` or ``rate_loop``, ``extended`` or not), gains H and poles (rad/s);
         ``disturbance``: the method of each output, and the correction bounds.
     """
@@ -306,10 +308,16 @@ def rates_output_design(vehicle: VehicleConfig, controller: ControllerConfig) ->
     axes = {}
     for i, name in enumerate(("roll", "pitch", "yaw")):
         axis = ro.axes[i]
-        entry = {"gain": axis.gain, "delay": axis.delay, "compensation": ro.compensation[i],
-                 "preview_horizon": ro.horizons[i] if model.preview else 0.0}
+        if axis.form == "first_order":
+            entry = {"form": axis.form, "gain": axis.gain}
+        else:
+            entry = {"form": axis.form, "natural_frequency": axis.natural_frequency, "damping": axis.damping}
+        entry.update({"delay": axis.delay, "compensation": ro.compensation[i],
+                      "preview_horizon": ro.horizons[i] if model.preview else 0.0})
         if ro.smith[i]:
-            entry["setpoint_per_acceleration"] = axis.period / (1.0 - math.exp(-axis.gain * axis.period))
+            entry["setpoint_per_acceleration"] = axis.setpoint_per_acceleration
+            if axis.form == "second_order":
+                entry["acceleration_carried"] = axis.acceleration_carried
         else:
             entry["setpoint_per_acceleration"] = 1.0 / ro.effective_gain[i]
         axes[name] = entry

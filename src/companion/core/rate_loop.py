@@ -17,11 +17,24 @@ and the angle (θ̇ = ω) move exactly as
 
 And :meth:`setpoint_for` inverts one period: the setpoint that makes the rate, from ω at t + τ, gain
 a·T over the period it acts in. Pure floats: this runs every control step.
+
+:class:`SecondOrderRateLoopAxis` answers the same questions for ω/ω_sp = ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs),
+the state [θ ω ω̇] discretized exactly under zero-order hold (matrix exponentials, computed once).
+The HGO estimates θ and ω only; the third state, ω̇, is taken from the delay-free model z driven by
+the setpoints sent, τ ago: for the linear model started at rest the plant is z shifted by the delay,
+so z_ω̇(t − τ) *is* the plant's ω̇ as far as the model knows it, and what the estimate adds (the
+mismatch in θ and ω) is carried forward by the model's own dynamics from ω̇ mismatch 0.
+:func:`make_rate_loop_axis` builds the axis a configured form asks for.
 """
 
 from __future__ import annotations
 
 import math
+
+import numpy as np
+
+from companion.config import FirstOrderAxis, RateLoopAxisModel, SecondOrderAxis
+from companion.core.design import zoh
 
 
 def _segment(k: float, h: float) -> tuple[float, float, float, float, float]:
@@ -35,7 +48,7 @@ def _segment(k: float, h: float) -> tuple[float, float, float, float, float]:
 
 
 class RateLoopAxis:
-    """First-order-plus-delay model of one axis of the autopilot's rate loop.
+    """First-order-plus-delay model of one axis of the autopilot's rate loop, k/(s + k)·e^(−τs).
 
     Parameters
     ----------
@@ -51,6 +64,8 @@ class RateLoopAxis:
     n, f : int, float
         τ = (n + f)·T.
     """
+
+    form = "first_order"
 
     def __init__(self, gain: float, delay: float, period: float) -> None:
         if not (gain > 0.0 and delay >= 0.0 and period > 0.0):
@@ -72,6 +87,11 @@ class RateLoopAxis:
         # per period, one step of the setpoint that acts in it (setpoint_for): ω' = a·ω + b·u
         self._inverse = period / self._full[1]
         self.reset()
+
+    @property
+    def setpoint_per_acceleration(self) -> float:
+        """s: the setpoint per unit acceleration asked over a period (``setpoint_for``), T/(1 − e^{−kT})."""
+        return self._inverse
 
     def reset(self) -> None:
         """Forget the setpoints: as if zero had been sent for ever (the vehicle at rest before arming)."""
@@ -149,3 +169,205 @@ class RateLoopAxis:
         a, b, _, _, _ = self._tail
         w = a * w + b * u_rest
         return (w - omega) / self.period
+
+
+#: One span of the second-order model with constant input: (Φ rows, Γ) as floats, x' = Φ·x + Γ·v.
+_Span = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float],
+              tuple[float, float, float]]
+
+
+def second_order_matrices(natural_frequency: float, damping: float) -> tuple[np.ndarray, np.ndarray]:
+    """(F, G) of the delay-free second-order loop, state [θ ω ω̇] (rad, rad/s, rad/s²), input ω_sp (rad/s).
+
+    θ̇ = ω, ω̈ = ωn²·(ω_sp − ω) − 2ζωn·ω̇; F shape (3, 3), G shape (3, 1).
+    """
+    wn, zeta = natural_frequency, damping
+    F = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.0, -wn * wn, -2.0 * zeta * wn]])
+    G = np.array([[0.0], [0.0], [wn * wn]])
+    return F, G
+
+
+def _span(F: np.ndarray, G: np.ndarray, h: float) -> _Span:
+    """Exact zero-order-hold coefficients over ``h`` s (identity for h = 0), as Python floats."""
+    if h <= 0.0:
+        return ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
+    d = zoh(F, G, h)
+    P, g = d.Phi.tolist(), d.Gamma[:, 0].tolist()
+    return (tuple(P[0]), tuple(P[1]), tuple(P[2]), tuple(g))  # type: ignore[return-value]
+
+
+def _advance(c: _Span, x: tuple[float, float, float], v: float) -> tuple[float, float, float]:
+    """x' = Φ·x + Γ·v for one span ``c``."""
+    (p0, p1, p2, g) = c
+    a, b, w = x
+    return (p0[0] * a + p0[1] * b + p0[2] * w + g[0] * v,
+            p1[0] * a + p1[1] * b + p1[2] * w + g[1] * v,
+            p2[0] * a + p2[1] * b + p2[2] * w + g[2] * v)
+
+
+class SecondOrderRateLoopAxis:
+    """Second-order-plus-delay model of one axis of the autopilot's rate loop.
+
+    ω/ω_sp = ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs): unit DC gain, as the first-order k/(s + k)·e^(−τs).
+    Same questions as :class:`RateLoopAxis` (push, hold, predict, setpoint_for,
+    implied_acceleration, delayed_inputs, reset); the state is [θ ω ω̇] with ω̇ from the delay-free
+    model (module docstring).
+
+    Parameters
+    ----------
+    natural_frequency : float
+        ωn, rad/s (> 0).
+    damping : float
+        ζ (> 0).
+    delay : float
+        τ, s (≥ 0).
+    period : float
+        Control period T, s: one setpoint per period.
+
+    Attributes
+    ----------
+    n, f : int, float
+        τ = (n + f)·T.
+    """
+
+    form = "second_order"
+
+    def __init__(self, natural_frequency: float, damping: float, delay: float, period: float) -> None:
+        if not (natural_frequency > 0.0 and damping > 0.0 and delay >= 0.0 and period > 0.0):
+            raise ValueError("need natural_frequency > 0, damping > 0, delay >= 0, period > 0; got "
+                             f"{natural_frequency}, {damping}, {delay}, {period}")
+        self.natural_frequency = natural_frequency
+        self.damping = damping
+        self.delay = delay
+        self.period = period
+        whole = delay / period
+        self.n = math.floor(whole + 1e-9)
+        self.f = max(whole - self.n, 0.0)
+        if self.f < 1e-9:
+            self.f = 0.0
+        F, G = second_order_matrices(natural_frequency, damping)
+        T, f = period, self.f
+        self._full = _span(F, G, T)
+        self._head = _span(F, G, f * T) if f > 0.0 else None  # the first f·T of a period
+        self._tail = _span(F, G, (1.0 - f) * T)                # the rest (the whole period if f = 0)
+        self._tau = _span(F, G, delay)
+        # a disturbance acceleration σ acts on the body at once (ω̇ += σ) and, through the loop's
+        # damping, as the setpoint offset 2ζσ/ωn (the first-order form's σ/k with k ↔ ωn/2ζ)
+        offset = 2.0 * damping / natural_frequency
+        P, g = self._tau[:3], self._tau[3]
+        self._sigma = tuple(P[i][2] + g[i] * offset for i in range(3))
+        # One period's setpoint, inverted in ω̇ (the loop's input acts on ω̇ directly: relative degree 1):
+        # ω̇' = Φ_ω̇ω·ω + Φ_ω̇ω̇·ω̇ + Γ_ω̇·u, and Φ_ω̇ω = −Γ_ω̇ (unit DC gain), so the u that ends the
+        # period with ω̇' = a is u = ω + (a − Φ_ω̇ω̇·ω̇)/Γ_ω̇. (Deadbeat in ω instead would invert the
+        # sampling zero near −1 that a relative-degree-2 loop has: a setpoint ringing at the Nyquist rate.)
+        (_, _, p2, g) = self._full
+        self._inverse = 1.0 / g[2]
+        self._carried = p2[2]
+        self.reset()
+
+    @property
+    def setpoint_per_acceleration(self) -> float:
+        """s: the setpoint per unit acceleration asked (``setpoint_for``), 1/Γ_ω̇(T) ≈ 1/(ωn²·T)."""
+        return self._inverse
+
+    @property
+    def acceleration_carried(self) -> float:
+        """Φ_ω̇ω̇(T): the share of ω̇ at t + τ still there a period later (``setpoint_for`` subtracts it)."""
+        return self._carried
+
+    def reset(self) -> None:
+        """Forget the setpoints: as if zero had been sent for ever (the vehicle at rest before arming)."""
+        zero = (0.0, 0.0, 0.0)
+        # ring of (z at the start of each of the last n + 1 periods, u); _pos is the oldest
+        self._hist: list[tuple[tuple[float, float, float], float]] = [(zero, 0.0)] * (self.n + 1)
+        self._z = zero
+        self._pos = 0
+        self._last_dropped = 0.0
+        self._z_delayed = zero  # z(t − τ) at the last push: the plant's state as the model has it
+        self._acceleration_ahead = 0.0  # ω̇ at t + τ of the last prediction, without σ (setpoint_for)
+
+    # ------------------------------------------------------------------ history
+    def _delayed_model(self) -> tuple[float, float, float]:
+        """z(t_j − τ) from the oldest entry (period j − n − 1), before this period's push."""
+        z_old, u_old = self._hist[self._pos]
+        return _advance(self._tail, z_old, u_old)     # t − τ = t_{j−n−1} + (1 − f)·T
+
+    def delayed_inputs(self) -> tuple[float, float]:
+        """The setpoints acting over the next period: (u_{j−n−1} for f·T, u_{j−n} for the rest); after push."""
+        return self._last_dropped, self._hist[self._pos][1]
+
+    def hold(self, periods: int) -> None:
+        """The last setpoint stayed on for ``periods`` more periods (a late step on the wall clock)."""
+        u = self._hist[(self._pos - 1) % len(self._hist)][1]
+        for _ in range(periods):
+            self.push(u)
+
+    def push(self, u: float) -> None:
+        """Record the setpoint u_j sent now (rad/s), advancing the delay-free model one period."""
+        self._z_delayed = self._delayed_model()
+        self._last_dropped = self._hist[self._pos][1]
+        self._hist[self._pos] = (self._z, u)
+        self._pos = (self._pos + 1) % len(self._hist)
+        self._z = _advance(self._full, self._z, u)
+
+    # ------------------------------------------------------------------ questions
+    def predict_state(self, theta: float, omega: float, sigma: float = 0.0) -> tuple[float, float, float]:
+        """[θ ω ω̇] at t + τ from the estimate [θ ω] at t (before this period's setpoint is pushed).
+
+        x(t + τ) = Φ(τ)·(x(t) − z(t − τ)) + z(t), with x(t) = [θ, ω, z_ω̇(t − τ)]; a disturbance
+        acceleration ``sigma`` (rad/s²) held over the delay adds its forced response.
+        """
+        zd = self._delayed_model()
+        dx = (theta - zd[0], omega - zd[1], 0.0)
+        p0, p1, p2, _ = self._tau
+        zt, zw, za = self._z
+        th = p0[0] * dx[0] + p0[1] * dx[1] + zt
+        w = p1[0] * dx[0] + p1[1] * dx[1] + zw
+        acc = p2[0] * dx[0] + p2[1] * dx[1] + za
+        self._acceleration_ahead = acc  # the law adds its own correction for σ to what it asks
+        if sigma != 0.0:
+            s0, s1, s2 = self._sigma
+            th, w, acc = th + s0 * sigma, w + s1 * sigma, acc + s2 * sigma
+        return th, w, acc
+
+    def predict(self, theta: float, omega: float, sigma: float = 0.0) -> tuple[float, float]:
+        """[θ ω] at t + τ from the estimate [θ ω] at t (before this period's setpoint is pushed); see
+        :meth:`predict_state`."""
+        th, w, _ = self.predict_state(theta, omega, sigma)
+        return th, w
+
+    def setpoint_for(self, omega_ahead: float, acceleration: float) -> float:
+        """Setpoint that ends the period it acts in with ω̇ = ``acceleration`` (from ω and ω̇ at t + τ).
+
+        The ω̇ at t + τ is the last :meth:`predict`'s: call it first in the step, as the Smith form does.
+        """
+        return omega_ahead + (acceleration - self._carried * self._acceleration_ahead) * self._inverse
+
+    def implied_acceleration(self, omega: float) -> float:
+        """Mean acceleration over the next period (rad/s²) that the sent setpoints imply from rate ω.
+
+        From [ω, z_ω̇(t − τ)] through the delayed setpoints; call after :meth:`push` of this period's setpoint.
+        """
+        u_head, u_rest = self.delayed_inputs()
+        x = (0.0, omega, self._z_delayed[2])
+        if self._head is not None:
+            x = _advance(self._head, x, u_head)
+        x = _advance(self._tail, x, u_rest)
+        return (x[1] - omega) / self.period
+
+
+def make_rate_loop_axis(model: RateLoopAxisModel, period: float) -> RateLoopAxis | SecondOrderRateLoopAxis:
+    """The rate-loop axis for one axis's configured model (:meth:`companion.config.RateLoopModel.axes`).
+
+    Parameters
+    ----------
+    model : FirstOrderAxis or SecondOrderAxis
+        k and τ, or ωn, ζ and τ.
+    period : float
+        Control period T, s.
+    """
+    if isinstance(model, SecondOrderAxis):
+        return SecondOrderRateLoopAxis(model.natural_frequency, model.damping, model.delay, period)
+    if isinstance(model, FirstOrderAxis):
+        return RateLoopAxis(model.gain, model.delay, period)
+    raise TypeError(f"not a rate-loop axis model: {model!r}")

@@ -2,16 +2,25 @@
 
 A real PX4 or ArduPilot takes body rates and a collective thrust (SET_ATTITUDE_TARGET), not torques.
 The controller's commanded angular accelerations η̈ = [U2/Ixx, U3/Iyy, U4/Izz] go through its model of
-the autopilot's rate loop, ω̇ = k·(ω_sp(t − τ) − ω) per axis (:mod:`companion.core.rate_loop`), in one
-of two forms per axis (``controller.rate_loop_model.compensation``):
+the autopilot's rate loop per axis (:mod:`companion.core.rate_loop`), first order
+ω̇ = k·(ω_sp(t − τ) − ω) or second order ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs)
+(``controller.rate_loop_model.form``), in one of two forms per axis
+(``controller.rate_loop_model.compensation``):
 
-- ``effective_gain``: for frequencies well below k the loop is a first-order lag of time constant
-  1/k + τ, so the setpoint that yields η̈ now is η̇_sp = η̇̂ + η̈·(1/k + τ); the observer's nominal
-  model sees the acceleration I⁻¹·U = (η̇_sp − η̇̂)/(1/k + τ) at once;
+- ``effective_gain``: for frequencies well below the loop's bandwidth the loop is a first-order lag
+  of time constant L, its mean lag (1/k + τ, or 2ζ/ωn + τ), so the setpoint that yields η̈ now is
+  η̇_sp = η̇̂ + η̈·L; the observer's nominal model sees the acceleration I⁻¹·U = (η̇_sp − η̇̂)/L at once;
 - ``smith``: the law runs on the state predicted τ ahead from the setpoints already sent
   (:meth:`RateOutput.predict`), and the setpoint makes the rate gain η̈·T over the period in which it
-  acts: η̇_sp = η̇_pred + η̈·T/(1 − e^{−kT}); the observer's nominal model sees the mean acceleration
-  the delayed setpoints imply from the estimated rate over the next period.
+  acts (η̇_sp = η̇_pred + η̈·T/(1 − e^{−kT}) first order), or, second order, ends that period with
+  ω̇ = η̈ (η̇_sp = η̇_pred + (η̈ − Φ_ω̇ω̇·ω̇_pred)/Γ_ω̇: the loop's input acts on ω̇, and a deadbeat
+  rate would ring at the Nyquist frequency); the observer's nominal model sees the mean
+  acceleration the delayed setpoints imply from the estimated rate over the next period (a
+  first-order axis: its rate-loop channel is driven by the delayed setpoints themselves).
+
+The command preview takes each axis's command τ ahead, in both forms: the Smith predictor removes
+the delay alone, and the one-period inversion already undoes the loop's own lag (1/k, or 2ζ/ωn),
+so a longer lead (the mean lag) would count that lag twice.
 
 The Euler-rate setpoint is converted to body rates with the ZYX kinematics and clipped. Thrust is
 the fraction of full thrust: t = t_hover · U1 / (m·g). What the clipped setpoints imply through the
@@ -25,7 +34,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from companion.config import ControllerConfig, VehicleConfig
-from companion.core.rate_loop import RateLoopAxis
+from companion.core.rate_loop import make_rate_loop_axis
 
 
 def euler_rates_to_body(roll: float, pitch: float, rates: Sequence[float]) -> tuple[float, float, float]:
@@ -59,8 +68,9 @@ class RateSetpoint:
     saturated : tuple of 4 bool
         sat_p, sat_q, sat_r, sat_thrust.
     delayed : tuple of 3 (tuple of 2 float, or None)
-        For each ``smith`` axis the Euler-rate setpoints (rad/s) acting over the next period through
-        the delay, (for its first f·T, for the rest): the input of a rate-loop observer channel.
+        For each axis with a rate-loop observer channel (``RateOutput.rate_channels``) the Euler-rate
+        setpoints (rad/s) acting over the next period through the delay, (for its first f·T, for the
+        rest): that channel's input.
     """
 
     rates: tuple[float, float, float]
@@ -78,18 +88,33 @@ class RateOutput:
     vehicle : VehicleConfig
         Inertia (kg·m²), mass and gravity.
     controller : ControllerConfig
-        ``rate_loop_model`` (k, τ, compensation per axis), envelope, loop rate (the period T of
-        the Smith model: one setpoint per period).
+        ``rate_loop_model`` (form, its parameters and compensation per axis), envelope, loop rate
+        (the period T of the Smith model: one setpoint per period).
+
+    Attributes
+    ----------
+    axes : tuple of 3 RateLoopAxis or SecondOrderRateLoopAxis
+        The model per axis (:func:`companion.core.rate_loop.make_rate_loop_axis`).
+    effective_gain : tuple of 3 float
+        1/L per axis, 1/s (L the mean lag, 1/k + τ or 2ζ/ωn + τ): the ``effective_gain`` form.
+    smith : tuple of 3 bool
+        The axes in the ``smith`` form.
+    rate_channels : tuple of 3 bool
+        The ``smith`` axes of first order, whose observer channel is the rate loop itself driven by
+        the delayed setpoints (``RateSetpoint.delayed``); a second-order axis's channel is the
+        paper's double integrator driven by the acceleration the model implies (``implied``).
     """
 
     def __init__(self, vehicle: VehicleConfig, controller: ControllerConfig) -> None:
         model = controller.rate_loop_model
-        gains, delays = model.gain.as_tuple(), model.delay.as_tuple()
-        self.effective_gain = tuple(1.0 / (1.0 / k + tau) for k, tau in zip(gains, delays, strict=True))
+        models = model.axes()
+        delays = tuple(m.delay for m in models)
+        self.effective_gain = tuple(1.0 / m.lag for m in models)
         self.compensation = model.compensation.as_tuple()
         self.smith = tuple(c == "smith" for c in self.compensation)
         self.period = 1.0 / controller.loop_rate_hz
-        self.axes = tuple(RateLoopAxis(k, tau, self.period) for k, tau in zip(gains, delays, strict=True))
+        self.axes = tuple(make_rate_loop_axis(m, self.period) for m in models)
+        self.rate_channels = tuple(on and a.form == "first_order" for on, a in zip(self.smith, self.axes, strict=True))
         #: s ahead at which each channel's command is wanted with preview (roll, pitch, yaw, altitude)
         self.horizons = (*delays, 0.0)
         self.inertia = (vehicle.inertia.xx, vehicle.inertia.yy, vehicle.inertia.zz)
@@ -186,7 +211,8 @@ class RateOutput:
                 axis = self.axes[i]
                 axis.push(achieved[i])
                 torques[i] = inertia[i] * axis.implied_acceleration(euler_rates[i])
-                delayed[i] = axis.delayed_inputs()
+                if self.rate_channels[i]:
+                    delayed[i] = axis.delayed_inputs()
             else:
                 torques[i] = inertia[i] * k_eff[i] * (achieved[i] - euler_rates[i])
         thrust_wanted = hover_thrust * U[0] / self.weight
