@@ -197,6 +197,15 @@ class FirstOrderRateLoop:
 
 
 @dataclass(frozen=True)
+class SecondOrderRateLoop:
+    """ω/ω_sp = ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs) per axis: ωn in rad/s, ζ, pure delay in s."""
+
+    natural_frequency: PositiveAxes
+    damping: PositiveAxes
+    delay: NonnegativeAxes
+
+
+@dataclass(frozen=True)
 class Px4AxisGains:
     """PX4's rate PID on one axis (MC_ROLLRATE_P/_I/_D/_K/_FF, MC_RR_INT_LIM), on normalized torque.
 
@@ -235,15 +244,17 @@ class RateLoopConfig:
     """The autopilot's inner body-rate loop that flies SET_ATTITUDE_TARGET rate setpoints.
 
     ``type``: ``pid`` (an idealized PID on the true rates, per physics step), ``first_order`` (the
-    per-axis first-order loop with delay, realised through the motors) or ``px4`` (PX4 v1.16's rate
-    controller with its gyro filters, on the airframe's normalized torque).
+    per-axis first-order loop with delay, realised through the motors), ``second_order`` (the same
+    with the second-order loop of ``second_order``) or ``px4`` (PX4 v1.16's rate controller with its
+    gyro filters, on the airframe's normalized torque).
     """
 
-    type: Literal["pid", "first_order", "px4"]
+    type: Literal["pid", "first_order", "second_order", "px4"]
     max_rate: PositiveAxes
     pid: PidRateLoop
     first_order: FirstOrderRateLoop
     px4: Px4RateControl = Px4RateControl()
+    second_order: SecondOrderRateLoop | None = None
 
 
 @dataclass(frozen=True)
@@ -1057,6 +1068,9 @@ def _check_sim(s: SimConfig, source: str) -> None:
 
 
 def _check_autopilot(a: AutopilotConfig, source: str) -> None:
+    if a.rate_loop.type == "second_order" and a.rate_loop.second_order is None:
+        raise ConfigError(source, "autopilot.rate_loop.second_order", "missing key (needed where type is "
+                          "second_order: natural_frequency, damping, delay per axis)")
     if a.personality == "ardupilot":
         if a.ardupilot is None:
             raise ConfigError(source, "autopilot.ardupilot", "missing key (the ardupilot personality needs "

@@ -34,7 +34,7 @@ from companion.config import Config, VehicleConfig
 from .ardupilot_attitude import make_rate_input
 from .physics import QuadrotorPhysics
 from .px4_rate_control import Px4RateControl
-from .rate_loops import FirstOrderRateLoop, PidRateLoop
+from .rate_loops import FirstOrderRateLoop, PidRateLoop, SecondOrderRateLoop
 
 __all__ = [
     "Allocator",
@@ -242,10 +242,12 @@ class Allocator:
 
 
 def make_rate_loop(config: Config, dt: float) -> PidRateLoop | FirstOrderRateLoop | Px4RateControl:
-    """The rate loop ``autopilot.rate_loop.type`` selects (``pid``, ``first_order`` or ``px4``)."""
+    """The rate loop ``autopilot.rate_loop.type`` selects (``pid``, ``first_order``, ``second_order`` or ``px4``)."""
     kind = config.autopilot.rate_loop.type
     if kind == "first_order":
         return FirstOrderRateLoop(config, dt)
+    if kind == "second_order":
+        return SecondOrderRateLoop(config, dt)
     if kind == "px4":
         return Px4RateControl(config, dt)
     return PidRateLoop(config, dt)

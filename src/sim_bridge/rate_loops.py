@@ -9,18 +9,26 @@ Both turn a body-rate setpoint (rad/s, FRD) into body torques (N·m) once per ph
   ``ω̇ = k·(ω_sp(t − delay) − ω)`` per axis, with the configured gain and delay, *as measured by a step
   test*: the motor lag is cancelled rather than left in series (benchmarks/identify_rate_loop.py).
 
+* :class:`SecondOrderRateLoop` (``type: second_order``): the same, the model
+  ``ω/ω_sp = ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs)`` per axis (DESIGN §5b: PX4's roll and pitch).
+
 PX4 v1.16's own rate controller (``type: px4``) is :mod:`sim_bridge.px4_rate_control`.
 Plain Python floats: this runs every physics step.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
-from companion.config import Config, ConfigError
+import numpy as np
+import scipy.linalg
 
-__all__ = ["FirstOrderRateLoop", "PidRateLoop", "rigid_body_torques"]
+from companion.config import Config, ConfigError
+from companion.config import FirstOrderRateLoop as FirstOrderModel
+
+__all__ = ["FirstOrderRateLoop", "PidRateLoop", "SecondOrderRateLoop", "rigid_body_torques"]
 
 
 def rigid_body_torques(inertia: Sequence[float], alpha: Sequence[float], w: Sequence[float]
@@ -177,7 +185,6 @@ class FirstOrderRateLoop:
         rotor_torque : sequence of 3 float, optional
             The torque the rotors give now (N·m); without it the lag is not inverted.
         """
-        dt = self.dt
         alpha = [0.0, 0.0, 0.0]
         # The PID compares the body with the model at the same instant: the start of the step.
         now = (self.model[0], self.model[1], self.model[2])
@@ -196,13 +203,7 @@ class FirstOrderRateLoop:
                 s_next = line[j]          # the delayed setpoint of the next step
             else:
                 s_now = s_next = sp
-            old = self.model[i]
-            new = s_now + (old - s_now) * self._decay[i]
-            self.model[i] = new
-            if self.inverted[i]:
-                alpha[i] = self.gain[i] * (0.5 * (s_now + s_next) - new)
-            else:
-                alpha[i] = (new - old) / dt
+            alpha[i] = self._advance_model(i, s_now, s_next)
         tx, ty, tz = self._track.update(now, rates, integrate)
         ixx, iyy, izz = self.inertia
         want = [tx + ixx * alpha[0], ty + iyy * alpha[1], tz + izz * alpha[2]]
@@ -213,3 +214,65 @@ class FirstOrderRateLoop:
                 if self.inverted[i]:
                     want[i] = (want[i] - e * rotor_torque[i]) * gain
         return want[0], want[1], want[2]
+
+    def _advance_model(self, i: int, s_now: float, s_next: float) -> float:
+        """Advance axis ``i``'s model one step on the delayed setpoint ``s_now`` (``s_next`` the next
+        step's); return the acceleration to feed forward (rad/s²): the model's at the end of the step
+        where the motor lag is inverted, else its mean over the step."""
+        old = self.model[i]
+        new = s_now + (old - s_now) * self._decay[i]
+        self.model[i] = new
+        if self.inverted[i]:
+            return self.gain[i] * (0.5 * (s_now + s_next) - new)
+        return (new - old) / self.dt
+
+
+class SecondOrderRateLoop(FirstOrderRateLoop):
+    """Per-axis rate loop ``ω/ω_sp = ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs)``, realised through the motors.
+
+    As :class:`FirstOrderRateLoop` (a model of itself fed forward as torque, a PID on the model's rate
+    minus the body's, the motor lag inverted), the model being [ω_m, ω̇_m] per axis, exact per step
+    under a held setpoint. Its acceleration is continuous (the setpoint acts on ω̈), so the torque fed
+    forward is the model's ω̇ at the end of the step where the lag is inverted, else its mean.
+
+    Parameters
+    ----------
+    config : Config
+        ``autopilot.rate_loop`` (``max_rate``, ``second_order``, ``pid``) and the vehicle.
+    dt : float
+        Update period, s (the physics step).
+    """
+
+    def __init__(self, config: Config, dt: float) -> None:
+        so = config.autopilot.rate_loop.second_order
+        if so is None:  # the loader refuses this first; kept for configs built in code
+            raise ConfigError(config.source_of("autopilot.rate_loop.second_order"), "autopilot.rate_loop.second_order",
+                              "missing key (needed where type is second_order)")
+        self._steps = []
+        for wn, zeta in zip(so.natural_frequency.as_tuple(), so.damping.as_tuple(), strict=True):
+            # exact zero-order-hold step of [ω, ω̇]: ω̈ = ωn²·(v − ω) − 2ζωn·ω̇ (matrix exponential)
+            aug = np.zeros((3, 3))
+            aug[0, 1] = dt
+            aug[1, 0], aug[1, 1], aug[1, 2] = -wn * wn * dt, -2.0 * zeta * wn * dt, wn * wn * dt
+            e = scipy.linalg.expm(aug)
+            self._steps.append(tuple(float(v) for v in (e[0, 0], e[0, 1], e[0, 2], e[1, 0], e[1, 1], e[1, 2])))
+        # the first-order loop's machinery (delay lines, the tracking PID, the lag inversion) with the
+        # second-order section's delays; its gain and decay are not used
+        super().__init__(dataclasses.replace(config, autopilot=dataclasses.replace(
+            config.autopilot, rate_loop=dataclasses.replace(config.autopilot.rate_loop, first_order=FirstOrderModel(
+                gain=config.autopilot.rate_loop.first_order.gain, delay=so.delay)))), dt)
+
+    def reset(self, rates: Sequence[float] | None = None) -> None:
+        """Start the model at the current rates (rad/s; zero if None), at rest (ω̇ = 0)."""
+        super().reset(rates)
+        self.model_acceleration = [0.0, 0.0, 0.0]
+
+    def _advance_model(self, i: int, s_now: float, s_next: float) -> float:
+        a, b, c, d, e, f = self._steps[i]
+        old, acc = self.model[i], self.model_acceleration[i]
+        new = a * old + b * acc + c * s_now
+        self.model[i] = new
+        self.model_acceleration[i] = d * old + e * acc + f * s_now
+        if self.inverted[i]:
+            return self.model_acceleration[i]
+        return (new - old) / self.dt
