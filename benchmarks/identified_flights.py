@@ -90,7 +90,9 @@ def fly(directory: Path, personality: str, model: str, identify: bool, seed: int
                 *(["--identify"] if identify else []), "--output", "rates", "--arm", *COMPANION[personality],
                 *model_flags(personality, model), "--log", str(log), "--quiet",
                 "--set", "controller.link.link_loss_timeout=10", *extra]
-    comp, _, wall = fly_pair(sim_cmd, comp_cmd, GUARD)
+    comp, sim_err, wall = fly_pair(sim_cmd, comp_cmd, GUARD)
+    (directory / f"{name}.sim.txt").write_text(sim_err, encoding="utf-8")
+    (directory / f"{name}.companion.txt").write_text(comp.stderr, encoding="utf-8")
     out: dict[str, Any] = {"name": name, "personality": personality, "model": model, "identify": identify,
                            "seed": seed, "exit": comp.returncode, "wall": wall, "log": str(log)}
     if comp.returncode != 0:

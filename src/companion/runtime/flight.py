@@ -79,6 +79,12 @@ __all__ = ["Flight", "FlightAbort", "FlightResult", "RunSettings"]
 ODOMETRY_MSG_ID = 331       # its reset_counter signals the estimator's resets (DESIGN §3, §5b)
 MOTOR_STALE_LIMIT = 0.05    # s without fresh attitude before motor commands stop (DESIGN §3)
 FIT_WAIT = 30.0             # s (wall) the vehicle clock waits for the identification's fit at most
+# s (wall) between the requests that keep a lockstep simulator waiting while the fit runs: sim-bridge
+# falls back to real-time pacing after autopilot.lockstep_fallback_timeout (0.5 s) without an answer
+# unless a command is handled meanwhile (docs/simulator.md, "Ticks and lockstep")
+FIT_KEEPALIVE = 0.2
+MAV_CMD_REQUEST_MESSAGE = 512
+MSG_EXTENDED_SYS_STATE = 245
 # rates output: periods without a fresh attitude flown on the observer's prediction before the last
 # setpoint is held (the maximum age of a sample; measured: benchmarks/timing_comparison.py, lockstep)
 HOLD_AFTER_PERIODS = 3.0
@@ -258,8 +264,29 @@ class Flight:
                                   on_streaming_done=self._streaming_done)
 
     def _wait_for_fit(self, done: Callable[[], bool]) -> None:
-        """Vehicle clock: wait (pumping the link) for the identification's fit before this tick is answered."""
-        self.session.wait(done, FIT_WAIT)
+        """Vehicle clock: wait (pumping the link) for the identification's fit before this tick is answered.
+
+        A lockstep simulator waits for the answer only so long (sim-bridge: 0.5 s wall, then real-time
+        pacing: the vehicle would fly on, unanswered, and a loaded machine's fit takes longer), but
+        restarts that wait whenever it handles a command, as for a companion waiting for an
+        acknowledgement. So every FIT_KEEPALIVE s of the wait the companion asks for EXTENDED_SYS_STATE
+        (MAV_CMD_REQUEST_MESSAGE: harmless on PX4 and ArduPilot, answered and acknowledged).
+        """
+        link = self.session.link
+        next_at = self.session.clock()
+
+        def fitted() -> bool:
+            nonlocal next_at
+            if done():
+                return True
+            now = self.session.clock()
+            if now >= next_at:
+                link.command(MAV_CMD_REQUEST_MESSAGE, (MSG_EXTENDED_SYS_STATE,),
+                             label="REQUEST_MESSAGE EXTENDED_SYS_STATE (waiting for the fit)")
+                next_at = now + FIT_KEEPALIVE
+            return False
+
+        self.session.wait(fitted, FIT_WAIT)
 
     def _identified(self, result: Any) -> None:
         """The identification's fit is in: say it, fly on with its model, keep it for the summary."""
