@@ -63,3 +63,33 @@ def test_the_record_puts_each_sample_at_its_own_time_on_the_loop_clock():
 def test_an_empty_record_is_empty():
     rec = flight_record(np.zeros(0), np.zeros((0, 3)), np.zeros((0, 5)))
     assert rec.sample_t.shape == (0,) and rec.angles.shape == (0, 3)
+
+
+def test_the_vehicle_clock_keeps_a_lockstep_simulator_waiting_while_the_fit_runs():
+    """sim-bridge falls back to real time after 0.5 s (wall) of an unanswered tick unless it handles a
+    command: while the fit runs the flight asks for EXTENDED_SYS_STATE every FIT_KEEPALIVE s, and stops
+    asking once the fit is done."""
+    from types import SimpleNamespace
+
+    from companion.runtime.flight import FIT_KEEPALIVE, MAV_CMD_REQUEST_MESSAGE, MSG_EXTENDED_SYS_STATE, Flight
+
+    now = [0.0]
+    sent = []
+
+    class FakeLink:
+        def command(self, command, params=(), label=""):
+            sent.append((now[0], command, params))
+
+    def wait(done, timeout):
+        while not done():          # the session's pump: one 20 ms poll per call
+            now[0] += 0.02
+        return True
+
+    fit_done_at = 1.3
+    session = SimpleNamespace(link=FakeLink(), clock=lambda: now[0], wait=wait)
+    Flight._wait_for_fit(SimpleNamespace(session=session), lambda: now[0] >= fit_done_at)
+    assert all(c == MAV_CMD_REQUEST_MESSAGE and p == (MSG_EXTENDED_SYS_STATE,) for _, c, p in sent)
+    times = np.array([t for t, _, _ in sent])
+    assert times[0] == 0.0 and times[-1] < fit_done_at
+    assert np.all(np.diff(times) < 0.5)                      # the simulator's fallback never comes
+    assert len(sent) == pytest.approx(fit_done_at / FIT_KEEPALIVE, abs=1.5)
