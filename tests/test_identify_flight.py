@@ -166,6 +166,45 @@ def test_companion_identify_flies_lands_and_prints_the_model(tmp_path):
     assert model["gain"]["roll"] == pytest.approx(gain, rel=0.15)
 
 
+def second_order_loop(wn: float, zeta: float, delay: float) -> list[str]:
+    """Simulator flags: its rate loop second order (ωn rad/s, ζ, delay s) on roll and pitch, first-order-like
+    yaw (ωn 6, ζ 1.5: overdamped, as PX4's yaw)."""
+    flags = ["--autopilot", "px4_ideal", "--set", "autopilot.rate_loop.type=second_order"]
+    flags += ["--set", f"autopilot.rate_loop.second_order.natural_frequency={{roll: {wn}, pitch: {wn}, yaw: 6.0}}",
+              "--set", f"autopilot.rate_loop.second_order.damping={{roll: {zeta}, pitch: {zeta}, yaw: 1.5}}",
+              "--set", f"autopilot.rate_loop.second_order.delay={{roll: {delay}, pitch: {delay}, yaw: 0.03}}"]
+    return flags
+
+
+def test_companion_identify_writes_the_second_order_it_chose_and_the_snippet_is_the_model_flown(tmp_path):
+    """Against PX4's roll and pitch (DESIGN §5b: ωn 20.8, ζ 0.65, τ 7 ms) `companion identify` chooses the
+    second order there, writes it (natural_frequency, damping) and the snippet pasted is, to the digit,
+    the model `run --identify` flies on (the summary's ``model``, one builder)."""
+    wn, zeta, delay = 20.8, 0.65, 0.007
+    out = tmp_path / "model.yaml"
+    done = finish(start_flights(tmp_path, second_order_loop(wn, zeta, delay), {
+        "identify": ["identify", "--connect", "udpin:127.0.0.1:{port}", "--arm", "--output", "rates",
+                     "--log", "{log}", "--out", str(out)]}))
+    code, _, stderr = done["identify"]
+    assert code == 0, stderr
+    entry = json.loads(log_paths(tmp_path / "identify.csv")[2].read_text())["identification"]
+    for axis in ("roll", "pitch"):
+        fit = entry["axes"][axis]
+        assert fit["accepted"], (axis, fit["reason"])
+        assert fit["form"] == "second_order", axis
+        assert fit["natural_frequency"] == pytest.approx(wn, rel=0.15), axis
+        assert fit["damping"] == pytest.approx(zeta, abs=0.15), axis
+    snippet = out.read_text(encoding="utf-8")
+    assert "natural_frequency:" in snippet and "damping:" in snippet
+    pasted = load_config(paste(snippet, tmp_path)).controller.rate_loop_model
+    for axis, m in zip(AXES, pasted.axes(), strict=True):
+        flown = entry["model"][axis]
+        assert m.form == flown["form"], axis
+        for name, value in flown.items():
+            if name != "form":
+                assert getattr(m, name) == value, (axis, name)
+
+
 def test_a_refused_fit_flies_the_configured_model_and_says_so(tmp_path):
     """Roll doublets lost in the noise, pitch without doublets, a gain bound (5 1/s) below the yaw loop's
     21 1/s: every fit refused, each saying why."""
