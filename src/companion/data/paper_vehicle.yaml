@@ -90,7 +90,9 @@ controller:
     # recorded real PX4 v1.16 and ArduCopter 4.7-dev flights (tests/data/real_sitl): refused when its
     # held-out error exceeds both max_error_ratio × the angle's noise in the hover (measured in flight
     # before the doublets) and max_unexplained × the response, or when its parameters vary over the
-    # groups by more than max_spread (relative) or max_delay_spread (s).
+    # groups by more than max_spread (relative) or max_delay_spread (s). Measured (docs/usage.md, "What
+    # identification finds"): real PX4 1.55-4.8× its noise, 14-26 % unexplained; real ArduPilot 5-24 %
+    # (its hover nearly noise-free); the simulator's PX4 (sih_vehicle.yaml) and ArduPilot 1.0-2.1×.
     max_error_ratio: 3.0
     max_unexplained: 0.35
     max_spread: 0.25
