@@ -110,9 +110,6 @@ class Channels:
         return (self.roll, self.pitch, self.yaw, self.altitude)
 
 
-_BROADCAST_TYPES: tuple[type, ...] = (Axes, Channels)
-
-
 # --------------------------------------------------------------------------- vehicle
 
 
@@ -204,6 +201,15 @@ class FirstOrderRateLoop:
 
 
 @dataclass(frozen=True)
+class SecondOrderRateLoop:
+    """ω/ω_sp = ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs) per axis: ωn in rad/s, ζ, pure delay in s."""
+
+    natural_frequency: PositiveAxes
+    damping: PositiveAxes
+    delay: NonnegativeAxes
+
+
+@dataclass(frozen=True)
 class Px4AxisGains:
     """PX4's rate PID on one axis (MC_ROLLRATE_P/_I/_D/_K/_FF, MC_RR_INT_LIM), on normalized torque.
 
@@ -242,15 +248,17 @@ class RateLoopConfig:
     """The autopilot's inner body-rate loop that flies SET_ATTITUDE_TARGET rate setpoints.
 
     ``type``: ``pid`` (an idealized PID on the true rates, per physics step), ``first_order`` (the
-    per-axis first-order loop with delay, realised through the motors) or ``px4`` (PX4 v1.16's rate
-    controller with its gyro filters, on the airframe's normalized torque).
+    per-axis first-order loop with delay, realised through the motors), ``second_order`` (the same
+    with the second-order loop of ``second_order``) or ``px4`` (PX4 v1.16's rate controller with its
+    gyro filters, on the airframe's normalized torque).
     """
 
-    type: Literal["pid", "first_order", "px4"]
+    type: Literal["pid", "first_order", "second_order", "px4"]
     max_rate: PositiveAxes
     pid: PidRateLoop
     first_order: FirstOrderRateLoop
     px4: Px4RateControl = Px4RateControl()
+    second_order: SecondOrderRateLoop | None = None
 
 
 @dataclass(frozen=True)
@@ -445,19 +453,156 @@ class CompensationAxes:
         return (self.roll, self.pitch, self.yaw)
 
 
-@dataclass(frozen=True)
-class RateLoopModel:
-    """The controller's model of the autopilot's rate loop, per axis: ω̇ = k·(ω_sp(t − τ) − ω).
+#: The forms of the rate-loop model per axis (``controller.rate_loop_model.form``).
+RATE_LOOP_FORMS: tuple[str, ...] = ("first_order", "second_order")
+RateLoopForm = Literal["first_order", "second_order"]
 
-    ``compensation`` per axis: ``effective_gain`` (the setpoint through one gain 1/(1/k + τ)) or
-    ``smith`` (the law on the state predicted τ ahead from the setpoints already sent). ``preview``:
-    the law takes each axis's command τ ahead where the runtime knows it (a scenario).
+
+@dataclass(frozen=True)
+class FormAxes:
+    """One rate-loop model form per body axis; a plain name sets all three, an axis left out is first order."""
+
+    roll: RateLoopForm = "first_order"
+    pitch: RateLoopForm = "first_order"
+    yaw: RateLoopForm = "first_order"
+
+    def as_tuple(self) -> tuple[str, str, str]:
+        return (self.roll, self.pitch, self.yaw)
+
+
+@dataclass(frozen=True)
+class OptionalPositiveAxes:
+    """One positive value per body axis, or none where the axis does not need it.
+
+    A plain number in the file sets all three; a mapping may leave axes out.
     """
 
-    gain: PositiveAxes
+    roll: float | None = _positive(default=None)
+    pitch: float | None = _positive(default=None)
+    yaw: float | None = _positive(default=None)
+
+    def as_tuple(self) -> tuple[float | None, float | None, float | None]:
+        return (self.roll, self.pitch, self.yaw)
+
+
+_NO_AXES = OptionalPositiveAxes()
+_ALL_FIRST_ORDER = FormAxes()
+
+
+@dataclass(frozen=True)
+class FirstOrderAxis:
+    """One axis of the rate loop as ω/ω_sp = k/(s + k)·e^(−τs).
+
+    Attributes
+    ----------
+    gain : float
+        k, 1/s.
+    delay : float
+        τ, s.
+    """
+
+    gain: float
+    delay: float
+    form: typing.ClassVar[str] = "first_order"
+
+    @property
+    def lag(self) -> float:
+        """Mean lag of the step response, s: 1/k + τ (the first moment of the impulse response)."""
+        return 1.0 / self.gain + self.delay
+
+
+@dataclass(frozen=True)
+class SecondOrderAxis:
+    """One axis of the rate loop as ω/ω_sp = ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs) (unit DC gain).
+
+    Attributes
+    ----------
+    natural_frequency : float
+        ωn, rad/s.
+    damping : float
+        ζ (> 0).
+    delay : float
+        τ, s.
+    """
+
+    natural_frequency: float
+    damping: float
+    delay: float
+    form: typing.ClassVar[str] = "second_order"
+
+    @property
+    def lag(self) -> float:
+        """Mean lag of the step response, s: 2ζ/ωn + τ (the first moment of the impulse response)."""
+        return 2.0 * self.damping / self.natural_frequency + self.delay
+
+
+#: The model of one axis of the rate loop, as :meth:`RateLoopModel.axes` gives it.
+RateLoopAxisModel = FirstOrderAxis | SecondOrderAxis
+
+
+@dataclass(frozen=True)
+class RateLoopModel:
+    """The controller's model of the autopilot's rate loop, per axis.
+
+    ``form`` per axis: ``first_order``, ω/ω_sp = k/(s + k)·e^(−τs) (``gain`` k, ``delay`` τ), or
+    ``second_order``, ω/ω_sp = ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs) (``natural_frequency`` ωn,
+    ``damping`` ζ, ``delay`` τ); absent, every axis is first order. A value given for an axis of the
+    other form is not used. Read the per-axis choice through :meth:`axes`.
+
+    ``compensation`` per axis: ``effective_gain`` (the setpoint through one gain 1/lag, the lag
+    1/k + τ or 2ζ/ωn + τ) or ``smith`` (the law on the state predicted τ ahead from the setpoints
+    already sent). ``preview``: the law takes each axis's command τ ahead where the runtime knows it
+    (a scenario).
+    """
+
+    gain: OptionalPositiveAxes
     delay: NonnegativeAxes
     compensation: CompensationAxes
     preview: bool = field(default=dataclasses.MISSING)  # type: ignore[assignment]
+    form: FormAxes = _ALL_FIRST_ORDER
+    natural_frequency: OptionalPositiveAxes = _NO_AXES
+    damping: OptionalPositiveAxes = _NO_AXES
+
+    def axes(self) -> tuple[RateLoopAxisModel, RateLoopAxisModel, RateLoopAxisModel]:
+        """Each axis's model (roll, pitch, yaw) in its form: the one place the per-axis choice is read.
+
+        Raises
+        ------
+        ValueError
+            A parameter the axis's form needs is missing (the loader refuses such files first).
+        """
+        out: list[RateLoopAxisModel] = []
+        for axis, form in zip(("roll", "pitch", "yaw"), self.form.as_tuple(), strict=True):
+            missing = self.missing_for(axis)
+            if missing:
+                raise ValueError(f"rate_loop_model.{missing[0]}.{axis}: needed where form.{axis} is {form}")
+            delay = getattr(self.delay, axis)
+            if form == "first_order":
+                out.append(FirstOrderAxis(getattr(self.gain, axis), delay))
+            else:
+                out.append(SecondOrderAxis(getattr(self.natural_frequency, axis), getattr(self.damping, axis),
+                                           delay))
+        return out[0], out[1], out[2]
+
+    def missing_for(self, axis: str) -> tuple[str, ...]:
+        """The keys (``gain``, ``natural_frequency``, ``damping``) that ``axis``'s form needs and lacks."""
+        needed = ("gain",) if getattr(self.form, axis) == "first_order" else ("natural_frequency", "damping")
+        return tuple(k for k in needed if getattr(getattr(self, k), axis) is None)
+
+    @classmethod
+    def from_axes(cls, axes: typing.Sequence[RateLoopAxisModel], compensation: CompensationAxes,
+                  preview: bool) -> RateLoopModel:
+        """The model with these three axis models (roll, pitch, yaw), e.g. from an identification."""
+        if len(axes) != 3:
+            raise ValueError(f"need 3 axis models, got {len(axes)}")
+
+        def triple(name: str) -> OptionalPositiveAxes:
+            return OptionalPositiveAxes(*(getattr(a, name, None) for a in axes))
+
+        return cls(gain=triple("gain"), delay=NonnegativeAxes(*(a.delay for a in axes)),
+                   compensation=compensation, preview=preview,
+                   form=FormAxes(*(a.form for a in axes)),  # type: ignore[arg-type]
+                   natural_frequency=triple("natural_frequency"), damping=triple("damping"))
 
 
 #: Disturbance rejection in the law, beyond the paper (``controller.disturbance``).
@@ -490,21 +635,28 @@ class IdentificationConfig:
 
     Per axis a train of ``cycles`` doublets (+``amplitude`` rad/s for ``length`` s, then −amplitude
     for ``length``), back to back, then ``settle`` s of closed-loop hover before the next axis; the
-    fit window runs from ``lead`` s before a train to ``settle`` s after it. A fit is refused when the
-    angle residual beyond the sensor noise exceeds ``max_residual`` of the response (RMS), when the
-    response is too small to tell, or on the edge of [``min_gain``, ``max_gain``] (1/s) or of
-    [0, ``max_delay``] (s).
+    fit window runs from ``lead`` s before a train to ``settle`` s after it. An amplitude of 0 leaves
+    the axis unidentified. Each axis is fitted as first and as second order with a delay and judged
+    on held-out doublets (:mod:`companion.core.identification`): a fit is refused when the response
+    is too small to tell from the hover, on the edge of [``min_gain``, ``max_gain``] (1/s; ωn in
+    rad/s) or of [0, ``max_delay``] (s), when its parameters vary over the held-out groups by more
+    than ``max_spread`` (relative) or ``max_delay_spread`` (s), when it predicts the held-out doublets
+    no better than the configured model, or when its held-out error exceeds both ``max_error_ratio``
+    × the angle's noise in the hover and ``max_unexplained`` × the response (RMS).
     """
 
-    amplitude: PositiveAxes
+    amplitude: NonnegativeAxes
     length: PositiveAxes
     cycles: PositiveAxes
     settle: float = _positive()
     lead: float = _nonnegative()
-    max_residual: float = _num(gt=0.0, le=1.0)
     min_gain: float = _positive()
     max_gain: float = _positive()
     max_delay: float = _num(gt=0.0, le=1.0)
+    max_error_ratio: float = _num(gt=0.0, default=3.0)
+    max_unexplained: float = _num(gt=0.0, le=1.0, default=0.35)
+    max_spread: float = _num(gt=0.0, default=0.25)
+    max_delay_spread: float = _num(gt=0.0, default=0.015)
 
 
 @dataclass(frozen=True)
@@ -794,7 +946,8 @@ _SECTION_TYPES: dict[str, type] = {
 
 # --------------------------------------------------------------------------- loader
 
-_BROADCAST_NAME_TYPES: tuple[type, ...] = (CompensationAxes,)
+_BROADCAST_NAME_TYPES: tuple[type, ...] = (CompensationAxes, FormAxes)
+_BROADCAST_TYPES: tuple[type, ...] = (Axes, Channels, OptionalPositiveAxes)
 
 
 def _type_name(tp: Any) -> str:
@@ -921,6 +1074,12 @@ def _check_controller(c: ControllerConfig, source: str) -> None:
         if ki >= 2.0 * xi * wn**3:
             raise ConfigError(source, f"controller.disturbance.integral_gain.{ch}",
                               f"must be below 2·ξ·ωn³ = {2.0 * xi * wn**3:.3g} for a stable error loop, got {ki:g}")
+    model = c.rate_loop_model
+    for axis in ("roll", "pitch", "yaw"):
+        missing = model.missing_for(axis)
+        if missing:
+            raise ConfigError(source, f"controller.rate_loop_model.{missing[0]}.{axis}",
+                              f"needed where form.{axis} is {getattr(model.form, axis)}")
     ident, env = c.identification, c.envelope
     if ident.min_gain >= ident.max_gain:
         raise ConfigError(source, "controller.identification.min_gain",
@@ -957,6 +1116,9 @@ def _check_sim(s: SimConfig, source: str) -> None:
 
 
 def _check_autopilot(a: AutopilotConfig, source: str) -> None:
+    if a.rate_loop.type == "second_order" and a.rate_loop.second_order is None:
+        raise ConfigError(source, "autopilot.rate_loop.second_order", "missing key (needed where type is "
+                          "second_order: natural_frequency, damping, delay per axis)")
     if a.personality == "ardupilot":
         if a.ardupilot is None:
             raise ConfigError(source, "autopilot.ardupilot", "missing key (the ardupilot personality needs "

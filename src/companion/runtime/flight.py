@@ -83,6 +83,12 @@ __all__ = ["Flight", "FlightAbort", "FlightResult", "RunSettings"]
 ODOMETRY_MSG_ID = 331       # its reset_counter signals the estimator's resets (DESIGN §3, §5b)
 MOTOR_STALE_LIMIT = 0.05    # s without fresh attitude before motor commands stop (DESIGN §3)
 FIT_WAIT = 30.0             # s (wall) the vehicle clock waits for the identification's fit at most
+# s (wall) between the requests that keep a lockstep simulator waiting while the fit runs: sim-bridge
+# falls back to real-time pacing after autopilot.lockstep_fallback_timeout (0.5 s) without an answer
+# unless a command is handled meanwhile (docs/simulator.md, "Ticks and lockstep")
+FIT_KEEPALIVE = 0.2
+MAV_CMD_REQUEST_MESSAGE = 512
+MSG_EXTENDED_SYS_STATE = 245
 # rates output: periods without a fresh attitude flown on the observer's prediction before the last
 # setpoint is held (the maximum age of a sample; measured: benchmarks/timing_comparison.py, lockstep)
 HOLD_AFTER_PERIODS = 3.0
@@ -94,11 +100,6 @@ _NAN3 = (math.nan, math.nan, math.nan)
 MAX_SKIP = 12  # periods a late wall-clock step may cover with a pre-computed discretization
 DELIVERY_SPAN = 1.0  # s of wall time over which start-up measures ATTITUDE's delivery (wall clock)
 SECOND_REQUEST_GAP = 0.5  # s (wall): a stop signal sooner after the one before is the same request
-
-
-def _finite(x: float) -> float | None:
-    """A figure for strict JSON: None where it does not exist (NaN)."""
-    return float(x) if math.isfinite(x) else None
 
 
 @dataclass
@@ -275,8 +276,29 @@ class Flight:
                                   on_streaming_done=self._streaming_done)
 
     def _wait_for_fit(self, done: Callable[[], bool]) -> None:
-        """Vehicle clock: wait (pumping the link) for the identification's fit before this tick is answered."""
-        self.session.wait(done, FIT_WAIT)
+        """Vehicle clock: wait (pumping the link) for the identification's fit before this tick is answered.
+
+        A lockstep simulator waits for the answer only so long (sim-bridge: 0.5 s wall, then real-time
+        pacing: the vehicle would fly on, unanswered, and a loaded machine's fit takes longer), but
+        restarts that wait whenever it handles a command, as for a companion waiting for an
+        acknowledgement. So every FIT_KEEPALIVE s of the wait the companion asks for EXTENDED_SYS_STATE
+        (MAV_CMD_REQUEST_MESSAGE: harmless on PX4 and ArduPilot, answered and acknowledged).
+        """
+        link = self.session.link
+        next_at = self.session.clock()
+
+        def fitted() -> bool:
+            nonlocal next_at
+            if done():
+                return True
+            now = self.session.clock()
+            if now >= next_at:
+                link.command(MAV_CMD_REQUEST_MESSAGE, (MSG_EXTENDED_SYS_STATE,),
+                             label="REQUEST_MESSAGE EXTENDED_SYS_STATE (waiting for the fit)")
+                next_at = now + FIT_KEEPALIVE
+            return False
+
+        self.session.wait(fitted, FIT_WAIT)
 
     def _identified(self, result: Any) -> None:
         """The identification's fit is in: say it, fly on with its model, keep it for the summary."""
@@ -301,9 +323,9 @@ class Flight:
         self.ctrl = ctrl
         if isinstance(result, BaseException):
             return
-        model = ctrl.controller.rate_loop_model
-        words = ", ".join(f"{a} k {g:.3g} 1/s, τ {d * 1e3:.1f} ms" for a, g, d in
-                          zip(AXES, model.gain.as_tuple(), model.delay.as_tuple(), strict=True))
+        from companion.core.identification import model_words
+
+        words = ", ".join(f"{a} {model_words(m)}" for a, m in zip(AXES, fit.models, strict=True))
         going_on = "flying on with" if self.fly_scenario else "landing;"
         if all(fit.accepted):
             self.note(f"identification: {going_on} the identified model: {words}")
@@ -314,13 +336,7 @@ class Flight:
             self.note(f"identification: every fit refused; {going_on} the configured model: {words}")
         snippet = rate_loop_model_yaml(fit, self.cfg.controller)
         written = self._write_snippet(snippet)
-        self.identification = {
-            "axes": {f.axis: {"gain": _finite(f.gain), "delay": _finite(f.delay), "residual": _finite(f.residual),
-                              "noise": _finite(f.noise), "relative_residual": _finite(f.relative_residual),
-                              "samples": f.samples, "accepted": f.accepted, "reason": f.reason} for f in fit.axes},
-            "model": {"gain": dict(zip(AXES, model.gain.as_tuple(), strict=True)),
-                      "delay": dict(zip(AXES, model.delay.as_tuple(), strict=True))},
-            "snippet": snippet, "snippet_file": written}
+        self.identification = {**fit.as_dict(), "snippet": snippet, "snippet_file": written}
 
     def _write_snippet(self, snippet: str) -> str | None:
         """Write the controller.rate_loop_model snippet beside the flight log (FLIGHT.rate_loop_model.yaml)."""
@@ -680,7 +696,7 @@ class Flight:
                 self.last_rates = values
                 send = StepOutput("rates", values)
                 if isinstance(phase_now, IdentifyPhase):
-                    phase_now.record(t, meas.last_att if att_fresh else None, values)
+                    phase_now.record(t, meas.new_samples, values)
             else:
                 stale = meas.attitude_stale_for(t, now)
                 send = StepOutput("motors", values, armed_flag=True) if stale <= MOTOR_STALE_LIMIT + 1e-9 \
