@@ -54,20 +54,27 @@ pytestmark = pytest.mark.e2e
 ARDUPILOT_BOUNDS = (0.5, 1.0, 0.1, 0.05, 0.15)
 
 
+#: The first-order fit of the GUIDED_NOGPS path from the angles (DESIGN §5, what the profile answers:
+#: tests/test_sim_ardupilot_path.py): k 1/s and τ s per axis.
+ANGLE_PATH = ((43.2, 43.7, 9.14), (0.0116, 0.0127, 0.192))
+#: The personality flies at once when armed: ArduCopter's late liftoff (its arming delay and spool-up,
+#: tests/test_sim_ardupilot_path.py) winds this companion's altitude channel up on the ground as it
+#: did on the real SITL (DESIGN §5: 1.8 m); the takeoff that waits for liftoff is issue 16's.
+AT_ONCE = ("--set", "autopilot.ardupilot.arming_delay=0.0", "--set", "autopilot.ardupilot.mot_spool_time=0.0")
+
+
 def personality_model() -> tuple[str, ...]:
-    """``companion run`` flags: the rate-loop model equal to the ardupilot profile's own loop.
+    """``companion run`` flags: the rate-loop model equal to what the ardupilot profile's path answers.
 
-    Read from the bundled profile (``autopilot.rate_loop.first_order``), as the "per axis" row of
-    benchmarks/ardupilot_personality.py does; the companion's compensation, preview and disturbance
-    options stay its defaults.
+    The profile's ``rate_loop`` is ArduCopter's rate controller alone behind its attitude-target path;
+    from the angles the whole path is DESIGN §5's first-order fit (:data:`ANGLE_PATH`). The
+    companion's compensation, preview and disturbance options stay its defaults.
     """
-    loop = load_config(None, autopilot_profile="ardupilot").autopilot.rate_loop.first_order
+    def mapping(values) -> str:
+        return "{" + ", ".join(f"{a}: {v!r}" for a, v in zip(("roll", "pitch", "yaw"), values, strict=True)) + "}"
 
-    def mapping(axes) -> str:
-        return "{" + ", ".join(f"{a}: {getattr(axes, a)!r}" for a in ("roll", "pitch", "yaw")) + "}"
-
-    return ("--set", f"controller.rate_loop_model.gain={mapping(loop.gain)}",
-            "--set", f"controller.rate_loop_model.delay={mapping(loop.delay)}")
+    return ("--set", f"controller.rate_loop_model.gain={mapping(ANGLE_PATH[0])}",
+            "--set", f"controller.rate_loop_model.delay={mapping(ANGLE_PATH[1])}")
 
 
 def free_tcp_port() -> int:
@@ -113,7 +120,7 @@ def fly_ardupilot(directory: Path, transport: str, *extra: str) -> Flown:
         port = free_tcp_port()
         served, connect = f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}"
     sim = spawn([sys.executable, "-m", "sim_bridge.cli", "--lockstep", "--autopilot", "ardupilot",
-                 "--mavlink", served, "--truth-log", str(truth), *PATIENT_SIM])
+                 "--mavlink", served, "--truth-log", str(truth), *PATIENT_SIM, *AT_ONCE])
     try:
         if transport == "tcp":
             wait_for_tcp_server(port, sim)

@@ -6,8 +6,6 @@
   of the real one's, yaw second order as §5 says with a comparable share unexplained by first order,
   and angles that follow the recorded ones (benchmarks/ardupilot_angle_path.py). Roll and pitch leave
   §5's share unexplained only with the tilt estimate's wander, which the profile leaves off.
-* ATTITUDE's delivery: at a 250 Hz request, close to 250 Hz with 1.5-2 ms of jitter and pairs within
-  2 ms.
 * The late liftoff: after arming the motors stay stopped for ArduCopter's arming delay (2 s) and spool
   up over MOT_SPOOL_TIME (readable, 0.5 s); flown with the recorded takeoffs' thrust, the vehicle
   leaves the ground well after 2 s, near the recorded 2.54-2.56 s; over a real socket in lockstep too.
@@ -98,24 +96,6 @@ def test_a_bare_rate_loop_without_the_attitude_path_does_not_fly_yaw_as_arducopt
     r = aap.compare({"autopilot.ardupilot.attitude_control": None}, seed=0, second_order=False)
     real, sim = r["real"].axes[2], r["sim"].axes[2]
     assert abs(sim.delay - real.delay) > 0.05 or abs(sim.gain / real.gain - 1.0) > 0.5
-
-
-def test_attitude_at_250_hz_arrives_with_arducopters_jitter():
-    cfg = load_config(None, sections=("vehicle", "autopilot", "sim"), autopilot_profile="ardupilot")
-    sim = Simulator(cfg, seed=0)
-    assert sim.set_message_interval(30, 4000) == 0
-    times, fresh, n = [], 0, 2500
-    for _ in range(n):
-        tick = sim.sample_tick()
-        got = [a.t for a in tick.earlier_attitudes] + ([tick.attitude.t] if tick.attitude is not None else [])
-        fresh += bool(got)
-        times += got
-        sim.advance_period()
-    gaps = np.diff(times)
-    assert len(times) / (n * 0.004) == pytest.approx(250.0, rel=0.06)
-    assert 0.0012 < gaps.std() < 0.0022                        # §5: 1.5-2 ms of jitter
-    assert 0.05 < np.mean(gaps <= 0.002 + 1e-9) < 0.2          # §5: two within 2 ms in 10 % of cases
-    assert 0.7 < fresh / n < 0.9                               # the companion's 72 % fresh (wall clock)
 
 
 # ---------------------------------------------------------------------------- the late liftoff

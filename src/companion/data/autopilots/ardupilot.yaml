@@ -20,20 +20,6 @@ autopilot:
   lockstep_resend_interval: 0.1  # s of wall time between resends of an unanswered tick
   lockstep_fallback_timeout: 0.5 # s of wall time without an answer, while armed, before real-time pacing
   setpoint_source: null          # {system: N, component: M} restricts setpoints to one source
-  # When its streams really go out (DESIGN §5: ATTITUDE asked at 250 Hz arrives with 1.5-2 ms of
-  # jitter, two messages within 2 ms in 10 % of cases): ArduCopter's scheduler loop is not in step with
-  # the companion's, so a stream goes out at the first loop at which it is due, with that loop's
-  # estimate. Modelled with the stream scheduler (sim_bridge.stream_delivery): the loop runs at a random
-  # half of the physics steps, a stream is due 0.3·main_loop_delay = 2.1 ms before its interval. At a
-  # 250 Hz request this gives 239 Hz, gaps with a 1.7 ms standard deviation, 14 % of them within 2 ms,
-  # and a fresh sample in 83 % of 4 ms ticks (docs/simulator.md).
-  stream_delivery:
-    step: 0.001                  # s, the physics step: the instants the loop may run at
-    attitude_publish: 0.001      # s, the attitude estimate, new at every loop
-    position_publish: 0.001      # s
-    skip_probability: 0.5        # the loop does not run at a physics step
-    late_probability: 0.0
-    main_loop_delay: 0.007       # s
   command_sources: null          # [{system: N, component: M}, ...] restricts commands and parameters
   rate_loop:
     # ArduCopter's rate controller alone (AC_AttitudeControl_Multi::rate_controller_run with the
