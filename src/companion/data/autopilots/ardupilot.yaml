@@ -33,7 +33,7 @@ autopilot:
     max_rate: {roll: 6.28, pitch: 6.28, yaw: 3.14}   # rad/s: 360, 360, 180 °/s
     first_order:
       gain: {roll: 160.0, pitch: 160.0, yaw: 8.0}       # 1/s
-      delay: {roll: 0.003, pitch: 0.003, yaw: 0.037}    # s
+      delay: {roll: 0.0045, pitch: 0.0045, yaw: 0.037}  # s
     # Used when type is pid (the schema needs both): PX4's default gains.
     pid:
       roll: {p: 20.0, i: 10.0, d: 0.0, i_limit: 5.0}
@@ -66,7 +66,7 @@ autopilot:
     # integrated into an attitude target held by the angle P, plus feed-forward), in front of rate_loop:
     # ArduPilot's defaults (ATC_RATE_FF_ENAB 1, ATC_ACCEL_R/P/Y_MAX 110000/110000/27000 cdeg/s²,
     # ATC_ANG_*_P 4.5) and, calibrated on §5's angle-path figures (benchmarks/ardupilot_angle_path.py),
-    # the rate input time constants (23 ms on roll and pitch: 1/k ≈ 20 ms from the angles with a drift
+    # the rate input time constants (25 ms on roll and pitch: 1/k ≈ 20 ms from the angles with a drift
     # term, §5; 0.2 s on yaw). The wander of the tilt estimate ArduCopter flies and reports is off:
     # σ 4 mrad (correlation 1 s) leaves §5's 17-20 % of roll and pitch unexplained by first order, but
     # then DESIGN §5's independent k = 15 flight deviates 0.65-0.96° instead of its 0.37-0.43°
@@ -80,7 +80,7 @@ autopilot:
       atc_ang_rll_p: 4.5         # 1/s
       atc_ang_pit_p: 4.5
       atc_ang_yaw_p: 4.5
-      acro_rp_rate_tc: 0.023     # s, the roll and pitch rate input's time constant
+      acro_rp_rate_tc: 0.025     # s, the roll and pitch rate input's time constant
       pilot_y_rate_tc: 0.2       # s, the yaw rate input's
       tilt_wander_std: 0.0       # rad, σ of the roll and pitch estimate's error (0: none)
       tilt_wander_time: 1.0      # s, its correlation time
