@@ -86,7 +86,7 @@ def test_histograms_count_flights_on_integer_ticks(tmp_path):
 def test_flights_are_tasks_and_the_summary_names_the_workers_that_flew(tmp_path):
     out = tmp_path / "out"
     proc = subprocess.run([sys.executable, "-m", "companion.cli", "campaign", "--flights", "4", "--spec",
-                           str(spec_file(tmp_path)), "--out", str(out), "--workers", "2", "--no-plots"],
+                           str(spec_file(tmp_path)), "--out-dir", str(out), "--jobs", "2", "--no-plots"],
                           capture_output=True, text=True, timeout=GUARD, env=ENV)
     assert proc.returncode == 0, proc.stderr
     assert "one task per flight, a part file per 1 finished flights" in proc.stdout
@@ -99,8 +99,8 @@ def test_flights_are_tasks_and_the_summary_names_the_workers_that_flew(tmp_path)
 def test_ctrl_c_keeps_every_flight_that_finished_and_resume_flies_the_rest(tmp_path):
     out = tmp_path / "out"
     spec = spec_file(tmp_path, batch="10")   # one part file would hold them all: Ctrl-C must write a short one
-    cmd = [sys.executable, "-m", "companion.cli", "campaign", "--flights", "6", "--spec", str(spec), "--out",
-           str(out), "--workers", "1", "--no-plots"]
+    cmd = [sys.executable, "-m", "companion.cli", "campaign", "--flights", "6", "--spec", str(spec), "--out-dir",
+           str(out), "--jobs", "1", "--no-plots"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV,
                             start_new_session=True)
     lines: list[str] = []
@@ -112,13 +112,14 @@ def test_ctrl_c_keeps_every_flight_that_finished_and_resume_flies_the_rest(tmp_p
         assert time.monotonic() < deadline, "no flight finished"
         time.sleep(0.2)
     os.killpg(proc.pid, signal.SIGINT)   # Ctrl-C at a terminal: the whole process group
-    stdout, _ = proc.communicate(timeout=GUARD)
+    stdout = proc.stdout.read()   # stderr is the reader's alone: communicate() would race it for the lines
+    proc.wait(timeout=GUARD)
     reader.join(timeout=10)
     err = "".join(lines)
     assert proc.returncode == 130, stdout + err
     kept = read_rows(out)
     assert 1 <= len(kept) < 6
-    assert f"interrupted; {len(kept)} of 6 flights kept" in err
+    assert f"interrupted; {len(kept)} of 6 flights kept" in err, err
     resumed = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=GUARD, env=ENV)
     assert resumed.returncode == 0, resumed.stderr
     assert f"{len(kept)} already flown" in resumed.stdout

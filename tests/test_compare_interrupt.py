@@ -40,7 +40,7 @@ def _group_gone(pgid: int, wait: float = 10.0) -> bool:
 def test_ctrl_c_stops_the_comparison_and_writes_the_table_of_what_finished(tmp_path, signum, group, jobs):
     (tmp_path / "short.yaml").write_text(SHORT, encoding="utf-8")
     out = tmp_path / "cmp"
-    cmd = [sys.executable, "-m", "companion.cli", "compare", "--out", str(out), "--conditions", "nominal",
+    cmd = [sys.executable, "-m", "companion.cli", "compare", "--out-dir", str(out), "--conditions", "nominal",
            "--laws", "hgo", "cascade", "--seeds", "4", "--jobs", str(jobs), "--scenario", str(tmp_path / "short.yaml"),
            "--no-plots"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=ENV, start_new_session=True)

@@ -148,13 +148,15 @@ def test_figure_series_cover_the_landing_and_match_the_metrics(short_demo):
     cfg = load_config()
     s = flight_series(flight, truth, cfg.controller)
     m = compute_metrics(flight, truth, cfg.controller)
-    assert s["t"][0] == 0.0 and s["t_land"] == pytest.approx(3.0, abs=0.01)
+    # time from arming: the 3 s scenario starts at liftoff (after the spool-up), the landing right after it
+    first_row = s["t"][np.flatnonzero(s["scenario"])[0]]
+    assert s["t"][0] == 0.0 and first_row > 1.0 and s["t_land"] == pytest.approx(first_row + 3.0, abs=0.01)
     assert s["t_land"] < s["t_touchdown"] < s["t_disarm"] <= s["truth_t"][-1]   # the landing is in the figures
     assert not s["scenario"][-1] and np.isnan(s["ref_roll"][-1])   # no reference model while the vehicle lands
     for ch in ("roll", "z"):
         assert s[f"rms_rate_error_{ch}"] == m.channels[ch]["rms_rate_estimate_error"]
         n = m.rows
-        assert np.array_equal(s[f"ref_{ch}"][:n], m.series[f"ref_{ch}"])
+        assert np.array_equal(np.asarray(s[f"ref_{ch}"])[s["scenario"]][:n], m.series[f"ref_{ch}"])
     # the measured signal is the noisy one the observer was given, not the truth
     noise = np.asarray(s["meas_roll"]) - np.asarray(s["true_roll"])
     assert 0.0002 < float(np.std(noise)) < 0.005   # σ 0.001 rad by default

@@ -121,11 +121,13 @@ def test_figures_without_truth_say_what_each_panel_shows():
 
 
 def test_plot_of_a_real_gzip_log_prints_the_log_judged_table(tmp_path):
-    proc = companion("plot", str(ARDUPILOT_TAKEOFF), "--out", str(tmp_path))
+    proc = companion("plot", str(ARDUPILOT_TAKEOFF), "--out-dir", str(tmp_path))
     assert proc.returncode == 0, proc.stderr
     assert "from the log alone" in proc.stdout
     takeoff = next(line for line in proc.stdout.splitlines() if line.startswith("takeoff step (m)"))
-    assert float(takeoff.split()[-1]) == pytest.approx(1.818, abs=0.001)
+    # judged from liftoff (2.6 s after arming: ArduCopter's delay and spool-up), as companion.log_metrics
+    # judges it; from arming it was the 1.818 m
+    assert float(takeoff.split()[-1]) == pytest.approx(1.710, abs=0.001)
     names = sorted(p.name for p in tmp_path.glob("*.png"))
     if names:   # with matplotlib (the plot extra)
         assert names == [f"fig{n}_{c}_arducopter_4.7dev_takeoff_a.png"
@@ -164,12 +166,12 @@ def test_plot_with_truth_draws_the_demos_figures(lockstep_flight, tmp_path):
     assert top.get_xlim()[1] >= s["t_disarm"] > s["t_touchdown"] > s["t_land"]
     for fig in figures.values():
         plt.close(fig)
-    proc = companion("plot", str(flight_log), "--truth", str(truth_log), "--out", str(tmp_path))
+    proc = companion("plot", str(flight_log), "--truth", str(truth_log), "--out-dir", str(tmp_path))
     assert proc.returncode == 0, proc.stderr
     assert "truth-based" in proc.stdout and "max |true-ref|" in proc.stdout
     assert len(list(tmp_path.glob("fig*_flight_motors.png"))) == 4
     # one module draws both: the demo's own figures and companion plot's of its logs are the same files
-    proc = companion("plot", str(flight_log), "--truth", str(truth_log), "--label", "motors", "--out",
+    proc = companion("plot", str(flight_log), "--truth", str(truth_log), "--label", "motors", "--out-dir",
                      str(tmp_path / "same"))
     assert proc.returncode == 0, proc.stderr
     demo_figures = sorted(flight_log.parent.glob("fig*_motors.png"))
@@ -190,7 +192,7 @@ def test_a_truth_log_of_another_flight_is_refused_in_one_line(lockstep_flight, o
                               # of its 3 s scenario a roll of −5° where this one flew +5°
                               ("other", None, "measured roll differs from it")):
         path = other_flight[1] if cols is None else write_csv(tmp_path / f"{name}.csv", cols)
-        proc = companion("plot", str(flight_log), "--truth", str(path), "--out", str(tmp_path / name))
+        proc = companion("plot", str(flight_log), "--truth", str(path), "--out-dir", str(tmp_path / name))
         assert proc.returncode == 2, proc.stdout + proc.stderr
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith(f"companion plot: error: {path}: --truth: not the truth log")
@@ -209,7 +211,7 @@ def test_plot_without_truth_of_a_companion_log_prints_the_runs_own_figures(locks
     summary = json.loads(flight_log.with_suffix(".summary.json").read_text(encoding="utf-8"))
     flight = read_csv(flight_log)
     assert deviations_from_log(flight) == summary["channels"]
-    proc = companion("plot", str(flight_log), "--out", str(tmp_path))
+    proc = companion("plot", str(flight_log), "--out-dir", str(tmp_path))
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     start = lines.index(next(line for line in lines if line.startswith("as companion run's summary")))

@@ -31,6 +31,7 @@ from companion.core.angles import wrap_pi
 from companion.core.controller import Measurement
 from companion.core.laws import build_law, law_estimates, prepare_law
 from companion.core.observer_noise import fitted_to_noise
+from companion.core.takeoff import LiftoffDetector, takeoff_thrust
 from companion.runtime.flight import HOLD_AFTER_PERIODS, MOTOR_STALE_LIMIT
 from companion.scenario import Scenario
 
@@ -210,12 +211,18 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
     yaw0 = z0 = 0.0
     spool = c.spoolup
     t_armed = 0.0
+    # the wait for liftoff after the spool-up (as the runtime's TakeoffPhase): no law, the collective open loop
+    wait = c.takeoff
+    liftoff = LiftoffDetector(wait.liftoff_height, wait.liftoff_window)
+    t_wait = 0.0
     ground: tuple[list[float], list[float]] = ([], [])   # the preflight's roll and pitch samples
     outcome, reason = "landed", "scenario flown; landed and disarmed"
     t_prev: float | None = None
     while True:
         tick = sim.sample_tick()
-        t = tick.t
+        # the loop time as the runtime's vehicle clock has it (the tick's whole ms), so that a phase
+        # boundary t − t0 rounds the same way in process and over MAVLink
+        t = tick.time_boot_ms / 1000.0
         dt = dt_nominal if t_prev is None else t - t_prev
         t_prev = t
         if t_first is None:
@@ -261,6 +268,10 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
             z0 = last_z if last_z is not None else 0.0
             events.append(f"t={t:.3f} s: armed; flying the {'spool-up' if spool.duration > 0.0 else 'scenario'}")
         if state == "spoolup" and t - t_armed >= spool.duration - 1e-9:
+            state = "takeoff" if wait.timeout > 0.0 else "scenario"
+            t_wait = t
+            events.append(f"t={t:.3f} s: " + ("waiting for liftoff" if state == "takeoff" else "flying the scenario"))
+        if state == "takeoff" and (liftoff.liftoff is not None or t - t_wait >= wait.timeout - 1e-9):
             state = "scenario"
             events.append(f"t={t:.3f} s: flying the scenario")
         if state == "scenario" and t0 is None:
@@ -288,7 +299,7 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
                 reason = f"vehicle did not disarm within {LAND_TIMEOUT:g} s of the land request"
                 break
         # -- command
-        if state == "spoolup":
+        if state in ("spoolup", "takeoff"):
             cmd = (0.0, 0.0, yaw0, z0)
         elif t0 is None:
             cmd = (0.0, 0.0, yaw_cont or 0.0, last_z or 0.0)
@@ -298,6 +309,10 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
         flying = state == "scenario"
         active = flying or (state == "landing" and autopilot.armed and not sim.landed)
         law.idle_thrust = spool.thrust if state == "spoolup" else 0.0   # no law: the rotors at its thrust
+        if state == "takeoff":
+            if z is not None:
+                liftoff.update(t, z)   # seen at this tick, the scenario from the next (as the runtime)
+            law.idle_thrust = takeoff_thrust(t - t_wait, spool.thrust, wait.thrust_rate, wait.max_thrust)
         if flying:
             if max(abs(cmd[0]), abs(cmd[1])) > env.max_cmd_tilt + 1e-9:
                 outcome, reason = "envelope", f"commanded tilt beyond the envelope at t={t:.3f} s"
@@ -334,7 +349,7 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
                 sim.rate_setpoint(values[:3], values[3])
             elif att_fresh_t is not None and t - att_fresh_t <= MOTOR_STALE_LIMIT + 1e-9:
                 sim.motor_setpoint(values)
-        elif state == "spoolup":
+        elif state in ("spoolup", "takeoff"):
             if output == "rates":
                 sim.rate_setpoint(values[:3], values[3])
             else:
@@ -345,7 +360,7 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
                 sim.rate_setpoint((0.0, 0.0, 0.0), 0.0)
             else:
                 sim.motor_setpoint(values)
-        phase = state if state in ("preflight", "spoolup") else ("scenario" if flying else "land")
+        phase = state if state in ("preflight", "spoolup", "takeoff") else ("scenario" if flying else "land")
         est = out.estimate.tolist()
         u = out.u.tolist()
         la = last_att or (math.nan, math.nan, math.nan)
