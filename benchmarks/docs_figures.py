@@ -122,9 +122,9 @@ def identification(d: Path) -> list[tuple[str, str]]:
                  "--set", f"autopilot.rate_loop.first_order.delay.{axis}=0.12"]
     out, _ = pair(d, sets, ["identify", "--arm", "--output", "rates", "--out", "model.yaml"])
     figures = [(f"identify: table {line.split()[0]}", line) for line in out.splitlines()
-               if re.match(r"^(roll|pitch|yaw) +[0-9.]+ +[0-9.]+ +[0-9.]+% ", line)]
-    fit = next(line for line in out.splitlines() if line.startswith("companion: identification: roll: k"))
-    figures.append(("identify: the fit line", fit[len("companion: "): fit.index(" ms,") + 3]))
+               if re.match(r"^(roll|pitch|yaw) +(first|second)_order +[0-9.]+ ", line)]
+    fit = next(line for line in out.splitlines() if line.startswith("companion: identification: roll: "))
+    figures.append(("identify: the fit line", fit[len("companion: "):]))
     figures += [(f"identify: snippet {line.split(':')[0].strip()}", line.strip()) for line in out.splitlines()
                 if line.strip().startswith(("gain: {", "delay: {"))]
     return figures
