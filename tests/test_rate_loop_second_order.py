@@ -129,12 +129,14 @@ def test_a_disturbance_held_over_the_delay_is_its_forced_response():
     assert got == pytest.approx(tuple(true), abs=1e-9)
 
 
-@pytest.mark.parametrize(("wn", "zeta", "tau"), CASES)
+@pytest.mark.parametrize(("wn", "zeta", "tau"), [c for c in CASES if c[2] < 2 * PERIOD])
 def test_setpoint_for_ends_its_period_with_the_acceleration_asked(wn, zeta, tau):
-    """Each period's setpoint from the prediction (as the Smith form asks it) ends the period in which
-    it acts with ω̇ = the acceleration asked, for random accelerations."""
+    """With less than two periods of delay (horizon one period) each period's setpoint from the
+    prediction (as the Smith form asks it) ends the period in which it acts with ω̇ = the acceleration
+    asked, for random accelerations."""
     tau = _fine_delay(tau)
     axis = SecondOrderRateLoopAxis(wn, zeta, tau, PERIOD)
+    assert axis.horizon == PERIOD
     n = 40
     asked = np.random.default_rng(11).normal(0.0, 3.0, n)
     u = np.zeros(n)
@@ -149,6 +151,70 @@ def test_setpoint_for_ends_its_period_with_the_acceleration_asked(wn, zeta, tau)
     ahead = round(tau / (PERIOD / SUB))
     got = np.array([x[(j + 1) * SUB + ahead][2] for j in range(n)])
     assert np.max(np.abs(got - asked)) < 1e-8
+
+
+@pytest.mark.parametrize(("wn", "zeta", "tau"), CASES)
+def test_setpoint_held_over_the_horizon_reaches_the_acceleration_asked(wn, zeta, tau):
+    """From a loop in motion, the setpoint held over the horizon (the delay's whole periods, at least
+    one) reaches ω̇ = the acceleration asked at the horizon's end, in scipy's loop."""
+    tau = _fine_delay(tau)
+    axis = SecondOrderRateLoopAxis(wn, zeta, tau, PERIOD)
+    periods = round(axis.horizon / PERIOD)
+    assert periods == max(1, math.floor(tau / PERIOD + 1e-9))
+    past = np.random.default_rng(3).normal(0.0, 0.5, 30)
+    for v in past:
+        axis.push(float(v))
+    _, x = _reference(wn, zeta, tau, np.append(past, 0.0))
+    theta, omega, _ = x[len(past) * SUB]
+    _, omega_ahead = axis.predict(theta, omega)
+    for asked in (-2.5, 0.0, 4.0):
+        u = axis.setpoint_for(omega_ahead, asked)
+        _, x = _reference(wn, zeta, tau, np.concatenate((past, np.full(periods, u), np.zeros(axis.n + 2))))
+        end = (len(past) + periods) * SUB + round(tau / (PERIOD / SUB))
+        assert x[end][2] == pytest.approx(asked, abs=1e-8)
+
+
+def test_a_slow_axis_follows_a_demand_without_chatter():
+    """ArduCopter's yaw as identified (ωn 6 rad/s, ζ 0.52, τ 35 ms, DESIGN §5), flown as the Smith form
+    does (each period's setpoint from the prediction of scipy's loop): the setpoint per rad/s² is the
+    horizon's, under 1 s, not the one period's 1/Γ_ω̇(T) ≈ 6.9 s; a step demand is reached within
+    three horizons past the delay and held, the setpoint's change turning once at most (no chatter);
+    and a noisy demand moves the setpoint period to period by under twice the horizon's gain times the
+    noise, under a quarter of what the one-period gain would (the chatter of issue 16)."""
+    wn, zeta, tau = 6.0, 0.52, _fine_delay(0.035)
+    axis = SecondOrderRateLoopAxis(wn, zeta, tau, PERIOD)
+    one_period = SecondOrderRateLoopAxis(wn, zeta, 0.0, PERIOD)
+    assert one_period.setpoint_per_acceleration > 6.5
+    assert axis.horizon == 8 * PERIOD and axis.setpoint_per_acceleration < 1.0
+    n, asked = 60, 1.0
+    u = np.zeros(n)
+    for j in range(n):
+        _, x = _reference(wn, zeta, tau, np.append(u[:j], 0.0))
+        theta, omega, _ = x[j * SUB]
+        _, omega_ahead = axis.predict(theta, omega)
+        u[j] = axis.setpoint_for(omega_ahead, asked)
+        axis.push(float(u[j]))
+    # no chatter: a lead that decays, then the ramp of the rising rate; its change turns once at most
+    turns = np.count_nonzero(np.diff(np.sign(np.diff(u))) != 0)
+    assert turns <= 1
+    assert u[0] == pytest.approx(asked * axis.setpoint_per_acceleration, rel=1e-9)
+    _, x = _reference(wn, zeta, tau, np.append(u, np.zeros(axis.n + 2)))
+    ahead = round(tau / (PERIOD / SUB))
+    reached = 3 * round(axis.horizon / PERIOD)
+    acc = np.array([x[j * SUB + ahead][2] for j in range(reached, n)])
+    assert np.max(np.abs(acc - asked)) < 0.05 * asked
+    # a demand with noise: the setpoint's period-to-period change is bounded by the horizon's gain
+    axis.reset()
+    noisy = np.random.default_rng(2).normal(0.0, 0.3, n)
+    w = np.zeros(n)
+    for j in range(n):
+        _, x = _reference(wn, zeta, tau, np.append(w[:j], 0.0))
+        theta, omega, _ = x[j * SUB]
+        _, omega_ahead = axis.predict(theta, omega)
+        w[j] = axis.setpoint_for(omega_ahead, float(noisy[j]))
+        axis.push(float(w[j]))
+    assert np.std(np.diff(w)) < 2.0 * axis.setpoint_per_acceleration * np.std(noisy)
+    assert np.std(np.diff(w)) < 0.25 * one_period.setpoint_per_acceleration * np.std(noisy)
 
 
 def test_late_step_holds_the_last_setpoint_in_the_delay_model():

@@ -16,7 +16,8 @@ and the angle (θ̇ = ω) move exactly as
   setpoints imply from the estimated rate (the observer's nominal-model input, DESIGN §3a).
 
 And :meth:`setpoint_for` inverts one period: the setpoint that makes the rate, from ω at t + τ, gain
-a·T over the period it acts in. Pure floats: this runs every control step.
+a·T over the period it acts in (a second-order axis: reach ω̇ = a over the delay's whole periods).
+Pure floats: this runs every control step.
 
 :class:`SecondOrderRateLoopAxis` answers the same questions for ω/ω_sp = ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs),
 the state [θ ω ω̇] discretized exactly under zero-order hold (matrix exponentials, computed once).
@@ -228,6 +229,8 @@ class SecondOrderRateLoopAxis:
     ----------
     n, f : int, float
         τ = (n + f)·T.
+    horizon : float
+        h = max(1, n)·T, s: the span over which :meth:`setpoint_for` reaches the acceleration asked.
     """
 
     form = "second_order"
@@ -256,23 +259,33 @@ class SecondOrderRateLoopAxis:
         offset = 2.0 * damping / natural_frequency
         P, g = self._tau[:3], self._tau[3]
         self._sigma = tuple(P[i][2] + g[i] * offset for i in range(3))
-        # One period's setpoint, inverted in ω̇ (the loop's input acts on ω̇ directly: relative degree 1):
-        # ω̇' = Φ_ω̇ω·ω + Φ_ω̇ω̇·ω̇ + Γ_ω̇·u, and Φ_ω̇ω = −Γ_ω̇ (unit DC gain), so the u that ends the
-        # period with ω̇' = a is u = ω + (a − Φ_ω̇ω̇·ω̇)/Γ_ω̇. (Deadbeat in ω instead would invert the
-        # sampling zero near −1 that a relative-degree-2 loop has: a setpoint ringing at the Nyquist rate.)
-        (_, _, p2, g) = self._full
+        # The setpoint, inverted in ω̇ (the loop's input acts on ω̇ directly: relative degree 1) over
+        # the horizon h = max(1, n)·T, the delay's whole periods and at least one: held over h from
+        # the state at t + τ, ω̇(t + τ + h) = Φ_ω̇ω·ω + Φ_ω̇ω̇·ω̇ + Γ_ω̇·u with Φ_ω̇ω = −Γ_ω̇ (unit DC
+        # gain), so the u that reaches ω̇ = a at the horizon is u = ω + (a − Φ_ω̇ω̇·ω̇)/Γ_ω̇(h). Over one
+        # period Γ_ω̇ ≈ ωn²·T: on a slow loop (ωn 6 rad/s, T 4 ms) 1/Γ_ω̇ is 6.9 s per rad/s², a
+        # setpoint that chatters and saturates, and it grows without bound as T → 0. No correction can
+        # be seen sooner than τ (the law runs on the state τ ahead), so the demand is spread over the
+        # delay's whole periods: the inverted loop gains a lag of about that span (≈ 0.86·h at
+        # ωn 6, ζ 0.52), and the setpoint per rad/s² is bounded as T → 0 (0.87 s there); with less
+        # than two periods of delay it is the one-period inversion, bit for bit. (Deadbeat in ω instead
+        # would invert the sampling zero near −1 that a relative-degree-2 loop has: a setpoint ringing
+        # at the Nyquist rate.)
+        self.horizon = max(1, self.n) * period
+        (_, _, p2, g) = self._full if self.n <= 1 else _span(F, G, self.horizon)
         self._inverse = 1.0 / g[2]
         self._carried = p2[2]
         self.reset()
 
     @property
     def setpoint_per_acceleration(self) -> float:
-        """s: the setpoint per unit acceleration asked (``setpoint_for``), 1/Γ_ω̇(T) ≈ 1/(ωn²·T)."""
+        """s: the setpoint per unit acceleration asked (``setpoint_for``), 1/Γ_ω̇(h), h = :attr:`horizon`
+        (≈ 1/(ωn²·T) over one period)."""
         return self._inverse
 
     @property
     def acceleration_carried(self) -> float:
-        """Φ_ω̇ω̇(T): the share of ω̇ at t + τ still there a period later (``setpoint_for`` subtracts it)."""
+        """Φ_ω̇ω̇(h): the share of ω̇ at t + τ still there at the horizon (``setpoint_for`` subtracts it)."""
         return self._carried
 
     def reset(self) -> None:
@@ -337,7 +350,8 @@ class SecondOrderRateLoopAxis:
         return th, w
 
     def setpoint_for(self, omega_ahead: float, acceleration: float) -> float:
-        """Setpoint that ends the period it acts in with ω̇ = ``acceleration`` (from ω and ω̇ at t + τ).
+        """Setpoint that, held over the :attr:`horizon` h from t + τ, reaches ω̇ = ``acceleration`` at its
+        end (from ω and ω̇ at t + τ); with h = T, the one period it acts in.
 
         The ω̇ at t + τ is the last :meth:`predict`'s: call it first in the step, as the Smith form does.
         """
