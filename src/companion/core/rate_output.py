@@ -12,8 +12,10 @@ the autopilot's rate loop per axis (:mod:`companion.core.rate_loop`), first orde
   η̇_sp = η̇̂ + η̈·L; the observer's nominal model sees the acceleration I⁻¹·U = (η̇_sp − η̇̂)/L at once;
 - ``smith``: the law runs on the state predicted τ ahead from the setpoints already sent
   (:meth:`RateOutput.predict`), and the setpoint makes the rate gain η̈·T over the period in which it
-  acts (η̇_sp = η̇_pred + η̈·T/(1 − e^{−kT}) first order), or, second order, ends that period with
-  ω̇ = η̈ (η̇_sp = η̇_pred + (η̈ − Φ_ω̇ω̇·ω̇_pred)/Γ_ω̇: the loop's input acts on ω̇, and a deadbeat
+  acts (η̇_sp = η̇_pred + η̈·T/(1 − e^{−kT}) first order), or, second order, reaches ω̇ = η̈ at
+  the end of the horizon h = max(1, n)·T, the delay's whole periods (η̇_sp = η̇_pred +
+  (η̈ − Φ_ω̇ω̇(h)·ω̇_pred)/Γ_ω̇(h): the loop's input acts on ω̇; over one period on a slow loop
+  1/Γ_ω̇ ≈ 1/(ωn²T) would make the setpoint chatter, and a deadbeat
   rate would ring at the Nyquist frequency); the observer's nominal model sees the mean
   acceleration the delayed setpoints imply from the estimated rate over the next period (a
   first-order axis: its rate-loop channel is driven by the delayed setpoints themselves).
