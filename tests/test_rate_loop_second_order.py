@@ -267,6 +267,7 @@ def test_rates_output_uses_each_axis_form_and_its_observer_channel(write_config)
     design = rates_output_design(cfg.vehicle, cfg.controller)
     assert design["axes"]["roll"]["form"] == "second_order"
     assert design["axes"]["roll"]["setpoint_per_acceleration"] == out.axes[0].setpoint_per_acceleration
+    assert design["axes"]["roll"]["inversion_horizon"] == out.axes[0].horizon
     assert design["observer"]["roll"]["model"] == "double_integrator"
     assert design["observer"]["pitch"]["model"] == "rate_loop"
 

@@ -161,6 +161,8 @@ def _rates_output_lines(r: dict[str, Any]) -> list[str]:
              "or ωn²/(s² + 2ζωn·s + ωn²)·e^(−τs) (second order)"]
     for name, a in r["axes"].items():
         carried = (f" − {a['acceleration_carried']:.4f} × predicted ω̇" if "acceleration_carried" in a else "")
+        if "inversion_horizon" in a:
+            carried += f", reached over {a['inversion_horizon'] * 1e3:.0f} ms"
         form = (f"smith, setpoint = predicted rate + {a['setpoint_per_acceleration']:.4f} s × "
                 + (f"(acceleration{carried})" if carried else "acceleration")
                 if a["compensation"] == "smith"

@@ -356,8 +356,8 @@ def rates_output_design(vehicle: VehicleConfig, controller: ControllerConfig) ->
     dict
         ``axes``: per axis its form, k (1/s) or ωn (rad/s) and ζ, τ (s), compensation, preview
         horizon (s), the setpoint per acceleration (s): the mean lag (1/k + τ or 2ζ/ωn + τ), or the
-        Smith form's one-period inversion (T/(1 − e^{−kT}) first order, 1/Γ_ω̇ second order, with
-        ``acceleration_carried`` Φ_ω̇ω̇); ``observer``: per channel its model
+        Smith form's inversion (T/(1 − e^{−kT}) first order, over one period; 1/Γ_ω̇(h) second order,
+        with ``acceleration_carried`` Φ_ω̇ω̇(h) and ``inversion_horizon`` h, s); ``observer``: per channel its model
         (``double_integrator`` or ``rate_loop``, ``extended`` or not), gains H and poles (rad/s);
         ``disturbance``: the method of each output, and the correction bounds.
     """
@@ -377,6 +377,7 @@ def rates_output_design(vehicle: VehicleConfig, controller: ControllerConfig) ->
             entry["setpoint_per_acceleration"] = axis.setpoint_per_acceleration
             if axis.form == "second_order":
                 entry["acceleration_carried"] = axis.acceleration_carried
+                entry["inversion_horizon"] = axis.horizon
         else:
             entry["setpoint_per_acceleration"] = 1.0 / ro.effective_gain[i]
         axes[name] = entry
