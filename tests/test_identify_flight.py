@@ -96,7 +96,9 @@ def assert_recovered(model: dict[str, tuple[str, float, float, str]], gain: floa
         assert used == "identified", (axis, used)
         assert form == "first_order", axis           # the simulator's loop is first order
         assert k == pytest.approx(gain, rel=0.15), axis
-        assert tau == pytest.approx(delay, abs=0.003), axis
+        # 5 ms: with the drift term (needed on real logs, DESIGN §5) a slow loop's split between τ and 1/k
+        # is less determined; over MAVLink the 3.2 1/s, 120 ms loop comes out 122 / 125 / 121 ms (docs/usage.md)
+        assert tau == pytest.approx(delay, abs=0.005), axis
 
 
 def paste(snippet: str, directory: Path) -> Path:
@@ -129,7 +131,7 @@ def test_run_identify_recovers_a_slow_loop_and_beats_the_wrong_model(tmp_path):
     for axis in AXES:
         assert entry["axes"][axis]["form"] == entry["model"][axis]["form"] == "first_order"
         assert entry["model"][axis]["gain"] == pytest.approx(gain, rel=0.15)
-        assert entry["model"][axis]["delay"] == pytest.approx(delay, abs=0.003)
+        assert entry["model"][axis]["delay"] == pytest.approx(delay, abs=0.005)   # as assert_recovered
         # judged on held-out doublets: near the angle's noise in the hover, better than the wrong model
         assert entry["axes"][axis]["heldout"] < entry["axes"][axis]["configured_heldout"]
     snippet_file = Path(entry["snippet_file"])
