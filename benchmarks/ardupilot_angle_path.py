@@ -3,15 +3,19 @@
 The recorded identification phase of ArduCopter 4.7-dev SITL (tests/data/real_sitl/
 arducopter_4.7dev_identify.csv.gz: the companion's setpoints ``rate_p/q/r`` and the ATTITUDE angles
 it received) is fitted with the companion's own fitter (:func:`companion.core.identification.
-fit_rate_loop`, first order + delay per axis, the unexplained share beyond the noise). Then the same
+fit_rate_loop` on :func:`~companion.core.identification.record_from_steps`: first and second order
++ delay per axis, with an offset and a drift, judged on held-out doublet cycles). Then the same
 setpoints are replayed, open loop, through the simulator's ``ardupilot`` profile in process (the
 vehicle hovering in GUIDED_NOGPS, GUID_OPTIONS 8, ATC_ANGLE_BOOST 0, as the real flight; altitude held
 by a small PD on collective thrust), one setpoint per 4 ms period, and the simulated ATTITUDE angles
-are fitted the same way. Printed per axis: both fits (k, τ, unexplained share) and the RMS difference
-between the simulated and the recorded angle over each axis's fit window (each window's angle offset
-and rate drift removed: the replay is open loop). The profile's tilt-estimate wander makes each
-simulated flight one draw: the table gives the median and range over several seeds. Yaw, which is
-second order on both (DESIGN §5), is also fitted as second order + delay.
+are fitted the same way. Printed per axis: both fits' first-order candidates (k, τ, and what that form
+leaves unexplained: its held-out error over the hover's noise floor, which replaces the old fitter's
+"unexplained share beyond the noise", and over the response, :class:`FirstOrderFit`) and the RMS
+difference between the simulated and the recorded angle over each axis's fit window (each window's
+angle offset and rate drift removed: the replay is open loop). Each simulated flight is one draw of
+the sensor noise (and of the tilt-estimate wander, where on): the table gives the median and range
+over several seeds. Yaw, which is second order on both (DESIGN §5), is also given by the fitter's
+second-order candidate.
 
 Run: ``PYTHONPATH=src python benchmarks/ardupilot_angle_path.py [--seeds N ...] [--set KEY=VALUE ...]``
 (``--set`` overrides the profile's ``autopilot`` keys, e.g.
@@ -31,21 +35,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.optimize
-import scipy.signal
 import yaml
 
-from companion.config import Config, load_config
+from companion.config import Config, FirstOrderAxis, SecondOrderAxis, load_config
 from companion.core.identification import (
     AXES,
+    AxisFit,
     RateLoopFit,
     axis_window,
     doublet_schedule,
     fit_rate_loop,
-    sensor_noise,
-    window_from_log,
+    record_from_steps,
 )
-from companion.runtime.identify import uniform_steps
 
 REAL_LOG = Path(__file__).resolve().parents[1] / "tests" / "data" / "real_sitl" / "arducopter_4.7dev_identify.csv.gz"
 #: The step period of the recorded companion (250 Hz) and of the replay, s.
@@ -84,17 +85,38 @@ def schedule_of(rec: Recording, config: Config) -> tuple[Any, ...]:
 
 
 def fit(rec: Recording, config: Config) -> RateLoopFit:
-    """The companion's fit of a recording (on the uniform step grid, as ``companion identify`` fits)."""
-    t, angles, sent = uniform_steps(rec.t, rec.angles, rec.sent, 1.0 / config.controller.loop_rate_hz)
-    return fit_rate_loop(t, angles, sent, schedule_of(rec, config), config.controller)
+    """The companion's fit of a recording (:func:`~companion.core.identification.fit_rate_loop`): every
+    fresh sample at the step that took it, every setpoint at the step that sent it, as
+    tests/test_identification_real_logs.py fits the recorded logs."""
+    return fit_rate_loop(record_from_steps(rec.t, rec.angles, rec.sent), schedule_of(rec, config),
+                         config.controller)
+
+
+@dataclass(frozen=True)
+class FirstOrderFit:
+    """One axis's first-order-plus-delay candidate of the companion's fitter (whichever form it chose).
+
+    ``gain`` k (1/s), ``delay`` τ (s). What the form leaves unexplained, in the new fitter's two
+    measures (the old fitter's "unexplained share beyond the noise" is gone with it): ``unexplained``
+    its held-out error over the hover's noise floor (1: the noise alone), ``share`` its held-out error
+    over the RMS of the response the doublets drive (the fitter's ``max_unexplained`` measure). The
+    first is not comparable between the real log and the simulator (the real hover's noise floor is
+    about 0.1 mrad, the simulated sensor's about 1 mrad); the second is.
+    """
+
+    gain: float
+    delay: float
+    unexplained: float
+    share: float
 
 
 @dataclass(frozen=True)
 class SecondOrderFit:
-    """ω̈ = ωn²·(u(t − τ) − ω) − 2·ζ·ωn·ω̇, θ̇ = ω fitted on one axis's angle (with an offset and a drift).
+    """One axis's second-order-plus-delay candidate (ω̈ = ωn²·(u(t − τ) − ω) − 2·ζ·ωn·ω̇, θ̇ = ω).
 
-    ``unexplained`` is the companion's measure (the residual beyond the noise over the excursion's
-    RMS), ``unexplained_first`` the same for first order + delay fitted with the same offset and drift.
+    ``wn`` rad/s, ``zeta``, ``delay`` s; ``unexplained`` its held-out error over the hover's noise
+    floor, ``unexplained_first`` the same of the first-order candidate (both with the fitter's offset
+    and drift).
     """
 
     wn: float
@@ -104,45 +126,19 @@ class SecondOrderFit:
     unexplained_first: float
 
 
-def _angle_model(num: list[float], den: list[float], delay: float, t: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """The angle response (rad) at times ``t`` (s, from 0) to the held setpoints ``u`` (rad/s, one per
-    :data:`PERIOD`) of ``num/den`` (the rate's transfer function) integrated once, delayed by ``delay``."""
-    fine = 4
-    tf = np.arange(len(u) * fine) * (PERIOD / fine)
-    system = scipy.signal.lti(num, np.polymul(den, [1.0, 0.0]))
-    _, y, _ = scipy.signal.lsim(system, np.repeat(u, fine), tf)
-    return np.interp(t - delay, tf, y, left=0.0)
+def first_order_of(axis: AxisFit) -> FirstOrderFit:
+    """The first-order candidate of one axis's fit, with its held-out error over the noise."""
+    c = axis.candidates["first_order"]
+    assert isinstance(c.model, FirstOrderAxis)
+    return FirstOrderFit(c.model.gain, c.model.delay, c.heldout / axis.noise, c.heldout / axis.response)
 
 
-def fit_second_order(rec: Recording, config: Config, axis: int) -> SecondOrderFit:
-    """Second order + delay (and first order + delay) on one axis's fit window, on the uniform grid."""
-    t, angles, sent = uniform_steps(rec.t, rec.angles, rec.sent, PERIOD)
-    start, end = axis_window(schedule_of(rec, config), config.controller.identification, axis)
-    w = window_from_log(t, angles[:, axis], sent[:, axis], start, end, PERIOD, 0.3)
-    u = w.setpoints
-    ok = np.isfinite(w.angles)
-    ts = (w.history + np.flatnonzero(ok)) * PERIOD
-    y = w.angles[ok]
-    basis = np.column_stack((np.ones(ts.size), ts - ts[0]))
-    scale = float(np.sqrt(np.mean((y - y.mean()) ** 2)))
-    noise = sensor_noise([w])
-
-    def residual(model: np.ndarray) -> np.ndarray:
-        d = y - model
-        coef, *_ = np.linalg.lstsq(basis, d, rcond=None)
-        return d - basis @ coef
-
-    def share(r: np.ndarray) -> float:
-        return math.sqrt(max(float(np.mean(r * r)) - noise * noise, 0.0)) / scale
-
-    second = scipy.optimize.least_squares(
-        lambda p: residual(_angle_model([p[0] ** 2], [1.0, 2.0 * p[1] * p[0], p[0] ** 2], p[2], ts, u)),
-        x0=[6.0, 0.6, 0.03], bounds=([0.5, 0.05, 0.0], [100.0, 3.0, 0.3]), diff_step=1e-3)
-    first = scipy.optimize.least_squares(
-        lambda p: residual(_angle_model([p[0]], [1.0, p[0]], p[1], ts, u)),
-        x0=[9.0, 0.15], bounds=([0.5, 0.0], [500.0, 0.3]), diff_step=1e-3)
-    return SecondOrderFit(float(second.x[0]), float(second.x[1]), float(second.x[2]), share(second.fun),
-                          share(first.fun))
+def second_order_of(axis: AxisFit) -> SecondOrderFit:
+    """The second-order candidate of one axis's fit, with both candidates' held-out errors over the noise."""
+    c, first = axis.candidates["second_order"], axis.candidates["first_order"]
+    assert isinstance(c.model, SecondOrderAxis)
+    return SecondOrderFit(c.model.natural_frequency, c.model.damping, c.model.delay, c.heldout / axis.noise,
+                          first.heldout / axis.noise)
 
 
 def sim_config(overrides: dict[str, Any] | None = None, seed: int = 0) -> Config:
@@ -204,38 +200,64 @@ def angle_difference(real: Recording, simulated: Recording, config: Config) -> t
     return out[0], out[1], out[2]
 
 
-def compare(overrides: dict[str, Any] | None = None, seed: int = 0, second_order: bool = True) -> dict[str, Any]:
-    """Both fits and the angle difference per axis (a dict for tests and the table); with
-    ``second_order`` also yaw's second-order fits (``yaw_real``, ``yaw_sim``)."""
+def compare(overrides: dict[str, Any] | None = None, seed: int = 0, real_fit: RateLoopFit | None = None
+            ) -> dict[str, Any]:
+    """Both fits and the angle difference per axis (a dict for tests and the table).
+
+    ``real`` and ``sim`` are the fitter's :class:`~companion.core.identification.RateLoopFit` of the
+    recording and of its replay, ``real_first`` / ``sim_first`` their first-order candidates per axis
+    (:class:`FirstOrderFit`), ``yaw_real`` / ``yaw_sim`` yaw's second-order candidates
+    (:class:`SecondOrderFit`), ``difference`` the angle difference (rad, per axis). ``real_fit``: the
+    recording's fit when already made (it does not depend on the seed).
+    """
     config = sim_config(overrides, seed)
     real = read_recording()
     simulated = replay(real, config, seed)
-    return {"real": fit(real, config), "sim": fit(simulated, config),
-            "difference": angle_difference(real, simulated, config), "recorded": real, "replayed": simulated,
-            "yaw_real": fit_second_order(real, config, 2) if second_order else None,
-            "yaw_sim": fit_second_order(simulated, config, 2) if second_order else None}
+    real_fit = fit(real, config) if real_fit is None else real_fit
+    sim_fit = fit(simulated, config)
+    return {"real": real_fit, "sim": sim_fit,
+            "real_first": tuple(first_order_of(a) for a in real_fit.axes),
+            "sim_first": tuple(first_order_of(a) for a in sim_fit.axes),
+            "yaw_real": second_order_of(real_fit.axes[2]), "yaw_sim": second_order_of(sim_fit.axes[2]),
+            "difference": angle_difference(real, simulated, config), "recorded": real, "replayed": simulated}
 
 
-#: DESIGN §5's angle-path figures of the real ArduCopter 4.7-dev SITL: first order + delay per axis
-#: (k 1/s, τ s, unexplained share) and yaw's second order (ωn rad/s, ζ, τ range s).
-DESIGN_FIRST_ORDER = ((43.2, 0.0116, 0.175), (43.7, 0.0127, 0.195), (9.14, 0.192, 0.172))
+#: DESIGN §5's angle-path figures of the real ArduCopter 4.7-dev SITL, first order + delay per axis
+#: (k 1/s, τ s): roll and pitch as fitted with a drift term (k ≈ 49 1/s, τ 13–14 ms), yaw the only
+#: first-order figure §5 gives (fitted without drift: 9.14 1/s, 192 ms); and yaw's second order
+#: (ωn rad/s, ζ, τ range s).
+DESIGN_FIRST_ORDER = ((49.0, 0.0135), (49.0, 0.0135), (9.14, 0.192))
 DESIGN_YAW_SECOND_ORDER = (6.0, 0.5, (0.023, 0.033))
+#: The recording (§5's flight) fitted by today's fitter, first-order candidate per axis (k 1/s, τ s):
+#: what the simulated flights, fitted the same way, are held to (measured with this module's
+#: :func:`fit`, 2026-12-24).
+REAL_FIRST_ORDER = ((48.42, 0.01284), (45.83, 0.01341), (8.486, 0.1927))
 #: The seeds the simulated figures are the median of (one flight is one draw of the wander).
 SEEDS = (0, 1, 2, 3, 4)
 
 
 def simulated_fits(overrides: dict[str, Any] | None = None, seeds: Sequence[int] = SEEDS) -> dict[str, Any]:
-    """:func:`compare` over ``seeds``: per axis the arrays (over seeds) of k (1/s), τ (s), unexplained
-    share and angle difference (rad), yaw's second-order fits (of the first seed's flight), and the real
-    log's fits."""
-    runs = [compare(overrides, seed, second_order=j == 0) for j, seed in enumerate(seeds)]
-    out: dict[str, Any] = {"real": runs[0]["real"], "yaw_real": runs[0]["yaw_real"], "seeds": tuple(seeds),
-                           "yaw_sim": runs[0]["yaw_sim"]}
-    for key, get in (("gain", lambda a: a.gain), ("delay", lambda a: a.delay),
-                     ("unexplained", lambda a: a.relative_residual)):
-        out[key] = np.array([[get(r["sim"].axes[i]) for i in range(3)] for r in runs])
+    """:func:`compare` over ``seeds``.
+
+    Returns the real log's fit (``real``, ``real_first``, ``yaw_real``), and over seeds (rows) per axis
+    (columns) the simulated first-order candidate's ``gain`` (1/s), ``delay`` (s), ``unexplained`` and
+    ``share`` (:class:`FirstOrderFit`), the angle ``difference`` (rad), and yaw's second-order
+    candidates (``yaw_sim``, one per seed).
+    """
+    runs: list[dict[str, Any]] = []
+    for seed in seeds:
+        runs.append(compare(overrides, seed, runs[0]["real"] if runs else None))
+    out: dict[str, Any] = {"real": runs[0]["real"], "real_first": runs[0]["real_first"],
+                           "yaw_real": runs[0]["yaw_real"], "seeds": tuple(seeds),
+                           "yaw_sim": [r["yaw_sim"] for r in runs]}
+    for key in ("gain", "delay", "unexplained", "share"):
+        out[key] = np.array([[getattr(f, key) for f in r["sim_first"]] for r in runs])
     out["difference"] = np.array([r["difference"] for r in runs])
     return out
+
+
+def _range(v: np.ndarray, fmt: str) -> str:
+    return f"{format(float(np.median(v)), fmt)} [{format(float(v.min()), fmt)}, {format(float(v.max()), fmt)}]"
 
 
 def main() -> int:
@@ -248,36 +270,37 @@ def main() -> int:
         key, _, value = item.partition("=")
         overrides[key] = yaml.safe_load(value)
     r = simulated_fits(overrides, args.seeds)
-    print(f"First order + delay from the angles (the companion's fitter); simulated: median [min, max] over "
-          f"seeds {', '.join(map(str, r['seeds']))}")
+    print(f"First order + delay from the angles (the companion's fitter, its first-order candidate); "
+          f"simulated: median [min, max] over seeds {', '.join(map(str, r['seeds']))}; held-out error over "
+          f"the hover's noise / over the response")
     print()
-    print("| axis | §5 k 1/s | §5 τ ms | §5 unexplained | real log k / τ / unexplained | sim k 1/s | sim τ ms | "
-          "sim unexplained | sim − recorded angle RMS ° |")
+    print("| axis | §5 k 1/s | §5 τ ms | real log k / τ / held-out:noise / held-out:response | sim k 1/s | sim τ ms | "
+          "sim held-out:noise | sim held-out:response | sim − recorded angle RMS ° |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for i, axis in enumerate(AXES):
-        k5, tau5, u5 = DESIGN_FIRST_ORDER[i]
-        a = r["real"].axes[i]
-        g, d, u = r["gain"][:, i], r["delay"][:, i] * 1e3, r["unexplained"][:, i]
-        diff = np.degrees(r["difference"][:, i])
-        print(f"| {axis} | {k5:.1f} | {tau5 * 1e3:.1f} | {u5:.1%} | {a.gain:.1f} / {a.delay * 1e3:.1f} / "
-              f"{a.relative_residual:.1%} | {np.median(g):.1f} [{g.min():.1f}, {g.max():.1f}] | "
-              f"{np.median(d):.1f} [{d.min():.1f}, {d.max():.1f}] | "
-              f"{np.median(u):.1%} [{u.min():.1%}, {u.max():.1%}] | "
-              f"{np.median(diff):.3f} [{diff.min():.3f}, {diff.max():.3f}] |")
+        k5, tau5 = DESIGN_FIRST_ORDER[i]
+        a = r["real_first"][i]
+        print(f"| {axis} | {k5:.1f} | {tau5 * 1e3:.1f} | {a.gain:.1f} / {a.delay * 1e3:.1f} / {a.unexplained:.1f} / "
+              f"{a.share:.1%} | {_range(r['gain'][:, i], '.1f')} | {_range(r['delay'][:, i] * 1e3, '.1f')} | "
+              f"{_range(r['unexplained'][:, i], '.2f')} | {_range(r['share'][:, i], '.1%')} | "
+              f"{_range(np.degrees(r['difference'][:, i]), '.3f')} |")
     wn5, z5, (lo5, hi5) = DESIGN_YAW_SECOND_ORDER
     print()
-    print("Yaw, second order + delay (offset and drift free; unexplained: second order / first order, "
-          "same fit)")
+    print("Yaw, the second-order candidate (held-out error over the hover's noise: second order / first order)")
     print()
-    print("| yaw | ωn rad/s | ζ | τ ms | unexplained 2nd / 1st order |")
+    print("| yaw | ωn rad/s | ζ | τ ms | held-out:noise 2nd / 1st order |")
     print("| --- | --- | --- | --- | --- |")
-    print(f"| §5 | {wn5:.1f} | {z5:.2f} | {lo5 * 1e3:.0f}-{hi5 * 1e3:.0f} | (first order leaves 11x the noise) |")
+    print(f"| §5 | {wn5:.1f} | {z5:.2f} | {lo5 * 1e3:.0f}-{hi5 * 1e3:.0f} | 2.3 / 11 (§5's own noise measure) |")
     y = r["yaw_real"]
-    print(f"| real log | {y.wn:.2f} | {y.zeta:.2f} | {y.delay * 1e3:.1f} | "
-          f"{y.unexplained:.1%} / {y.unexplained_first:.1%} |")
-    y = r["yaw_sim"]
-    print(f"| sim seed {r['seeds'][0]} | {y.wn:.2f} | {y.zeta:.2f} | {y.delay * 1e3:.1f} | "
-          f"{y.unexplained:.1%} / {y.unexplained_first:.1%} |")
+    print(f"| real log | {y.wn:.2f} | {y.zeta:.2f} | {y.delay * 1e3:.1f} | {y.unexplained:.1f} / "
+          f"{y.unexplained_first:.1f} |")
+    ys = r["yaw_sim"]
+
+    def col(name: str) -> np.ndarray:
+        return np.array([getattr(y, name) for y in ys])
+
+    print(f"| sim | {_range(col('wn'), '.2f')} | {_range(col('zeta'), '.2f')} | {_range(col('delay') * 1e3, '.1f')} | "
+          f"{_range(col('unexplained'), '.2f')} / {_range(col('unexplained_first'), '.2f')} |")
     return 0
 
 
