@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+import companion
 from companion.cli import main
 from companion.config import ConfigError, bundled_files, load_config, resolve_input_file, to_dict
 from companion.evaluation.campaign_spec import default_spec_path, load_spec
@@ -21,7 +22,7 @@ from companion.scenario import default_scenario_path, load_scenario
 
 ENV = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
 ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT / "src" / "companion" / "data"
+DATA = Path(companion.__file__).resolve().parent / "data"   # the package's own: a checkout or an installed one
 
 
 def test_every_bundled_file_has_a_kind_and_a_name():
