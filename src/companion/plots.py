@@ -76,6 +76,9 @@ TRUTH_TIME_TOLERANCE = 0.05
 TRUTH_MATCH = {"roll": math.radians(1.0), "pitch": math.radians(1.0), "yaw": math.radians(2.0), "z": 0.1}
 TRUTH_MATCH_PERCENTILE = 95.0
 
+#: The log's phase names before the scenario, as the legend says them.
+PHASE_WORDS = {"spoolup": "spool-up", "takeoff": "wait for liftoff", "identify": "identification"}
+
 
 def _col(table: Mapping[str, Sequence[Any]], name: str) -> np.ndarray:
     return np.asarray(table[name], dtype=float)
@@ -498,9 +501,11 @@ def flight_figures(series: Mapping[str, Any], label: str) -> list[tuple[str, Any
         ax.set_xlabel("time since arming (s)")
         for i, a in enumerate(axes):
             first = i == 0
-            for n_phase, (phase_name, start, end) in enumerate(s["phases"]):
+            # one swatch for every phase before the scenario, named in the legend together
+            before = " and ".join(dict.fromkeys(PHASE_WORDS.get(name, name) for name, _, _ in s["phases"]))
+            for n_phase, (_phase_name, start, end) in enumerate(s["phases"]):
                 a.axvspan(start, end, color="C9", alpha=0.12, zorder=0,
-                          label=f"{phase_name} (before the scenario)" if first and n_phase == 0 else None)
+                          label=f"{before} (before the scenario)" if first and n_phase == 0 else None)
             if s["t_land"] is not None:
                 end = s["t_disarm"] if s["t_disarm"] is not None else t[-1]
                 a.axvspan(s["t_land"], end, color="0.88", zorder=0,
