@@ -31,8 +31,8 @@ from companion.core.angles import wrap_pi
 from companion.core.controller import Measurement
 from companion.core.laws import build_law, law_estimates, prepare_law
 from companion.core.observer_noise import fitted_to_noise
-from companion.core.takeoff import LiftoffDetector, takeoff_thrust
 from companion.runtime.flight import HOLD_AFTER_PERIODS, MOTOR_STALE_LIMIT
+from companion.runtime.phases import TakeoffPhase
 from companion.scenario import Scenario
 
 PREFLIGHT_TIME = 0.5         # s of neutral setpoints before OFFBOARD, as RunSettings.preflight_time
@@ -211,10 +211,8 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
     yaw0 = z0 = 0.0
     spool = c.spoolup
     t_armed = 0.0
-    # the wait for liftoff after the spool-up (as the runtime's TakeoffPhase): no law, the collective open loop
-    wait = c.takeoff
-    liftoff = LiftoffDetector(wait.liftoff_height, wait.liftoff_window)
-    t_wait = 0.0
+    # the wait for liftoff after the spool-up, the runtime's own phase: no law, the collective open loop
+    wait = TakeoffPhase(c.takeoff, spool.thrust) if c.takeoff.timeout > 0.0 else None
     ground: tuple[list[float], list[float]] = ([], [])   # the preflight's roll and pitch samples
     outcome, reason = "landed", "scenario flown; landed and disarmed"
     t_prev: float | None = None
@@ -268,10 +266,11 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
             z0 = last_z if last_z is not None else 0.0
             events.append(f"t={t:.3f} s: armed; flying the {'spool-up' if spool.duration > 0.0 else 'scenario'}")
         if state == "spoolup" and t - t_armed >= spool.duration - 1e-9:
-            state = "takeoff" if wait.timeout > 0.0 else "scenario"
-            t_wait = t
+            state = "takeoff" if wait is not None else "scenario"
+            if wait is not None:
+                wait.start(t, yaw0, z0)
             events.append(f"t={t:.3f} s: " + ("waiting for liftoff" if state == "takeoff" else "flying the scenario"))
-        if state == "takeoff" and (liftoff.liftoff is not None or t - t_wait >= wait.timeout - 1e-9):
+        if state == "takeoff" and wait is not None and wait.finished(t):
             state = "scenario"
             events.append(f"t={t:.3f} s: flying the scenario")
         if state == "scenario" and t0 is None:
@@ -309,10 +308,10 @@ def fly(sim_config: Config, model: Config, scenario: Scenario, seed: int, *, kee
         flying = state == "scenario"
         active = flying or (state == "landing" and autopilot.armed and not sim.landed)
         law.idle_thrust = spool.thrust if state == "spoolup" else 0.0   # no law: the rotors at its thrust
-        if state == "takeoff":
+        if state == "takeoff" and wait is not None:
             if z is not None:
-                liftoff.update(t, z)   # seen at this tick, the scenario from the next (as the runtime)
-            law.idle_thrust = takeoff_thrust(t - t_wait, spool.thrust, wait.thrust_rate, wait.max_thrust)
+                wait.altitude(t, z)   # seen at this tick, the scenario from the next (as the runtime)
+            law.idle_thrust = wait.thrust(t)
         if flying:
             if max(abs(cmd[0]), abs(cmd[1])) > env.max_cmd_tilt + 1e-9:
                 outcome, reason = "envelope", f"commanded tilt beyond the envelope at t={t:.3f} s"
