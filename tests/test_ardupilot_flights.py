@@ -146,7 +146,8 @@ def test_companion_killed_the_ardupilot_vehicle_levels_after_guid_timeout(tmp_pa
     t_turn = tr["t"][turned] - t_last
     print(f"[ardupilot SIGKILL] last rate setpoint p {last_p:.3f} rad/s flown on; the roll rate leaves it "
           f"{t_turn:.3f} s (sim) after the last answer (GUID_TIMEOUT {guid_timeout:g} s)")
-    assert guid_timeout - period - 1e-6 <= t_turn <= guid_timeout + 0.1  # + the loop's 18 ms delay
+    # the same 1e-6 of float slack at both ends (times are sums of periods: 1.1 came out 1.1000000000000014)
+    assert guid_timeout - period - 1e-6 <= t_turn <= guid_timeout + 0.1 + 1e-6  # + the loop's 18 ms delay
     # then level and holding altitude by itself (ArduPilot's angle P 4.5 1/s levels it within ~1 s)
     level = [i for i in after if tr["t"][i] > t_last + guid_timeout + 2.0]
     assert len(level) > 250, "the truth log ends before the vehicle had time to level"
