@@ -65,6 +65,7 @@ RUNS: dict[str, Run] = {
     "profile_tick.py": Run(("--quick",), "core step"),
     "rates_output_study.py": Run(("--study", "default"), "| default |"),
     "real_px4_comparison.py": Run(("--only", "idealized", "--duration", "2"), "roll, max deviation"),
+    "run_all.py": Run(("--only", "bench_design.py", "--out", "out"), "outputs and index.md"),
     "stream_delivery.py": Run(("--seconds", "1"), "Hz"),
     "timing_comparison.py": Run(("--only", "lockstep", "--seeds", "0", "--duration", "2"), "lockstep ",
                                  absent="no flight ended 0"),
