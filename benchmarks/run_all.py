@@ -57,6 +57,7 @@ RUNS: tuple[TableRun, ...] = (
     TableRun("ardupilot_angle_path.py"),
     TableRun("identify_in_flight.py", ("--jobs", "2")),
     TableRun("rates_output_study.py", ("--sih", "--study", "disturbance", "--seeds", "0", "1", "2", "3", "4", "5")),
+    TableRun("rates_output_study.py", ("--sih", "--study", "takeoff-floor")),
     TableRun("calibrated_px4_flights.py", ("--seed", "0")),
     TableRun("identify_rate_loop.py", ("--autopilot", "px4_ideal")),
     TableRun("identify_rate_loop.py", ("--config", "src/companion/data/sih_vehicle.yaml", "--noise-free")),
