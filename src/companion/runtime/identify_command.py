@@ -24,10 +24,15 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.description = (
         "Take off in the autopilot's offboard/guided mode, hover, fly small body-rate doublets on roll, pitch "
         "and yaw (controller.identification: amplitude, length, cycles), fit the autopilot's rate loop per "
-        "axis as first order with a delay (gain k 1/s, delay tau s) from the ATTITUDE angles, land. Prints "
-        "the model and writes it as a controller.rate_loop_model snippet; a poor fit, or one on the edge of "
-        "the sane bounds, is refused and the configured values are kept for that axis. Rates output and the "
-        "hgo law only. Exit codes as `companion run`.")
+        "axis from every ATTITUDE sample at its time_boot_ms, as first order (gain k 1/s) and as second "
+        "order (natural frequency, damping), each with a delay and a drift term, and keep the form that "
+        "predicts held-out doublet cycles better, land. Prints the model and writes it as a "
+        "controller.rate_loop_model snippet. A fit is refused, and the configured values kept for that "
+        "axis, when it predicts the held-out cycles poorly against the angle's noise in the hover, when "
+        "its parameters spread over the cycles, when the configured model predicts them clearly better, "
+        "when the doublets did not move the angle, or when it lies on the edge of the sane bounds "
+        "(controller.identification's thresholds). Rates output and the hgo law only. Exit codes as "
+        "`companion run`.")
     add_flight_flags(parser)
     parser.add_argument("--altitude", dest="identify_altitude", type=float, metavar="M",
                         default=DEFAULT_IDENTIFY_ALTITUDE,

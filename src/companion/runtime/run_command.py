@@ -38,8 +38,10 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
                         help="fly the scenario for S seconds (default: its own duration), then land")
     parser.add_argument("--identify", action="store_true",
                         help="rates output: after takeoff, identify the autopilot's rate loop in the hover (rate "
-                             "doublets per axis, a fit of gain and delay per axis; a poor fit keeps the configured "
-                             "model), then fly the scenario with the identified model (controller.identification)")
+                             "doublets per axis; first or second order with a delay per axis, the form that predicts "
+                             "held-out doublets better; a refused fit keeps the configured model: `companion identify "
+                             "--help` says when), then fly the scenario with the identified model "
+                             "(controller.identification)")
     parser.add_argument("--identify-altitude", type=float, metavar="M",
                         help="m up to hover at for --identify (default: the scenario's takeoff altitude)")
 
