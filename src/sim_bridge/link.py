@@ -3,7 +3,8 @@
 Each link keeps its own sequence numbers and signing state (a signed link signs what it sends and
 counts only frames signed with the key), parses what arrives into pymavlink messages (bad bytes become
 markers the server counts), and holds its stream intervals, as PX4 and ArduPilot keep them per link.
-Tick messages are packed here without pymavlink's per-frame objects on unsigned links (the same bytes).
+Tick messages are packed here without pymavlink's per-frame objects on unsigned links (the same bytes),
+and unsigned datagrams of setpoint frames are decoded without its parser (the same messages).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion import mavlink_signing as signing
+from sim_bridge.setpoint_frames import decode_datagram
 from sim_bridge.transport import Endpoint, Transport, open_transport, serial_capacity
 
 SYSTEM_ID = 1
@@ -148,7 +150,14 @@ class Link:
         if self.transport.generation != self._generation:
             self._generation = self.transport.generation   # a new client: no half frame carries over
             self._reset_parser()
+        # unsigned datagrams of whole setpoint frames skip pymavlink's parser (the same messages)
+        fast = self.datagrams and self.signing_key is None
         for data in chunks:
+            if fast and self.mav.buf_len() == 0:
+                msgs = decode_datagram(data)
+                if msgs is not None:
+                    out.extend(msgs)
+                    continue
             try:
                 msgs = self.mav.parse_buffer(bytearray(data))
             except Exception:   # robust parsing should not raise; belt and braces against odd bytes
