@@ -398,7 +398,12 @@ class MavlinkServer:
             att = mavlink.MAVLink_attitude_message(ms_of(a), a.roll, a.pitch, a.yaw, a.p, a.q, a.r)
         pos = this_boot(tick.position)
         position: dict[int, Any] = {}
+        due = {MSG_LOCAL_POSITION_NED: tick.send_local_position, MSG_ALTITUDE: tick.send_altitude,
+               MSG_GLOBAL_POSITION_INT: tick.send_global_position}
         if pos is not None:
+            if len(self.links) == 1 and self.links[0] is self.control:
+                # the control link alone: only the position messages due on it are sent
+                have = [mid for mid in have if due[mid]]
             pms = ms_of(pos)
             if MSG_LOCAL_POSITION_NED in have:
                 position[MSG_LOCAL_POSITION_NED] = mavlink.MAVLink_local_position_ned_message(
@@ -413,8 +418,6 @@ class MavlinkServer:
         odometry = [_odometry_message(o, boot) for o in tick.odometry if this_boot(o) is not None]
         tail = [mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, tick.landed_state),
                 mavlink.MAVLink_system_time_message(int(self._boot_unix * 1e6) + ms * 1000, ms)]
-        due = {MSG_LOCAL_POSITION_NED: tick.send_local_position, MSG_ALTITUDE: tick.send_altitude,
-               MSG_GLOBAL_POSITION_INT: tick.send_global_position}
         control = (earlier + ([att] if att is not None else []) + [m for mid, m in position.items() if due[mid]]
                    + odometry + tail)
         t, tol = tick.t, 0.25 * self.sim.physics_dt

@@ -28,6 +28,9 @@ from companion.config import StreamDelivery
 
 __all__ = ["StreamScheduler"]
 
+#: grid instants whose two uniforms are drawn at once
+UNIFORM_BLOCK = 256
+
 
 @dataclass
 class _StreamState:
@@ -68,6 +71,8 @@ class StreamScheduler:
         # a stream is due 0.3·main-loop delay before its interval (PX4: (delay/10)·3, in µs)
         self.slack = 0.3 * delivery.main_loop_delay / physics_dt
         self._rng = rng
+        self._uniforms: list[float] = []   # drawn ahead in blocks (the generator is the scheduler's own)
+        self._next_uniform = 0
         self.streams = {mid: _StreamState(topic, self._interval(iv)) for mid, (topic, iv) in streams.items()}
         self._next_grid = 0          # physics step of the next grid instant to evaluate
         self.loop_runs = 0
@@ -99,32 +104,40 @@ class StreamScheduler:
         """
         sent: dict[int, list[int]] = {}
         g = self._next_grid
-        rng = self._rng
+        if g > now_step:
+            return sent
+        step, publish, slack, streams = self.step, self.publish, self.slack, self.streams.items()
         while g <= now_step:
-            u_skip, u_late = rng.random(2).tolist()
+            j = self._next_uniform
+            if j == len(self._uniforms):
+                # a block of the same draws, in the same order, as one random(2) per grid instant
+                self._uniforms = self._rng.random(2 * UNIFORM_BLOCK).tolist()
+                j = 0
+            self._next_uniform = j + 2
+            u_skip, u_late = self._uniforms[j], self._uniforms[j + 1]
             if u_skip < self.p_skip:
                 self.loop_skips += 1
             else:
                 self.loop_runs += 1
-                seen = g - self.step if u_late < self.p_late else g
-                for mid, st in self.streams.items():
+                seen = g - step if u_late < self.p_late else g
+                for mid, st in streams:
                     if st.interval_steps is None:
                         continue
-                    period = self.publish[st.topic]
+                    period = publish[st.topic]
                     pub = (seen // period) * period if seen >= 0 else -1
                     if pub <= st.sent_pub:
                         continue                      # nothing new published
                     iv = st.interval_steps
                     if st.last_sent is not None:
                         elapsed = g - st.last_sent
-                        if not elapsed > iv - self.slack:
+                        if not elapsed > iv - slack:
                             continue
                         st.last_sent = st.last_sent + iv if 1.5 * iv > elapsed else g
                     else:
                         st.last_sent = g
                     st.sent_pub = pub
                     sent.setdefault(mid, []).append(pub)
-            g += self.step
+            g += step
         self._next_grid = g
         return sent
 

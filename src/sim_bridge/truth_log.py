@@ -12,11 +12,14 @@ SIGINT/SIGTERM into a normal stop that closes it).
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TextIO
 
 from sim_bridge.simulator import TRUTH_COLUMNS
+
+_COLUMNS_OF = operator.itemgetter(*TRUTH_COLUMNS)
 
 
 class TruthLog:
@@ -48,8 +51,7 @@ class TruthLog:
         if f is None:
             return
         # Floats (all but a few columns) formatted inline; the rest as _fmt does.
-        f.write(",".join([repr(v) if v.__class__ is float else _fmt(v)
-                          for v in map(row.__getitem__, TRUTH_COLUMNS)]) + "\n")
+        f.write(",".join([repr(v) if v.__class__ is float else _fmt(v) for v in _COLUMNS_OF(row)]) + "\n")
         self.rows += 1
         if self.rows % self.flush_every == 0:
             f.flush()
