@@ -75,6 +75,7 @@ _TH, _V, _P, _BG, _BA, _MI, _MB = (slice(0, 3), slice(3, 6), slice(6, 9), slice(
 _N = 21
 _I3 = np.eye(3)
 _I21 = np.eye(_N)
+_DIAG = np.diag_indices(_N)
 #: mag_control.cpp: the heading is reset once the vehicle is this far above the ground (m).
 MAG_ANOMALIES_MAX_HAGL = 1.5
 #: mag_control.cpp resetMagStates: kMagEarthMinGauss, the change of the earth field worth a reset.
@@ -247,6 +248,7 @@ class Ekf2:
         updates = max(2, math.ceil(DELAY_MAX_MS * 1e3 / params.predict_us))
         self._horizon: deque[tuple[float, np.ndarray, tuple[float, float, float, float]]] = deque(maxlen=updates)
         self._t = 0.0
+        self._q_cache: tuple[float, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ inputs
 
@@ -342,7 +344,6 @@ class Ekf2:
     # ------------------------------------------------------------------ the filter
 
     def _predict(self, dang: np.ndarray, dvel: np.ndarray, dt: float) -> None:
-        p = self.p
         w = dang - self.gyro_bias * dt
         a = dvel / dt - self.accel_bias
         r0 = self.R
@@ -356,6 +357,16 @@ class Ekf2:
         self.pos = self.pos + 0.5 * (self.v + v_new) * dt
         self.v = v_new
         P = f @ self.P @ f.T
+        P[_DIAG] += self._process_noise(dt)
+        self.P = 0.5 * (P + P.T)
+
+    def _process_noise(self, dt: float) -> np.ndarray:
+        """The process noise variances of a prediction over ``dt`` s (the diagonal added to P), shape (21,);
+        kept for the latest ``dt`` (every update but the odd one has the same)."""
+        cached = self._q_cache
+        if cached is not None and cached[0] == dt:
+            return cached[1]
+        p = self.p
         q = np.empty(_N)
         q[0:3] = (dt * p.gyr_noise) ** 2
         q[3:6] = (dt * p.acc_noise) ** 2
@@ -364,8 +375,8 @@ class Ekf2:
         q[12:15] = (dt * p.acc_b_noise) ** 2
         q[15:18] = (dt * p.mag_e_noise) ** 2
         q[18:21] = (dt * p.mag_b_noise) ** 2
-        P[np.diag_indices(_N)] += q
-        self.P = 0.5 * (P + P.T)
+        self._q_cache = (dt, q)
+        return q
 
     def _update(self, h: np.ndarray, innovation: float, variance: float, *, gate: float | None = None,
                 freeze_tilt: bool = False) -> bool:
@@ -382,8 +393,10 @@ class Ekf2:
             k[1] = 0.0
         # measurementUpdate: the Joseph form (I − k·hᵀ)·P·(I − k·hᵀ)ᵀ + k·R·kᵀ, which stays the
         # covariance of the error also for a gain that is not the optimal one (some of it zeroed)
-        p1 = self.P - np.outer(k, ph)
-        p = p1 - np.outer(p1 @ h, k) + variance * np.outer(k, k)
+        # np.outer(a, b) is a[:, None] * b[None, :] (numpy's own definition): the same numbers
+        kc = k[:, None]
+        p1 = self.P - kc * ph[None, :]
+        p = p1 - (p1 @ h)[:, None] * k[None, :] + variance * (kc * k[None, :])
         self.P = 0.5 * (p + p.T)
         self._inject(k * innovation)
         return True
