@@ -9,6 +9,7 @@ and unsigned datagrams of setpoint frames are decoded without its parser (the sa
 
 from __future__ import annotations
 
+import operator
 import os
 import struct
 import time
@@ -32,26 +33,26 @@ _TICK_IDS = (30, 32, 141, 33, 245, 2)
 # Tick messages packed here rather than by pymavlink (the same bytes: MAVLink 2 header, payload with
 # the trailing zeros trimmed, CRC with crc_extra), for unsigned links: they have scalar fields only,
 # so the wire order is the whole recipe. Signed links and other messages go through pymavlink.
-_FAST_PACK: dict[type, tuple[int, Any, tuple[str, ...], bytes]] = {}
+_FAST_PACK: dict[type, tuple[int, Any, Any, bytes]] = {}
 for _mid in _TICK_IDS:
     _cls = mavlink.mavlink_map[_mid]
-    if sum(_cls.lengths) == len(_cls.lengths):
-        _FAST_PACK[_cls] = (_mid, _cls.unpacker, tuple(_cls.ordered_fieldnames), bytes((_cls.crc_extra,)))
+    if sum(_cls.lengths) == len(_cls.lengths) and len(_cls.ordered_fieldnames) > 1:
+        # the fields in wire order, by one attrgetter (a tuple of the values)
+        _FAST_PACK[_cls] = (_mid, _cls.unpacker, operator.attrgetter(*_cls.ordered_fieldnames),
+                            bytes((_cls.crc_extra,)))
 _mcrf4xx = getattr(mavlink, "mcrf4xx", None)   # fastcrc's CRC-16/MCRF4XX, as pymavlink uses it
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 
 
-def _pack_fast(msg: Any, spec: tuple[int, Any, tuple[str, ...], bytes], seq: int, src_system: int,
+def _pack_fast(msg: Any, spec: tuple[int, Any, Any, bytes], seq: int, src_system: int,
                src_component: int) -> bytes:
     """``msg.pack(mav)`` for an unsigned MAVLink 2 link, without pymavlink's per-frame objects."""
-    msg_id, unpacker, names, crc_extra = spec
-    payload = unpacker.pack(*[getattr(msg, n) for n in names])
-    plen = len(payload)
-    while plen > 1 and payload[plen - 1] == 0:
-        plen -= 1
-    frame = _HEADER.pack(253, plen, 0, 0, seq, src_system, src_component, msg_id & 0xFFFF, msg_id >> 16) \
-        + payload[:plen]
+    msg_id, unpacker, fields, crc_extra = spec
+    # MAVLink 2 trims the payload's trailing zeros, down to one byte
+    payload = unpacker.pack(*fields(msg)).rstrip(b"\x00") or b"\x00"
+    frame = _HEADER.pack(253, len(payload), 0, 0, seq, src_system, src_component, msg_id & 0xFFFF,
+                         msg_id >> 16) + payload
     return frame + _CRC.pack(_mcrf4xx(crc_extra, _mcrf4xx(frame[1:], 0xFFFF)))
 
 
