@@ -152,3 +152,35 @@ def test_what_it_cannot_check_goes_to_pymavlink():
     att = bytes(mavlink.MAVLink_attitude_message(1, 0.1, 0, 0, 0, 0, 0).pack(mav))
     assert decode_datagram(att) is None and decode_datagram(sp + att) is None
     assert decode_datagram(b"") is None
+
+
+def test_a_udp_link_reads_setpoints_as_pymavlink_parses_them():
+    """Through Link.read: a setpoint datagram (decoded here) and a bad one (pymavlink's BAD_DATA)."""
+    import socket
+    import time
+
+    from sim_bridge.link import Link, LinkStreams
+    from sim_bridge.transport import parse_endpoint
+
+    link = Link(parse_endpoint("udpin:127.0.0.1:0"), 0, LinkStreams({}))
+    port = link.transport.sock.getsockname()[1]
+    peer = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        mav = mavlink.MAVLink(None, 255, 190)
+        good = bytes(mavlink.MAVLink_set_attitude_target_message(7, 1, 1, 128, [1, 0, 0, 0], 0.25, -0.5, 1.0, 0.5)
+                     .pack(mav))
+        bad = good[:-1] + bytes((good[-1] ^ 1,))
+        peer.sendto(good, ("127.0.0.1", port))
+        peer.sendto(bad, ("127.0.0.1", port))
+        got: list = []
+        deadline = time.monotonic() + 5.0
+        while len(got) < 2 and time.monotonic() < deadline:
+            got += link.read()
+            time.sleep(0.01)
+        assert [m.get_type() for m in got] == ["SET_ATTITUDE_TARGET", "BAD_DATA"]
+        ref = mavlink.MAVLink(None, 0, 0).parse_buffer(bytearray(good))[0]
+        assert got[0].to_dict() == ref.to_dict() and got[0].get_msgbuf() == ref.get_msgbuf()
+        assert (got[0].get_srcSystem(), got[0].get_srcComponent(), got[0].get_seq()) == (255, 190, 0)
+    finally:
+        peer.close()
+        link.close()

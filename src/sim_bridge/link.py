@@ -152,7 +152,7 @@ class Link:
             self._generation = self.transport.generation   # a new client: no half frame carries over
             self._reset_parser()
         # unsigned datagrams of whole setpoint frames skip pymavlink's parser (the same messages)
-        fast = self.datagrams and self.signing_key is None
+        fast = self.datagrams and self.mav.signing.secret_key is None
         for data in chunks:
             if fast and self.mav.buf_len() == 0:
                 msgs = decode_datagram(data)
