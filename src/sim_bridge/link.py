@@ -3,11 +3,13 @@
 Each link keeps its own sequence numbers and signing state (a signed link signs what it sends and
 counts only frames signed with the key), parses what arrives into pymavlink messages (bad bytes become
 markers the server counts), and holds its stream intervals, as PX4 and ArduPilot keep them per link.
-Tick messages are packed here without pymavlink's per-frame objects on unsigned links (the same bytes).
+Tick messages are packed here without pymavlink's per-frame objects on unsigned links (the same bytes),
+and unsigned datagrams of setpoint frames are decoded without its parser (the same messages).
 """
 
 from __future__ import annotations
 
+import operator
 import os
 import struct
 import time
@@ -19,6 +21,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion import mavlink_signing as signing
+from sim_bridge.setpoint_frames import decode_datagram
 from sim_bridge.transport import Endpoint, Transport, open_transport, serial_capacity
 
 SYSTEM_ID = 1
@@ -30,26 +33,26 @@ _TICK_IDS = (30, 32, 141, 33, 245, 2)
 # Tick messages packed here rather than by pymavlink (the same bytes: MAVLink 2 header, payload with
 # the trailing zeros trimmed, CRC with crc_extra), for unsigned links: they have scalar fields only,
 # so the wire order is the whole recipe. Signed links and other messages go through pymavlink.
-_FAST_PACK: dict[type, tuple[int, Any, tuple[str, ...], bytes]] = {}
+_FAST_PACK: dict[type, tuple[int, Any, Any, bytes]] = {}
 for _mid in _TICK_IDS:
     _cls = mavlink.mavlink_map[_mid]
-    if sum(_cls.lengths) == len(_cls.lengths):
-        _FAST_PACK[_cls] = (_mid, _cls.unpacker, tuple(_cls.ordered_fieldnames), bytes((_cls.crc_extra,)))
+    if sum(_cls.lengths) == len(_cls.lengths) and len(_cls.ordered_fieldnames) > 1:
+        # the fields in wire order, by one attrgetter (a tuple of the values)
+        _FAST_PACK[_cls] = (_mid, _cls.unpacker, operator.attrgetter(*_cls.ordered_fieldnames),
+                            bytes((_cls.crc_extra,)))
 _mcrf4xx = getattr(mavlink, "mcrf4xx", None)   # fastcrc's CRC-16/MCRF4XX, as pymavlink uses it
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
 
 
-def _pack_fast(msg: Any, spec: tuple[int, Any, tuple[str, ...], bytes], seq: int, src_system: int,
+def _pack_fast(msg: Any, spec: tuple[int, Any, Any, bytes], seq: int, src_system: int,
                src_component: int) -> bytes:
     """``msg.pack(mav)`` for an unsigned MAVLink 2 link, without pymavlink's per-frame objects."""
-    msg_id, unpacker, names, crc_extra = spec
-    payload = unpacker.pack(*[getattr(msg, n) for n in names])
-    plen = len(payload)
-    while plen > 1 and payload[plen - 1] == 0:
-        plen -= 1
-    frame = _HEADER.pack(253, plen, 0, 0, seq, src_system, src_component, msg_id & 0xFFFF, msg_id >> 16) \
-        + payload[:plen]
+    msg_id, unpacker, fields, crc_extra = spec
+    # MAVLink 2 trims the payload's trailing zeros, down to one byte
+    payload = unpacker.pack(*fields(msg)).rstrip(b"\x00") or b"\x00"
+    frame = _HEADER.pack(253, len(payload), 0, 0, seq, src_system, src_component, msg_id & 0xFFFF,
+                         msg_id >> 16) + payload
     return frame + _CRC.pack(_mcrf4xx(crc_extra, _mcrf4xx(frame[1:], 0xFFFF)))
 
 
@@ -148,7 +151,14 @@ class Link:
         if self.transport.generation != self._generation:
             self._generation = self.transport.generation   # a new client: no half frame carries over
             self._reset_parser()
+        # unsigned datagrams of whole setpoint frames skip pymavlink's parser (the same messages)
+        fast = self.datagrams and self.mav.signing.secret_key is None
         for data in chunks:
+            if fast and self.mav.buf_len() == 0:
+                msgs = decode_datagram(data)
+                if msgs is not None:
+                    out.extend(msgs)
+                    continue
             try:
                 msgs = self.mav.parse_buffer(bytearray(data))
             except Exception:   # robust parsing should not raise; belt and braces against odd bytes
