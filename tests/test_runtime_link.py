@@ -525,3 +525,52 @@ def test_a_companion_with_a_key_says_why_it_hears_no_vehicle(vehicle_key, words)
         vehicle.close()
     assert check.status == FAIL and check.detail.startswith("no vehicle heartbeat on ")
     assert "frames refused by signing" in check.detail and words in check.detail
+
+
+class _Capture:
+    """A pymavlink connection's file that keeps what is written."""
+
+    def __init__(self) -> None:
+        self.frames: list[bytes] = []
+
+    def write(self, buf: bytes) -> None:
+        self.frames.append(bytes(buf))
+
+
+def _capturing_link(ids: LinkIds, frames_on_wire: bool, key: bytes | None = None) -> tuple[MavLink, _Capture]:
+    link = MavLink("udpin:127.0.0.1:0", ids)
+    link.frames_on_wire = frames_on_wire
+    capture = _Capture()
+
+    class Conn:
+        mav = mavlink.MAVLink(capture, srcSystem=ids.system_id, srcComponent=ids.component_id)
+
+    link.conn = Conn()
+    if key is not None:
+        link.conn.mav.signing.secret_key = key
+        link.conn.mav.signing.sign_outgoing = True
+        link.conn.mav.signing.timestamp = 1234
+    return link, capture
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_setpoints_encoded_without_pymavlink_are_its_bytes(signed):
+    """The setpoints' own encoder gives pymavlink's frames (sequence numbers wrapping, trailing zeros
+    trimmed, nan and inf); a signing link encodes them through pymavlink, signed."""
+    ids = LinkIds(system_id=7, component_id=191, vehicle_system_id=3, vehicle_component_id=1)
+    key = bytes(range(32)) if signed else None
+    fast, got = _capturing_link(ids, True, key)
+    ref, want = _capturing_link(ids, False, key)
+    for link in (fast, ref):
+        link.conn.mav.seq = 250
+    cases = [(0, (0.0, 0.0, 0.0), 0.0), (4, (0.25, -1.5, 3.0), 0.62),
+             (2**33 + 5, (float("nan"), float("inf"), -0.0), 1.0)]
+    for k in range(4):
+        for ms, rates, thrust in cases:
+            for link in (fast, ref):
+                link.send_rates(ms + k, rates, thrust)
+                link.send_motors((ms + k) * 1000, (0.1 * k, 0.0, 0.5, 1.0), k % 2 == 0, k < 2)
+    assert got.frames == want.frames and len(got.frames) == 24
+    assert fast.conn.mav.seq == ref.conn.mav.seq == (250 + 24) % 256
+    assert fast.counters.tx_messages == 24 and fast.conn.mav.total_bytes_sent == ref.conn.mav.total_bytes_sent
+    assert all(bool(f[2] & 1) == signed for f in got.frames)   # MAVLINK_IFLAG_SIGNED

@@ -85,6 +85,9 @@ class InProcessLink(MavLink):
         As :class:`MavLink`'s.
     """
 
+    #: messages cross as objects (:meth:`send`): the setpoints are built as pymavlink messages
+    frames_on_wire = False
+
     def __init__(self, server: Any, peer: Any, ids: LinkIds, clock: VirtualClock, *,
                  command_timeout: float = 0.5, command_retries: int = 3) -> None:
         super().__init__("udpin:127.0.0.1:0", ids, command_timeout=command_timeout,

@@ -1,7 +1,9 @@
-"""Decoding frames without pymavlink's per-frame work: the hot tick messages, and EVENT (#410).
+"""Frames without pymavlink's per-frame work: the hot tick messages decoded, the setpoints encoded, and
+EVENT (#410) decoded.
 
 Fast path for the messages every tick brings (DESIGN §3): see :func:`fast_decode_all` (a datagram)
-and :func:`fast_decode_stream` (the bytes a serial or TCP read returned). EVENT is not
+and :func:`fast_decode_stream` (the bytes a serial or TCP read returned). The setpoint sent every
+step is encoded by :func:`encode_unsigned` into the bytes pymavlink's ``pack`` gives. EVENT is not
 in the ``common`` dialect pymavlink ships here, which hands it over as an unknown message with neither
 its CRC nor its signature checked: :func:`decode_event` checks the CRC and unpacks it.
 """
@@ -26,15 +28,25 @@ from pymavlink.dialects.v20 import common as mavlink
 # order is all there is to reorder.
 _FAST_MESSAGE_IDS = (30, 32, 141, 33, 245, 2, 0)
 _FAST: dict[int, tuple[Any, int, int, tuple[int, ...]]] = {}
+# per message id: the attributes pymavlink's constructor gives a message (values of a made-up one,
+# in its order), and the field names in wire order: a decoded message is this dictionary with its
+# fields and frame filled in, the same object pymavlink's ``cls(*fields)`` builds without its calls
+_TEMPLATE: dict[int, tuple[dict[str, Any], tuple[str, ...]]] = {}
 for _mid in _FAST_MESSAGE_IDS:
     _cls = mavlink.mavlink_map[_mid]
     if sum(_cls.lengths) == len(_cls.lengths):
         _FAST[_mid] = (_cls, _cls.unpacker.size, _cls.crc_extra, tuple(_cls.orders))
+        _wire_names = [""] * len(_cls.fieldnames)
+        for _k, _i in enumerate(_cls.orders):
+            _wire_names[_i] = _cls.fieldnames[_k]
+        _TEMPLATE[_mid] = (dict(_cls(*[0] * len(_cls.fieldnames)).__dict__), tuple(_wire_names))
 _x25crc = mavlink.x25crc
 # pymavlink's x25crc wraps fastcrc's CRC-16/MCRF4XX when it is installed: call it directly (the same
 # function, without building a CRC object per frame).
 _mcrf4xx = getattr(mavlink, "mcrf4xx", None)
 _CRC_EXTRA_BYTE = {mid: bytes((entry[2],)) for mid, entry in _FAST.items()}
+_new = object.__new__
+_Header = mavlink.MAVLink_header
 
 
 def _fast_decode(data: bytes) -> Any:
@@ -49,7 +61,7 @@ def _fast_decode(data: bytes) -> Any:
     entry = _FAST.get(msg_id)
     if entry is None:
         return None
-    cls, size, crc_extra, order = entry
+    cls, size, crc_extra, _order = entry
     if _mcrf4xx is not None:
         crc = _mcrf4xx(_CRC_EXTRA_BYTE[msg_id], _mcrf4xx(data[1:10 + plen], 0xFFFF))
     else:
@@ -61,14 +73,51 @@ def _fast_decode(data: bytes) -> Any:
     payload = data[10:10 + plen]
     if plen < size:
         payload += bytes(size - plen)  # MAVLink 2 trims trailing zeros
-    t = cls.unpacker.unpack(payload[:size])
-    m = cls(*[t[i] for i in order])
-    m._signed = False
-    m._msgbuf = bytearray(data)
-    m._payload = data[6:10 + plen]
-    m._crc = crc
-    m._header = mavlink.MAVLink_header(msg_id, 0, data[3], plen, data[4], data[5], data[6])
+    template, wire_names = _TEMPLATE[msg_id]
+    attrs = template.copy()
+    attrs.update(zip(wire_names, cls.unpacker.unpack(payload[:size]), strict=True))
+    attrs["_msgbuf"] = bytearray(data)
+    attrs["_payload"] = data[6:10 + plen]
+    attrs["_crc"] = crc
+    header = _new(_Header)   # MAVLink_header(msg_id, 0, data[3], plen, data[4], data[5], data[6])
+    header.__dict__ = {"mlen": plen, "seq": data[4], "srcSystem": data[5], "srcComponent": data[6],
+                       "msgId": msg_id, "incompat_flags": 0, "compat_flags": data[3]}
+    attrs["_header"] = header
+    m = _new(cls)
+    m.__dict__ = attrs
     return m
+
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid lo 16, hi 8
+
+
+def encode_unsigned(cls: Any, mav: Any, *wire_values: Any) -> bytes:
+    """One unsigned MAVLink 2 frame of message class ``cls``, the bytes pymavlink's ``pack`` gives.
+
+    Parameters
+    ----------
+    cls : pymavlink message class
+        Its payload format (``unpacker``), id and ``crc_extra`` are used.
+    mav : pymavlink MAVLink
+        Its sequence number and source ids go in the header (the caller advances ``mav.seq`` once the
+        frame is written, as ``MAVLink.send`` does). Not for a link that signs (``mav.signing.sign_outgoing``).
+    *wire_values
+        The payload fields in wire order (``cls.ordered_fieldnames``), as pymavlink's ``pack`` passes them.
+    """
+    payload = cls.unpacker.pack(*wire_values)
+    plen = len(payload)
+    while plen > 1 and payload[plen - 1] == 0:  # MAVLink 2 trims trailing zeros (as pymavlink's _pack)
+        plen -= 1
+    msg_id = cls.id
+    frame = _HEADER_V2.pack(253, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF,
+                            msg_id >> 16) + payload[:plen]
+    if _mcrf4xx is not None:
+        crc = _mcrf4xx(bytes((cls.crc_extra,)), _mcrf4xx(frame[1:], 0xFFFF))
+    else:
+        x25 = _x25crc(frame[1:])
+        x25.accumulate(bytes((cls.crc_extra,)))
+        crc = x25.crc
+    return frame + bytes((crc & 0xFF, crc >> 8))
 
 
 def fast_decode_all(data: bytes) -> list[Any] | None:

@@ -39,6 +39,7 @@ from companion.runtime.frames import (
     EVENT_MSG_ID,
     VehicleEvent,
     decode_event,
+    encode_unsigned,
     fast_decode_all,
     fast_decode_stream,
 )
@@ -180,6 +181,11 @@ def _probe_udp_bind(host: str, port: int) -> None:
         probe.close()
 
 
+_SET_ATTITUDE_TARGET = mavlink.MAVLink_set_attitude_target_message
+_HIL_ACTUATOR_CONTROLS = mavlink.MAVLink_hil_actuator_controls_message
+_UNUSED_CONTROLS = (0.0,) * 12   # HIL_ACTUATOR_CONTROLS.controls[4..15]
+
+
 class MavLink:
     """The companion's MAVLink connection.
 
@@ -234,6 +240,10 @@ class MavLink:
         self.on_event: Callable[[VehicleEvent], None] | None = None
         self.tlog_error: str | None = None
         self.on_tlog_error: Callable[[str], None] | None = None
+
+    #: the link writes frames (bytes) to a connection: the setpoints may be encoded without pymavlink
+    #: (False where messages are handed over as objects, :mod:`companion.evaluation.inprocess_link`)
+    frames_on_wire = True
 
     # ------------------------------------------------------------------ open / close
     def open(self) -> None:
@@ -527,6 +537,24 @@ class MavLink:
         if self._tlog is not None:
             self._log_frame(msg.get_msgbuf())
 
+    def _send_frame(self, buf: bytes, before_write: Callable[[], None] | None) -> None:
+        """Send one frame already encoded (unsigned) as :meth:`send` sends a message: ``before_write``
+        just before the write, then the sequence number and counters advanced as pymavlink's
+        ``MAVLink.send`` does, the frame in the tlog."""
+        mav = self.conn.mav
+        try:
+            if before_write is not None:
+                before_write()
+            mav.file.write(buf)
+            mav.seq = (mav.seq + 1) % 256
+            mav.total_packets_sent += 1
+            mav.total_bytes_sent += len(buf)
+        except OSError:
+            return
+        self.counters.tx_messages += 1
+        if self._tlog is not None:
+            self._log_frame(buf)
+
     def heartbeat(self, now: float | None = None, force: bool = False) -> None:
         """Send our 1 Hz heartbeat (onboard controller, no autopilot) when due."""
         now = self.clock() if now is None else now
@@ -638,7 +666,15 @@ class MavLink:
     def send_rates(self, time_boot_ms: int, rates: tuple[float, float, float], thrust: float,
                    before_write: Callable[[], None] | None = None) -> None:
         """SET_ATTITUDE_TARGET, type_mask 128 (ignore attitude): body rates rad/s FRD, thrust 0..1."""
-        self.send(self.conn.mav.set_attitude_target_encode(
+        mav = self.conn.mav
+        if self.frames_on_wire and not mav.signing.sign_outgoing:
+            # the setpoint of every step: its bytes encoded here (frames.encode_unsigned), not by pymavlink
+            self._send_frame(encode_unsigned(
+                _SET_ATTITUDE_TARGET, mav, int(time_boot_ms) & 0xFFFFFFFF, 1.0, 0.0, 0.0, 0.0, float(rates[0]),
+                float(rates[1]), float(rates[2]), float(thrust), self.ids.vehicle_system_id,
+                self.ids.vehicle_component_id, 128), before_write)
+            return
+        self.send(mav.set_attitude_target_encode(
             int(time_boot_ms) & 0xFFFFFFFF, self.ids.vehicle_system_id, self.ids.vehicle_component_id,
             128, (1.0, 0.0, 0.0, 0.0), float(rates[0]), float(rates[1]), float(rates[2]), float(thrust)),
             before_write)
@@ -646,7 +682,14 @@ class MavLink:
     def send_motors(self, time_usec: int, motors: tuple[float, ...], armed: bool, lockstep: bool,
                     before_write: Callable[[], None] | None = None) -> None:
         """HIL_ACTUATOR_CONTROLS: controls[0..3] = motors 0..1 in rotor order; flags bit 0 = lockstep."""
-        controls = [float(m) for m in motors[:4]] + [0.0] * 12
         mode = (mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) if armed else 0
-        self.send(self.conn.mav.hil_actuator_controls_encode(int(time_usec), controls, mode,
+        mav = self.conn.mav
+        if self.frames_on_wire and not mav.signing.sign_outgoing:
+            # the setpoint of every step: its bytes encoded here (frames.encode_unsigned), not by pymavlink
+            self._send_frame(encode_unsigned(
+                _HIL_ACTUATOR_CONTROLS, mav, int(time_usec), 1 if lockstep else 0,
+                *[float(m) for m in motors[:4]], *_UNUSED_CONTROLS, mode), before_write)
+            return
+        controls = [float(m) for m in motors[:4]] + [0.0] * 12
+        self.send(mav.hil_actuator_controls_encode(int(time_usec), controls, mode,
                                                                1 if lockstep else 0), before_write)
