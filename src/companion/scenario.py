@@ -22,6 +22,7 @@ it and is then cut short by the landing).
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import resources
@@ -83,17 +84,25 @@ class Scenario:
 
     def relative_command(self, t: float) -> tuple[float, float, float, float]:
         """(roll rad, pitch rad, yaw rad relative to takeoff, altitude m up relative to takeoff)."""
-        # Between segment starts a steps-only scenario is constant: keep the last answer (hot path).
-        cache = self.__dict__.get("_cache")
-        if cache is not None and cache[0] <= t < cache[1]:
-            return cache[2]
-        value = tuple(self.channel_value(ch, t) for ch in CHANNELS)
-        if all(seg.kind == "step" for seg in self.segments):
-            starts = [seg.at for seg in self.segments]
-            lo = max([a for a in starts if a <= t], default=-math.inf)
-            hi = min([a for a in starts if a > t], default=math.inf)
-            object.__setattr__(self, "_cache", (lo, hi, value))
-        return value  # type: ignore[return-value]
+        # A steps-only scenario is constant between segment starts: its values per interval, looked up
+        # (hot path: the runtime asks several times a step)
+        table = self.__dict__.get("_steps")
+        if table is None:
+            table = self._step_table()
+            object.__setattr__(self, "_steps", table)
+        if table and t == t:
+            starts, values = table
+            return values[bisect_right(starts, t)]
+        return tuple(self.channel_value(ch, t) for ch in CHANNELS)  # type: ignore[return-value]
+
+    def _step_table(self) -> tuple[tuple[float, ...], tuple[tuple[float, float, float, float], ...]] | tuple[()]:
+        """Steps only: the segment starts, sorted, and the command before the first and from each on
+        (``channel_value`` at it); () when the scenario has a ramp."""
+        if not all(seg.kind == "step" for seg in self.segments):
+            return ()
+        starts = self.change_times()
+        before = tuple(self.channel_value(ch, -math.inf) for ch in CHANNELS)
+        return starts, (before, *(tuple(self.channel_value(ch, a) for ch in CHANNELS) for a in starts))
 
     def command_at(self, t: float, yaw0: float = 0.0, z0: float = 0.0) -> tuple[float, float, float, float]:
         """Controller command at scenario time ``t``.

@@ -63,6 +63,15 @@ class Measurement:
     z: float | None
     body_rates: tuple[float, float, float] | None = None
 
+    @classmethod
+    def of(cls, attitude: tuple[float, float, float] | None, z: float | None,
+           body_rates: tuple[float, float, float] | None = None) -> Measurement:
+        """``Measurement(attitude, z, body_rates)``, its fields set at once in its ``__dict__`` (the
+        frozen ``__init__`` sets each through ``object.__setattr__``; the runtime builds one a step)."""
+        m = object.__new__(cls)
+        m.__dict__.update(attitude=attitude, z=z, body_rates=body_rates)
+        return m
+
 
 class AttitudeController(StageOutputs):
     """HGO + reference-model state feedback for roll, pitch, yaw and altitude.

@@ -23,9 +23,8 @@ import signal
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -104,8 +103,7 @@ DELIVERY_SPAN = 1.0  # s of wall time over which start-up measures ATTITUDE's de
 SECOND_REQUEST_GAP = 0.5  # s (wall): a stop signal sooner after the one before is the same request
 
 
-@dataclass
-class StepOutput:
+class StepOutput(NamedTuple):
     """What one control step decided to send."""
 
     kind: str                      # "rates", "motors" or "none"
@@ -627,63 +625,75 @@ class Flight:
         seq = self.seq
         assert seq is not None
         meas = self.meas
-        measurement, att_fresh, z_fresh = meas.take(self.tel, t, now, self.stats)
-        step, since = self.tel.heading.take_timed()
+        tel = self.session.tel
+        measurement, att_fresh, z_fresh = meas.take(tel, t, now, self.stats)
+        step, since = tel.heading.take_timed()
         if step != 0.0:
             # control steps that have already taken a measurement with the step in it
             taken = [k for k, ts in enumerate(self._att_taken) if ts is not None and since is not None
                      and ts >= since - 1e-3]
             self._follow_heading_reset(t, step, len(self._att_taken) - taken[0] if taken else 0)
-        self._att_taken.append(self.tel.attitude.t if att_fresh and self.tel.attitude is not None else None)
-        if att_fresh and self.ground_angles is not None and seq.state == PREFLIGHT and meas.last_att is not None:
-            self.ground_angles[0].append(meas.last_att[0])
-            self.ground_angles[1].append(meas.last_att[1])
+        self._att_taken.append(tel.attitude.t if att_fresh and tel.attitude is not None else None)
+        state = seq.state   # the sequence advanced in begin_step: it holds for this whole step
+        last_att = meas.last_att
+        if att_fresh and self.ground_angles is not None and state == PREFLIGHT and last_att is not None:
+            self.ground_angles[0].append(last_att[0])
+            self.ground_angles[1].append(last_att[1])
         flying = seq.flying
-        airborne_est = seq.state == LANDING and self.tel.armed and not self.tel.landed
+        airborne = state == AIRBORNE
+        airborne_est = state == LANDING and tel.armed and not tel.landed
+        phase_now = seq.phase if airborne else None
         # the spool-up and the wait for liftoff fly no law: the rotors at their thrust, the observer held
         # at the measurement (nothing integrates on the ground), the z reference at the ground
-        spooling = seq.state == AIRBORNE and seq.phase is self.spoolup
-        waiting = seq.state == AIRBORNE and self.takeoff is not None and seq.phase is self.takeoff
+        ctrl = self.ctrl
+        spooling = airborne and phase_now is self.spoolup
+        takeoff = self.takeoff
+        waiting = airborne and takeoff is not None and phase_now is takeoff
         if waiting:
-            assert self.takeoff is not None
-            if z_fresh and meas.last_z is not None and self.takeoff.altitude(t, meas.last_z):
+            assert takeoff is not None
+            if z_fresh and meas.last_z is not None and takeoff.altitude(t, meas.last_z):
                 self.liftoff_t = t
-                self.note(f"t={t:.3f} s: liftoff, z {meas.last_z:.3f} m (collective {self.takeoff.thrust(t):.0%} "
+                self.note(f"t={t:.3f} s: liftoff, z {meas.last_z:.3f} m (collective {takeoff.thrust(t):.0%} "
                           "of the hover)")
-            self.ctrl.idle_thrust = self.takeoff.thrust(t)
+            ctrl.idle_thrust = takeoff.thrust(t)
         else:
-            self.ctrl.idle_thrust = self.spoolup.thrust if spooling else 0.0
+            ctrl.idle_thrust = self.spoolup.thrust if spooling else 0.0
         spooling = spooling or waiting
         active = (flying and not spooling) or airborne_est
         cmd = seq.command(t, (0.0, 0.0, meas.yaw_cont or 0.0, meas.last_z or 0.0))
         if flying:
-            check_envelope(cmd, meas.last_att, self.envelope)
-        kwargs: dict[str, Any] = {}
-        if self.preview and seq.state == AIRBORNE:
-            # the phase's command is known ahead: each channel's one delay ahead (rates output)
-            horizons = self.ctrl.preview_horizons
-            kwargs["command_ahead"] = tuple(seq.command(t + h, cmd)[i] for i, h in enumerate(horizons))
+            check_envelope(cmd, last_att, self.envelope)
+        rates_output = self.s.output == "rates"
         # rates output: stale attitude holds the last setpoint (DESIGN §7); a period or three without a
         # sample (a PX4 delivering 207 of 250 Hz) is flown on the observer's prediction instead
-        hold = (flying and self.s.output == "rates" and not att_fresh and seq.state == AIRBORNE and not spooling
+        hold = (flying and rates_output and not att_fresh and airborne and not spooling
                 and meas.attitude_stale_for(t, now) > HOLD_AFTER_PERIODS * self.period + 1e-9)
-        phase_now = seq.phase if seq.state == AIRBORNE else None
         override = None
         if hold:
             override = self.last_rates[:3]
-        elif isinstance(phase_now, IdentifyPhase):
+        elif phase_now is not None and isinstance(phase_now, IdentifyPhase):
             override = phase_now.rate_override(t)   # the doublet's rate on its axis, the law's elsewhere
-        if override is not None and hasattr(self.ctrl, "set_rate_loop_model"):
-            kwargs["rate_override"] = override      # the HGO's delay model and observer see what is sent
-        out = self.ctrl.step(measurement, cmd, dt, active, **kwargs)
+        if override is not None and hasattr(ctrl, "set_rate_loop_model"):
+            # the HGO's delay model and observer see what is sent
+            if self.preview and airborne:
+                out = ctrl.step(measurement, cmd, dt, active, command_ahead=seq.command_ahead(
+                    t, ctrl.preview_horizons), rate_override=override)
+            else:
+                out = ctrl.step(measurement, cmd, dt, active, rate_override=override)
+        elif self.preview and airborne:
+            # the phase's command is known ahead: each channel's one delay ahead (rates output)
+            out = ctrl.step(measurement, cmd, dt, active, command_ahead=seq.command_ahead(t, ctrl.preview_horizons))
+        else:
+            out = ctrl.step(measurement, cmd, dt, active)
         est = out.estimate
         # reference model (companion's view): started from the estimate at the first airborne row
+        ref = self.ref
         if flying and not self.ref_started:
-            self.ref.reset(np.array(est, dtype=float))
+            ref.reset(np.array(est, dtype=float))
             self.ref_started = True
-        ref_x = self.ref.x.tolist() if self.ref_started else _NAN8
-        if self.ref_started and seq.state != DONE:
-            self.ref.step(cmd, dt)
+        ref_x = ref.values if self.ref_started else _NAN8   # before this step's advance (a new list)
+        if self.ref_started and state != DONE:
+            ref.advance(cmd, dt)
         # what to send
         if self.s.output == "motors":
             values = tuple(out.motors.tolist()) if out.motors is not None else (0.0,) * 4
@@ -692,16 +702,16 @@ class Flight:
             values = (rates[0], rates[1], rates[2], float(out.thrust if out.thrust is not None else 0.0))
         phase = seq.log_phase()
         if flying:
-            if self.s.output == "rates":
+            if rates_output:
                 if hold:
                     values = self.last_rates
                 self.last_rates = values
                 send = StepOutput("rates", values)
-                if isinstance(phase_now, IdentifyPhase):
+                if phase_now is not None and isinstance(phase_now, IdentifyPhase):
                     phase_now.record(t, meas.new_samples, values)
             else:
                 stale = meas.attitude_stale_for(t, now)
-                send = StepOutput("motors", values, armed_flag=True) if stale <= MOTOR_STALE_LIMIT + 1e-9 \
+                send = StepOutput("motors", values, True) if stale <= MOTOR_STALE_LIMIT + 1e-9 \
                     else StepOutput("none", values)
             if any(out.saturated):
                 for i, flag in enumerate(out.saturated):
@@ -711,20 +721,22 @@ class Flight:
         else:
             values = (0.0, 0.0, 0.0, 0.0)
             send = StepOutput(self.s.output if self.vehicle_clock or seq.on_ground else "none", values)
-        if phase == "scenario" and meas.last_att is not None and meas.last_z is not None and self.ref_started:
+        last_z = meas.last_z
+        if phase == "scenario" and last_att is not None and last_z is not None and self.ref_started:
+            dev = self.dev
             if att_fresh:
-                self.dev["roll"].append(meas.last_att[0] - ref_x[0])
-                self.dev["pitch"].append(meas.last_att[1] - ref_x[2])
-                self.dev["yaw"].append(wrap_pi(meas.last_att[2] - ref_x[4]))
+                dev["roll"].append(last_att[0] - ref_x[0])
+                dev["pitch"].append(last_att[1] - ref_x[2])
+                dev["yaw"].append(wrap_pi(last_att[2] - ref_x[4]))
             if z_fresh:
-                self.dev["z"].append(meas.last_z - ref_x[6])
+                dev["z"].append(last_z - ref_x[6])
         if self.log.flight is not None:
-            la = meas.last_att or _NAN3
+            la = last_att or _NAN3
             self._row = (t, phase,
-                         [*cmd, la[0], la[1], la[2], meas.last_z if meas.last_z is not None else math.nan,
+                         [*cmd, la[0], la[1], la[2], last_z if last_z is not None else math.nan,
                           *est.tolist(), ref_x[0], ref_x[2], ref_x[4], ref_x[6], *out.u.tolist(), self.heading_shift,
                           *values],
-                         (att_fresh, z_fresh, *out.saturated, send.kind != "none", self.tel.landed))
+                         (att_fresh, z_fresh, *out.saturated, send.kind != "none", tel.landed))
         return send
 
     def _follow_heading_reset(self, t: float, step: float, steps_ago: int = 0) -> None:
@@ -739,7 +751,7 @@ class Flight:
         if shift is not None:
             shift(step, steps_ago)
         if self.ref_started:
-            self.ref.x[4] += step
+            self.ref.shift(4, step)
         late = f" (known {steps_ago} steps late)" if steps_ago else ""
         self.note(f"t={t:.3f} s: the vehicle's estimator reset its heading by {math.degrees(step):+.2f} deg{late}: "
                   "yaw command and estimate moved with it")

@@ -184,6 +184,8 @@ def _probe_udp_bind(host: str, port: int) -> None:
 _SET_ATTITUDE_TARGET = mavlink.MAVLink_set_attitude_target_message
 _HIL_ACTUATOR_CONTROLS = mavlink.MAVLink_hil_actuator_controls_message
 _UNUSED_CONTROLS = (0.0,) * 12   # HIL_ACTUATOR_CONTROLS.controls[4..15]
+#: message type -> whether it names a target (target_system): what every message of a type has
+_TARGETED: dict[str, bool] = {}
 
 
 class MavLink:
@@ -460,7 +462,10 @@ class MavLink:
             return
         if not self._from_vehicle_address(addr):
             return
-        if hasattr(msg, "target_system"):
+        targeted = _TARGETED.get(kind)
+        if targeted is None:
+            targeted = _TARGETED[kind] = hasattr(msg, "target_system")
+        if targeted:
             target_sys = msg.target_system
             target_comp = getattr(msg, "target_component", 0)
             if target_sys not in (0, self.ids.system_id) or (

@@ -89,7 +89,7 @@ class MeasurementTracker:
         else:
             stats.missing_altitude += 1
         tel.mark_consumed()
-        return Measurement(attitude=att, z=z, body_rates=rates), att is not None, z is not None
+        return Measurement.of(att, z, rates), att is not None, z is not None
 
     def attitude_stale_for(self, t: float, now: float) -> float:
         """Time since the last fresh attitude (since the first step before any), on the loop's clock, s."""

@@ -12,7 +12,7 @@ acknowledgement before it answers the tick, on the wall clock they resolve in la
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from companion.runtime import EXIT_INTERRUPTED, EXIT_MODE, EXIT_START
 from companion.runtime.autopilots import AutopilotDialect
@@ -98,6 +98,15 @@ class FlightSequence:
         if self.state in GROUND_STATES:
             return preflight
         return self.phase.command(t if self.t_land is None else min(t, self.t_land))
+
+    def command_ahead(self, t: float, horizons: Sequence[float]) -> tuple[float, ...]:
+        """Airborne: each channel's command ``horizons[i]`` s after loop time ``t``: channel i of
+        :meth:`command` at ``t + horizons[i]`` (the rates output's preview of a known phase)."""
+        phase_command = self.phase.command
+        t_land = self.t_land
+        if t_land is None:
+            return tuple([phase_command(t + h)[i] for i, h in enumerate(horizons)])
+        return tuple([phase_command(min(t + h, t_land))[i] for i, h in enumerate(horizons)])
 
     def _heartbeat_after(self, when: float | None) -> bool:
         """True when a heartbeat newer than the event at wall time ``when`` has been processed."""

@@ -135,65 +135,99 @@ class Telemetry:
     def ingest(self, msg: Any, now: float) -> None:
         """Record one accepted vehicle message received at wall time ``now`` (s)."""
         kind = msg.get_type()
-        self.message_counts[kind] = self.message_counts.get(kind, 0) + 1
-        if kind == "ATTITUDE":
+        counts = self.message_counts
+        counts[kind] = counts.get(kind, 0) + 1
+        handler = _INGEST.get(kind)
+        if handler is not None:
+            handler(self, msg, now)
+
+    def _attitude(self, msg: Any, now: float) -> None:
+        t = self._time(msg.time_boot_ms, now)
+        values = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        # a sample is new only if it is newer than the one we have: a lockstep simulator resends
+        # an unanswered tick, and its samples must not correct the observer a second time
+        isfinite = math.isfinite
+        if (isfinite(values[0]) and isfinite(values[1]) and isfinite(values[2]) and isfinite(values[3])
+                and isfinite(values[4]) and isfinite(values[5])
+                and (self.attitude is None or t > self.attitude.t)):
+            self.attitude = Sample(t, values, now)
+            self.attitude_new = True
+            self.attitude_batch.append(self.attitude)
+            self.attitude_samples += 1
+            self.attitude_arrivals.append((now, t))
+            self.heading.attitude(t, msg.yaw)
+
+    def _altitude(self, msg: Any, now: float) -> None:
+        """One of the altitude messages: a sample when it is the configured source's."""
+        kind = msg.get_type()
+        if kind != ALTITUDE_MESSAGES.get(self.altitude_source):
+            return
+        if kind == "LOCAL_POSITION_NED":
+            z = float(msg.z)
             t = self._time(msg.time_boot_ms, now)
-            values = (msg.roll, msg.pitch, msg.yaw, msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-            # a sample is new only if it is newer than the one we have: a lockstep simulator resends
-            # an unanswered tick, and its samples must not correct the observer a second time
-            if all(math.isfinite(v) for v in values) and (self.attitude is None or t > self.attitude.t):
-                self.attitude = Sample(t, values, now)
-                self.attitude_new = True
-                self.attitude_batch.append(self.attitude)
-                self.attitude_samples += 1
-                self.attitude_arrivals.append((now, t))
-                self.heading.attitude(t, msg.yaw)
-        elif kind == ALTITUDE_MESSAGES.get(self.altitude_source):
-            if kind == "LOCAL_POSITION_NED":
-                z = float(msg.z)
-                t = self._time(msg.time_boot_ms, now)
-            elif kind == "ALTITUDE":
-                z = -float(msg.altitude_local)
-                t = self._time(msg.time_usec // 1000, now)
-            else:
-                z = -msg.relative_alt / 1000.0
-                t = self._time(msg.time_boot_ms, now)
-            if math.isfinite(z) and (self.altitude is None or t > self.altitude.t):
-                self.altitude = Sample(t, (z,), now)
-                self.altitude_new = True
-        elif kind == "ODOMETRY":
-            self._time(msg.time_usec // 1000, now)
-            self.heading.odometry(msg.time_usec * 1e-6, int(msg.reset_counter))
-        elif kind == "HEARTBEAT":
-            self.base_mode = int(msg.base_mode)
-            self.custom_mode = int(msg.custom_mode)
-            self.autopilot = int(msg.autopilot)
-            self.vehicle_type = int(msg.type)
-            self.heartbeats += 1
-            self.heartbeat_received = now
-            self.timed_since_heartbeat = 0
-            self.signed = bool(getattr(msg._header, "incompat_flags", 0) & 1)  # MAVLINK_IFLAG_SIGNED
-        elif kind == "EXTENDED_SYS_STATE":
-            self.landed_state = int(msg.landed_state)
-        elif kind == "ATTITUDE_TARGET":
-            self.rate_targets.append((now, (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)))
-        elif kind == "SYSTEM_TIME":
-            self._time(msg.time_boot_ms, now)
-            if msg.time_unix_usec > 0:
-                self.unix_offset = msg.time_unix_usec * 1e-6 - time.time()
-        elif kind == "STATUSTEXT":
-            text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
-            self.statustext.append((self.vehicle_time, int(msg.severity), text.rstrip("\x00")))
-        elif kind == "PARAM_VALUE":
-            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
-            self.params[name.rstrip("\x00")] = float(msg.param_value)
-            self.param_types[name.rstrip("\x00")] = int(msg.param_type)
+        elif kind == "ALTITUDE":
+            z = -float(msg.altitude_local)
+            t = self._time(msg.time_usec // 1000, now)
+        else:
+            z = -msg.relative_alt / 1000.0
+            t = self._time(msg.time_boot_ms, now)
+        if math.isfinite(z) and (self.altitude is None or t > self.altitude.t):
+            self.altitude = Sample(t, (z,), now)
+            self.altitude_new = True
+
+    def _odometry(self, msg: Any, now: float) -> None:
+        self._time(msg.time_usec // 1000, now)
+        self.heading.odometry(msg.time_usec * 1e-6, int(msg.reset_counter))
+
+    def _heartbeat(self, msg: Any, now: float) -> None:
+        self.base_mode = int(msg.base_mode)
+        self.custom_mode = int(msg.custom_mode)
+        self.autopilot = int(msg.autopilot)
+        self.vehicle_type = int(msg.type)
+        self.heartbeats += 1
+        self.heartbeat_received = now
+        self.timed_since_heartbeat = 0
+        self.signed = bool(getattr(msg._header, "incompat_flags", 0) & 1)  # MAVLINK_IFLAG_SIGNED
+
+    def _extended_sys_state(self, msg: Any, now: float) -> None:
+        self.landed_state = int(msg.landed_state)
+
+    def _attitude_target(self, msg: Any, now: float) -> None:
+        self.rate_targets.append((now, (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)))
+
+    def _system_time(self, msg: Any, now: float) -> None:
+        self._time(msg.time_boot_ms, now)
+        if msg.time_unix_usec > 0:
+            self.unix_offset = msg.time_unix_usec * 1e-6 - time.time()
+
+    def _statustext(self, msg: Any, now: float) -> None:
+        text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
+        self.statustext.append((self.vehicle_time, int(msg.severity), text.rstrip("\x00")))
+
+    def _param_value(self, msg: Any, now: float) -> None:
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "replace")
+        self.params[name.rstrip("\x00")] = float(msg.param_value)
+        self.param_types[name.rstrip("\x00")] = int(msg.param_type)
 
     def vehicle_time_now(self, now: float) -> float | None:
         """Estimate of the vehicle clock at wall time ``now`` (s), from the newest message time."""
         if self.vehicle_time is None:
             return None
         return self.vehicle_time + (now - self.vehicle_time_received)
+
+
+#: what :meth:`Telemetry.ingest` does with each message it records (the others are only counted)
+_INGEST: dict[str, Callable[[Telemetry, Any, float], None]] = {
+    "ATTITUDE": Telemetry._attitude,
+    **{kind: Telemetry._altitude for kind in ALTITUDE_MESSAGES.values()},
+    "ODOMETRY": Telemetry._odometry,
+    "HEARTBEAT": Telemetry._heartbeat,
+    "EXTENDED_SYS_STATE": Telemetry._extended_sys_state,
+    "ATTITUDE_TARGET": Telemetry._attitude_target,
+    "SYSTEM_TIME": Telemetry._system_time,
+    "STATUSTEXT": Telemetry._statustext,
+    "PARAM_VALUE": Telemetry._param_value,
+}
 
 
 class Inbox:
