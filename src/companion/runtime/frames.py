@@ -12,7 +12,9 @@ from __future__ import annotations
 
 import os
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
+from operator import itemgetter
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (COMMON.md)
@@ -27,26 +29,17 @@ from pymavlink.dialects.v20 import common as mavlink
 # which also does the counting of bad frames. These messages have no arrays or strings, so the wire
 # order is all there is to reorder.
 _FAST_MESSAGE_IDS = (30, 32, 141, 33, 245, 2, 0)
-_FAST: dict[int, tuple[Any, int, int, tuple[int, ...]]] = {}
-# per message id: the attributes pymavlink's constructor gives a message (values of a made-up one,
-# in its order), and the field names in wire order: a decoded message is this dictionary with its
-# fields and frame filled in, the same object pymavlink's ``cls(*fields)`` builds without its calls
-_TEMPLATE: dict[int, tuple[dict[str, Any], tuple[str, ...]]] = {}
+_FAST: dict[int, tuple[Any, int, int, Callable[[tuple[Any, ...]], tuple[Any, ...]]]] = {}
 for _mid in _FAST_MESSAGE_IDS:
     _cls = mavlink.mavlink_map[_mid]
-    if sum(_cls.lengths) == len(_cls.lengths):
-        _FAST[_mid] = (_cls, _cls.unpacker.size, _cls.crc_extra, tuple(_cls.orders))
-        _wire_names = [""] * len(_cls.fieldnames)
-        for _k, _i in enumerate(_cls.orders):
-            _wire_names[_i] = _cls.fieldnames[_k]
-        _TEMPLATE[_mid] = (dict(_cls(*[0] * len(_cls.fieldnames)).__dict__), tuple(_wire_names))
+    if sum(_cls.lengths) == len(_cls.lengths) and len(_cls.orders) > 1:
+        # the constructor's arguments from the wire order in one call (itemgetter of ``orders``)
+        _FAST[_mid] = (_cls, _cls.unpacker.size, _cls.crc_extra, itemgetter(*_cls.orders))
 _x25crc = mavlink.x25crc
 # pymavlink's x25crc wraps fastcrc's CRC-16/MCRF4XX when it is installed: call it directly (the same
 # function, without building a CRC object per frame).
 _mcrf4xx = getattr(mavlink, "mcrf4xx", None)
 _CRC_EXTRA_BYTE = {mid: bytes((entry[2],)) for mid, entry in _FAST.items()}
-_new = object.__new__
-_Header = mavlink.MAVLink_header
 
 
 def _fast_decode(data: bytes) -> Any:
@@ -61,7 +54,7 @@ def _fast_decode(data: bytes) -> Any:
     entry = _FAST.get(msg_id)
     if entry is None:
         return None
-    cls, size, crc_extra, _order = entry
+    cls, size, crc_extra, order = entry
     if _mcrf4xx is not None:
         crc = _mcrf4xx(_CRC_EXTRA_BYTE[msg_id], _mcrf4xx(data[1:10 + plen], 0xFFFF))
     else:
@@ -70,21 +63,16 @@ def _fast_decode(data: bytes) -> Any:
         crc = x25.crc
     if crc != (data[10 + plen] | (data[11 + plen] << 8)):
         return None
-    payload = data[10:10 + plen]
-    if plen < size:
-        payload += bytes(size - plen)  # MAVLink 2 trims trailing zeros
-    template, wire_names = _TEMPLATE[msg_id]
-    attrs = template.copy()
-    attrs.update(zip(wire_names, cls.unpacker.unpack(payload[:size]), strict=True))
-    attrs["_msgbuf"] = bytearray(data)
-    attrs["_payload"] = data[6:10 + plen]
-    attrs["_crc"] = crc
-    header = _new(_Header)   # MAVLink_header(msg_id, 0, data[3], plen, data[4], data[5], data[6])
-    header.__dict__ = {"mlen": plen, "seq": data[4], "srcSystem": data[5], "srcComponent": data[6],
-                       "msgId": msg_id, "incompat_flags": 0, "compat_flags": data[3]}
-    attrs["_header"] = header
-    m = _new(cls)
-    m.__dict__ = attrs
+    if plen >= size:
+        t = cls.unpacker.unpack_from(data, 10)
+    else:  # MAVLink 2 trims trailing zeros
+        t = cls.unpacker.unpack(data[10:10 + plen] + bytes(size - plen))
+    m = cls(*order(t))
+    m._signed = False
+    m._msgbuf = bytearray(data)
+    m._payload = data[6:10 + plen]
+    m._crc = crc
+    m._header = mavlink.MAVLink_header(msg_id, 0, data[3], plen, data[4], data[5], data[6])
     return m
 
 
