@@ -14,7 +14,6 @@ import os
 import struct
 from collections.abc import Callable
 from dataclasses import dataclass
-from operator import itemgetter
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (COMMON.md)
@@ -29,12 +28,53 @@ from pymavlink.dialects.v20 import common as mavlink
 # which also does the counting of bad frames. These messages have no arrays or strings, so the wire
 # order is all there is to reorder.
 _FAST_MESSAGE_IDS = (30, 32, 141, 33, 245, 2, 0)
-_FAST: dict[int, tuple[Any, int, int, Callable[[tuple[Any, ...]], tuple[Any, ...]]]] = {}
+_FAST: dict[int, tuple[Any, int, int, Callable[..., Any]]] = {}
+_new = object.__new__
+_Header = mavlink.MAVLink_header
+
+
+def _message_builder(cls: Any) -> Callable[..., Any]:
+    """A function (frame bytes, payload length, CRC, wire-order field values) -> a ``cls`` message.
+
+    It gives the message the attributes pymavlink's parser does (its constructor's, in their order,
+    then the frame's), stored one by one on a new instance instead of through the constructor, which
+    builds a header and a buffer that the parser then replaces: the same object at half the cost.
+    Generated per message class from its field names (as :mod:`dataclasses` generates ``__init__``).
+    """
+    fields = "".join(f"    m.{name} = values[{cls.orders[k]}]\n" for k, name in enumerate(cls.fieldnames))
+    source = (
+        "def build(data, plen, crc, values):\n"
+        "    header = _new(_Header)\n"   # MAVLink_header(msg_id, 0, data[3], plen, data[4], data[5], data[6])
+        "    header.mlen = plen\n"
+        "    header.seq = data[4]\n"
+        "    header.srcSystem = data[5]\n"
+        "    header.srcComponent = data[6]\n"
+        f"    header.msgId = {cls.id}\n"
+        "    header.incompat_flags = 0\n"
+        "    header.compat_flags = data[3]\n"
+        "    m = _new(cls)\n"
+        "    m._header = header\n"
+        "    m._payload = data[6:10 + plen]\n"
+        "    m._msgbuf = bytearray(data)\n"
+        "    m._crc = crc\n"
+        "    m._fieldnames = cls.fieldnames\n"
+        "    m._type = cls.msgname\n"
+        "    m._signed = False\n"
+        "    m._link_id = None\n"
+        "    m._instances = None\n"
+        "    m._instance_field = cls.instance_field\n"
+        "    m._instance_offset = cls.instance_offset\n"
+        f"{fields}"
+        "    return m\n")
+    namespace: dict[str, Any] = {"_new": _new, "_Header": _Header, "cls": cls}
+    exec(source, namespace)  # generated from the dialect's own field names
+    return namespace["build"]
+
+
 for _mid in _FAST_MESSAGE_IDS:
     _cls = mavlink.mavlink_map[_mid]
-    if sum(_cls.lengths) == len(_cls.lengths) and len(_cls.orders) > 1:
-        # the constructor's arguments from the wire order in one call (itemgetter of ``orders``)
-        _FAST[_mid] = (_cls, _cls.unpacker.size, _cls.crc_extra, itemgetter(*_cls.orders))
+    if sum(_cls.lengths) == len(_cls.lengths):
+        _FAST[_mid] = (_cls, _cls.unpacker.size, _cls.crc_extra, _message_builder(_cls))
 _x25crc = mavlink.x25crc
 # pymavlink's x25crc wraps fastcrc's CRC-16/MCRF4XX when it is installed: call it directly (the same
 # function, without building a CRC object per frame).
@@ -54,7 +94,7 @@ def _fast_decode(data: bytes) -> Any:
     entry = _FAST.get(msg_id)
     if entry is None:
         return None
-    cls, size, crc_extra, order = entry
+    cls, size, crc_extra, build = entry
     if _mcrf4xx is not None:
         crc = _mcrf4xx(_CRC_EXTRA_BYTE[msg_id], _mcrf4xx(data[1:10 + plen], 0xFFFF))
     else:
@@ -64,16 +104,9 @@ def _fast_decode(data: bytes) -> Any:
     if crc != (data[10 + plen] | (data[11 + plen] << 8)):
         return None
     if plen >= size:
-        t = cls.unpacker.unpack_from(data, 10)
-    else:  # MAVLink 2 trims trailing zeros
-        t = cls.unpacker.unpack(data[10:10 + plen] + bytes(size - plen))
-    m = cls(*order(t))
-    m._signed = False
-    m._msgbuf = bytearray(data)
-    m._payload = data[6:10 + plen]
-    m._crc = crc
-    m._header = mavlink.MAVLink_header(msg_id, 0, data[3], plen, data[4], data[5], data[6])
-    return m
+        return build(data, plen, crc, cls.unpacker.unpack_from(data, 10))
+    # MAVLink 2 trims trailing zeros
+    return build(data, plen, crc, cls.unpacker.unpack(data[10:10 + plen] + bytes(size - plen)))
 
 
 _HEADER_V2 = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid lo 16, hi 8
