@@ -97,6 +97,9 @@ class SampleRateWatch:
         return None
 
 
+_FLOAT32_RATES = struct.Struct("<3f")
+
+
 class SetpointOwnerWatch:
     """Another source sending setpoints to the vehicle the companion flies (issue 17 item 1).
 
@@ -129,18 +132,19 @@ class SetpointOwnerWatch:
     @staticmethod
     def wire(rates: tuple[float, float, float]) -> tuple[float, float, float]:
         """Body rates as SET_ATTITUDE_TARGET carries them (float32), rad/s."""
-        return struct.unpack("<3f", struct.pack("<3f", *rates))  # type: ignore[return-value]
+        return _FLOAT32_RATES.unpack(_FLOAT32_RATES.pack(*rates))  # type: ignore[return-value]
 
     def sent(self, rates: tuple[float, float, float]) -> None:
         """A rate setpoint sent (rad/s, FRD)."""
-        key = self.wire(rates)
-        self._order.append(key)
-        self._count[key] += 1
-        if len(self._order) > self.keep:
-            old = self._order.popleft()
-            self._count[old] -= 1
-            if not self._count[old]:
-                del self._count[old]
+        key = _FLOAT32_RATES.unpack(_FLOAT32_RATES.pack(*rates))   # wire(rates)
+        order, count = self._order, self._count
+        order.append(key)
+        count[key] = count.get(key, 0) + 1   # (Counter's += goes through __missing__ for a new key)
+        if len(order) > self.keep:
+            old = order.popleft()
+            count[old] -= 1
+            if not count[old]:
+                del count[old]
 
     def echoed(self, rates: tuple[float, float, float]) -> bool:
         """An echo of the setpoint flown (rad/s); True once ``misses`` of the newest ``window`` were none of ours."""
