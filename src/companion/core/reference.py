@@ -76,13 +76,9 @@ class ReferenceModel:
         """Move one state by ``amount`` (a heading reset followed: the yaw, index 4, rad)."""
         self.values[index] += amount
 
-    def step(self, command: Sequence[float], dt: float) -> np.ndarray:
-        """Advance by dt (s) with command [φ θ ψ z] held; returns the new state, shape (8,)."""
-        self.advance(command, dt)
-        return self.x
-
-    def advance(self, command: Sequence[float], dt: float) -> list[float]:
-        """Advance by dt (s) with command [φ θ ψ z] held; the new state (:attr:`values`, not a copy)."""
+    def step(self, command: Sequence[float], dt: float) -> list[float]:
+        """Advance by dt (s) with command [φ θ ψ z] held; returns the new state (:attr:`values`, 8 floats:
+        the list held, not a copy)."""
         d, channels = self._discretization(dt)
         x = self.values
         c = [float(v) for v in command]

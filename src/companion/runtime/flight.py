@@ -691,9 +691,9 @@ class Flight:
         if flying and not self.ref_started:
             ref.reset(np.array(est, dtype=float))
             self.ref_started = True
-        ref_x = ref.values if self.ref_started else _NAN8   # before this step's advance (a new list)
+        ref_x = ref.values if self.ref_started else _NAN8   # before this step (step() makes a new list)
         if self.ref_started and state != DONE:
-            ref.advance(cmd, dt)
+            ref.step(cmd, dt)
         # what to send
         if self.s.output == "motors":
             values = tuple(out.motors.tolist()) if out.motors is not None else (0.0,) * 4
