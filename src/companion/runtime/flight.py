@@ -450,6 +450,8 @@ class Flight:
         an autopilot that echoes them: PX4's ATTITUDE_TARGET). Echoes before the airborne phases are
         only drained: the vehicle is not ours to watch yet."""
         targets = self.tel.rate_targets
+        if not targets:
+            return
         seq = self.seq
         watching = (seq is not None and seq.state == AIRBORNE and self.s.output == "rates"
                     and self.dialect is not None and self.dialect.echoes_rate_setpoint)

@@ -118,16 +118,7 @@ class CsvWriter:
         if self._file is None:
             return
         isfinite = math.isfinite
-        parts = []
-        for v in values:
-            tv = type(v)
-            if tv is float:
-                parts.append(repr(v) if isfinite(v) else "nan")
-            elif tv is str and "," not in v and '"' not in v:
-                parts.append(v)
-            else:
-                parts.append(_fmt(v))
-        self.write_line(",".join(parts) + "\n")
+        self.write_line(",".join([repr(v) if type(v) is float and isfinite(v) else _fmt(v) for v in values]) + "\n")
 
     def close(self) -> None:
         if self._file is not None:

@@ -612,6 +612,8 @@ class MavLink:
 
     def service(self, now: float | None = None) -> None:
         """Resend unacknowledged commands whose timeout passed; give up after the retries."""
+        if not self._pending:
+            return
         now = self.clock() if now is None else now
         for tr in list(self._pending.values()):
             if now - tr.sent_at < self.command_timeout:

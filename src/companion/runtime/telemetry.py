@@ -134,7 +134,7 @@ class Telemetry:
 
     def ingest(self, msg: Any, now: float) -> None:
         """Record one accepted vehicle message received at wall time ``now`` (s)."""
-        kind = msg.get_type()
+        kind = msg._type   # get_type()
         counts = self.message_counts
         counts[kind] = counts.get(kind, 0) + 1
         handler = _INGEST.get(kind)
@@ -263,6 +263,6 @@ class Inbox:
         while self.queue:
             now, msg = self.queue.popleft()
             self.telemetry.ingest(msg, now)
-            if msg.get_type() == "SYSTEM_TIME":
+            if msg._type == "SYSTEM_TIME":   # get_type()
                 return int(msg.time_boot_ms)
         return None
