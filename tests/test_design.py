@@ -18,6 +18,7 @@ from companion.core.design import (
     sampled_step_deviation,
     spectral_radius,
     state_feedback_gains,
+    zoh,
 )
 from companion.core.model import hover_model, reference_model
 from companion.core.reference import ReferenceModel
@@ -71,6 +72,27 @@ def test_reference_step_check_values(paper_config):
     assert [round(deg[1000], 3), round(deg[2000], 3), round(deg[4000], 3)] == [5.577, 8.384, 9.785]
     outside = np.nonzero(np.abs(deg - 10.0) > 0.2)[0]
     assert round((outside[-1] + 1) * dt, 2) == 4.07
+
+
+@pytest.mark.parametrize("dt", [0.004, 0.001, 0.0123])
+def test_the_reference_steps_in_floats_as_its_matrix_products(paper_config, dt):
+    """The reference's channel-by-channel float step gives the matrix products' floats (signed zeros
+    included), and a state or command that is not finite goes through the products themselves."""
+    ref = ReferenceModel(paper_config.controller)
+    d = zoh(ref.A_r, ref.B_r, dt)
+    rng = np.random.default_rng(5)
+    special = [0.0, -0.0, math.nan, math.inf, 5e-324, 1e300]
+    for k in range(3000):
+        x = rng.uniform(-3, 3, 8) * 10.0 ** rng.integers(-200, 3, 8)
+        c = rng.uniform(-3, 3, 4) * 10.0 ** rng.integers(-8, 2, 4)
+        if k % 10 == 0:
+            x[rng.integers(0, 8)] = special[k // 10 % len(special)]
+        ref.reset(x)
+        with np.errstate(invalid="ignore", over="ignore"):
+            want = (d.Phi @ x + d.Gamma @ c).tolist()
+            got = ref.step(c.tolist(), dt)
+        assert [math.copysign(1.0, v) for v in got] == [math.copysign(1.0, v) for v in want]
+        assert np.array_equal(got, want, equal_nan=True)
 
 
 def test_sampled_loop_check_values(design):

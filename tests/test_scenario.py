@@ -112,3 +112,22 @@ def test_steps_hold_the_latest_value(segs, t):
         if ch != "altitude":
             want = math.radians(want)
         assert sc.channel_value(ch, t) == pytest.approx(want)
+
+
+@given(segments, st.lists(st.floats(-5, 40), min_size=1, max_size=20))
+def test_the_command_looked_up_is_each_channels_value_in_any_order_of_times(segs, times):
+    """relative_command (a table of a steps-only scenario's intervals) gives channel_value's floats, at
+    times asked in any order, at the segment starts and just before them."""
+    data = {"duration": 40, "segments": [{"at": a, "channel": c, "kind": "step", "to": v} for a, c, v in segs]}
+    sc = parse_scenario(data)
+    for t in [*times, *(a for a, _, _ in segs), *(math.nextafter(a, -math.inf) for a, _, _ in segs)]:
+        assert sc.relative_command(t) == tuple(sc.channel_value(ch, t) for ch in ("roll", "pitch", "yaw", "altitude"))
+
+
+def test_a_scenario_with_a_ramp_is_computed_at_each_time():
+    sc = parse_scenario({"duration": 10, "segments": [{"at": 1.0, "channel": "roll", "kind": "ramp", "to": 5.0,
+                                                       "over": 2.0}, {"at": 4.0, "channel": "altitude",
+                                                                      "kind": "step", "to": 2.0}]})
+    assert [sc.relative_command(t)[0] for t in (0.5, 2.0, 1.5, 3.5)] == [0.0, math.radians(2.5), math.radians(1.25),
+                                                                       math.radians(5.0)]
+    assert sc.relative_command(4.0)[3] == 2.0 and sc.relative_command(3.9)[3] == 0.0
