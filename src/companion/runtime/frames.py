@@ -1,7 +1,9 @@
-"""Decoding frames without pymavlink's per-frame work: the hot tick messages, and EVENT (#410).
+"""Frames without pymavlink's per-frame work: the hot tick messages decoded, the setpoints encoded, and
+EVENT (#410) decoded.
 
 Fast path for the messages every tick brings (DESIGN §3): see :func:`fast_decode_all` (a datagram)
-and :func:`fast_decode_stream` (the bytes a serial or TCP read returned). EVENT is not
+and :func:`fast_decode_stream` (the bytes a serial or TCP read returned). The setpoint sent every
+step is encoded by :func:`encode_unsigned` into the bytes pymavlink's ``pack`` gives. EVENT is not
 in the ``common`` dialect pymavlink ships here, which hands it over as an unknown message with neither
 its CRC nor its signature checked: :func:`decode_event` checks the CRC and unpacks it.
 """
@@ -10,6 +12,7 @@ from __future__ import annotations
 
 import os
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -25,11 +28,53 @@ from pymavlink.dialects.v20 import common as mavlink
 # which also does the counting of bad frames. These messages have no arrays or strings, so the wire
 # order is all there is to reorder.
 _FAST_MESSAGE_IDS = (30, 32, 141, 33, 245, 2, 0)
-_FAST: dict[int, tuple[Any, int, int, tuple[int, ...]]] = {}
+_FAST: dict[int, tuple[Any, int, int, Callable[..., Any]]] = {}
+_new = object.__new__
+_Header = mavlink.MAVLink_header
+
+
+def _message_builder(cls: Any) -> Callable[..., Any]:
+    """A function (frame bytes, payload length, CRC, wire-order field values) -> a ``cls`` message.
+
+    It gives the message the attributes pymavlink's parser does (its constructor's, in their order,
+    then the frame's), stored one by one on a new instance instead of through the constructor, which
+    builds a header and a buffer that the parser then replaces: the same object at half the cost.
+    Generated per message class from its field names (as :mod:`dataclasses` generates ``__init__``).
+    """
+    fields = "".join(f"    m.{name} = values[{cls.orders[k]}]\n" for k, name in enumerate(cls.fieldnames))
+    source = (
+        "def build(data, plen, crc, values):\n"
+        "    header = _new(_Header)\n"   # MAVLink_header(msg_id, 0, data[3], plen, data[4], data[5], data[6])
+        "    header.mlen = plen\n"
+        "    header.seq = data[4]\n"
+        "    header.srcSystem = data[5]\n"
+        "    header.srcComponent = data[6]\n"
+        f"    header.msgId = {cls.id}\n"
+        "    header.incompat_flags = 0\n"
+        "    header.compat_flags = data[3]\n"
+        "    m = _new(cls)\n"
+        "    m._header = header\n"
+        "    m._payload = data[6:10 + plen]\n"
+        "    m._msgbuf = bytearray(data)\n"
+        "    m._crc = crc\n"
+        "    m._fieldnames = cls.fieldnames\n"
+        "    m._type = cls.msgname\n"
+        "    m._signed = False\n"
+        "    m._link_id = None\n"
+        "    m._instances = None\n"
+        "    m._instance_field = cls.instance_field\n"
+        "    m._instance_offset = cls.instance_offset\n"
+        f"{fields}"
+        "    return m\n")
+    namespace: dict[str, Any] = {"_new": _new, "_Header": _Header, "cls": cls}
+    exec(source, namespace)  # generated from the dialect's own field names
+    return namespace["build"]
+
+
 for _mid in _FAST_MESSAGE_IDS:
     _cls = mavlink.mavlink_map[_mid]
     if sum(_cls.lengths) == len(_cls.lengths):
-        _FAST[_mid] = (_cls, _cls.unpacker.size, _cls.crc_extra, tuple(_cls.orders))
+        _FAST[_mid] = (_cls, _cls.unpacker.size, _cls.crc_extra, _message_builder(_cls))
 _x25crc = mavlink.x25crc
 # pymavlink's x25crc wraps fastcrc's CRC-16/MCRF4XX when it is installed: call it directly (the same
 # function, without building a CRC object per frame).
@@ -49,7 +94,7 @@ def _fast_decode(data: bytes) -> Any:
     entry = _FAST.get(msg_id)
     if entry is None:
         return None
-    cls, size, crc_extra, order = entry
+    cls, size, crc_extra, build = entry
     if _mcrf4xx is not None:
         crc = _mcrf4xx(_CRC_EXTRA_BYTE[msg_id], _mcrf4xx(data[1:10 + plen], 0xFFFF))
     else:
@@ -58,17 +103,42 @@ def _fast_decode(data: bytes) -> Any:
         crc = x25.crc
     if crc != (data[10 + plen] | (data[11 + plen] << 8)):
         return None
-    payload = data[10:10 + plen]
-    if plen < size:
-        payload += bytes(size - plen)  # MAVLink 2 trims trailing zeros
-    t = cls.unpacker.unpack(payload[:size])
-    m = cls(*[t[i] for i in order])
-    m._signed = False
-    m._msgbuf = bytearray(data)
-    m._payload = data[6:10 + plen]
-    m._crc = crc
-    m._header = mavlink.MAVLink_header(msg_id, 0, data[3], plen, data[4], data[5], data[6])
-    return m
+    if plen >= size:
+        return build(data, plen, crc, cls.unpacker.unpack_from(data, 10))
+    # MAVLink 2 trims trailing zeros
+    return build(data, plen, crc, cls.unpacker.unpack(data[10:10 + plen] + bytes(size - plen)))
+
+
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sysid, compid, msgid lo 16, hi 8
+
+
+def encode_unsigned(cls: Any, mav: Any, *wire_values: Any) -> bytes:
+    """One unsigned MAVLink 2 frame of message class ``cls``, the bytes pymavlink's ``pack`` gives.
+
+    Parameters
+    ----------
+    cls : pymavlink message class
+        Its payload format (``unpacker``), id and ``crc_extra`` are used.
+    mav : pymavlink MAVLink
+        Its sequence number and source ids go in the header (the caller advances ``mav.seq`` once the
+        frame is written, as ``MAVLink.send`` does). Not for a link that signs (``mav.signing.sign_outgoing``).
+    *wire_values
+        The payload fields in wire order (``cls.ordered_fieldnames``), as pymavlink's ``pack`` passes them.
+    """
+    payload = cls.unpacker.pack(*wire_values)
+    plen = len(payload)
+    while plen > 1 and payload[plen - 1] == 0:  # MAVLink 2 trims trailing zeros (as pymavlink's _pack)
+        plen -= 1
+    msg_id = cls.id
+    frame = _HEADER_V2.pack(253, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF,
+                            msg_id >> 16) + payload[:plen]
+    if _mcrf4xx is not None:
+        crc = _mcrf4xx(bytes((cls.crc_extra,)), _mcrf4xx(frame[1:], 0xFFFF))
+    else:
+        x25 = _x25crc(frame[1:])
+        x25.accumulate(bytes((cls.crc_extra,)))
+        crc = x25.crc
+    return frame + bytes((crc & 0xFF, crc >> 8))
 
 
 def fast_decode_all(data: bytes) -> list[Any] | None:
