@@ -100,12 +100,16 @@ def step_cost(output: str, steps: int, with_log: bool, bundled: bool = False) ->
     names = ("sat1", "sat2", "sat3", "sat4") if output == "motors" else ("sat_p", "sat_q", "sat_r", "sat_thrust")
     with tempfile.TemporaryDirectory() as tmp:
         log = FlightLog(Path(tmp) / "f.csv" if with_log else None, output, names)
-        fl = Flight(RunSettings(output=output, quiet=True), cfg, load_scenario(None), link, log)
+        # the altitude from LOCAL_POSITION_NED, as start-up resolves "auto" against a PX4
+        fl = Flight(RunSettings(output=output, quiet=True, altitude_source="local_position_ned"), cfg,
+                    load_scenario(None), link, log)
         fl.prepare(Px4(), vehicle_clock=True)
         vehicle = mavlink.MAVLink(_Null(), srcSystem=1, srcComponent=1)
-        # "armed" in the scenario from the first step
+        # airborne in the scenario from the first step (past the spool-up and the wait for liftoff,
+        # which fly no law): the step that flies, not the neutral one
         fl.begin_step(0.0, time.monotonic())
         fl.seq.state = AIRBORNE
+        fl.seq.index = fl.phases.index(fl.scenario_phase)
         fl.scenario_phase.start(0.0, 0.0, 0.0)
         times = []
         for k in range(steps):
@@ -127,6 +131,8 @@ def step_cost(output: str, steps: int, with_log: bool, bundled: bool = False) ->
             fl.finish_step(t_ms / 1000.0, 0.004, now, tick)
             times.append(time.perf_counter() - start)
         log.close()
+        if fl.seq.phase is not fl.scenario_phase or not fl.ref_started:
+            raise RuntimeError("bench_runtime: the timed steps did not fly the scenario")
     warm = times[steps // 10:]
     return statistics.median(warm) * 1e6, q(warm, 0.99) * 1e6
 
