@@ -277,6 +277,7 @@ def main() -> None:
     n = 300 if a.smoke else 3000 if a.quick else 10000
     print("1. full step cost (parse 4 messages + sequence + core + reference + encode), in-process")
     print(f"{'output':8s} {'wire':>7s} {'log':>5s} {'median us':>10s} {'p99 us':>8s}")
+    step_cost("motors", min(n, 1000), False)   # warm-up: a process's first timed steps run up to 1.5x slower
     for output in ("motors", "rates"):
         for bundled in (False, True):
             for with_log in (False, True):
