@@ -66,7 +66,7 @@ RUNS: tuple[TableRun, ...] = (
     TableRun("stream_delivery.py", ("--config", "src/companion/data/sih_vehicle.yaml")),
     TableRun("ardupilot_personality.py"),
     TableRun("real_px4_comparison.py"),
-    TableRun("timing_comparison.py", group="speed"),
+    TableRun("timing_comparison.py", ("--seeds", "0"), group="speed"),
     TableRun("docs_figures.py"),
 )
 
