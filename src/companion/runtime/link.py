@@ -525,17 +525,13 @@ class MavLink:
         if self.conn is None:
             return
         mav = self.conn.mav
+        if before_write is not None:
+            # pymavlink's MAVLink.send, with the check between its encoding (signed where signing is
+            # on) and its write
+            self._send_frame(msg.pack(mav), before_write)
+            return
         try:
-            if before_write is None:
-                mav.send(msg)
-            else:
-                # pymavlink's MAVLink.send, with the check between its encoding and its write
-                buf = msg.pack(mav)
-                before_write()
-                mav.file.write(buf)
-                mav.seq = (mav.seq + 1) % 256
-                mav.total_packets_sent += 1
-                mav.total_bytes_sent += len(buf)
+            mav.send(msg)
         except OSError:
             return
         self.counters.tx_messages += 1
@@ -543,7 +539,7 @@ class MavLink:
             self._log_frame(msg.get_msgbuf())
 
     def _send_frame(self, buf: bytes, before_write: Callable[[], None] | None) -> None:
-        """Send one frame already encoded (unsigned) as :meth:`send` sends a message: ``before_write``
+        """Send one frame already encoded as :meth:`send` sends a message: ``before_write``
         just before the write, then the sequence number and counters advanced as pymavlink's
         ``MAVLink.send`` does, the frame in the tlog."""
         mav = self.conn.mav
