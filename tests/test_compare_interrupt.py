@@ -82,3 +82,22 @@ def test_ctrl_c_stops_the_comparison_and_writes_the_table_of_what_finished(tmp_p
     assert (out / "compare_table.md").read_text(encoding="utf-8").startswith(
         f"**Interrupted: {len(kept)} of 16 flights finished")
     assert any(line.startswith("law ") and "condition" in line for line in stdout.decode().splitlines())
+
+
+@pytest.mark.parametrize("argv", [["compare", "--seeds", "0"],
+                                  ["campaign", "--mavlink-logs", "sim.tlog", "companion.tlog"]],
+                         ids=["compare", "campaign"])
+def test_the_command_puts_the_callers_sigterm_handler_back(tmp_path, argv):
+    """Run in the caller's process (``companion.cli.main``), compare and campaign turn SIGTERM into their
+    interruption only while they run: the caller's handler is there again after, an error's exit too."""
+    from companion.cli import main
+
+    def callers(_signum, _frame):
+        pass
+
+    previous = signal.signal(signal.SIGTERM, callers)
+    try:
+        assert main([*argv, "--out-dir", str(tmp_path / "out")]) == 2
+        assert signal.getsignal(signal.SIGTERM) is callers
+    finally:
+        signal.signal(signal.SIGTERM, previous)

@@ -24,7 +24,6 @@ import hashlib
 import io
 import json
 import math
-import signal
 import sys
 import time
 from pathlib import Path
@@ -42,6 +41,7 @@ from companion.config.command_line import (
 from companion.config.output_paths import check_output_dir, create_output_dir
 from companion.evaluation.campaign_spec import CampaignSpec, load_spec
 from companion.evaluation.config_edit import config_tree
+from companion.evaluation.stop_signals import sigterm_as_interrupt
 from companion.scenario import load_scenario
 
 EXIT_DIFFERS = 1
@@ -135,13 +135,13 @@ def _set_overrides(args: argparse.Namespace, manifest: dict[str, Any] | None) ->
     return {"overrides": overrides, "override_labels": labels}
 
 
-def _interrupt(signum: int, _frame: Any) -> None:
-    raise KeyboardInterrupt  # SIGTERM (a service manager, a cluster's job scheduler) stops like Ctrl-C
-
-
 def run(args: argparse.Namespace) -> int:
     """Entry point of `companion campaign`."""
-    signal.signal(signal.SIGTERM, _interrupt)
+    with sigterm_as_interrupt():
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     if args.sweep is not None:
         return _run_sweep(args)
     if args.mavlink_logs and args.replay is None:

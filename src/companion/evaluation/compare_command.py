@@ -9,7 +9,6 @@ roll doublets per condition, seed 0) and prints the table (means).
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import time
 from pathlib import Path
@@ -39,6 +38,7 @@ from companion.evaluation.compare import (
     write_csv,
 )
 from companion.evaluation.conditions import CONDITIONS
+from companion.evaluation.stop_signals import sigterm_as_interrupt
 from companion.scenario import load_scenario
 
 
@@ -69,14 +69,14 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
 EXIT_INTERRUPTED = 130
 
 
-def _interrupt(signum: int, _frame: Any) -> None:
-    raise KeyboardInterrupt  # SIGTERM (a service manager, a job scheduler) stops like Ctrl-C
-
-
 def run(args: argparse.Namespace) -> int:
     """Entry point of `companion compare`: 0 done, 2 usage or configuration error, 130 interrupted (the
     table of the flights that finished written)."""
-    signal.signal(signal.SIGTERM, _interrupt)
+    with sigterm_as_interrupt():
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     for name in args.conditions:
         if name not in CONDITIONS:
             raise ConfigError("--conditions", name, "unknown condition (expected one of "
