@@ -82,6 +82,16 @@ _mcrf4xx = getattr(mavlink, "mcrf4xx", None)
 _CRC_EXTRA_BYTE = {mid: bytes((entry[2],)) for mid, entry in _FAST.items()}
 
 
+def _frame_crc(body: bytes, crc_extra: bytes) -> int:
+    """MAVLink's CRC of a frame: over ``body`` (the frame from its length byte to the end of the payload)
+    then the message's one-byte ``crc_extra``."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(crc_extra, _mcrf4xx(body, 0xFFFF))
+    x25 = _x25crc(body)
+    x25.accumulate(crc_extra)
+    return x25.crc
+
+
 def _fast_decode(data: bytes) -> Any:
     """One frame of a hot message from one datagram, or None to use pymavlink's parser."""
     n = len(data)
@@ -94,13 +104,8 @@ def _fast_decode(data: bytes) -> Any:
     entry = _FAST.get(msg_id)
     if entry is None:
         return None
-    cls, size, crc_extra, build = entry
-    if _mcrf4xx is not None:
-        crc = _mcrf4xx(_CRC_EXTRA_BYTE[msg_id], _mcrf4xx(data[1:10 + plen], 0xFFFF))
-    else:
-        x25 = _x25crc(data[1:10 + plen])
-        x25.accumulate(bytes((crc_extra,)))
-        crc = x25.crc
+    cls, size, _, build = entry
+    crc = _frame_crc(data[1:10 + plen], _CRC_EXTRA_BYTE[msg_id])
     if crc != (data[10 + plen] | (data[11 + plen] << 8)):
         return None
     if plen >= size:
@@ -132,12 +137,7 @@ def encode_unsigned(cls: Any, mav: Any, *wire_values: Any) -> bytes:
     msg_id = cls.id
     frame = _HEADER_V2.pack(253, plen, 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, msg_id & 0xFFFF,
                             msg_id >> 16) + payload[:plen]
-    if _mcrf4xx is not None:
-        crc = _mcrf4xx(bytes((cls.crc_extra,)), _mcrf4xx(frame[1:], 0xFFFF))
-    else:
-        x25 = _x25crc(frame[1:])
-        x25.accumulate(bytes((cls.crc_extra,)))
-        crc = x25.crc
+    crc = _frame_crc(frame[1:], bytes((cls.crc_extra,)))
     return frame + bytes((crc & 0xFF, crc >> 8))
 
 
@@ -189,9 +189,7 @@ def decode_event(buf: bytes, head: int, plen: int) -> VehicleEvent | None:
     """EVENT (#410) from a whole MAVLink 2 frame, or None when its CRC is wrong."""
     if len(buf) < head + plen + 2:
         return None
-    crc = _x25crc(buf[1:head + plen])
-    crc.accumulate(bytes((EVENT_CRC_EXTRA,)))
-    if crc.crc != (buf[head + plen] | (buf[head + plen + 1] << 8)):
+    if _frame_crc(buf[1:head + plen], bytes((EVENT_CRC_EXTRA,))) != (buf[head + plen] | (buf[head + plen + 1] << 8)):
         return None
     payload = buf[head:head + plen] + bytes(max(0, _EVENT_LAYOUT.size - plen))  # MAVLink 2 trims zeros
     event_id, time_ms, seq, _dcomp, _dsys, levels, args = _EVENT_LAYOUT.unpack(payload[:_EVENT_LAYOUT.size])
