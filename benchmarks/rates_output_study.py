@@ -136,8 +136,10 @@ def yaw_parts(flight: dict[str, Any], series: dict[str, Any]) -> tuple[float, fl
         max |measured yaw − reference| from the first yaw command change to the end (the judge's own
         yaw rows, the takeoff left out).
     heading_step : float
-        Largest |change| of the measured yaw between consecutive fresh samples before the first roll or
-        pitch command change (the takeoff): an estimator's heading reset shows as one such step.
+        Largest |change| of the measured yaw (the log's ``meas_yaw``, as the vehicle sent it) between
+        consecutive fresh samples before the first roll or pitch command change (the takeoff): an
+        estimator's heading reset shows as one such step (the judge takes a followed one out of its
+        series).
     """
     import numpy as np
 
@@ -152,8 +154,8 @@ def yaw_parts(flight: dict[str, Any], series: dict[str, Any]) -> tuple[float, fl
     dev = np.abs(s["dev_yaw"])
     doublet = float(np.nanmax(dev[yaw_moves[0] + 1:])) if yaw_moves.size else float("nan")
     end = rp_moves[0] + 1 if rp_moves.size else len(cmd)
-    y = s["meas_yaw"][:end]
-    y = y[np.isfinite(y)]
+    y = np.asarray(flight["meas_yaw"], dtype=float)[rows][:end]
+    y = y[(np.asarray(flight["att_fresh"], dtype=float)[rows][:end] > 0.5) & np.isfinite(y)]
     step = float(np.max(np.abs(np.diff(y)))) if y.size > 1 else float("nan")
     return float(np.degrees(doublet)), float(np.degrees(step))
 

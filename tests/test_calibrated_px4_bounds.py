@@ -17,6 +17,7 @@ import math
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.config import load_config
@@ -75,12 +76,14 @@ def test_without_the_spoolup_the_takeoff_starts_through_the_motor_lag():
     assert figures["z"] > 0.1
 
 
-def test_the_takeoff_is_the_altitudes_step_and_the_heading_reset_shows_over_the_whole_scenario(tuned):
+def test_the_takeoff_is_the_altitudes_step_and_the_heading_reset_is_followed_not_judged(tuned):
     """Yaw is judged over the yaw doublet: the takeoff, where EKF2 aligns its heading 1.5 m up (a jump of
-    the measured yaw in one sample), is z's step; the jump shows in the yaw over the whole scenario."""
+    the measured yaw in one sample), is z's step. The companion follows the jump (its yaw command moves
+    with it), and the judge takes it out of the measured yaw from the sample that showed it: the
+    judged series has no such jump."""
     figures, judged, doublet, step = tuned
     assert figures["yaw"] == pytest.approx(doublet)
     assert step > 0.3            # EKF2's in-flight heading alignment, one 4 ms sample
-    # the step on top of the deviation just before it, which may have the other sign (0.92° for a
-    # 0.93° step on seed 0)
-    assert math.degrees(judged.max_deviation_whole["yaw"]) >= 0.9 * step
+    judged_yaw = judged.series["meas_yaw"]
+    judged_yaw = judged_yaw[np.isfinite(judged_yaw)]
+    assert math.degrees(np.max(np.abs(np.diff(judged_yaw)))) < 0.3 * step

@@ -99,19 +99,23 @@ def test_a_counter_without_a_heading_step_shifts_by_no_more_than_the_noise():
     assert abs(det.take()) < 0.006
 
 
-def _hover_on_recorded_yaw(msgs, follow: bool, span: tuple[float, float]):
+def _hover_on_yaw(msgs, follow: bool, span: tuple[float, float], hold: bool = True):
     """The bundled controller (rates output) hovering on the recorded yaw over ``span`` (PX4 boot s).
 
     Returns (t, yaw-rate setpoint rad/s, yaw command rad, yaw estimate rad) per 250 Hz step. The command
     is the yaw at the start, moved by each reset followed (as the runtime moves the scenario's and the
-    reference model's yaw, runtime.flight._follow_heading_reset)."""
+    reference model's yaw, runtime.flight._follow_heading_reset); with ``hold`` a yaw sample the
+    detector holds is not used (runtime.flight's ``_control``), a reset known late shifts the observer
+    as it does (``steps_ago``)."""
     cfg = load_config(None)
     ctrl = AttitudeController(cfg.vehicle, dataclasses.replace(cfg.controller, output="rates"))
     det = HeadingResets()
     z = -2.0
     k = 0
+    last_t = math.nan
     yaw_cmd: float | None = None
     rows = []
+    taken: list[float | None] = []    # per step, the time of the yaw sample the observer took
     for t in np.arange(span[0], span[1], DT):
         fresh = None
         while k < len(msgs) and msgs[k][1] <= t:
@@ -119,18 +123,21 @@ def _hover_on_recorded_yaw(msgs, follow: bool, span: tuple[float, float]):
             k += 1
             if m == "ATTITUDE":
                 det.attitude(tm, yaw)
-                fresh = yaw
+                fresh, last_t = yaw, tm
             else:
                 det.odometry(tm, counter)
-        step = det.take()
+        step, since = det.take_timed()
         if yaw_cmd is None:
             if fresh is None:
                 continue
             yaw_cmd = fresh
         if follow and step != 0.0:
-            ctrl.shift_heading(step)
+            ago = [k for k, ts in enumerate(taken) if ts is not None and since is not None and ts >= since - 1e-3]
+            ctrl.shift_heading(step, len(taken) - ago[0] if ago else 0)
             yaw_cmd += step
-        meas = Measurement((0.0, 0.0, fresh) if fresh is not None else None, z)
+        use = fresh if not (hold and det.holding) else None
+        taken.append(last_t if use is not None else None)
+        meas = Measurement((0.0, 0.0, use) if fresh is not None else None, z)
         out = ctrl.step(meas, [0.0, 0.0, yaw_cmd, z], DT, active=True)
         rows.append((t, float(out.rates[2]), yaw_cmd, ctrl.observer.x[4]))
     return np.array(rows)
@@ -141,8 +148,8 @@ def test_following_the_reset_moves_the_yaw_reference_by_the_step_and_the_setpoin
     msgs = _messages(name)
     t_reset, step = _recorded_reset(msgs)
     span = (t_reset - 2.0, t_reset + 1.0)
-    followed = _hover_on_recorded_yaw(msgs, True, span)
-    flown_out = _hover_on_recorded_yaw(msgs, False, span)
+    followed = _hover_on_yaw(msgs, True, span)
+    flown_out = _hover_on_yaw(msgs, False, span)
     t = followed[:, 0]
     before = (t > t_reset - 1.0) & (t < t_reset - 0.05)   # the hover before, the observer settled
     # the step and the 60 ms after it; later the recording shows the turn the companion of that
@@ -202,3 +209,99 @@ def test_a_reset_known_late_leaves_the_estimate_as_if_it_had_been_followed_at_on
     # ... at the moment it is known, the plain shift overshoots the new yaw by what was absorbed
     assert abs(late2.observer.x[4] - (0.2 + step)) < 0.05 * step
     assert plain2.observer.x[4] - (0.2 + step) > 0.2 * step
+
+
+# --------------------------------------------------------------------------- a reset shown before its ODOMETRY
+
+
+def _smooth_yaw(k: int, rng: np.random.Generator) -> float:
+    """An estimator's yaw at 250 Hz: a slow turn with departures from a line of ~0.01° (DESIGN §5b's PX4)."""
+    return 0.3 + 0.05 * math.sin(0.4 * k * DT) + rng.normal(0.0, 2e-5)
+
+
+def test_a_jump_is_held_until_the_odometry_of_its_update_answers():
+    rng = np.random.default_rng(1)
+    step = math.radians(0.26)        # the smallest recorded reset
+    det = HeadingResets()
+    for k in range(400):
+        t = k * DT
+        det.attitude(t, _smooth_yaw(k, rng) + (step if k >= 301 else 0.0))
+        # ODOMETRY at 50 Hz, 2 ms after the ATTITUDE of its update: the reset (in the update of k = 301)
+        # is in the counter of the next one, k = 305
+        if k % 5 == 0:
+            det.odometry(t + 0.002, 13 if k < 305 else 14)
+        if k < 301:
+            assert not det.holding
+        elif k < 305:
+            assert det.holding   # the step is in ATTITUDE, not yet in ODOMETRY: its yaw is not used
+    assert not det.holding
+    assert det.holds == 1
+    assert det.take() == pytest.approx(step, abs=1e-4)
+
+
+def test_a_jump_that_odometry_does_not_confirm_is_let_go_at_the_next_odometry():
+    """A sample off the line with no counter change (a fast manoeuvre, an outlier): used a few steps late."""
+    rng = np.random.default_rng(2)
+    det = HeadingResets()
+    for k in range(400):
+        t = k * DT
+        det.attitude(t, _smooth_yaw(k, rng) + (math.radians(0.5) if k == 302 else 0.0))
+        if k % 5 == 0:
+            det.odometry(t + 0.002, 13)
+        assert det.holding == (k in (302, 303, 304))
+    assert det.holds == 1 and det.take() == 0.0 and det.resets == []
+
+
+def test_without_an_answer_a_hold_ends_after_max_hold():
+    rng = np.random.default_rng(3)
+    det = HeadingResets()
+    for k in range(200):
+        det.attitude(k * DT, _smooth_yaw(k, rng) + (math.radians(1.0) if k >= 150 else 0.0))
+        if k == 0:
+            det.odometry(0.0, 13)    # one ODOMETRY, then none: a stream that stopped
+    held = [k for k in range(150, 200) if k * DT - 150 * DT <= det.max_hold]
+    assert not det.holding and det.holds == 1 and len(held) > 20
+
+
+def test_white_noise_angles_and_a_vehicle_without_odometry_are_never_held():
+    """The simulator's default ATTITUDE (σ 0.001 rad white noise, DESIGN) departs from a line by 0.14°
+    RMS: the gate follows it. Before any ODOMETRY nothing is held at all."""
+    rng = np.random.default_rng(4)
+    noisy, silent = HeadingResets(), HeadingResets()
+    for k in range(20000):
+        t = k * DT
+        y = 0.3 + rng.normal(0.0, 0.001)
+        noisy.attitude(t, y)
+        silent.attitude(t, _smooth_yaw(k, rng) + (math.radians(1.0) if k >= 10000 else 0.0))
+        if k % 5 == 0:
+            noisy.odometry(t + 0.002, 13)
+    assert noisy.holds == 0
+    assert silent.holds == 0 and not silent.holding
+
+
+def test_a_reset_that_odometry_signals_late_is_held_and_the_setpoint_does_not_spike():
+    """The companion's link: ATTITUDE at 250 Hz, ODOMETRY at 50 Hz, a 0.9° reset in the update after an
+    ODOMETRY, so that ATTITUDE shows it four samples before the counter does. Holding the stepped yaw
+    until then, the yaw-rate setpoint stays as in the hover; using it at once (the shift known late, the
+    observer's estimate corrected as if on time), the setpoint answers the step meanwhile."""
+    rng = np.random.default_rng(6)
+    step = math.radians(0.9)
+    msgs = []
+    for k in range(1000):
+        t = k * DT
+        msgs.append(("ATTITUDE", t, 0.3 + rng.normal(0.0, 2e-5) + (step if k >= 751 else 0.0), None))
+        if k % 5 == 0:
+            msgs.append(("ODOMETRY", t + 0.002, None, 13 if k < 755 else 14))
+    t_reset = 751 * DT
+    span = (0.0, 4.0)
+    held = _hover_on_yaw(msgs, True, span)
+    unheld = _hover_on_yaw(msgs, True, span, hold=False)
+    t = held[:, 0]
+    before = (t > t_reset - 1.0) & (t < t_reset - 0.05)
+    across = (t >= t_reset - 0.05) & (t < t_reset + 0.06)
+    base = np.max(np.abs(held[before, 1]))
+    assert np.max(np.abs(held[across, 1])) <= base
+    assert np.max(np.abs(unheld[across, 1])) > 5.0 * base     # 0.29 rad/s against 0.0025
+    assert held[-1, 2] - held[0, 2] == pytest.approx(step, abs=1e-4)   # ATTITUDE's change: the step and noise
+    # both followed it: the estimate on the new yaw
+    assert held[-1, 3] == pytest.approx(msgs[-2][2], abs=0.1 * step)

@@ -126,3 +126,29 @@ def test_a_log_without_an_altitude_before_the_takeoff_starts_the_reference_at_th
     log["meas_z"][0] = math.nan
     f = judge_flight(log, load_config(None).controller)
     assert f.max_deviation["z"] < 0.01   # the first sample, 4 ms in, is within a hair of the ground
+
+
+@pytest.mark.parametrize("late", [0, 1, 4])
+def test_a_followed_heading_reset_is_neither_a_deviation_nor_in_the_yaw_held_even_logged_late(late):
+    """The companion logs a reset's shift from the step it learnt of it (ODOMETRY, up to 20 ms after
+    ATTITUDE showed it), its yaw command moved from then: the judge takes the step out of the measured
+    yaw from the sample that showed it, and out of the command from the row that logged it."""
+    n = 3000
+    step = math.radians(2.2)
+    cmd = np.zeros((n, 4))
+    cmd[:, 2] = 0.1
+    cmd[:, 3] = -2.0
+    meas = cmd.copy()
+    meas[:, 2] += 1e-5 * np.sin(np.arange(n))      # an estimator's smooth noise
+    meas[1000:, 2] += step                          # the reset, in the sample of row 1000
+    shift = np.where(np.arange(n) >= 1000 + late, step, 0.0)
+    cmd[:, 2] += shift                              # the command moved with it, once known
+    log = _log(n, cmd, meas)
+    log["heading_shift"] = list(shift)
+    f = judge_flight(log, load_config(None).controller)
+    assert math.degrees(f.yaw_held) < 0.01
+    assert math.degrees(f.max_deviation["yaw"]) < 0.01
+    # a step in the measurement that is no logged shift (a turn the vehicle made) stays a deviation
+    log["heading_shift"] = [0.0] * n
+    log["cmd_yaw"] = list(np.full(n, 0.1))
+    assert math.degrees(judge_flight(log, load_config(None).controller).yaw_held) == pytest.approx(2.2, abs=0.01)

@@ -29,12 +29,17 @@ reads the file).
 * **Heading resets followed**: the flight log's ``heading_shift`` (rad, the sum of the estimator's heading
   steps the companion followed by moving its yaw command) is taken out of ``cmd_yaw`` and ``meas_yaw``,
   so that a followed reset is neither a command change nor a deviation. Logs without the column: 0.
+  The companion learns of a reset from ODOMETRY, up to 20 ms after ATTITUDE showed the step, and
+  logs the shift from then; the measurement carries it from the sample that showed it, found as the
+  fresh sample up to ``RESET_LOOKBACK`` s before whose change from the sample before it is nearest
+  the step (within half of it), and the step is taken out of ``meas_yaw`` from there.
 * **ATTITUDE received**: steps with a fresh attitude per second of scenario, and the share of steps
   without one.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -52,6 +57,9 @@ CHANNELS = ("roll", "pitch", "yaw", "z")
 #: m the altitude's reference (started at the first scenario row) must be ahead of the measurement at
 #: liftoff for the takeoff to be judged from the liftoff: a vehicle held on the ground
 LATE_LIFTOFF = 0.05
+#: s: how far before the row that logs a heading shift the stepped sample may lie (the companion holds
+#: a suspected reset's yaw up to 0.1 s, companion.core.heading_reset)
+RESET_LOOKBACK = 0.1
 
 
 @dataclass
@@ -121,6 +129,25 @@ def _held(values: np.ndarray, fresh: np.ndarray) -> np.ndarray:
     return out
 
 
+def _measurement_shift(t: np.ndarray, yaw: np.ndarray, fresh: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """The heading shift the measured yaw carries at each row (rad): ``shift`` (as the companion logged
+    it, from the row it learnt of each reset), each step moved back to the fresh sample that showed it
+    (module docstring). Shapes (n,)."""
+    out = shift.copy()
+    rows = np.flatnonzero(fresh & np.isfinite(yaw))
+    for b in np.flatnonzero(np.diff(shift)) + 1:
+        step = float(shift[b] - shift[b - 1])
+        cand = rows[(rows <= b) & (t[rows] >= t[b] - RESET_LOOKBACK)]
+        best, best_err = None, 0.5 * abs(step)
+        for k_prev, k in itertools.pairwise(cand):
+            err = abs(math.remainder(float(yaw[k] - yaw[k_prev]), 2.0 * math.pi) - step)
+            if err < best_err:
+                best, best_err = int(k), err
+        if best is not None and best < b:
+            out[best:b] += step
+    return out
+
+
 def _own_steps(cmd_change: np.ndarray) -> np.ndarray:
     """Rows × channels: the rows at which the latest command change (of any channel) was the channel's."""
     own = np.zeros(cmd_change.shape, dtype=bool)
@@ -176,19 +203,20 @@ def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConf
     everything = np.ones(len(rows), dtype=bool)
     # the latest measurement at each row, from the whole log (the first scenario rows may have none)
     held_all = {}
-    shift_everywhere = (np.nan_to_num(np.asarray(flight["heading_shift"], dtype=float)) if "heading_shift" in flight
-                        else 0.0)
+    shift_all = (np.nan_to_num(np.asarray(flight["heading_shift"], dtype=float)) if "heading_shift" in flight
+                 else np.zeros(len(rows)))
+    # the shift the measurement carries: from the sample that showed each step, before it was logged
+    meas_shift_all = _measurement_shift(_col(flight, "t", everything), _col(flight, "meas_yaw", everything),
+                                        _col(flight, "att_fresh", everything) > 0.5, shift_all)
     for ch, flag in (("roll", "att_fresh"), ("pitch", "att_fresh"), ("yaw", "att_fresh"), ("z", "z_fresh")):
         m = _col(flight, f"meas_{ch}", everything)
         if ch == "yaw":
-            m = m - shift_everywhere
+            m = m - meas_shift_all
         f = (_col(flight, flag, everything) > 0.5) & np.isfinite(m)
         held_all[ch] = _held(m, f)[rows]
     t = _col(flight, "t", rows)
     t = t - t[0]
     # the heading resets the companion followed, taken out of the yaw command and measurement
-    shift_all = (np.nan_to_num(np.asarray(flight["heading_shift"], dtype=float)) if "heading_shift" in flight
-                 else np.zeros(len(rows)))
     shift = shift_all[rows]
     out.duration = float(t[-1])
     cmd = np.column_stack([_col(flight, f"cmd_{ch}", rows) for ch in CHANNELS])
@@ -197,7 +225,7 @@ def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConf
     z_fresh = _col(flight, "z_fresh", rows) > 0.5
     fresh = {"roll": att_fresh, "pitch": att_fresh, "yaw": att_fresh, "z": z_fresh}
     meas = {ch: _col(flight, f"meas_{ch}", rows) for ch in CHANNELS}
-    meas["yaw"] = meas["yaw"] - shift
+    meas["yaw"] = meas["yaw"] - meas_shift_all[rows]
     # yaw on the command's (continuous) branch
     yaw_ok = att_fresh & np.isfinite(meas["yaw"])
     if yaw_ok.any():

@@ -51,7 +51,9 @@ class Measurement:
     Attributes
     ----------
     attitude : tuple of 3 float or None
-        Fresh [roll, pitch, yaw] (rad, ZYX Euler, NED/FRD), or None if no new ATTITUDE.
+        Fresh [roll, pitch, yaw] (rad, ZYX Euler, NED/FRD), or None if no new ATTITUDE; the yaw None
+        alone where the sample's yaw is held back (a suspected heading reset,
+        :mod:`companion.core.heading_reset`).
     z : float or None
         Fresh altitude as NED z (m, down), or None.
     body_rates : tuple of 3 float or None
@@ -59,7 +61,7 @@ class Measurement:
         unmeasured), carried for logging and comparison laws.
     """
 
-    attitude: tuple[float, float, float] | None
+    attitude: tuple[float, float, float | None] | None
     z: float | None
     body_rates: tuple[float, float, float] | None = None
 
@@ -278,7 +280,8 @@ class AttitudeController(StageOutputs):
         z = meas.z
         if att is not None:
             y = (att[0], att[1], att[2], z)
-            self._latest_yaw = att[2]
+            if att[2] is not None:
+                self._latest_yaw = att[2]
         else:
             y = (None, None, None, z)
         if z is not None:
@@ -288,7 +291,7 @@ class AttitudeController(StageOutputs):
         rate_output = stage.rate_output
         if not active:
             obs.hold(y)
-            if att is not None:
+            if att is not None and att[2] is not None:
                 self._yaw_steps.clear()
                 self._yaw_held = True
             self._phi0 = [0.0, 0.0, 0.0, 0.0]
@@ -302,7 +305,7 @@ class AttitudeController(StageOutputs):
             yaw_steps = self._yaw_steps
             if len(yaw_steps) == YAW_HISTORY:
                 self._yaw_held = False   # the hold has left the history
-            yaw_steps.append((dt, att is not None))
+            yaw_steps.append((dt, att is not None and att[2] is not None))
         per_channel = isinstance(obs, ChannelObserver)
         obs.step(y, self._inputs if per_channel else self._phi0, dt)
         if not (initialized[0] and initialized[1] and initialized[2] and initialized[3]):

@@ -635,7 +635,12 @@ class Flight:
             taken = [k for k, ts in enumerate(self._att_taken) if ts is not None and since is not None
                      and ts >= since - 1e-3]
             self._follow_heading_reset(t, step, len(self._att_taken) - taken[0] if taken else 0)
-        self._att_taken.append(tel.attitude.t if att_fresh and tel.attitude is not None else None)
+        yaw_held = tel.heading.holding and measurement.attitude is not None
+        if yaw_held:
+            # a suspected heading reset not yet answered by ODOMETRY: the yaw is not used meanwhile
+            roll, pitch, _ = measurement.attitude
+            measurement = dataclasses.replace(measurement, attitude=(roll, pitch, None))
+        self._att_taken.append(tel.attitude.t if att_fresh and not yaw_held and tel.attitude is not None else None)
         state = seq.state   # the sequence advanced in begin_step: it holds for this whole step
         last_att = meas.last_att
         if att_fresh and self.ground_angles is not None and state == PREFLIGHT and last_att is not None:

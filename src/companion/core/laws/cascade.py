@@ -201,7 +201,10 @@ class CascadeLaw(StageOutputs):
 
     def _take(self, meas: Measurement, dt: float) -> None:
         if meas.attitude is not None:
-            self.attitude = (float(meas.attitude[0]), float(meas.attitude[1]), float(meas.attitude[2]))
+            yaw = meas.attitude[2]
+            if yaw is None:   # held back (a suspected heading reset): the last one stays
+                yaw = self.attitude[2] if self.attitude is not None else math.nan
+            self.attitude = (float(meas.attitude[0]), float(meas.attitude[1]), float(yaw))
         if meas.z is not None:
             self.z = float(meas.z)
         self.climb.update(meas.z, dt)

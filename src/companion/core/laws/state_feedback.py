@@ -53,13 +53,15 @@ class StateFeedbackLaw(StageOutputs):
         self.stage.reset()
         self.latest = [None, None, None, None]
 
-    def _take(self, meas_attitude: Sequence[float] | None, meas_z: float | None) -> list[bool]:
-        """Store the fresh samples; returns which channels had one."""
+    def _take(self, meas_attitude: Sequence[float | None] | None, meas_z: float | None) -> list[bool]:
+        """Store the fresh samples (a yaw held back is None); returns which channels had one."""
         fresh = [False, False, False, False]
         if meas_attitude is not None:
             for ch in range(3):
-                self.latest[ch] = float(meas_attitude[ch])
-                fresh[ch] = True
+                v = meas_attitude[ch]
+                if v is not None:
+                    self.latest[ch] = float(v)
+                    fresh[ch] = True
         if meas_z is not None:
             self.latest[3] = float(meas_z)
             fresh[3] = True
