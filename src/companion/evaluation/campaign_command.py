@@ -42,11 +42,11 @@ from companion.config.output_paths import check_output_dir, create_output_dir
 from companion.evaluation.campaign_spec import CampaignSpec, load_spec
 from companion.evaluation.config_edit import config_tree
 from companion.evaluation.stop_signals import sigterm_as_interrupt
+from companion.runtime import EXIT_INTERRUPTED
 from companion.scenario import load_scenario
 
 EXIT_DIFFERS = 1
 EXIT_TASK_FAILED = 1
-EXIT_INTERRUPTED = 130
 #: A flight over MAVLink matches its in-process replay when every compared figure is within
 #: max(REL_TOL × the in-process value, the absolute tolerance of its unit): values cross the wire
 #: as float32, and the deviations are maxima of small differences.

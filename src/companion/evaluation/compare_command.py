@@ -39,6 +39,7 @@ from companion.evaluation.compare import (
 )
 from companion.evaluation.conditions import CONDITIONS
 from companion.evaluation.stop_signals import sigterm_as_interrupt
+from companion.runtime import EXIT_INTERRUPTED
 from companion.scenario import load_scenario
 
 
@@ -65,8 +66,6 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-plots", action="store_true", help="skip the overlay figure")
     add_quiet(parser, "no progress line (the table and the files are still printed)")
 
-
-EXIT_INTERRUPTED = 130
 
 
 def run(args: argparse.Namespace) -> int:
