@@ -305,3 +305,30 @@ def test_a_reset_that_odometry_signals_late_is_held_and_the_setpoint_does_not_sp
     assert held[-1, 2] - held[0, 2] == pytest.approx(step, abs=1e-4)   # ATTITUDE's change: the step and noise
     # both followed it: the estimate on the new yaw
     assert held[-1, 3] == pytest.approx(msgs[-2][2], abs=0.1 * step)
+
+
+def test_over_real_sockets_the_calibrated_px4s_reset_is_held_followed_and_not_flown(tmp_path):
+    """`sim-bridge --config sih_vehicle.yaml --lockstep` (EKF2's in-flight alignment, ODOMETRY at the
+    50 Hz the companion asks) and `companion run` with the bundled defaults, separate processes: the
+    reset is followed once, its stepped yaw held until ODOMETRY said so (not used first, then shifted
+    late), and the yaw-rate setpoint across it stays at the hover's."""
+    from companion.runtime.flight_log import read_csv
+    from companion.testing import fly
+
+    sih = Path(__file__).resolve().parents[1] / "src" / "companion" / "data" / "sih_vehicle.yaml"
+    result = fly(tmp_path, output="rates", sim_config=sih, duration=3, seed=0)
+    assert result.ok, result.reason
+    summary = result.summary
+    assert summary is not None
+    assert len(summary["heading_resets"]) == 1 and summary["heading_reset_holds"] >= 1
+    assert abs(summary["heading_resets"][0]["step"]) > math.radians(0.3)
+    assert not any("steps late" in e for e in summary["events"])
+    log = read_csv(result.files["flight"])
+    shift = np.nan_to_num(np.asarray(log["heading_shift"], dtype=float))
+    t = np.asarray(log["t"], dtype=float)
+    rate_r = np.asarray(log["rate_r"], dtype=float)
+    b = int(np.flatnonzero(np.diff(shift))[0]) + 1
+    across = (t >= t[b] - 0.04) & (t <= t[b] + 0.04)
+    before = (t >= t[b] - 0.5) & (t < t[b] - 0.04)
+    # the stepped yaw read as a rate would ask ~0.3 rad/s here (docs/usage.md, "Heading resets")
+    assert np.nanmax(np.abs(rate_r[across])) <= max(2.0 * np.nanmax(np.abs(rate_r[before])), 0.05)

@@ -121,6 +121,7 @@ def build_summary(flight: FlightFacts, code: int, reason: str) -> dict[str, Any]
                                  flight.liftoff_t - flight.takeoff.t0)
                     if flight.takeoff is not None and flight.takeoff.t0 is not None else None},
         "heading_resets": [{"t": t, "step": step} for t, step in tel.heading.resets],
+        "heading_reset_holds": tel.heading.holds,
         "identification": flight.identification,
         "observer": flight.observer_noise,
         "log": flight.log.status(),
