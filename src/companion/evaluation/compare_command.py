@@ -67,7 +67,6 @@ def configure_parser(parser: argparse.ArgumentParser) -> None:
     add_quiet(parser, "no progress line (the table and the files are still printed)")
 
 
-
 def run(args: argparse.Namespace) -> int:
     """Entry point of `companion compare`: 0 done, 2 usage or configuration error, 130 interrupted (the
     table of the flights that finished written)."""
