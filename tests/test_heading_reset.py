@@ -313,6 +313,7 @@ def test_over_real_sockets_the_calibrated_px4s_reset_is_held_followed_and_not_fl
     reset is followed once, its stepped yaw held until ODOMETRY said so (not used first, then shifted
     late), and the yaw-rate setpoint across it stays at the hover's."""
     from companion.runtime.flight_log import read_csv
+    from companion.runtime.summary import deviations_from_log
     from companion.testing import fly
 
     sih = Path(__file__).resolve().parents[1] / "src" / "companion" / "data" / "sih_vehicle.yaml"
@@ -332,3 +333,8 @@ def test_over_real_sockets_the_calibrated_px4s_reset_is_held_followed_and_not_fl
     before = (t >= t[b] - 0.5) & (t < t[b] - 0.04)
     # the stepped yaw read as a rate would ask ~0.3 rad/s here (docs/usage.md, "Heading resets")
     assert np.nanmax(np.abs(rate_r[across])) <= max(2.0 * np.nanmax(np.abs(rate_r[before])), 0.05)
+    # the run's own yaw deviation (its exit table) leaves out the step of the samples held, as the
+    # flight log recomputes it
+    step = abs(summary["heading_resets"][0]["step"])
+    assert summary["channels"]["yaw"]["max_meas_deviation"] < 0.7 * step
+    assert deviations_from_log(log) == summary["channels"]

@@ -129,10 +129,21 @@ def _held(values: np.ndarray, fresh: np.ndarray) -> np.ndarray:
     return out
 
 
-def _measurement_shift(t: np.ndarray, yaw: np.ndarray, fresh: np.ndarray, shift: np.ndarray) -> np.ndarray:
+def measurement_shift(t: np.ndarray, yaw: np.ndarray, fresh: np.ndarray, shift: np.ndarray) -> np.ndarray:
     """The heading shift the measured yaw carries at each row (rad): ``shift`` (as the companion logged
     it, from the row it learnt of each reset), each step moved back to the fresh sample that showed it
-    (module docstring). Shapes (n,)."""
+    (module docstring).
+
+    Parameters
+    ----------
+    t, yaw, fresh, shift : numpy.ndarray, shape (n,)
+        A flight log's ``t`` (s), ``meas_yaw`` (rad), ``att_fresh`` (bool) and ``heading_shift`` (rad).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n,)
+        rad.
+    """
     out = shift.copy()
     rows = np.flatnonzero(fresh & np.isfinite(yaw))
     for b in np.flatnonzero(np.diff(shift)) + 1:
@@ -206,7 +217,7 @@ def judge_flight(flight: Mapping[str, Sequence[Any]], controller: ControllerConf
     shift_all = (np.nan_to_num(np.asarray(flight["heading_shift"], dtype=float)) if "heading_shift" in flight
                  else np.zeros(len(rows)))
     # the shift the measurement carries: from the sample that showed each step, before it was logged
-    meas_shift_all = _measurement_shift(_col(flight, "t", everything), _col(flight, "meas_yaw", everything),
+    meas_shift_all = measurement_shift(_col(flight, "t", everything), _col(flight, "meas_yaw", everything),
                                         _col(flight, "att_fresh", everything) > 0.5, shift_all)
     for ch, flag in (("roll", "att_fresh"), ("pitch", "att_fresh"), ("yaw", "att_fresh"), ("z", "z_fresh")):
         m = _col(flight, f"meas_{ch}", everything)

@@ -202,6 +202,9 @@ class Flight:
         self.measure_hover = False
         self.sat_counts = [0, 0, 0, 0]
         self.dev: dict[str, list[float]] = {k: [] for k in ("roll", "pitch", "yaw", "z")}
+        # the vehicle times of the samples of dev["yaw"]'s latest entries (a heading reset known late
+        # takes its step out of those that carry it)
+        self._dev_yaw_t: deque[float] = deque(maxlen=YAW_HISTORY)
         self.rate_check_counts: dict[str, int] | None = None
         self.ref_started = False
         self.last_rates: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
@@ -635,6 +638,8 @@ class Flight:
             taken = [k for k, ts in enumerate(self._att_taken) if ts is not None and since is not None
                      and ts >= since - 1e-3]
             self._follow_heading_reset(t, step, len(self._att_taken) - taken[0] if taken else 0)
+            if since is not None:
+                self._unstep_deviations(since, step)
         yaw_held = tel.heading.holding and measurement.attitude is not None
         if yaw_held:
             # a suspected heading reset not yet answered by ODOMETRY: the yaw is not used meanwhile
@@ -735,6 +740,7 @@ class Flight:
                 dev["roll"].append(last_att[0] - ref_x[0])
                 dev["pitch"].append(last_att[1] - ref_x[2])
                 dev["yaw"].append(wrap_pi(last_att[2] - ref_x[4]))
+                self._dev_yaw_t.append(tel.attitude.t if tel.attitude is not None else math.nan)
             if z_fresh:
                 dev["z"].append(last_z - ref_x[6])
         if self.log.flight is not None:
@@ -762,6 +768,17 @@ class Flight:
         late = f" (known {steps_ago} steps late)" if steps_ago else ""
         self.note(f"t={t:.3f} s: the vehicle's estimator reset its heading by {math.degrees(step):+.2f} deg{late}: "
                   "yaw command and estimate moved with it")
+
+    def _unstep_deviations(self, since: float, step: float) -> None:
+        """The yaw deviations already kept from samples that carried a reset's step (from vehicle time
+        ``since`` s), while the reference did not: the step taken out of them, as the log judge does
+        (:func:`companion.log_metrics.measurement_shift`)."""
+        times, yaw = self._dev_yaw_t, self.dev["yaw"]
+        k = 0
+        while k < len(times) and times[-1 - k] >= since - 1e-3:
+            k += 1
+        for i in range(len(yaw) - k, len(yaw)):
+            yaw[i] = wrap_pi(yaw[i] - step)
 
     def _measure_hover(self, ts: float, values: tuple[float, ...], est: Any) -> None:
         lo, hi = HOVER_MEASURE_WINDOW

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from companion.core.angles import wrap_pi
+from companion.log_metrics import measurement_shift
 from companion.runtime.flight_view import FlightFacts
 
 
@@ -46,6 +47,12 @@ def deviations_from_log(flight: Mapping[str, Sequence[Any]]) -> dict[str, dict[s
     for ch, fresh in (("roll", "att_fresh"), ("pitch", "att_fresh"), ("yaw", "att_fresh"), ("z", "z_fresh")):
         meas = np.asarray(flight[f"meas_{ch}"], dtype=float)
         ref = np.asarray(flight[f"ref_{ch}"], dtype=float)
+        if ch == "yaw" and "heading_shift" in flight and "t" in flight:
+            # a reset known late: its step is in the samples from the one that showed it, the reference
+            # moved only from the row that logged it (the run takes it out of those samples too)
+            shift = np.nan_to_num(np.asarray(flight["heading_shift"], dtype=float))
+            meas = meas - (measurement_shift(np.asarray(flight["t"], dtype=float), meas,
+                                             np.asarray(flight["att_fresh"], dtype=float) > 0.5, shift) - shift)
         rows = scenario & (np.asarray(flight[fresh], dtype=float) > 0.5) & np.isfinite(meas) & np.isfinite(ref)
         dev = meas[rows] - ref[rows]
         if ch == "yaw":
