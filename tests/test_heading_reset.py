@@ -59,8 +59,10 @@ def test_the_reset_is_found_once_with_attitudes_step(name):
         else:
             assert counter is not None
             det.odometry(t, counter)
-    # one reset over the whole flight (the ground, the climb, the hover, the landing), its step ATTITUDE's
+    # one reset over the whole flight (the ground, the climb, the hover, the landing), its step ATTITUDE's;
+    # one sample held as a suspected reset, the reset's own (its ODOMETRY came first here)
     assert len(det.resets) == 1
+    assert det.holds == 1 and not det.holding
     t_seen, taken = det.resets[0]
     assert taken == pytest.approx(step, abs=1e-9)
     assert t_reset <= t_seen <= t_reset + 0.05
