@@ -10,7 +10,7 @@
    vehicle sending ATTITUDE to it receiving the setpoint computed from it (matched by time_boot_ms).
 3. Lockstep: `sim-bridge --lockstep` and `companion run` over the bundled scenario, real-time factor.
 
-Usage: python benchmarks/bench_runtime.py [--quick | --smoke]
+Usage: python benchmarks/bench_runtime.py [--quick | --smoke] [--wall-seconds S]
 """
 
 from __future__ import annotations
@@ -272,6 +272,9 @@ def main() -> None:
     size.add_argument("--smoke", action="store_true",
                       help="the least that runs every part (300 steps, 250 Hz only, 1 s scenarios): that it runs, "
                            "not figures")
+    ap.add_argument("--wall-seconds", type=float, metavar="S",
+                    help="scenario length of the wall-clock flights of part 2 (default 8, --quick 3, --smoke 1): "
+                         "30 measures issue 20's 1 kHz flight")
     a = ap.parse_args()
     print_machine()
     n = 300 if a.smoke else 3000 if a.quick else 10000
@@ -284,7 +287,7 @@ def main() -> None:
                 med, p99 = step_cost(output, n, with_log, bundled)
                 print(f"{output:8s} {'bundle' if bundled else 'frames':>7s} {'on' if with_log else 'off':>5s} "
                       f"{med:10.1f} {p99:8.1f}")
-    seconds = 1.0 if a.smoke else 3.0 if a.quick else 8.0
+    seconds = a.wall_seconds or (1.0 if a.smoke else 3.0 if a.quick else 8.0)
     rates = (250.0,) if a.smoke else (250.0, 1000.0)
     print(f"\n2. real time, wall clock, scripted vehicle, {seconds:g} s of scenario (plus start and land)")
     print(f"{'rate':>6s} {'achieved':>9s} {'jit med':>8s} {'jit p99':>8s} {'jit max':>8s} {'overruns':>8s} "
