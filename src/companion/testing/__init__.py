@@ -53,6 +53,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import dataclasses
+import hashlib
 import json
 import math
 import os
@@ -445,6 +446,41 @@ class FlightResult:
     def pids(self) -> list[int]:
         """Process ids of every process the flight started (all ended by now)."""
         return [p.pid for p in (self.companion, self.simulator, self.proxy) if p is not None and p.pid > 0]
+
+    def log_digests(self) -> dict[str, str]:
+        """SHA-256 (hex) of the flight log and of the truth log's rows up to the flight log's last t.
+
+        A lockstep flight is deterministic on one machine and one set of library versions, so these
+        say whether a change moved a single logged number (a speed change must not). The truth log is
+        cut at the companion's last row: after the companion has gone the simulator runs on in real
+        time, so the rows beyond it depend on the wall clock.
+
+        Returns
+        -------
+        dict of str to str
+            ``flight`` and ``truth``: 64 hex digits each.
+
+        Raises
+        ------
+        LoopbackError
+            The flight wrote no flight log or no truth log, or the flight log has no rows.
+        """
+        texts = {}
+        for role in ("flight", "truth"):
+            path = self.files.get(role)
+            if path is None or not path.is_file():
+                raise LoopbackError(f"flight {self.name!r} wrote no {role} log")
+            texts[role] = path.read_bytes()
+        flight_rows = texts["flight"].splitlines()
+        if len(flight_rows) < 2:
+            raise LoopbackError(f"{self.files['flight']}: no rows")
+        t_column = flight_rows[0].split(b",").index(b"t")
+        last_t = float(flight_rows[-1].split(b",")[t_column])
+        truth_lines = texts["truth"].splitlines(keepends=True)
+        truth_t = truth_lines[0].rstrip(b"\r\n").split(b",").index(b"t")
+        kept = [truth_lines[0]] + [line for line in truth_lines[1:] if float(line.split(b",")[truth_t]) <= last_t]
+        return {"flight": hashlib.sha256(texts["flight"]).hexdigest(),
+                "truth": hashlib.sha256(b"".join(kept)).hexdigest()}
 
     def describe(self) -> str:
         """A few lines for people: outcome, wall and simulated time, the main figures, the folder."""
