@@ -21,7 +21,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "design": ("companion.design_report", "print the controller and observer design for a configuration"),
     "run": ("companion.runtime.run_command", "fly the vehicle over MAVLink with the HGO controller"),
     "identify": ("companion.runtime.identify_command",
-                 "take off, identify the autopilot's rate loop (gain and delay per axis) in the hover, land; "
+                 "take off, identify the autopilot's rate loop per axis (first or second order, with its delay) in "
+                 "the hover, land; "
                  "print the model and write it as a controller.rate_loop_model snippet"),
     "preflight": ("companion.runtime.preflight_command",
                   "check everything short of arming on the bench: link, vehicle, streams, parameters, timing, "

@@ -1,4 +1,4 @@
-"""The autopilot's rate loop on one axis, ω̇ = k·(ω_sp(t − τ) − ω), exactly discretized.
+"""The autopilot's rate loop on one axis, ω̇ = k·(ω_sp(t − τ) − ω), exactly discretized; its second order below.
 
 The companion sends one setpoint per control period T, held until the next (zero-order hold). With
 τ = (n + f)·T (n whole periods, 0 ≤ f < 1) the delayed setpoint over the period [t_j, t_j + T) is
