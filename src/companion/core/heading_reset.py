@@ -30,9 +30,9 @@ are used as they are, a few steps late), or ``max_hold`` s have passed. The gate
 :data:`GATE_SIGMAS` times the RMS of the departures so far, whichever is larger: an estimator's output
 is smooth (departures in flight RMS 0.007–0.02°, at most 0.11° outside the reset, on the recorded
 real PX4; RMS 0.02°, at most 0.36°, on the simulator's EKF2), a white-noise angle is not (σ 0.001 rad
-departs with an RMS of 0.14°: a 0.2° gate would hold one sample in seven). Nothing is held before
-:data:`WARMUP` departures have been seen, nor before an ODOMETRY has been: a vehicle that does not
-signal resets is never held.
+departs with an RMS of 0.14°: a 0.2° gate would hold one sample in seven). Departures are watched
+from the first ODOMETRY on, and nothing is held before :data:`WARMUP` of them have been seen: a
+vehicle that does not signal resets is never held, and its samples are only kept.
 """
 
 from __future__ import annotations
@@ -116,6 +116,9 @@ class HeadingResets:
     def attitude(self, t: float, yaw: float) -> None:
         """An ATTITUDE at vehicle time ``t`` (s) with its ``yaw`` (rad)."""
         att = self._att
+        if self.counter is None:   # no ODOMETRY yet: nothing to hold for, nothing waiting
+            att.append((t, yaw))
+            return
         if self._held_since is not None and t - self._held_since > self.max_hold:
             self._held_since = None
         elif self._held_since is None and len(att) >= 2:
@@ -123,7 +126,7 @@ class HeadingResets:
             if t1 > t0 and t > t1 and t1 != self._jump_t:
                 off_line = wrap_pi(yaw - y1) - wrap_pi(y1 - y0) * (t - t1) / (t1 - t0)
                 gate = max(self.gate, GATE_SIGMAS * math.sqrt(self._var))
-                if self.counter is not None and self._departures >= WARMUP and abs(off_line) > gate:
+                if self._departures >= WARMUP and abs(off_line) > gate:
                     self._held_since = self._jump_t = t
                     self.holds += 1
                 else:
