@@ -251,8 +251,12 @@ def lockstep_factor(output: str, duration: float | None) -> tuple[float, float, 
     return t_end, wall, comp.returncode
 
 
-def bare_sleep_loop(rate_hz: float, seconds: float) -> tuple[float, float, float]:
-    """Lateness of a bare absolute-deadline sleep loop: the machine's own floor for the jitter (µs)."""
+def bare_sleep_loop(rate_hz: float, seconds: float) -> tuple[float, float, float, int]:
+    """Lateness of a bare absolute-deadline sleep loop: the machine's own floor for the jitter.
+
+    Returns median, p99 and max lateness (µs) and the wake-ups a whole period or more late: what the
+    companion's loop would count as overruns with no work to do (a host that stalls the VM).
+    """
     p = 1.0 / rate_hz
     t0 = time.monotonic()
     late = []
@@ -262,7 +266,7 @@ def bare_sleep_loop(rate_hz: float, seconds: float) -> tuple[float, float, float
             if r > 0.0003:
                 time.sleep(r - 0.0002)
         late.append(time.monotonic() - d)
-    return statistics.median(late) * 1e6, q(late, 0.99) * 1e6, max(late) * 1e6
+    return statistics.median(late) * 1e6, q(late, 0.99) * 1e6, max(late) * 1e6, sum(x >= p for x in late)
 
 
 def main() -> None:
@@ -292,9 +296,11 @@ def main() -> None:
     print(f"\n2. real time, wall clock, scripted vehicle, {seconds:g} s of scenario (plus start and land)")
     print(f"{'rate':>6s} {'achieved':>9s} {'jit med':>8s} {'jit p99':>8s} {'jit max':>8s} {'overruns':>8s} "
           f"{'lat med':>8s} {'lat p99':>8s}   (us)")
+    bare_seconds = 0.5 if a.smoke else a.wall_seconds or 2.0
     for rate in rates:
-        med, p99, mx = bare_sleep_loop(rate, 0.5 if a.smoke else 2.0)
-        print(f"{rate:6.0f} {'(bare sleep loop on this machine)':>36s} jitter {med:.0f}/{p99:.0f}/{mx:.0f}")
+        med, p99, mx, late = bare_sleep_loop(rate, bare_seconds)
+        print(f"{rate:6.0f} (bare sleep loop on this machine, {bare_seconds:g} s) jitter "
+              f"{med:.0f}/{p99:.0f}/{mx:.0f}, {late} wake-ups a period or more late")
     for rate in rates:
         r = scripted_vehicle(rate, seconds, "rates")
         print(f"{rate:6.0f} {r['achieved_hz']:9.1f} {r['jitter_median_us']:8.0f} {r['jitter_p99_us']:8.0f} "
