@@ -22,7 +22,7 @@ import math
 import signal
 import time
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -98,6 +98,16 @@ _NAN8 = [math.nan] * 8
 #: EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE) in words
 LANDED_STATE_WORDS = {1: "on the ground", 2: "in the air", 3: "taking off", 4: "landing"}
 _NAN3 = (math.nan, math.nan, math.nan)
+
+
+def _entries_since(times: Sequence[float | None], since: float) -> int:
+    """How many of the latest ``times`` (vehicle s, in order; None where none) are from the first one at
+    or after ``since`` on: the entries that carry a heading reset shown from ``since``. ATTITUDE's
+    time_boot_ms is truncated to the ms, so a sample up to 1 ms before ``since`` may be at it."""
+    for k, ts in enumerate(times):
+        if ts is not None and ts >= since - 1e-3:
+            return len(times) - k
+    return 0
 MAX_SKIP = 12  # periods a late wall-clock step may cover with a pre-computed discretization
 DELIVERY_SPAN = 1.0  # s of wall time over which start-up measures ATTITUDE's delivery (wall clock)
 SECOND_REQUEST_GAP = 0.5  # s (wall): a stop signal sooner after the one before is the same request
@@ -635,9 +645,7 @@ class Flight:
         step, since = tel.heading.take_timed()
         if step != 0.0:
             # control steps that have already taken a measurement with the step in it
-            taken = [k for k, ts in enumerate(self._att_taken) if ts is not None and since is not None
-                     and ts >= since - 1e-3]
-            self._follow_heading_reset(t, step, len(self._att_taken) - taken[0] if taken else 0)
+            self._follow_heading_reset(t, step, _entries_since(self._att_taken, since) if since is not None else 0)
             if since is not None:
                 self._unstep_deviations(since, step)
         yaw_held = tel.heading.holding and measurement.attitude is not None
@@ -773,11 +781,8 @@ class Flight:
         """The yaw deviations already kept from samples that carried a reset's step (from vehicle time
         ``since`` s), while the reference did not: the step taken out of them, as the log judge does
         (:func:`companion.log_metrics.measurement_shift`)."""
-        times, yaw = self._dev_yaw_t, self.dev["yaw"]
-        k = 0
-        while k < len(times) and times[-1 - k] >= since - 1e-3:
-            k += 1
-        for i in range(len(yaw) - k, len(yaw)):
+        yaw = self.dev["yaw"]
+        for i in range(len(yaw) - _entries_since(self._dev_yaw_t, since), len(yaw)):
             yaw[i] = wrap_pi(yaw[i] - step)
 
     def _measure_hover(self, ts: float, values: tuple[float, ...], est: Any) -> None:
