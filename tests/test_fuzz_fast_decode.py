@@ -1,12 +1,13 @@
 """Property: the companion's fast frame decoder agrees with pymavlink on every byte string.
 
 ``companion.runtime.frames.fast_decode_all`` decodes a datagram made only of whole unsigned MAVLink 2
-frames of the tick messages (and HEARTBEAT) itself, and answers None for anything else, which then
-goes whole through pymavlink's parser (robust parsing, which counts what is bad). So the property is:
-whenever the fast path answers, pymavlink parses the same datagram into exactly the same messages
-(types, header fields, values, raw bytes, CRC) with nothing bad and nothing left over. Inputs are
-arbitrary bytes, and valid frames with arbitrary field values (NaN and infinities included) that
-are then cut, extended, bit-flipped, relabelled and concatenated, MAVLink 1 and 2 mixed.
+frames of the tick messages (ODOMETRY and ATTITUDE_TARGET, with their arrays, among them; and
+HEARTBEAT) itself, and answers None for anything else, which then goes whole through pymavlink's
+parser (robust parsing, which counts what is bad). So the property is: whenever the fast path
+answers, pymavlink parses the same datagram into exactly the same messages (types, header fields,
+values, raw bytes, CRC) with nothing bad and nothing left over. Inputs are arbitrary bytes, and valid
+frames with arbitrary field values (NaN and infinities included) that are then cut, extended,
+bit-flipped, relabelled and concatenated, MAVLink 1 and 2 mixed.
 """
 
 from __future__ import annotations
@@ -64,7 +65,9 @@ def frame(draw):
     msg = draw(message())
     mav = mavlink.MAVLink(None, draw(st.integers(0, 255)), draw(st.integers(0, 255)))
     mav.seq = draw(st.integers(0, 255))
-    return bytes(msg.pack(mav, force_mavlink1=draw(st.booleans()) and draw(st.booleans())))
+    # MAVLink 1 carries message ids up to 255 only (ODOMETRY is 331)
+    v1 = msg.id < 256 and draw(st.booleans()) and draw(st.booleans())
+    return bytes(msg.pack(mav, force_mavlink1=v1))
 
 
 @st.composite

@@ -21,13 +21,14 @@ os.environ.setdefault("MAVLINK20", "1")  # before pymavlink is imported (COMMON.
 from pymavlink.dialects.v20 import common as mavlink
 
 # Fast path for the messages every tick brings (DESIGN §3: ATTITUDE, LOCAL_POSITION_NED, ALTITUDE,
-# GLOBAL_POSITION_INT, EXTENDED_SYS_STATE, SYSTEM_TIME) and HEARTBEAT: an unsigned MAVLink 2 datagram
-# made only of whole such frames (sim-bridge bundles a tick into one datagram, as PX4 does) is decoded
-# here with one struct unpack per frame, after the same CRC check pymavlink does. Any other datagram
-# (other messages, signed frames, a bad CRC, trailing bytes) goes whole through pymavlink's parser,
-# which also does the counting of bad frames. These messages have no arrays or strings, so the wire
-# order is all there is to reorder.
-_FAST_MESSAGE_IDS = (30, 32, 141, 33, 245, 2, 0)
+# GLOBAL_POSITION_INT, EXTENDED_SYS_STATE, SYSTEM_TIME; ODOMETRY and ATTITUDE_TARGET, which PX4 streams
+# beside them) and HEARTBEAT: an unsigned MAVLink 2 datagram made only of whole such frames (sim-bridge
+# bundles a tick into one datagram, as PX4 does) is decoded here with one struct unpack per frame,
+# after the same CRC check pymavlink does. Any other datagram (other messages, signed frames, a bad
+# CRC, trailing bytes) goes whole through pymavlink's parser, which also does the counting of bad
+# frames: so a tick that carried ODOMETRY went whole through pymavlink. These messages have numbers and
+# arrays of numbers only (no text), so the wire order and the arrays' lengths are all there is to it.
+_FAST_MESSAGE_IDS = (30, 32, 141, 33, 245, 2, 331, 83, 0)
 _FAST: dict[int, tuple[Any, int, int, Callable[..., Any]]] = {}
 _new = object.__new__
 _Header = mavlink.MAVLink_header
@@ -41,7 +42,14 @@ def _message_builder(cls: Any) -> Callable[..., Any]:
     builds a header and a buffer that the parser then replaces: the same object at half the cost.
     Generated per message class from its field names (as :mod:`dataclasses` generates ``__init__``).
     """
-    fields = "".join(f"    m.{name} = values[{cls.orders[k]}]\n" for k, name in enumerate(cls.fieldnames))
+    lines = []
+    for k, name in enumerate(cls.fieldnames):
+        wire = cls.orders[k]
+        first, count = sum(cls.lengths[:wire]), cls.lengths[wire]
+        # an array field is a list of its values (pymavlink's decode), a scalar the value
+        value = f"values[{first}]" if count == 1 else f"list(values[{first}:{first + count}])"
+        lines.append(f"    m.{name} = {value}\n")
+    fields = "".join(lines)
     source = (
         "def build(data, plen, crc, values):\n"
         "    header = _new(_Header)\n"   # MAVLink_header(msg_id, 0, data[3], plen, data[4], data[5], data[6])
@@ -73,7 +81,7 @@ def _message_builder(cls: Any) -> Callable[..., Any]:
 
 for _mid in _FAST_MESSAGE_IDS:
     _cls = mavlink.mavlink_map[_mid]
-    if sum(_cls.lengths) == len(_cls.lengths):
+    if "s" not in _cls.unpacker.format:   # numbers and arrays of numbers (no text: pymavlink strips it)
         _FAST[_mid] = (_cls, _cls.unpacker.size, _cls.crc_extra, _message_builder(_cls))
 _x25crc = mavlink.x25crc
 # pymavlink's x25crc wraps fastcrc's CRC-16/MCRF4XX when it is installed: call it directly (the same
