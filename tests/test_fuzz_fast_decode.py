@@ -25,6 +25,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from companion.runtime.frames import _FAST, _fast_decode
 from companion.runtime.frames import fast_decode_all as _fast_decode_all
+from sim_bridge.link import _FAST_PACK, _pack_fast
 
 FAST_IDS = sorted(_FAST)
 OTHER_IDS = [0, 22, 77, 253, 76, 82]   # messages the fast path does not take (HEARTBEAT it does)
@@ -168,3 +169,25 @@ def test_the_fast_path_refuses_what_it_cannot_check():
     v1 = bytes(mavlink.MAVLink_attitude_message(1, 0.1, 0, 0, 0, 0, 0).pack(mav, force_mavlink1=True))
     assert _fast_decode_all(v1) is None
     assert _fast_decode_all(att + b"\x00") is None
+
+
+PACKED_IDS = sorted(cls.id for cls in _FAST_PACK)
+
+
+@settings(max_examples=600, deadline=None)
+@given(message(ids=PACKED_IDS), st.integers(0, 255), st.integers(0, 255), st.integers(0, 255))
+def test_the_simulators_tick_packing_is_pymavlinks_and_takes_the_fast_path(msg, seq, sysid, compid):
+    """The other end of the wire: sim-bridge packs the tick's messages itself (``sim_bridge.link``),
+    arrays spread and trailing zeros trimmed; the bytes are pymavlink's ``pack`` to the byte, and the
+    companion's fast decoder takes them."""
+    mav = mavlink.MAVLink(None, sysid, compid)
+    mav.seq = seq
+    ours = _pack_fast(msg, _FAST_PACK[msg.__class__], seq, sysid, compid)
+    assert ours == bytes(msg.pack(mav))
+    check(ours)
+    assert _fast_decode_all(ours) is not None
+
+
+def test_the_simulator_packs_the_messages_the_companion_decodes_fast():
+    """ODOMETRY and ATTITUDE_TARGET, with their arrays, are packed and decoded on both fast paths."""
+    assert {331, 83} <= set(PACKED_IDS) <= set(FAST_IDS)

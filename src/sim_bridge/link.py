@@ -13,7 +13,7 @@ import operator
 import os
 import struct
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -27,19 +27,39 @@ from sim_bridge.transport import Endpoint, Transport, open_transport, serial_cap
 SYSTEM_ID = 1
 COMPONENT_ID = 1
 
-# Message ids of the tick (common.xml).
-_TICK_IDS = (30, 32, 141, 33, 245, 2)
+# Message ids of the tick (common.xml), and ODOMETRY and ATTITUDE_TARGET, which go out with ticks.
+_TICK_IDS = (30, 32, 141, 33, 245, 2, 331, 83)
+
+
+def _wire_values(cls: Any) -> Callable[[Any], tuple[Any, ...]]:
+    """A message's payload values in wire order, arrays spread (what pymavlink's ``pack`` passes to
+    its struct): one attrgetter when every field is a scalar."""
+    names, lengths = cls.ordered_fieldnames, cls.lengths
+    if sum(lengths) == len(lengths):
+        return operator.attrgetter(*names)
+    fields = tuple(zip(names, lengths, strict=True))
+
+    def values(msg: Any) -> tuple[Any, ...]:
+        out: list[Any] = []
+        for name, n in fields:
+            v = getattr(msg, name)
+            if n == 1:
+                out.append(v)
+            else:
+                out.extend(v[i] for i in range(n))   # as pymavlink indexes them: v[0] .. v[n-1]
+        return tuple(out)
+    return values
+
 
 # Tick messages packed here rather than by pymavlink (the same bytes: MAVLink 2 header, payload with
-# the trailing zeros trimmed, CRC with crc_extra), for unsigned links: they have scalar fields only,
-# so the wire order is the whole recipe. Signed links and other messages go through pymavlink.
+# the trailing zeros trimmed, CRC with crc_extra), for unsigned links: numbers and arrays of numbers
+# only, so the wire order and the arrays' lengths are the whole recipe. Signed links and other messages
+# go through pymavlink.
 _FAST_PACK: dict[type, tuple[int, Any, Any, bytes]] = {}
 for _mid in _TICK_IDS:
     _cls = mavlink.mavlink_map[_mid]
-    if sum(_cls.lengths) == len(_cls.lengths) and len(_cls.ordered_fieldnames) > 1:
-        # the fields in wire order, by one attrgetter (a tuple of the values)
-        _FAST_PACK[_cls] = (_mid, _cls.unpacker, operator.attrgetter(*_cls.ordered_fieldnames),
-                            bytes((_cls.crc_extra,)))
+    if "s" not in _cls.unpacker.format and len(_cls.ordered_fieldnames) > 1:
+        _FAST_PACK[_cls] = (_mid, _cls.unpacker, _wire_values(_cls), bytes((_cls.crc_extra,)))
 _mcrf4xx = getattr(mavlink, "mcrf4xx", None)   # fastcrc's CRC-16/MCRF4XX, as pymavlink uses it
 _HEADER = struct.Struct("<BBBBBBBHB")
 _CRC = struct.Struct("<H")
