@@ -32,23 +32,18 @@ _TICK_IDS = (30, 32, 141, 33, 245, 2, 331, 83)
 
 
 def _wire_values(cls: Any) -> Callable[[Any], tuple[Any, ...]]:
-    """A message's payload values in wire order, arrays spread (what pymavlink's ``pack`` passes to
-    its struct): one attrgetter when every field is a scalar."""
+    """A message's payload values in wire order, arrays spread as pymavlink's ``pack`` spreads them
+    (``m.q[0], m.q[1], ...``): one attrgetter when every field is a scalar, else a function generated
+    from the dialect's field names and lengths (a loop over the fields costs more than pymavlink's own
+    pack saves)."""
     names, lengths = cls.ordered_fieldnames, cls.lengths
     if sum(lengths) == len(lengths):
         return operator.attrgetter(*names)
-    fields = tuple(zip(names, lengths, strict=True))
-
-    def values(msg: Any) -> tuple[Any, ...]:
-        out: list[Any] = []
-        for name, n in fields:
-            v = getattr(msg, name)
-            if n == 1:
-                out.append(v)
-            else:
-                out.extend(v[i] for i in range(n))   # as pymavlink indexes them: v[0] .. v[n-1]
-        return tuple(out)
-    return values
+    items = ", ".join(f"m.{name}" if n == 1 else ", ".join(f"m.{name}[{i}]" for i in range(n))
+                      for name, n in zip(names, lengths, strict=True))
+    namespace: dict[str, Any] = {}
+    exec(f"def values(m):\n    return ({items},)\n", namespace)  # generated from the dialect's field names
+    return namespace["values"]
 
 
 # Tick messages packed here rather than by pymavlink (the same bytes: MAVLink 2 header, payload with
