@@ -26,8 +26,9 @@ from pymavlink.dialects.v20 import common as mavlink
 # bundles a tick into one datagram, as PX4 does) is decoded here with one struct unpack per frame,
 # after the same CRC check pymavlink does. Any other datagram (other messages, signed frames, a bad
 # CRC, trailing bytes) goes whole through pymavlink's parser, which also does the counting of bad
-# frames: so a tick that carried ODOMETRY went whole through pymavlink. These messages have numbers and
-# arrays of numbers only (no text), so the wire order and the arrays' lengths are all there is to it.
+# frames: one message of another kind sends its whole tick there, which is why ODOMETRY and
+# ATTITUDE_TARGET are here. These messages have numbers and arrays of numbers only (no text), so the
+# wire order and the arrays' lengths are all there is to it.
 _FAST_MESSAGE_IDS = (30, 32, 141, 33, 245, 2, 331, 83, 0)
 _FAST: dict[int, tuple[Any, int, int, Callable[..., Any]]] = {}
 _new = object.__new__
