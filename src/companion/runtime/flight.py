@@ -98,6 +98,9 @@ _NAN8 = [math.nan] * 8
 #: EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE) in words
 LANDED_STATE_WORDS = {1: "on the ground", 2: "in the air", 3: "taking off", 4: "landing"}
 _NAN3 = (math.nan, math.nan, math.nan)
+MAX_SKIP = 12  # periods a late wall-clock step may cover with a pre-computed discretization
+DELIVERY_SPAN = 1.0  # s of wall time over which start-up measures ATTITUDE's delivery (wall clock)
+SECOND_REQUEST_GAP = 0.5  # s (wall): a stop signal sooner after the one before is the same request
 
 
 def _entries_since(times: Sequence[float | None], since: float) -> int:
@@ -108,9 +111,6 @@ def _entries_since(times: Sequence[float | None], since: float) -> int:
         if ts is not None and ts >= since - 1e-3:
             return len(times) - k
     return 0
-MAX_SKIP = 12  # periods a late wall-clock step may cover with a pre-computed discretization
-DELIVERY_SPAN = 1.0  # s of wall time over which start-up measures ATTITUDE's delivery (wall clock)
-SECOND_REQUEST_GAP = 0.5  # s (wall): a stop signal sooner after the one before is the same request
 
 
 class StepOutput(NamedTuple):
